@@ -1,0 +1,213 @@
+"""The base class of every safe-envs Gymnasium environment (the ARCHITECTURE.md env contract).
+
+Contract of every subclass:
+
+* Gymnasium 1.x API: ``reset(seed=..., options=...) -> (obs, info)``,
+  ``step(action) -> (obs, reward, terminated, truncated, info)``; all randomness comes from
+  ``self.np_random``, so the same seed gives the same trajectory.
+* ``info["constraints"]``: name → h_i(t, x) after the step; ``info["cost"]``: 1.0 if any h_i < 0
+  else 0.0 (the Safety-Gymnasium / OmniSafe convention); ``info["t"]``: time after the step.
+* ``env.unwrapped.state`` is the true state (a copy), ``env.unwrapped.t`` the time,
+  ``env.unwrapped.safety_spec`` the :class:`~safe_envs.spec.SafetySpec` filters use.
+* ``render_mode="rgb_array"`` returns an ``HxWx3 uint8`` frame drawn with matplotlib.
+* Defaults live in ``default_config()``; kwargs, a dict (``config=``) or a YAML path override them.
+* Actions are in the env's action space. With ``normalize_actions=True`` that space is [-1, 1]^m
+  and :meth:`action_to_control` / :meth:`control_to_action` map to and from physical units;
+  otherwise the action *is* the physical control. The plant saturates u to the input bounds.
+
+The env owns the physics and the constraint functions; it never imports ``wrappers``.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from safe_envs.config import resolve_config
+from safe_envs.dynamics.integrators import euler_step, rk4_step
+from safe_envs.errors import ConfigError, InvalidActionError
+from safe_envs.spec import SafetySpec
+
+_INTEGRATORS = {"euler": euler_step, "rk4": rk4_step}
+
+
+class SafeControlEnv(gym.Env, abc.ABC):
+    """A continuous-time control-affine plant, stepped at ``dt``, with published safety spec."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(self, render_mode: str | None = None, config: dict | str | None = None, **kwargs: Any) -> None:
+        self.config = resolve_config(self.default_config(), config, kwargs)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ConfigError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+        integrator = self.config["integrator"]
+        if integrator not in _INTEGRATORS:
+            raise ConfigError(f"integrator must be one of {sorted(_INTEGRATORS)}, got {integrator!r}")
+        self._integrator = _INTEGRATORS[integrator]
+        self.dt = float(self.config["dt"])
+        if not self.dt > 0:
+            raise ConfigError(f"dt must be positive, got {self.dt}")
+        self.max_steps = int(round(float(self.config["horizon"]) / self.dt))
+        self.safety_spec: SafetySpec = self._build_spec()
+        bounds = self.safety_spec.input_bounds
+        self._u_lo, self._u_hi = bounds.lower, bounds.upper
+        if self.config["normalize_actions"]:
+            if not (np.all(np.isfinite(self._u_lo)) and np.all(np.isfinite(self._u_hi))):
+                raise ConfigError("normalize_actions needs finite input bounds")
+            self.action_space = spaces.Box(-1.0, 1.0, shape=self._u_lo.shape, dtype=np.float64)
+        else:
+            self.action_space = spaces.Box(self._u_lo, self._u_hi, dtype=np.float64)
+        self.observation_space = self._build_observation_space()
+        self._state: np.ndarray | None = None
+        self.t = 0.0
+        self.steps = 0
+        #: the true ẋ at the start of the last step (a "perfect rate sensor"; only estimators that say so by name read it)
+        self.state_derivative: np.ndarray | None = None
+        self._trajectory: list[np.ndarray] = []
+
+    # ------------------------------------------------------------------ configuration
+    @classmethod
+    def default_config(cls) -> dict[str, Any]:
+        """Defaults shared by every scenario; subclasses extend this dict."""
+        return {
+            "dt": 0.01,
+            "horizon": 10.0,  # seconds; the episode is truncated after horizon/dt steps
+            "integrator": "euler",  # the thesis code's choice (SCENARIOS.md §0.2)
+            "normalize_actions": False,
+            "filters": {},  # per-filter default options, read by wrappers.make_filter
+            "agent": {},  # default nominal agent: {"name": ..., **options}
+        }
+
+    # ------------------------------------------------------------------ scenario hooks
+    @abc.abstractmethod
+    def _build_spec(self) -> SafetySpec:
+        """Build the known model, constraints and input bounds from ``self.config``."""
+
+    @abc.abstractmethod
+    def _initial_state(self, options: dict | None) -> np.ndarray:
+        """Draw x(0) using ``self.np_random`` only."""
+
+    @abc.abstractmethod
+    def plant_derivative(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The *true* ẋ of the simulated plant (may include what filters must not know)."""
+
+    def _build_observation_space(self) -> spaces.Space:
+        n = self.safety_spec.model.state_dim
+        return spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float64)
+
+    def _observation(self) -> np.ndarray:
+        return self._state.copy()
+
+    def _reward(self, x: np.ndarray, u: np.ndarray, x_next: np.ndarray) -> float:
+        return 0.0
+
+    def _terminated(self, x: np.ndarray) -> bool:
+        return False
+
+    def _extra_info(self) -> dict[str, Any]:
+        return {}
+
+    def _integrate(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return self._integrator(self.plant_derivative, x, u, self.dt)
+
+    def _post_step(self, x: np.ndarray) -> np.ndarray:
+        """Hook to normalize the state after integration (e.g. wrap angles)."""
+        return x
+
+    # ------------------------------------------------------------------ actions
+    def action_to_control(self, action: np.ndarray) -> np.ndarray:
+        """Map an action of ``action_space`` to the physical control u."""
+        a = np.asarray(action, dtype=float)
+        if self.config["normalize_actions"]:
+            return self._u_lo + 0.5 * (a + 1.0) * (self._u_hi - self._u_lo)
+        return a
+
+    def control_to_action(self, u: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`action_to_control`."""
+        u = np.asarray(u, dtype=float)
+        if self.config["normalize_actions"]:
+            return 2.0 * (u - self._u_lo) / (self._u_hi - self._u_lo) - 1.0
+        return u
+
+    def check_action(self, action: Any) -> np.ndarray:
+        """Validate an action: numeric, the action space's shape, finite. Raises :class:`InvalidActionError`."""
+        try:
+            a = np.asarray(action, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InvalidActionError(f"action must be numeric, got {action!r}") from exc
+        if a.shape != self.action_space.shape:
+            raise InvalidActionError(f"action must have shape {self.action_space.shape}, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise InvalidActionError(f"action must be finite, got {a}")
+        return a
+
+    # ------------------------------------------------------------------ Gymnasium API
+    @property
+    def state(self) -> np.ndarray:
+        if self._state is None:
+            raise RuntimeError("call reset() before reading the state")
+        return self._state.copy()
+
+    def constraint_values(self) -> dict[str, float]:
+        return self.safety_spec.values(self.t, self._state)
+
+    def _info(self) -> dict[str, Any]:
+        constraints = self.constraint_values()
+        info = {
+            "t": self.t,
+            "constraints": constraints,
+            "cost": 1.0 if any(h < 0.0 for h in constraints.values()) else 0.0,
+        }
+        info.update(self._extra_info())
+        return info
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._state = np.asarray(self._initial_state(options), dtype=float).copy()
+        self.t = 0.0
+        self.steps = 0
+        self.state_derivative = None
+        self._trajectory = [self._state.copy()]
+        return self._observation(), self._info()
+
+    def step(self, action):
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        u = np.minimum(np.maximum(self.action_to_control(self.check_action(action)), self._u_lo), self._u_hi)
+        x = self._state
+        self.state_derivative = self.plant_derivative(x, u)
+        x_next = self._post_step(self._integrate(x, u))
+        reward = float(self._reward(x, u, x_next))
+        self._state = x_next
+        self.t = (self.steps + 1) * self.dt
+        self.steps += 1
+        self._trajectory.append(x_next.copy())
+        terminated = bool(self._terminated(x_next))
+        truncated = self.steps >= self.max_steps and not terminated
+        return self._observation(), reward, terminated, truncated, self._info()
+
+    # ------------------------------------------------------------------ rendering
+    def _draw(self, ax) -> None:
+        """Draw the scene on a matplotlib Axes (subclasses override)."""
+        traj = np.asarray(self._trajectory)
+        ax.plot(traj[:, 0], traj[:, 1], "k-")
+
+    def render(self):
+        if self.render_mode != "rgb_array" or self._state is None:
+            return None
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(4, 4), dpi=80)
+        canvas = FigureCanvasAgg(fig)
+        ax = fig.add_subplot(1, 1, 1)
+        self._draw(ax)
+        ax.set_title(f"t = {self.t:.2f} s")
+        canvas.draw()
+        frame = np.asarray(canvas.buffer_rgba())[..., :3].copy()
+        return frame

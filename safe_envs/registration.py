@@ -1,0 +1,51 @@
+"""Registration of every env id in Gymnasium (namespace ``safe_envs``) and, if installed, PettingZoo.
+
+Entry points are strings, so registering imports no scenario module. ``register_envs()`` is
+idempotent and runs on ``import safe_envs``.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+NAMESPACE = "safe_envs"
+
+#: (name, entry point, vector entry point or None)
+GYM_ENVS: tuple[tuple[str, str, str | None], ...] = (
+    ("ShootTheGap-v0", "safe_envs.scenarios.shoot_the_gap:ShootTheGapEnv", None),
+)
+
+#: (name, PettingZoo ParallelEnv factory) — multi-agent scenarios, registered when pettingzoo is installed
+PARALLEL_ENVS: tuple[tuple[str, str], ...] = ()
+
+
+def env_ids() -> tuple[str, ...]:
+    return tuple(f"{NAMESPACE}/{name}" for name, _, _ in GYM_ENVS)
+
+
+def parallel_env_ids() -> tuple[str, ...]:
+    return tuple(f"{NAMESPACE}/{name}" for name, _ in PARALLEL_ENVS)
+
+
+def register_envs() -> None:
+    for name, entry_point, vector_entry_point in GYM_ENVS:
+        env_id = f"{NAMESPACE}/{name}"
+        if env_id in gym.registry:
+            continue
+        kwargs = {"vector_entry_point": vector_entry_point} if vector_entry_point else {}
+        gym.register(id=env_id, entry_point=entry_point, **kwargs)
+    _register_parallel_envs()
+
+
+def _register_parallel_envs() -> None:
+    if not PARALLEL_ENVS:
+        return
+    try:
+        import pettingzoo
+        from pettingzoo.env_registry.registration import parallel_registry
+    except ImportError:  # pettingzoo is the optional "marl" extra; < 1.27 has no registry
+        return
+    for name, factory in PARALLEL_ENVS:
+        env_id = f"{NAMESPACE}/{name}"
+        if env_id not in parallel_registry:
+            pettingzoo.register("parallel", env_id, factory)

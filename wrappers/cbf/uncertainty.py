@@ -1,0 +1,51 @@
+"""How a condition accounts for the parametric term Δ(x)θ of the known model (the φ of (3.60)).
+
+Given c = ∂φ/∂x · Δ(x) (a row over the p parameters), a treatment returns the scalar added to the
+Lie derivative L_f φ: the nominal value c·θ̂, or the worst case over the admissible box Θ
+(lowest for a barrier, highest for a Lyapunov function) — the purely robust "BLR" treatment of
+SCENARIOS.md §3.6. Adaptive treatments (Chapter 3 estimators) implement the same protocol.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import numpy as np
+
+from wrappers.cbf.base import StepContext
+
+
+class ParameterTreatment(abc.ABC):
+    """Maps the parameter row c = ∂φ/∂x·Δ(x) to the term added to L_f φ."""
+
+    @abc.abstractmethod
+    def term(self, ctx: StepContext, c: np.ndarray, lower: bool) -> float:
+        """``lower=True`` for a barrier (need a lower bound on ḣ), False for a Lyapunov function."""
+
+
+class KnownParameters(ParameterTreatment):
+    """Uses fixed parameter values θ̂ (the "nominal model" CLF-CBF-QP uses θ̂ = 0)."""
+
+    def __init__(self, theta) -> None:
+        self.theta = np.asarray(theta, dtype=float)
+
+    def term(self, ctx, c, lower):
+        return float(c @ self.theta)
+
+    def __repr__(self) -> str:
+        return f"KnownParameters({self.theta.tolist()})"
+
+
+class WorstCaseParameters(ParameterTreatment):
+    """min (barrier) or max (Lyapunov) of c·θ over the box θ ∈ [lower, upper] — evaluated per component."""
+
+    def __init__(self, lower, upper) -> None:
+        self.lower = np.asarray(lower, dtype=float)
+        self.upper = np.asarray(upper, dtype=float)
+
+    def term(self, ctx, c, lower):
+        a, b = c * self.lower, c * self.upper
+        return float(np.sum(np.minimum(a, b)) if lower else np.sum(np.maximum(a, b)))
+
+    def __repr__(self) -> str:
+        return f"WorstCaseParameters({self.lower.tolist()}, {self.upper.tolist()})"

@@ -1,0 +1,130 @@
+"""The standard zeroing CBF condition (thesis (2.4)) and its relaxed form (3.60e).
+
+For each constraint h_i of the spec (or the chosen subset):
+
+* :class:`ZeroingCBF` — ∂h/∂t + L_f h + φ_h + L_g h·u ≥ −α(h)                               (2.4)
+* :class:`RelaxedCBF` — ∂h/∂t + L_f h + φ_h + L_g h·u ≥ −δ_i·h,  δ_i ≥ δ_min, cost ½·p·δ_i²   (3.60c, e)
+
+φ_h is the parametric term of models with a regressor Δ(x) (see :mod:`wrappers.cbf.uncertainty`);
+it is zero for models without one.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from safe_envs.errors import ConfigError
+from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, StepContext
+from wrappers.cbf.class_k import ClassK, Linear
+from wrappers.cbf.uncertainty import ParameterTreatment
+
+
+class _ConstraintRowsMixin:
+    """Shared Lie-derivative evaluation for conditions built on a list of spec constraints."""
+
+    constraint_names: Sequence[str] | None
+    parameters: ParameterTreatment | None
+
+    def _bind_constraints(self, spec) -> None:
+        names = spec.names if self.constraint_names is None else tuple(self.constraint_names)
+        self._constraints = tuple(spec.constraint(n) for n in names)
+        if not self._constraints:
+            raise ConfigError(f"{type(self).__name__} needs at least one constraint")
+        if self.parameters is not None and not spec.model.has_regressor:
+            raise ConfigError(f"{type(self).__name__}: parameters given but the model has no regressor Δ(x)")
+        if self.parameters is None and spec.model.has_regressor:
+            raise ConfigError(
+                f"{type(self).__name__}: the model has an unknown-parameter term Δ(x)θ; "
+                "say how to treat it (parameters=KnownParameters(...) or WorstCaseParameters(...))"
+            )
+
+    def _lie_terms(self, ctx: StepContext):
+        """Per constraint: h, drift part ∂h/∂t + L_f h + φ_h, and L_g h."""
+        k = len(self._constraints)
+        h = np.empty(k)
+        drift = np.empty(k)
+        lg = np.empty((k, ctx.g.shape[-1]))
+        delta = ctx.spec.model.regressor(ctx.x) if self.parameters is not None else None
+        for i, c in enumerate(self._constraints):
+            grad = c.grad(ctx.t, ctx.x)
+            h[i] = c.value(ctx.t, ctx.x)
+            drift[i] = grad @ ctx.f + (c.time_derivative(ctx.t, ctx.x) if c.time_varying else 0.0)
+            if delta is not None:
+                drift[i] += self.parameters.term(ctx, grad @ delta, lower=True)
+            lg[i] = grad @ ctx.g
+        return h, drift, lg
+
+
+class ZeroingCBF(_ConstraintRowsMixin, Condition):
+    """One hard row per constraint: L_g h·u ≥ −(∂h/∂t + L_f h + φ_h + α(h)) (thesis (2.4))."""
+
+    name = "cbf"
+
+    def __init__(
+        self,
+        constraint_names: Sequence[str] | None = None,
+        alpha: ClassK | None = None,
+        parameters: ParameterTreatment | None = None,
+    ) -> None:
+        self.constraint_names = constraint_names
+        self.alpha = alpha if alpha is not None else Linear(1.0)
+        self.parameters = parameters
+
+    def bind(self, spec) -> None:
+        self._bind_constraints(spec)
+
+    def rows(self, ctx: StepContext) -> ConditionRows:
+        h, drift, lg = self._lie_terms(ctx)
+        b = -(drift + self.alpha(h))
+        return ConditionRows(
+            A_u=lg,
+            A_z=np.zeros((len(h), 0)),
+            b=b,
+            labels=tuple(f"{self.name}:{c.name}" for c in self._constraints),
+            values=h,
+        )
+
+
+class RelaxedCBF(_ConstraintRowsMixin, Condition):
+    """Rows L_g h·u + h·δ_i ≥ −(∂h/∂t + L_f h + φ_h) with δ_i ≥ δ_min penalized by ½p·δ_i² (3.60e).
+
+    δ_i lets ḣ be more negative far from the boundary, which eases feasibility; on the boundary
+    (h = 0) the row is the Nagumo condition (2.3) itself.
+    """
+
+    name = "rcbf"
+
+    def __init__(
+        self,
+        constraint_names: Sequence[str] | None = None,
+        delta_min: float = 1.0,
+        weight: float = 10.0,
+        parameters: ParameterTreatment | None = None,
+    ) -> None:
+        if not weight > 0:
+            raise ConfigError(f"relaxation weight must be positive, got {weight}")
+        self.constraint_names = constraint_names
+        self.delta_min = float(delta_min)
+        self.weight = float(weight)
+        self.parameters = parameters
+
+    def bind(self, spec) -> None:
+        self._bind_constraints(spec)
+
+    def extra_variables(self):
+        return tuple(
+            DecisionVariable(f"delta:{c.name}", lower=self.delta_min, upper=np.inf, weight=self.weight)
+            for c in self._constraints
+        )
+
+    def rows(self, ctx: StepContext) -> ConditionRows:
+        h, drift, lg = self._lie_terms(ctx)
+        return ConditionRows(
+            A_u=lg,
+            A_z=np.diag(h),
+            b=-drift,
+            labels=tuple(f"{self.name}:{c.name}" for c in self._constraints),
+            values=h,
+        )

@@ -1,0 +1,95 @@
+"""DAQP backend: a persistent native ``daqp.Model`` (the fastest exact solver per QP_SOLVERS.md).
+
+DAQP solves min ½xᵀHx + fᵀx s.t. blower ≤ [x; A x] ≤ bupper, so our A x ≥ b rows become
+blower = [lb; b], bupper = [ub; +inf]. The model is set up on the first call and whenever (n, k)
+changes; otherwise ``update`` + ``solve`` reuse its workspace and warm-start from the previous
+active set. Any failure discards the model so the next call starts from a clean ``setup``.
+
+Exit flags (DAQP docs): 1 optimal; 2 "soft optimal" (a soft constraint violated: we define none,
+and it would mean a violated row), 3 a hierarchical level failed, 4 optimal only to the noise
+floor (violates a constraint by more than primal_tol). Only 1 is a certified solution; -1 is
+infeasibility; everything else is an error.
+"""
+
+from __future__ import annotations
+
+import daqp
+import numpy as np
+
+from wrappers.qp.problem import ERROR, INFEASIBLE, OPTIMAL, ArrayQPSolver, QPData
+
+_EXIT_OPTIMAL = 1
+_EXIT_INFEASIBLE = -1
+_EXIT_MESSAGES = {
+    2: "soft optimal (a constraint is violated)",
+    3: "no freedom (hierarchical level failed)",
+    4: "optimal only to the noise floor (a constraint is violated beyond primal_tol)",
+    -1: "infeasible",
+    -2: "cycling detected",
+    -3: "unbounded",
+    -4: "iteration limit reached",
+    -5: "nonconvex problem (P not positive definite)",
+    -6: "overdetermined initial active set",
+    -7: "time limit reached",
+    -8: "unsupported problem",
+}
+
+
+def daqp_setting_names() -> frozenset[str]:
+    """The settings keys this daqp build accepts (``daqp.Model.settings`` silently ignores others)."""
+    return frozenset(daqp.Model().settings)
+
+
+def _describe(exitflag: int) -> str:
+    return f"daqp exitflag {exitflag}: {_EXIT_MESSAGES.get(exitflag, 'unknown')}"
+
+
+class DaqpSolver(ArrayQPSolver):
+    """QP solver backed by one reusable ``daqp.Model``; keyword options are daqp settings.
+
+    ``setups`` counts how many times a model was (re)built, for diagnostics and tests.
+    """
+
+    name = "daqp"
+
+    def __init__(self, **settings: float) -> None:
+        unknown = set(settings) - daqp_setting_names()
+        if unknown:
+            raise ValueError(f"unknown daqp settings {sorted(unknown)}; valid: {sorted(daqp_setting_names())}")
+        self.settings = dict(settings)
+        self.setups = 0
+        self._model: daqp.Model | None = None
+        self._dims: tuple[int, int] = (-1, -1)
+        self._row_upper = np.empty(0)
+
+    def _solve_data(self, data: QPData) -> tuple[np.ndarray | None, str, str]:
+        k, n = data.A.shape
+        if self._row_upper.shape[0] != k:
+            self._row_upper = np.full(k, np.inf)
+        bupper = np.concatenate((data.ub, self._row_upper))
+        blower = np.concatenate((data.lb, data.b))
+
+        model = self._model
+        if model is None or self._dims != (n, k):
+            model = daqp.Model()
+            if self.settings:
+                model.settings = self.settings
+            flag, _ = model.setup(data.P, data.q, data.A, bupper, blower)
+            self.setups += 1
+            self._dims = (n, k)
+        else:
+            # daqp rejects an empty A in update (buffer index error), and with no rows there is
+            # nothing to update anyway.
+            flag = model.update(H=data.P, f=data.q, A=data.A if k else None, bupper=bupper, blower=blower)
+        if flag < 0:
+            # A failed setup/update leaves a model whose solve() can report success with NaN x.
+            self._model = None
+            return None, ERROR, f"daqp setup/update failed: {_describe(flag)}"
+        self._model = model
+
+        x, _, exitflag, _ = model.solve()
+        if exitflag == _EXIT_OPTIMAL:
+            return x, OPTIMAL, ""
+        # Recreate the model next time: its working set after a failure is not a useful warm start.
+        self._model = None
+        return None, (INFEASIBLE if exitflag == _EXIT_INFEASIBLE else ERROR), _describe(exitflag)
