@@ -31,6 +31,7 @@ def cbf_defaults() -> dict[str, Any]:
         "solver_options": {},
         "fallback": "relax",
         "record_timing": True,
+        "free_controls": None,  # indices of the controls the QP decides (others: bounded nominal)
     }
 
 
@@ -75,6 +76,7 @@ def _filter(env, conditions, opts, name) -> SafetyFilter:
         solver_options=opts["solver_options"],
         fallback=opts["fallback"],
         record_timing=opts["record_timing"],
+        free_controls=opts.get("free_controls"),
         name=name,
     )
 

@@ -64,6 +64,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         fallback: Any = "relax",
         relax_weight: float = 1e6,
         record_timing: bool = True,
+        free_controls: Sequence[int] | None = None,
         name: str = "cbf",
     ) -> None:
         if find_filter(env) is not None:
@@ -81,6 +82,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             fallback=fallback,
             relax_weight=relax_weight,
             record_timing=record_timing,
+            free_controls=free_controls,
             name=name,
         )
         gym.Wrapper.__init__(self, env)
@@ -100,10 +102,20 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.solver = make_solver(solver, **(solver_options or {}))
         self._relax_solver = make_solver("daqp") if solver in ("auto", "closed-form") else self.solver
 
-        m = self.safety_spec.model.control_dim
-        w_u = np.ones(m) if control_weights is None else np.asarray(control_weights, dtype=float)
-        if w_u.shape != (m,) or np.any(w_u <= 0):
-            raise ConfigError(f"control_weights must be {m} positive numbers, got {control_weights}")
+        m_all = self.safety_spec.model.control_dim
+        w_all = np.ones(m_all) if control_weights is None else np.asarray(control_weights, dtype=float)
+        if w_all.shape != (m_all,) or np.any(w_all <= 0):
+            raise ConfigError(f"control_weights must be {m_all} positive numbers, got {control_weights}")
+        if free_controls is None:
+            self._free = self._fixed = None
+            free = np.arange(m_all)
+        else:
+            free = np.asarray(sorted(set(int(i) for i in free_controls)), dtype=int)
+            if free.size == 0 or free[0] < 0 or free[-1] >= m_all:
+                raise ConfigError(f"free_controls must be indices in [0, {m_all}), got {free_controls}")
+            self._free, self._fixed = free, np.setdiff1d(np.arange(m_all), free)
+        m = len(free)
+        w_u = w_all[free]
         self._m = m
         self._extras = [cond.extra_variables() for cond in self.conditions]
         offsets, e = [], 0
@@ -117,16 +129,16 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._w_u = w_u
         self._q_extra = -np.array([v.weight * v.target for v in flat])
         bounds = self.safety_spec.input_bounds
-        self._lb = np.concatenate([bounds.lower, [v.lower for v in flat]])
-        self._ub = np.concatenate([bounds.upper, [v.upper for v in flat]])
-        self._last_u = np.zeros(m)
+        self._lb = np.concatenate([bounds.lower[free], [v.lower for v in flat]])
+        self._ub = np.concatenate([bounds.upper[free], [v.upper for v in flat]])
+        self._last_u = np.zeros(m_all)
         self._reset_totals()
 
     # ------------------------------------------------------------------ the filter itself
     def build_qp(self, t: float, x: np.ndarray, u_nominal: np.ndarray):
         """Assemble (P, q, A, b, lb, ub) and the per-condition rows at (t, x)."""
-        ctx = StepContext.build(self.safety_spec, t, x, u_nominal, self.env.unwrapped.dt)
-        q = np.concatenate([-self._w_u * u_nominal, self._q_extra])
+        ctx = StepContext.build(self.safety_spec, t, x, u_nominal, self.env.unwrapped.dt, self._free, self._fixed)
+        q = np.concatenate([-self._w_u * ctx.u_nominal, self._q_extra])
         parts = [cond.rows(ctx) for cond in self.conditions]
         k = sum(len(p.b) for p in parts)
         A = np.zeros((k, self._n))
@@ -145,14 +157,16 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """Return the safe control and its diagnostics for state x at time t (no env step)."""
         (P, q, A, b, lb, ub), parts = self.build_qp(t, x, u_nominal)
         sol = self.solver.solve(P, q, A, b, lb, ub)
-        fallback, slack = None, None
+        fallback, slack, z = None, None, None
+        bounds = self.safety_spec.input_bounds
+        u = bounds.clip(np.asarray(u_nominal, dtype=float))  # fixed controls keep their bounded nominal values
         if sol.status == "optimal":
             z = sol.x
-            u = z[: self._m].copy()
+            self._set_free(u, z[: self._m])
         else:
             fallback = self.fallback_name
-            u, z, slack = self._apply_fallback(t, x, u_nominal, P, q, A, b, lb, ub, parts, sol)
-        u_bounded = np.minimum(np.maximum(u_nominal, self.safety_spec.input_bounds.lower), self.safety_spec.input_bounds.upper)
+            u, z, slack = self._apply_fallback(t, x, u, P, q, A, b, lb, ub, parts, sol)
+        u_bounded = bounds.clip(np.asarray(u_nominal, dtype=float))
         diag = {
             "u_nominal": np.asarray(u_nominal, dtype=float).copy(),
             "u_safe": u.copy(),
@@ -164,24 +178,34 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         }
         return u, diag
 
-    def _apply_fallback(self, t, x, u_nominal, P, q, A, b, lb, ub, parts, sol: QPSolution):
+    def _set_free(self, u: np.ndarray, values: np.ndarray) -> None:
+        if self._free is None:
+            u[:] = values
+        else:
+            u[self._free] = values
+
+    def _apply_fallback(self, t, x, u_bounded, P, q, A, b, lb, ub, parts, sol: QPSolution):
+        """(u, z, slack) of the configured fallback; only the decided (free) controls change."""
         name = self.fallback_name
         if name == "raise":
             raise InfeasibleQPError(f"{self.name} QP {sol.status} at t={t:.4f} ({sol.solver}: {sol.message})")
+        u = u_bounded.copy()
         bounds = self.safety_spec.input_bounds
+        zero = bounds.clip(np.zeros_like(u))
+        free = slice(None) if self._free is None else self._free
         if name == "relax":
             relaxed = self._solve_relaxed(P, q, A, b, lb, ub, parts)
             if relaxed is not None:
-                return relaxed
-            u = bounds.clip(np.zeros(self._m))
+                z, slack = relaxed
+                self._set_free(u, z[: self._m])
+                return u, z, slack
+            u[free] = zero[free]
         elif name == "zero":
-            u = bounds.clip(np.zeros(self._m))
-        elif name == "nominal":
-            u = bounds.clip(np.asarray(u_nominal, dtype=float))
+            u[free] = zero[free]
         elif name == "hold":
-            u = self._last_u.copy()
-        else:
-            u = bounds.clip(self._backup(t, x, u_nominal))
+            u[free] = self._last_u[free]
+        elif name != "nominal":
+            u = bounds.clip(self._backup(t, x, u_bounded))
         return u, None, None
 
     def _solve_relaxed(self, P, q, A, b, lb, ub, parts):
@@ -204,7 +228,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             return None
         slack = np.zeros(len(b))
         slack[hard] = sol.x[n:]
-        return sol.x[: self._m].copy(), sol.x[:n], slack
+        return sol.x[:n], slack
 
     @staticmethod
     def _row_diagnostics(parts, A, b, z, slack) -> dict:
@@ -232,7 +256,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             est.reset(t, x)
         for cond in self.conditions:
             cond.reset(t, x)
-        self._last_u = np.zeros(self._m)
+        self._last_u = np.zeros_like(self._last_u)
         self._reset_totals()
         return obs, info
 

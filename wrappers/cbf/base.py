@@ -31,20 +31,52 @@ class DecisionVariable:
 
 @dataclass
 class StepContext:
-    """Everything a condition may read at one filter step; f(x), g(x) are computed once and shared."""
+    """Everything a condition may read at one filter step; f(x), g(x) are computed once and shared.
+
+    When the filter decides only some controls (``free``), the others are fixed to their bounded
+    nominal values and move into the drift: ``f = f(x) + g_fixed(x)·u_fixed`` and ``g = g_free(x)``
+    (e.g. the intersection controller (2.26)–(2.28) fixes ω to its nominal value and decides only a).
+    ``u_fixed`` is the full-length control with the fixed entries set and the free ones zero.
+    """
 
     t: float
     x: np.ndarray
-    u_nominal: np.ndarray
+    u_nominal: np.ndarray  # nominal values of the free controls
     spec: SafetySpec
-    f: np.ndarray
-    g: np.ndarray
+    f: np.ndarray  # effective drift, (n,)
+    g: np.ndarray  # effective input matrix over the free controls, (n, m_free)
     dt: float
+    free: np.ndarray | None = None  # indices of the decided controls (None: all)
+    u_fixed: np.ndarray | None = None
 
     @classmethod
-    def build(cls, spec: SafetySpec, t: float, x: np.ndarray, u_nominal: np.ndarray, dt: float) -> "StepContext":
+    def build(
+        cls,
+        spec: SafetySpec,
+        t: float,
+        x: np.ndarray,
+        u_nominal: np.ndarray,
+        dt: float,
+        free: np.ndarray | None = None,
+        fixed: np.ndarray | None = None,
+    ) -> "StepContext":
         model = spec.model
-        return cls(t=t, x=x, u_nominal=u_nominal, spec=spec, f=model.f(x), g=model.g(x), dt=dt)
+        f, g = model.f(x), model.g(x)
+        if free is None:
+            return cls(t=t, x=x, u_nominal=u_nominal, spec=spec, f=f, g=g, dt=dt)
+        u_fixed = np.zeros_like(u_nominal)
+        u_fixed[fixed] = np.minimum(np.maximum(u_nominal[fixed], spec.input_bounds.lower[fixed]), spec.input_bounds.upper[fixed])
+        return cls(
+            t=t, x=x, u_nominal=u_nominal[free], spec=spec, f=f + g @ u_fixed, g=g[:, free], dt=dt, free=free, u_fixed=u_fixed
+        )
+
+    def drift_jacobian(self) -> np.ndarray:
+        """∂f_eff/∂x = ∂f/∂x + ∂g/∂x·u_fixed (needed by higher-order conditions)."""
+        model = self.spec.model
+        J = model.f_jacobian(self.x)
+        if self.u_fixed is not None and np.any(self.u_fixed):
+            J = J + np.einsum("ijk,j->ik", model.g_jacobian(self.x), self.u_fixed)
+        return J
 
 
 @dataclass

@@ -44,7 +44,6 @@ from wrappers.qp.problem import (
     QPSolution,
     QPSolver,
     as_arrays,
-    check_box,
     check_values,
 )
 
@@ -238,43 +237,39 @@ class ClosedFormSolver(QPSolver):
 
     @staticmethod
     def _solve_floats(data: QPData) -> tuple[np.ndarray | None, str, str]:
+        # The value checks of problem.check_values, fused into the float conversion (numpy calls on
+        # these tiny arrays would cost more than the solve); check_values classifies any failure.
         P = data.P.tolist()
         q = data.q.tolist()
         lb = data.lb.tolist()
         ub = data.ub.tolist()
-        has_row = data.A.shape[0] == 1
-        a = data.A[0].tolist() if has_row else []
-        b = float(data.b[0]) if has_row else 0.0
-
-        # A finite sum proves all entries finite; only then is the exact per-entry test needed.
-        total = sum(map(sum, P)) + sum(q) + sum(a) + b
-        if not math.isfinite(total):
-            for label, values in (("P", [v for row in P for v in row]), ("q", q), ("A", a), ("b", [b])):
-                if not all(map(math.isfinite, values)):
-                    return None, ERROR, f"non-finite entries in {label}"
-
-        n = len(q)
+        if data.A.shape[0]:
+            a = data.A[0].tolist()
+            b = data.b.tolist()[0]
+            total = sum(map(sum, P)) + sum(q) + sum(a) + b
+        else:  # no row: the zero row with b = -inf is always met, leaving the clip
+            a = [0.0] * len(q)
+            b = -math.inf
+            total = sum(map(sum, P)) + sum(q)
+        valid = math.isfinite(total)
+        for lo, hi in zip(lb, ub):
+            if not hi - lo >= 0.0:  # NaN, lo > hi, or a same-signed pair of infinities
+                valid = False
+        if not valid:
+            try:
+                check_values(data)
+            except ProblemRejected as rejected:
+                return None, rejected.status, rejected.message
         d = []
         for i, row in enumerate(P):
             di = row[i]
             # list.count runs in C; it also counts a zero diagonal entry, hence the correction.
-            if row.count(0.0) - (di == 0.0) != n - 1:
+            if row.count(0.0) - (di == 0.0) != len(row) - 1:
                 raise ClosedFormNotApplicable("closed-form solver needs a diagonal P; use 'daqp' or 'auto'")
             if not di > 0.0:
                 return None, ERROR, f"P is not positive definite (P[{i},{i}] = {di})"
             d.append(di)
-
-        for lo, hi in zip(lb, ub):
-            if not hi - lo >= 0.0:  # NaN, lb > ub, or inf - inf: let check_box classify it
-                try:
-                    check_box(data.lb, data.ub)
-                except ProblemRejected as rejected:
-                    return None, rejected.status, rejected.message
-
-        x_u = [-qi / di for qi, di in zip(q, d)]
-        if not has_row:
-            return np.array([lo if v < lo else (hi if v > hi else v) for v, lo, hi in zip(x_u, lb, ub)]), OPTIMAL, ""
-        x = solve_one_row_box(d, x_u, a, b, lb, ub)
+        x = solve_one_row_box(d, [-qi / di for qi, di in zip(q, d)], a, b, lb, ub)
         if x is None:
             return None, INFEASIBLE, "the row a·x ≥ b cannot be met inside the box"
         return np.array(x), OPTIMAL, ""

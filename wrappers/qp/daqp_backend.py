@@ -60,16 +60,24 @@ class DaqpSolver(ArrayQPSolver):
         self.setups = 0
         self._model: daqp.Model | None = None
         self._dims: tuple[int, int] = (-1, -1)
-        self._row_upper = np.empty(0)
+        # daqp's bound vectors [ub; +inf] and [lb; b], rewritten in place each call (cheaper than
+        # concatenating). The model keeps references to them, which is safe because every solve is
+        # preceded by an update that re-reads them.
+        self._bupper = np.empty(0)
+        self._blower = np.empty(0)
 
     def _solve_data(self, data: QPData) -> tuple[np.ndarray | None, str, str]:
         k, n = data.A.shape
-        if self._row_upper.shape[0] != k:
-            self._row_upper = np.full(k, np.inf)
-        bupper = np.concatenate((data.ub, self._row_upper))
-        blower = np.concatenate((data.lb, data.b))
-
         model = self._model
+        if model is None or self._dims != (n, k):
+            self._bupper = np.full(n + k, np.inf)
+            self._blower = np.empty(n + k)
+        bupper = self._bupper
+        blower = self._blower
+        bupper[:n] = data.ub
+        blower[:n] = data.lb
+        blower[n:] = data.b
+
         if model is None or self._dims != (n, k):
             model = daqp.Model()
             if self.settings:

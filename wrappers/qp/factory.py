@@ -7,8 +7,6 @@ every backend qpsolvers finds installed. Options are forwarded as backend settin
 
 from __future__ import annotations
 
-import numpy as np
-
 from wrappers.qp.closed_form import ClosedFormNotApplicable, ClosedFormSolver
 from wrappers.qp.daqp_backend import DaqpSolver
 from wrappers.qp.problem import QPSolution, QPSolver
@@ -34,7 +32,7 @@ class AutoSolver(QPSolver):
         self.daqp = DaqpSolver(**daqp_settings)
 
     def solve(self, P, q, A, b, lb, ub) -> QPSolution:
-        if A is None or np.shape(A)[0] <= 1:
+        if A is None or len(A) <= 1:
             try:
                 return self.closed_form.solve(P, q, A, b, lb, ub)
             except ClosedFormNotApplicable:
