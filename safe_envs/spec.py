@@ -94,48 +94,58 @@ class EllipseExterior(Constraint):
         self.center = np.asarray(center, dtype=float)
         self.inv_sq = 1.0 / np.asarray(semi_axes, dtype=float) ** 2
         self.indices = tuple(indices)
+        if len(self.indices) != 2 or self.center.shape != (2,) or self.inv_sq.shape != (2,):
+            raise ValueError("EllipseExterior is planar: two indices, a 2-D center and two semi-axes")
+        # plain floats: single-state evaluation is on the filter's hot path, where numpy calls on
+        # 2-element arrays cost more than the arithmetic (QP_SOLVERS.md §6)
+        self._i, self._j = self.indices
+        self._cx, self._cy = float(self.center[0]), float(self.center[1])
+        self._kx, self._ky = float(self.inv_sq[0]), float(self.inv_sq[1])
 
     def value(self, t, x):
-        d = np.asarray(x)[..., self.indices] - self.center
-        return np.sum(d * d * self.inv_sq, axis=-1) - 1.0
+        x = np.asarray(x)
+        dx, dy = x[..., self._i] - self._cx, x[..., self._j] - self._cy
+        return dx * dx * self._kx + dy * dy * self._ky - 1.0
 
     def grad(self, t, x):
         x = np.asarray(x)
         out = np.zeros(x.shape)
-        out[..., self.indices] = 2.0 * (x[..., self.indices] - self.center) * self.inv_sq
+        out[..., self._i] = 2.0 * self._kx * (x[..., self._i] - self._cx)
+        out[..., self._j] = 2.0 * self._ky * (x[..., self._j] - self._cy)
         return out
 
     def hessian(self, t, x):
         x = np.asarray(x)
         out = np.zeros(x.shape + x.shape[-1:])
-        for k, i in enumerate(self.indices):
-            out[..., i, i] = 2.0 * self.inv_sq[k]
+        out[..., self._i, self._i] = 2.0 * self._kx
+        out[..., self._j, self._j] = 2.0 * self._ky
         return out
 
 
 class QuadraticForm(ScalarFunction):
-    """φ(x) = k·‖x[indices] − x_goal‖² — the CLF V(z) = K_V(x² + y²) of §3.4.1.2 and similar."""
+    """φ(x) = k·‖x[i:j] − x_goal‖² over a contiguous block of the state — the CLF V(z) = K_V(x² + y²)
+    of §3.4.1.2 and similar."""
 
-    def __init__(self, name: str, goal, gain: float = 1.0, indices=(0, 1)) -> None:
+    def __init__(self, name: str, goal, gain: float = 1.0, start: int = 0) -> None:
         self.name = name
         self.goal = np.asarray(goal, dtype=float)
         self.gain = float(gain)
-        self.indices = tuple(indices)
+        self._block = slice(start, start + self.goal.shape[0])
 
     def value(self, t, x):
-        d = np.asarray(x)[..., self.indices] - self.goal
-        return self.gain * np.sum(d * d, axis=-1)
+        d = np.asarray(x)[..., self._block] - self.goal
+        return self.gain * (d * d).sum(axis=-1)
 
     def grad(self, t, x):
         x = np.asarray(x)
         out = np.zeros(x.shape)
-        out[..., self.indices] = 2.0 * self.gain * (x[..., self.indices] - self.goal)
+        out[..., self._block] = 2.0 * self.gain * (x[..., self._block] - self.goal)
         return out
 
     def hessian(self, t, x):
         x = np.asarray(x)
         out = np.zeros(x.shape + x.shape[-1:])
-        for i in self.indices:
+        for i in range(self._block.start, self._block.stop):
             out[..., i, i] = 2.0 * self.gain
         return out
 

@@ -50,7 +50,8 @@ class SingleIntegratorWithRegressor(ControlAffineModel):
         return np.zeros(np.shape(x))
 
     def g(self, x):
-        return np.broadcast_to(np.eye(2), np.shape(x)[:-1] + (2, 2)).copy()
+        shape = np.shape(x)[:-1]
+        return np.eye(2) if not shape else np.tile(np.eye(2), shape + (1, 1))
 
     def f_jacobian(self, x):
         return np.zeros(np.shape(x) + (2,))

@@ -48,6 +48,14 @@ class StepContext:
     dt: float
     free: np.ndarray | None = None  # indices of the decided controls (None: all)
     u_fixed: np.ndarray | None = None
+    _regressor: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def regressor(self) -> np.ndarray:
+        """Δ(x) of the known model, evaluated once per step and shared by all conditions."""
+        if self._regressor is None:
+            self._regressor = self.spec.model.regressor(self.x)
+        return self._regressor
 
     @classmethod
     def build(

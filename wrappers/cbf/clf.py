@@ -43,6 +43,8 @@ class FixedTimeCLF(Condition):
         if spec.model.has_regressor and self.parameters is None:
             raise ConfigError("FixedTimeCLF: the model has an unknown-parameter term; pass parameters=...")
         self._V = spec.lyapunov
+        self._labels = (f"{self.name}:{self._V.name}",)
+        self._one = np.ones((1, 1))
 
     def extra_variables(self):
         return (DecisionVariable("delta0:clf", lower=0.0, upper=np.inf, weight=self.weight),)
@@ -53,13 +55,13 @@ class FixedTimeCLF(Condition):
         grad = V_fn.grad(ctx.t, ctx.x)
         drift = grad @ ctx.f + (V_fn.time_derivative(ctx.t, ctx.x) if V_fn.time_varying else 0.0)
         if self.parameters is not None:
-            drift += self.parameters.term(ctx, grad @ ctx.spec.model.regressor(ctx.x), lower=False)
+            drift += self.parameters.term(ctx, grad @ ctx.regressor, lower=False)
         Vp = max(V, 0.0)
         rate = self.c1 * Vp**self.gamma1 + self.c2 * Vp**self.gamma2
         return ConditionRows(
             A_u=-(grad @ ctx.g)[None, :],
-            A_z=np.ones((1, 1)),
+            A_z=self._one,
             b=np.array([drift + rate]),
-            labels=(f"{self.name}:{V_fn.name}",),
+            labels=self._labels,
             values=np.array([V]),
         )

@@ -30,7 +30,7 @@ class KnownParameters(ParameterTreatment):
         self.theta = np.asarray(theta, dtype=float)
 
     def term(self, ctx, c, lower):
-        return float(c @ self.theta)
+        return float(np.dot(c, self.theta))
 
     def __repr__(self) -> str:
         return f"KnownParameters({self.theta.tolist()})"
@@ -42,10 +42,12 @@ class WorstCaseParameters(ParameterTreatment):
     def __init__(self, lower, upper) -> None:
         self.lower = np.asarray(lower, dtype=float)
         self.upper = np.asarray(upper, dtype=float)
+        self._bounds = list(zip(self.lower.tolist(), self.upper.tolist()))
 
     def term(self, ctx, c, lower):
-        a, b = c * self.lower, c * self.upper
-        return float(np.sum(np.minimum(a, b)) if lower else np.sum(np.maximum(a, b)))
+        # a handful of parameters: plain floats beat numpy's per-call overhead here
+        pick = min if lower else max
+        return sum(pick(ci * lo, ci * hi) for ci, (lo, hi) in zip(c.tolist(), self._bounds))
 
     def __repr__(self) -> str:
         return f"WorstCaseParameters({self.lower.tolist()}, {self.upper.tolist()})"

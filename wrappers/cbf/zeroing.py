@@ -30,6 +30,7 @@ class _ConstraintRowsMixin:
     def _bind_constraints(self, spec) -> None:
         names = spec.names if self.constraint_names is None else tuple(self.constraint_names)
         self._constraints = tuple(spec.constraint(n) for n in names)
+        self._time_varying = any(c.time_varying for c in self._constraints)
         if not self._constraints:
             raise ConfigError(f"{type(self).__name__} needs at least one constraint")
         if self.parameters is not None and not spec.model.has_regressor:
@@ -41,20 +42,18 @@ class _ConstraintRowsMixin:
             )
 
     def _lie_terms(self, ctx: StepContext):
-        """Per constraint: h, drift part ∂h/∂t + L_f h + φ_h, and L_g h."""
-        k = len(self._constraints)
-        h = np.empty(k)
-        drift = np.empty(k)
-        lg = np.empty((k, ctx.g.shape[-1]))
-        delta = ctx.spec.model.regressor(ctx.x) if self.parameters is not None else None
-        for i, c in enumerate(self._constraints):
-            grad = c.grad(ctx.t, ctx.x)
-            h[i] = c.value(ctx.t, ctx.x)
-            drift[i] = grad @ ctx.f + (c.time_derivative(ctx.t, ctx.x) if c.time_varying else 0.0)
-            if delta is not None:
-                drift[i] += self.parameters.term(ctx, grad @ delta, lower=True)
-            lg[i] = grad @ ctx.g
-        return h, drift, lg
+        """Per constraint: h, drift part ∂h/∂t + L_f h + φ_h, and L_g h (one matmul each for all rows)."""
+        t, x = ctx.t, ctx.x
+        cons = self._constraints
+        grads = np.array([c.grad(t, x) for c in cons])
+        h = np.array([c.value(t, x) for c in cons], dtype=float)
+        drift = grads @ ctx.f
+        if self._time_varying:
+            drift = drift + np.array([c.time_derivative(t, x) if c.time_varying else 0.0 for c in cons])
+        if self.parameters is not None:
+            rows = grads @ ctx.regressor
+            drift = drift + np.array([self.parameters.term(ctx, r, lower=True) for r in rows])
+        return h, drift, grads @ ctx.g
 
 
 class ZeroingCBF(_ConstraintRowsMixin, Condition):
