@@ -15,6 +15,8 @@ attributes (``verbose`` defaults to False).
 
 from __future__ import annotations
 
+import functools
+
 import clarabel
 import numpy as np
 import scipy.sparse as sp
@@ -24,13 +26,25 @@ from wrappers.qp.problem import ERROR, INFEASIBLE, OPTIMAL, ArrayQPSolver, QPDat
 _INFEASIBLE_STATUSES = (clarabel.SolverStatus.PrimalInfeasible, clarabel.SolverStatus.AlmostPrimalInfeasible)
 
 
-def dense_to_csc(M: np.ndarray) -> sp.csc_matrix:
-    """CSC matrix of the nonzeros of a dense array (cheaper than ``csc_matrix(M)`` for small M)."""
+@functools.lru_cache(maxsize=32)
+def _upper_triangle_by_column(n: int) -> np.ndarray:
+    """Mask of the upper triangle of an (n, n) matrix, laid out as its transpose (read-only: cached)."""
+    mask = np.tri(n, dtype=bool)
+    mask.flags.writeable = False
+    return mask
+
+
+def dense_to_csc(M: np.ndarray, upper_triangle: bool = False) -> sp.csc_matrix:
+    """CSC matrix of the nonzeros of dense M (of its upper triangle if asked), built from index
+    arrays: several times cheaper than ``csc_matrix(M)`` and ``np.triu`` on small matrices."""
     by_column = M.T
     mask = by_column != 0.0
-    indptr = np.zeros(M.shape[1] + 1, dtype=np.int64)
-    np.cumsum(mask.sum(axis=1), out=indptr[1:])
-    return sp.csc_matrix((by_column[mask], np.nonzero(mask)[1], indptr), shape=M.shape)
+    if upper_triangle:
+        mask &= _upper_triangle_by_column(M.shape[0])
+    columns, rows = np.nonzero(mask)
+    # int32 indices are scipy's own choice for small matrices; int64 ones make it convert (slower).
+    indptr = np.searchsorted(columns, np.arange(M.shape[1] + 1)).astype(np.int32)
+    return sp.csc_matrix((by_column[mask], rows.astype(np.int32), indptr), shape=M.shape)
 
 
 class ClarabelSolver(ArrayQPSolver):
@@ -60,8 +74,8 @@ class ClarabelSolver(ArrayQPSolver):
         h = np.concatenate((-data.b, data.ub[has_ub], -data.lb[has_lb]))
         cones = [clarabel.NonnegativeConeT(h.shape[0])] if h.shape[0] else []
         try:
-            solver = clarabel.DefaultSolver(dense_to_csc(np.triu(data.P)), data.q, dense_to_csc(M), h, cones, self._make_settings())
-            result = solver.solve()
+            P = dense_to_csc(data.P, upper_triangle=True)
+            result = clarabel.DefaultSolver(P, data.q, dense_to_csc(M), h, cones, self._make_settings()).solve()
         except BaseException as exc:
             # Clarabel reports bad input as a pyo3 PanicException, which derives from BaseException.
             if isinstance(exc, (KeyboardInterrupt, SystemExit, GeneratorExit)):

@@ -44,6 +44,7 @@ from wrappers.qp.problem import (
     QPSolution,
     QPSolver,
     as_arrays,
+    box_is_valid,
     check_values,
 )
 
@@ -151,30 +152,32 @@ def solve_one_row_box(
 def solve_one_row_box_batch(d, x_u, a, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
     """Vectorized :func:`solve_one_row_box` over a leading batch axis.
 
-    Shapes: d, x_u, a are (B, n); b is (B,); lb, ub are (B, n) or broadcast from (n,). Requires d > 0
-    and lb ≤ ub. Returns ``(x, feasible)`` with x of shape (B, n) and a boolean mask of shape (B,);
-    rows that are infeasible (or whose data is non-finite) get ``feasible = False`` and x = NaN.
-    The only Python loop is over blocks of breakpoints (one block for B = 1e5, n = 2), never over B.
+    Shapes: d, x_u, a are (B, n); b is (B,); lb, ub are (B, n) or broadcast from (n,). Requires
+    d > 0. Returns ``(x, feasible)`` with x of shape (B, n) and a boolean mask of shape (B,); rows
+    that are infeasible (the row cannot be met in the box, or lb > ub) or whose data is non-finite
+    get ``feasible = False`` and x = NaN. The only Python loop is over blocks of breakpoints (one
+    block for B = 1e5, n = 2), never over B.
     """
     d = np.asarray(d, dtype=np.float64)
     x_u = np.asarray(x_u, dtype=np.float64)
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     if d.ndim != 2 or x_u.shape != d.shape or a.shape != d.shape or b.shape != d.shape[:1]:
-        raise ValueError(
-            f"expected d, x_u, a of one shape (B, n) and b of shape (B,), got {d.shape}, {x_u.shape}, {a.shape}, {b.shape}"
-        )
+        shapes = ", ".join(str(v.shape) for v in (d, x_u, a, b))
+        raise ValueError(f"expected d, x_u, a of one shape (B, n) and b of shape (B,), got {shapes}")
     batch, n = d.shape
-    lb = np.broadcast_to(np.asarray(lb, dtype=np.float64), d.shape)
-    ub = np.broadcast_to(np.asarray(ub, dtype=np.float64), d.shape)
+    # Work coordinate-major, arrays of shape (n, B): with n as small as 2, the natural (B, n) layout
+    # would make every numpy inner loop n long; this way they run over the batch.
+    d, x_u, a = (np.ascontiguousarray(v.T) for v in (d, x_u, a))
+    lb = _coordinate_major(lb, batch, n)
+    ub = _coordinate_major(ub, batch, n)
 
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         x0 = np.minimum(np.maximum(x_u, lb), ub)
-        g0 = np.einsum("ij,ij->i", a, x0)
-        far = np.where(a > 0.0, ub, np.where(a < 0.0, lb, 0.0))
-        far_terms = a * far  # a = 0 pairs with far = 0, so no 0·inf
-        top = far_terms.sum(axis=1)
-        feasible = (top >= b - FEASIBILITY_RTOL * (np.abs(b) + np.abs(far_terms).sum(axis=1))) & (lb <= ub).all(axis=1)
+        g0 = (a * x0).sum(axis=0)
+        far_terms = a * np.where(a > 0.0, ub, np.where(a < 0.0, lb, 0.0))  # a = 0 meets 0, never ±inf
+        top = far_terms.sum(axis=0)
+        feasible = (top >= b - FEASIBILITY_RTOL * (np.abs(b) + np.abs(far_terms).sum(axis=0))) & (lb <= ub).all(axis=0)
 
         r = a / d
         t1 = (lb - x_u) / r
@@ -182,34 +185,44 @@ def solve_one_row_box_batch(d, x_u, a, b, lb, ub) -> tuple[np.ndarray, np.ndarra
         up = r > 0.0
         t_lo = np.where(up, t1, t2)
         t_hi = np.where(up, t2, t1)
-        moving = a != 0.0
 
         # Evaluation points: all breakpoints, with the meaningless ones (a = 0, λ ≤ 0, ±inf, NaN)
         # moved to λ = 0; extra evaluation points never change which segment holds λ*.
-        points = np.concatenate((t_lo, t_hi), axis=1)
-        points = np.where(np.isfinite(points) & (points > 0.0), points, 0.0)
+        points = np.concatenate((t_lo, t_hi))
+        points = np.where((points > 0.0) & (points < _INF), points, 0.0)
         lam_lo = np.zeros(batch)
         block = max(1, _BATCH_BLOCK_ELEMENTS // max(1, batch * n))
         for start in range(0, 2 * n, block):
-            pts = points[:, start : start + block]  # (B, J)
-            xs = x_u[:, None, :] + pts[:, :, None] * r[:, None, :]
-            np.maximum(xs, lb[:, None, :], out=xs)
-            np.minimum(xs, ub[:, None, :], out=xs)
-            g = np.einsum("ijk,ik->ij", xs, a)
-            below = np.where(g < b[:, None], pts, 0.0).max(axis=1)
+            pts = points[start : start + block]  # (J, B)
+            xs = pts[:, None, :] * r  # (J, n, B)
+            xs += x_u
+            np.maximum(xs, lb, out=xs)
+            np.minimum(xs, ub, out=xs)
+            xs *= a
+            below = np.where(xs.sum(axis=1) < b, pts, 0.0).max(axis=0)
             np.maximum(lam_lo, below, out=lam_lo)
 
-        lam_col = lam_lo[:, None]
-        free = moving & (t_lo <= lam_col) & (t_hi > lam_col)
-        x_lo = np.minimum(np.maximum(x_u + lam_col * r, lb), ub)
-        rest = b - np.where(free, a * x_u, a * x_lo).sum(axis=1)
-        slope = np.where(free, a * r, 0.0).sum(axis=1)
+        # On [λ_lo, λ*] the free coordinates move linearly and the others are constant.
+        free = (a != 0.0) & (t_lo <= lam_lo) & (t_hi > lam_lo)
+        x_lo = np.minimum(np.maximum(x_u + lam_lo * r, lb), ub)
+        rest = b - np.where(free, a * x_u, a * x_lo).sum(axis=0)
+        slope = np.where(free, a * r, 0.0).sum(axis=0)
         lam = np.where(slope > 0.0, rest / slope, lam_lo)
         lam = np.where(g0 >= b, 0.0, lam)
-        x = np.minimum(np.maximum(x_u + lam[:, None] * r, lb), ub)
-        feasible &= np.isfinite(x).all(axis=1)
-    x[~feasible] = np.nan
-    return x, feasible
+        x = np.minimum(np.maximum(x_u + lam * r, lb), ub)
+        feasible &= np.isfinite(x).all(axis=0)
+    x[:, ~feasible] = np.nan
+    return np.ascontiguousarray(x.T), feasible
+
+
+def _coordinate_major(bound, batch: int, n: int) -> np.ndarray:
+    """A bound given as (n,) or (B, n), as an (n, 1) or (n, B) array."""
+    bound = np.asarray(bound, dtype=np.float64)
+    if bound.shape == (n,):
+        return bound[:, None]
+    if bound.shape != (batch, n):
+        raise ValueError(f"bounds must have shape ({n},) or ({batch}, {n}), got {bound.shape}")
+    return np.ascontiguousarray(bound.T)
 
 
 class ClosedFormSolver(QPSolver):
@@ -251,11 +264,7 @@ class ClosedFormSolver(QPSolver):
             a = [0.0] * len(q)
             b = -math.inf
             total = sum(map(sum, P)) + sum(q)
-        valid = math.isfinite(total)
-        for lo, hi in zip(lb, ub):
-            if not hi - lo >= 0.0:  # NaN, lo > hi, or a same-signed pair of infinities
-                valid = False
-        if not valid:
+        if not (math.isfinite(total) and box_is_valid(lb, ub)):
             try:
                 check_values(data)
             except ProblemRejected as rejected:

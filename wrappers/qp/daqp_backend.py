@@ -3,15 +3,20 @@
 DAQP solves min ½xᵀHx + fᵀx s.t. blower ≤ [x; A x] ≤ bupper, so our A x ≥ b rows become
 blower = [lb; b], bupper = [ub; +inf]. The model is set up on the first call and whenever (n, k)
 changes; otherwise ``update`` + ``solve`` reuse its workspace and warm-start from the previous
-active set. Any failure discards the model so the next call starts from a clean ``setup``.
+active set (cold-started when the pattern of infinite bounds changes, see ``_solve_data``). Any
+failure discards the model so the next call starts from a clean ``setup``.
 
-Exit flags (DAQP docs): 1 optimal; 2 "soft optimal" (a soft constraint violated: we define none,
-and it would mean a violated row), 3 a hierarchical level failed, 4 optimal only to the noise
-floor (violates a constraint by more than primal_tol). Only 1 is a certified solution; -1 is
-infeasibility; everything else is an error.
+Exit flags (DAQP's constants.h): 1 optimal; 2 "soft optimal", i.e. optimal only after violating a
+soft constraint (we declare none, so it would mean a violated row); -1 infeasible; -2 cycling;
+-3 unbounded; -4 iteration limit; -5 nonconvex; -6 overdetermined initial active set; -7 time
+limit. Only 1 is a certified solution: status "optimal" for 1, "infeasible" for -1, "error" for
+anything else.
 """
 
 from __future__ import annotations
+
+import functools
+import math
 
 import daqp
 import numpy as np
@@ -22,8 +27,6 @@ _EXIT_OPTIMAL = 1
 _EXIT_INFEASIBLE = -1
 _EXIT_MESSAGES = {
     2: "soft optimal (a constraint is violated)",
-    3: "no freedom (hierarchical level failed)",
-    4: "optimal only to the noise floor (a constraint is violated beyond primal_tol)",
     -1: "infeasible",
     -2: "cycling detected",
     -3: "unbounded",
@@ -31,10 +34,10 @@ _EXIT_MESSAGES = {
     -5: "nonconvex problem (P not positive definite)",
     -6: "overdetermined initial active set",
     -7: "time limit reached",
-    -8: "unsupported problem",
 }
 
 
+@functools.cache
 def daqp_setting_names() -> frozenset[str]:
     """The settings keys this daqp build accepts (``daqp.Model.settings`` silently ignores others)."""
     return frozenset(daqp.Model().settings)
@@ -60,6 +63,7 @@ class DaqpSolver(ArrayQPSolver):
         self.setups = 0
         self._model: daqp.Model | None = None
         self._dims: tuple[int, int] = (-1, -1)
+        self._infinite_bounds = b""
         # daqp's bound vectors [ub; +inf] and [lb; b], rewritten in place each call (cheaper than
         # concatenating). The model keeps references to them, which is safe because every solve is
         # preceded by an update that re-reads them.
@@ -69,7 +73,8 @@ class DaqpSolver(ArrayQPSolver):
     def _solve_data(self, data: QPData) -> tuple[np.ndarray | None, str, str]:
         k, n = data.A.shape
         model = self._model
-        if model is None or self._dims != (n, k):
+        fresh = model is None or self._dims != (n, k)
+        if fresh:
             self._bupper = np.full(n + k, np.inf)
             self._blower = np.empty(n + k)
         bupper = self._bupper
@@ -77,8 +82,9 @@ class DaqpSolver(ArrayQPSolver):
         bupper[:n] = data.ub
         blower[:n] = data.lb
         blower[n:] = data.b
+        infinite_bounds = np.isinf(data.lb).tobytes() + np.isinf(data.ub).tobytes()
 
-        if model is None or self._dims != (n, k):
+        if fresh:
             model = daqp.Model()
             if self.settings:
                 model.settings = self.settings
@@ -86,18 +92,26 @@ class DaqpSolver(ArrayQPSolver):
             self.setups += 1
             self._dims = (n, k)
         else:
-            # daqp rejects an empty A in update (buffer index error), and with no rows there is
-            # nothing to update anyway.
-            flag = model.update(H=data.P, f=data.q, A=data.A if k else None, bupper=bupper, blower=blower)
+            # daqp 0.11 warm-starts from the previous working set; if a bound in it has since become
+            # infinite, solve() reports exitflag 1 with NaN or wrong x, or a false infeasibility
+            # (seen in thousands of random sequences). A cold start (all constraints inactive)
+            # whenever the pattern of infinite bounds changes avoids that.
+            # (A new zero array each time, in case daqp writes its working set into the one it is given.)
+            sense = None if infinite_bounds == self._infinite_bounds else np.zeros(n + k, dtype=np.intc)
+            # daqp rejects an empty A in update (buffer index error); with no rows there is none to update.
+            flag = model.update(H=data.P, f=data.q, A=data.A if k else None, bupper=bupper, blower=blower, sense=sense)
+        self._infinite_bounds = infinite_bounds
         if flag < 0:
             # A failed setup/update leaves a model whose solve() can report success with NaN x.
             self._model = None
             return None, ERROR, f"daqp setup/update failed: {_describe(flag)}"
         self._model = model
 
-        x, _, exitflag, _ = model.solve()
-        if exitflag == _EXIT_OPTIMAL:
+        x, fval, exitflag, _ = model.solve()
+        if exitflag == _EXIT_OPTIMAL and math.isfinite(fval):
             return x, OPTIMAL, ""
         # Recreate the model next time: its working set after a failure is not a useful warm start.
         self._model = None
+        if exitflag == _EXIT_OPTIMAL:
+            return None, ERROR, f"daqp reported optimal with a non-finite objective ({fval})"
         return None, (INFEASIBLE if exitflag == _EXIT_INFEASIBLE else ERROR), _describe(exitflag)

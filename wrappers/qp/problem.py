@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import abc
 import math
+import operator
 from dataclasses import dataclass
 from time import perf_counter
 from typing import NamedTuple
@@ -56,13 +57,17 @@ class QPSolution:
 
 
 class QPSolver(abc.ABC):
-    """A QP backend: ``solve(P, q, A, b, lb, ub) -> QPSolution`` in the form of this module's docstring."""
+    """A QP backend: ``solve(P, q, A, b, lb, ub) -> QPSolution`` for the form in this module's docstring."""
 
     name: str
 
     @abc.abstractmethod
     def solve(self, P, q, A, b, lb, ub) -> QPSolution:
-        """Solve min ½xᵀPx + qᵀx s.t. A x ≥ b, lb ≤ x ≤ ub. Never raises for bad values, only for bad shapes."""
+        """Solve min ½xᵀPx + qᵀx s.t. A x ≥ b, lb ≤ x ≤ ub.
+
+        Bad values come back as a status; only bad shapes (and, for the closed form, a problem
+        structure it cannot handle) raise ``ValueError``.
+        """
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name!r}>"
@@ -106,7 +111,7 @@ def as_arrays(P, q, A, b, lb, ub) -> QPData:
         A = np.asarray(A, dtype=np.float64)
         if A.ndim != 2 or A.shape[1] != n:
             raise ValueError(f"A must have shape (k, {n}), got {A.shape}")
-        b = np.asarray(b, dtype=np.float64)
+        b = np.zeros(0) if b is None and A.shape[0] == 0 else np.asarray(b, dtype=np.float64)
         if b.shape != (A.shape[0],):
             raise ValueError(f"b must have shape ({A.shape[0]},) to match A, got {b.shape}")
     if lb is None:
@@ -138,9 +143,9 @@ def check_values(data: QPData) -> None:
     if P.size + A.size <= SMALL_PROBLEM_ENTRIES:
         # A finite sum proves every entry finite; only a non-finite one (NaN/inf, or overflow)
         # needs the exact per-array test below.
-        finite = math.isfinite(sum(map(sum, P.tolist())) + sum(q.tolist()) + sum(map(sum, A.tolist())) + sum(b.tolist()))
-        # hi - lo >= 0 fails exactly for NaN, lo > hi and same-signed infinities (inf - inf = NaN).
-        box_ok = all(hi - lo >= 0.0 for lo, hi in zip(lb.tolist(), ub.tolist()))
+        total = sum(map(sum, P.tolist())) + sum(q.tolist()) + sum(map(sum, A.tolist())) + sum(b.tolist())
+        finite = math.isfinite(total)
+        box_ok = box_is_valid(lb.tolist(), ub.tolist())
     else:
         finite = all(math.isfinite(arr.sum()) for arr in (P, q, A, b))
         box_ok = bool((lb <= ub).all()) and lb.max() < np.inf and ub.min() > -np.inf
@@ -150,6 +155,11 @@ def check_values(data: QPData) -> None:
                 raise ProblemRejected(ERROR, f"non-finite entries in {label}")
     if not box_ok:
         check_box(lb, ub)
+
+
+def box_is_valid(lb: list[float], ub: list[float]) -> bool:
+    """lb ≤ ub entrywise (False for NaN), with no lb = +inf and no ub = -inf; all loops run in C."""
+    return all(map(operator.le, lb, ub)) and math.inf not in lb and -math.inf not in ub
 
 
 def check_box(lb: np.ndarray, ub: np.ndarray) -> None:
