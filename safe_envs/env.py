@@ -113,6 +113,10 @@ class SafeControlEnv(gym.Env, abc.ABC):
         return {}
 
     def _integrate(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """One step of the configured integrator. ``step`` has just stored ẋ(x, u) in
+        ``self.state_derivative``; forward Euler reuses it instead of evaluating the plant twice."""
+        if self._integrator is euler_step:
+            return x + self.dt * self.state_derivative
         return self._integrator(self.plant_derivative, x, u, self.dt)
 
     def _post_step(self, x: np.ndarray) -> np.ndarray:

@@ -7,7 +7,7 @@ from gymnasium.utils.env_checker import check_env
 
 import safe_envs
 from safe_envs.errors import ConfigError, InvalidActionError, UnknownNameError
-from wrappers import make_filter
+from wrappers import filter_names, make_filter
 
 ENV_IDS = safe_envs.env_ids()
 
@@ -22,9 +22,14 @@ def test_check_env_bare(env_id):
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
-@pytest.mark.parametrize("filter_name", ["none", "cbf"])
+@pytest.mark.parametrize("filter_name", filter_names())
 def test_check_env_filtered(env_id, filter_name):
-    env = make_filter(_make(env_id), filter_name, record_timing=False)  # timings differ run to run
+    """Every filter that applies to an env passes check_env; one that does not says why (ConfigError)."""
+    try:
+        env = make_filter(_make(env_id), filter_name, record_timing=False)  # timings differ run to run
+    except ConfigError as exc:
+        assert str(exc), "a filter that does not apply must say why"
+        pytest.skip(f"{filter_name} does not apply to {env_id}: {exc}")
     check_env(env, skip_render_check=True)
 
 

@@ -142,3 +142,13 @@ def test_condition_must_say_how_to_treat_unknown_parameters():
 
     with pytest.raises(ConfigError, match="unknown-parameter term"):
         SafetyFilter(_env(), [ZeroingCBF()])
+
+
+def test_composite_filter_is_one_qp():
+    """'a+b' merges both filters' conditions into one SafetyFilter (one QP), with distinct row labels."""
+    env = make_filter(_env(dt=1e-3), "cbf+blr")
+    assert isinstance(env, SafetyFilter) and not isinstance(env.env, SafetyFilter)
+    assert len(env.conditions) == 4
+    env.reset(seed=0)
+    info = env.step(np.zeros(2))[4]
+    assert len(info["safety"]["conditions"]) == 6

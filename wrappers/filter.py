@@ -236,6 +236,8 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         residual = A @ z - b if z is not None else None
         for part in parts:
             for j, label in enumerate(part.labels):
+                if label in out:  # two conditions guarding the same constraint (a composite filter)
+                    label = f"{label}#{r}"
                 out[label] = {
                     "value": float(part.values[j]),
                     "residual": None if residual is None else float(residual[r]),

@@ -132,6 +132,17 @@ class ShootTheGapEnv(SafeControlEnv):
                         "relaxation": {"delta_min": 1.0, "weight": 10.0},
                         "clf": {"settling_time": 4.0, "mu": 5.0, "weight": 100.0},
                     },
+                    # the Chapter 3 controllers share the QP (3.60); their own gains are the
+                    # builders' defaults (wrappers/builders_adaptive.py, SCENARIOS.md §3.3–3.6)
+                    **{
+                        name: {
+                            "relaxation": {"delta_min": 1.0, "weight": 10.0},
+                            "clf": {"settling_time": 4.0, "mu": 5.0, "weight": 100.0},
+                        }
+                        for name in ("robust-adaptive-cbf", "bla", "pro", "lop", "lsm", "zha")
+                    },
+                    # TAY's aCBF row has no class-K term to relax (SCENARIOS.md §3.6)
+                    "tay": {"clf": {"settling_time": 4.0, "mu": 5.0, "weight": 100.0}},
                 },
                 # the thesis's controllers are minimum-norm CLF-CBF-QPs: the nominal input is zero
                 "agent": {"name": "zero"},
@@ -173,11 +184,14 @@ class ShootTheGapEnv(SafeControlEnv):
         model = self.safety_spec.model
         return u + model.regressor(x) @ self.theta_true
 
+    def _distance_to_goal(self, x) -> float:
+        return math.hypot(x[0] - self.goal[0], x[1] - self.goal[1])
+
     def _reward(self, x, u, x_next):
-        return -self.dt * float(np.linalg.norm(x_next - self.goal))
+        return -self.dt * self._distance_to_goal(x_next)
 
     def _extra_info(self):
-        return {"goal_reached": bool(np.linalg.norm(self._state - self.goal) <= self.config["goal_tolerance"])}
+        return {"goal_reached": self._distance_to_goal(self._state) <= self.config["goal_tolerance"]}
 
     def _draw(self, ax):
         from matplotlib.patches import Ellipse

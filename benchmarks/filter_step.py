@@ -1,0 +1,124 @@
+"""Filter-step benchmark: our SafetyFilter against the solver floor and the naive qpsolvers call.
+
+All figures come from one run on the same states. Two cases on ``ShootTheGap-v0``:
+
+* ``clf_cbf_qp`` — the thesis's CLF-CBF-QP (3.60) with the purely robust "blr" treatment of θ:
+  5 decision variables (u, δ₀, δ₁, δ₂), 3 rows + bounds → DAQP;
+* ``one_row`` — one obstacle, the standard CBF (2.4) with known θ: 2 variables, 1 row + box →
+  the exact closed form.
+
+For each case, on states recorded along a closed-loop run, we time (medians, µs):
+
+* ``env_step``: the bare env step (no filter);
+* ``filter_step``: ``SafetyFilter.filter(t, x, u_nom)`` — building every row from the spec,
+  solving, fallback logic and diagnostics (what the wrapper adds to an env step);
+* ``our_solve``: our solver on the prebuilt QP;
+* ``floor``: the bare solver on the prebuilt QP (``daqp.solve``; for one row the pure-Python
+  closed form on floats);
+* ``qpsolvers_clarabel``: ``qpsolvers.solve_qp(..., solver="clarabel")`` on the prebuilt QP — what
+  a naive implementation pays for the solve alone;
+* ``wrapped_step``: the full filtered env step.
+
+Printed ratios: filter_step / floor, qpsolvers_clarabel / filter_step, wrapped_step / env_step.
+Run ``python benchmarks/filter_step.py``.
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+from pathlib import Path
+from time import perf_counter_ns
+
+import daqp
+import gymnasium as gym
+import numpy as np
+import qpsolvers
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import safe_envs  # noqa: E402,F401
+from wrappers import make_filter  # noqa: E402
+from wrappers.qp import solve_one_row_box  # noqa: E402
+
+STATES = 300
+REPEATS = 4
+
+
+def _median_us(fn, args_list) -> float:
+    for args in args_list[:50]:
+        fn(*args)
+    times = []
+    for _ in range(REPEATS):
+        for args in args_list:
+            start = perf_counter_ns()
+            fn(*args)
+            times.append(perf_counter_ns() - start)
+    return statistics.median(times) / 1e3
+
+
+def _case(filter_name: str, options: dict, env_kwargs: dict) -> dict:
+    env = make_filter(gym.make("safe_envs/ShootTheGap-v0", disable_env_checker=True, **env_kwargs), filter_name, **options)
+    base = env.unwrapped
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    samples = []
+    for _ in range(STATES):
+        u_nom = rng.uniform(-2.5, 2.5, 2)
+        samples.append((base.t, base.state, u_nom))
+        env.step(u_nom)
+    qps = [env.build_qp(t, x, u)[0] for t, x, u in samples]
+    result = {
+        "rows": int(qps[0][2].shape[0]),
+        "variables": int(qps[0][0].shape[0]),
+        "filter_step": _median_us(env.filter, samples),
+        "our_solve": _median_us(env.solver.solve, qps),
+    }
+    if result["rows"] == 1:
+        floats = [(np.diag(P).tolist(), (-q / np.diag(P)).tolist(), A[0].tolist(), float(b[0]), lb.tolist(), ub.tolist()) for P, q, A, b, lb, ub in qps]
+        result["floor"] = _median_us(solve_one_row_box, floats)
+        result["floor_name"] = "closed form on floats"
+    else:
+        daqp_args = [(P, q, A, np.concatenate([ub, np.full(len(b), np.inf)]), np.concatenate([lb, b])) for P, q, A, b, lb, ub in qps]
+        result["floor"] = _median_us(daqp.solve, daqp_args)
+        result["floor_name"] = "daqp.solve"
+    qp_args = [(P, q, -A, -b, None, None, lb, ub) for P, q, A, b, lb, ub in qps]
+    result["qpsolvers_clarabel"] = _median_us(lambda *a: qpsolvers.solve_qp(*a, solver="clarabel"), qp_args)
+
+    bare = gym.make("safe_envs/ShootTheGap-v0", disable_env_checker=True, **env_kwargs).unwrapped
+    bare.reset(seed=0)
+    u0 = np.zeros(2)
+    result["env_step"] = _median_us(lambda: bare.step(u0), [()] * STATES)
+    env.reset(seed=0)
+    result["wrapped_step"] = _median_us(lambda: env.step(u0), [()] * STATES)
+    return result
+
+
+def measure_filter_step() -> dict:
+    return {
+        "clf_cbf_qp": _case("blr", {}, {"dt": 1e-4, "horizon": 100.0}),
+        "one_row": _case(
+            "cbf",
+            {"constraints": ["obstacle_1"], "relaxation": None, "clf": None, "nominal_theta": [-1.0, 1.0]},
+            {"dt": 1e-4, "horizon": 100.0},
+        ),
+    }
+
+
+def main() -> None:
+    results = measure_filter_step()
+    print(f"{'case':12s} {'vars':>4s} {'rows':>4s} {'env step':>9s} {'filter':>8s} {'our solve':>9s} {'floor':>7s} {'qpsolvers-clarabel':>18s}   ratios")
+    for name, r in results.items():
+        print(
+            f"{name:12s} {r['variables']:4d} {r['rows']:4d} {r['env_step']:9.1f} {r['filter_step']:8.1f} {r['our_solve']:9.1f} "
+            f"{r['floor']:7.1f} {r['qpsolvers_clarabel']:18.1f}   "
+            f"filter/floor = {r['filter_step'] / r['floor']:.1f}x ({r['floor_name']}), "
+            f"clarabel/filter = {r['qpsolvers_clarabel'] / r['filter_step']:.1f}x, "
+            f"wrapped/bare step = {r['wrapped_step'] / r['env_step']:.1f}x"
+        )
+    print("(all µs, medians; filter = SafetyFilter.filter(): rows from the spec + solve + diagnostics)")
+
+
+if __name__ == "__main__":
+    main()
