@@ -14,6 +14,7 @@ import numpy as np
 
 from safe_envs.config import merge_config
 from safe_envs.errors import ConfigError
+from wrappers.cbf.exponential import ExponentialCBF
 from wrappers.cbf import FixedTimeCLF, KnownParameters, RelaxedCBF, WorstCaseParameters, ZeroingCBF, parse_class_k
 from wrappers.filter import SafetyFilter
 
@@ -23,6 +24,7 @@ def cbf_defaults() -> dict[str, Any]:
         "alpha": "linear:1.0",  # class-K α of (2.4); ignored when `relaxation` is set
         "relaxation": None,  # {"delta_min": 1.0, "weight": 10.0}: relaxed rows (3.60e) instead of (2.4)
         "clf": None,  # {"settling_time": 4.0, "mu": 5.0, "weight": 100.0}: FxT-CLF row (3.60d)
+        "exponential": None,  # {"l0": 10.0, "l1": √60}: relative-degree-2 constraints get the exponential CBF row
         "parameters": "nominal",  # models with Δ(x)θ: "nominal" (θ̂ = nominal_theta) | "worst_case" (over Θ)
         "nominal_theta": None,  # default θ̂ = 0
         "constraints": None,  # subset of constraint names (default: all)
@@ -55,12 +57,23 @@ def parameter_treatment(env: gym.Env, mode: str, nominal_theta):
     raise ConfigError(f"parameters must be 'nominal' or 'worst_case', got {mode!r}")
 
 
-def cbf_conditions(opts: dict, treatment) -> list:
-    if opts["relaxation"] is not None:
-        relax = merge_config({"delta_min": 1.0, "weight": 10.0}, opts["relaxation"], where="relaxation")
-        conditions = [RelaxedCBF(opts["constraints"], relax["delta_min"], relax["weight"], parameters=treatment)]
-    else:
-        conditions = [ZeroingCBF(opts["constraints"], parse_class_k(opts["alpha"]), parameters=treatment)]
+def cbf_conditions(opts: dict, treatment, spec) -> list:
+    names = opts["constraints"]
+    conditions = []
+    if opts["exponential"] is not None:
+        # relative-degree-2 constraints (L_g h = 0) get exponential rows; the others keep (2.4) / (3.60e)
+        gains = merge_config({"l0": 10.0, "l1": 60.0**0.5}, opts["exponential"], where="exponential")
+        names = list(spec.names if names is None else names)
+        second = [n for n in names if spec.constraint(n).relative_degree == 2]
+        if second:
+            conditions.append(ExponentialCBF(second, gains["l0"], gains["l1"]))
+        names = [n for n in names if n not in second]
+    if names is None or names:
+        if opts["relaxation"] is not None:
+            relax = merge_config({"delta_min": 1.0, "weight": 10.0}, opts["relaxation"], where="relaxation")
+            conditions.append(RelaxedCBF(names, relax["delta_min"], relax["weight"], parameters=treatment))
+        else:
+            conditions.append(ZeroingCBF(names, parse_class_k(opts["alpha"]), parameters=treatment))
     if opts["clf"] is not None:
         clf = merge_config({"settling_time": 4.0, "mu": 5.0, "weight": 100.0}, opts["clf"], where="clf")
         conditions.append(FixedTimeCLF(clf["settling_time"], clf["mu"], clf["weight"], parameters=treatment))
@@ -90,7 +103,8 @@ def build_none(env: gym.Env, **options: Any) -> SafetyFilter:
 def build_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
     """Standard CBF-QP on the nominal model (θ̂ = nominal_theta, default 0)."""
     opts = resolve_options(env, "cbf", cbf_defaults(), options)
-    return _filter(env, cbf_conditions(opts, parameter_treatment(env, opts["parameters"], opts["nominal_theta"])), opts, "cbf")
+    treatment = parameter_treatment(env, opts["parameters"], opts["nominal_theta"])
+    return _filter(env, cbf_conditions(opts, treatment, env.unwrapped.safety_spec), opts, "cbf")
 
 
 def build_blr(env: gym.Env, **options: Any) -> SafetyFilter:
@@ -104,4 +118,5 @@ def build_blr(env: gym.Env, **options: Any) -> SafetyFilter:
     defaults = cbf_defaults()
     defaults["parameters"] = "worst_case"
     opts = resolve_options(env, "blr", defaults, options)
-    return _filter(env, cbf_conditions(opts, parameter_treatment(env, opts["parameters"], opts["nominal_theta"])), opts, "blr")
+    treatment = parameter_treatment(env, opts["parameters"], opts["nominal_theta"])
+    return _filter(env, cbf_conditions(opts, treatment, spec), opts, "blr")

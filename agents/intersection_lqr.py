@@ -1,0 +1,169 @@
+"""Appendix-A LQR nominal control for the intersection vehicles (thesis §2.3.1) and the rovers (§2.3.2).
+
+* :func:`diagonal_double_integrator_gain` — the LQR gain of the planar double integrator for
+  diagonal Q, R in closed form. Per axis (ẍ = μ, cost q_p x² + q_v ẋ² + r μ²) the Riccati
+  equation gives K = [√(q_p/r), √((q_v + 2√(q_p r))/r)]; identical to scipy's CARE solution
+  (tested) at a fraction of the cost, which matters at 4 vehicles × 2000 steps × 6000 trials.
+* :class:`FastBicycleLQR` — :class:`~agents.bicycle_lqr.BicycleLQRTracker` (Appendix A) evaluated
+  on floats with that gain; the same law and output as the parent (tested).
+* :class:`RouteLQRTracker` — the waypoint reference of the intersection: q* is the closest point
+  of the vehicle's route with the desired velocity v_d(s)·(route tangent), so the LQR corrects
+  the lateral offset and tracks the speed schedule. v_d is ``cruise_speed`` (7.5 m/s, the author's
+  average approach speed, SCENARIOS.md §2.2) on straight segments and ``turn_speed`` on the
+  turning arc (2 m/s on the 1.5 m radius), approached with a constant deceleration
+  ``turn_decel``; Q = diag(10, 10, 1, 1), R = I. The thesis gives no reference speeds or weights;
+  these are our documented choices (the turning vehicle's lateral error stays below ~0.7 m).
+* :class:`IntersectionLQR` — the joint policy: one tracker per vehicle (route trackers on the
+  lanes, goal-seeking trackers in the free layout), u = [ω_1, a_1, …].
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agents.base import Policy
+from agents.bicycle_lqr import BicycleLQRTracker
+from safe_envs.dynamics.multi_bicycle import agent_slice, control_slice
+from safe_envs.errors import ConfigError
+
+
+def diagonal_double_integrator_gain(q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """LQR gain K (2×4) of ζ = [x, y, ẋ, ẏ], ζ̇ = [[0, I], [0, 0]]ζ + [0; I]μ for diagonal Q = diag(q), R = diag(r)."""
+    q = np.asarray(q, dtype=float)
+    r = np.asarray(r, dtype=float)
+    if q.shape != (4,) or r.shape != (2,) or np.any(q < 0) or np.any(r <= 0) or q[0] <= 0 or q[1] <= 0:
+        raise ConfigError(f"need Q = diag(q) with q ≥ 0 (position weights > 0) and R = diag(r) > 0; got {q}, {r}")
+    K = np.zeros((2, 4))
+    for axis in range(2):
+        qp, qv, ra = q[axis], q[axis + 2], r[axis]
+        K[axis, axis] = math.sqrt(qp / ra)
+        K[axis, axis + 2] = math.sqrt((qv + 2.0 * math.sqrt(qp * ra)) / ra)
+    return K
+
+
+class FastBicycleLQR(BicycleLQRTracker):
+    """Appendix-A tracking with the closed-form gain, on floats (see the module docstring)."""
+
+    def desired_acceleration(self, z, t):
+        q_star, Q = self.reference(z, t)
+        K = diagonal_double_integrator_gain(np.diagonal(Q), np.diagonal(self.R))
+        zeta = np.concatenate([z[:2], self.model.velocity(z)])
+        return -K @ (zeta - q_star)
+
+    def reference_and_gain(self, z: np.ndarray, t: float) -> tuple[list[float], list[list[float]]]:
+        """(q*, K) as floats for the act() hot path."""
+        q_star, Q = self.reference(z, t)
+        return q_star.tolist(), diagonal_double_integrator_gain(np.diagonal(Q), np.diagonal(self.R)).tolist()
+
+    def act(self, x, t):
+        z = np.asarray(x, dtype=float)[self.agent_slice]
+        qs, K = self.reference_and_gain(z, t)
+        px, py, psi, beta, v = z.tolist()
+        c, s, tb = math.cos(psi), math.sin(psi), math.tan(beta)
+        vx, vy = v * (c - s * tb), v * (s + c * tb)
+        e = (px - qs[0], py - qs[1], vx - qs[2], vy - qs[3])
+        mux = -(K[0][0] * e[0] + K[0][2] * e[2])
+        muy = -(K[1][1] * e[1] + K[1][3] * e[3])
+        if abs(v) < self.eps:
+            mag = math.hypot(mux, muy)
+            if self.signed_low_speed and mux * c + muy * s < 0.0:
+                mag = -mag
+            omega, accel = 0.0, mag
+        else:
+            # S⁻¹ of Appendix A in closed form: det S = −v sec²β
+            sec2 = 1.0 / math.cos(beta) ** 2
+            psi_dot = v * tb / self.model.lr
+            r0, r1 = mux + vy * psi_dot, muy - vx * psi_dot
+            s00, s01, s10, s11 = -v * s * sec2, c - s * tb, v * c * sec2, s + c * tb
+            det = -v * sec2
+            omega = (r0 * s11 - s01 * r1) / det
+            accel = (s00 * r1 - s10 * r0) / det
+        lo, hi = self._u_lo, self._u_hi
+        return np.array([min(max(omega, lo[0]), hi[0]), min(max(accel, lo[1]), hi[1])])
+
+
+class RouteLQRTracker(FastBicycleLQR):
+    """Follows one intersection route (see the module docstring for the reference)."""
+
+    def __init__(
+        self,
+        route,
+        cruise_speed: float = 7.5,
+        turn_speed: float = 2.0,
+        turn_decel: float = 3.0,
+        q_position: float = 10.0,
+        q_velocity: float = 1.0,
+        **kwargs,
+    ) -> None:
+        super().__init__(goal=(0.0, 0.0), **kwargs)
+        if not (cruise_speed > 0 and turn_speed > 0 and turn_decel > 0 and q_position > 0 and q_velocity >= 0):
+            raise ConfigError("route tracking needs positive speeds, deceleration and position weight")
+        self.route = route
+        self.cruise_speed, self.turn_speed, self.turn_decel = float(cruise_speed), float(turn_speed), float(turn_decel)
+        self.Q = np.diag([q_position, q_position, q_velocity, q_velocity])
+        self._turn = (route.turn_start(), route.turn_end())
+        self._K = diagonal_double_integrator_gain(np.diagonal(self.Q), np.diagonal(self.R)).tolist()  # Q, R constant
+
+    def desired_speed(self, s: float) -> float:
+        """v_d(s): cruise speed, braking at ``turn_decel`` into the turn, ``turn_speed`` on the arc."""
+        start, end = self._turn
+        if start is None or s >= end:
+            return self.cruise_speed
+        if s >= start:
+            return self.turn_speed
+        return min(self.cruise_speed, math.sqrt(self.turn_speed**2 + 2.0 * self.turn_decel * (start - s)))
+
+    def _reference_floats(self, z) -> list[float]:
+        proj = self.route.project(float(z[0]), float(z[1]))
+        vd = self.desired_speed(proj.s)
+        return [proj.x, proj.y, vd * proj.tx, vd * proj.ty]
+
+    def reference(self, z, t):
+        return np.array(self._reference_floats(z)), self.Q
+
+    def reference_and_gain(self, z, t):
+        return self._reference_floats(z), self._K
+
+
+class IntersectionLQR(Policy):
+    """Joint nominal u⁰ = [ω⁰_1, a⁰_1, …] from one Appendix-A tracker per vehicle."""
+
+    def __init__(
+        self,
+        cruise_speed: float = 7.5,
+        turn_speed: float = 2.0,
+        turn_decel: float = 3.0,
+        q_position: float = 10.0,
+        q_velocity: float = 1.0,
+        r: float | list = 1.0,
+        low_speed_eps: float = 0.1,
+        signed_low_speed: bool = False,
+        goal_speed: float = 0.5,
+        slow_down_distance: float = 4.0,
+        q_gain: float = 4.0,
+        q_max: float = 40.0,
+    ) -> None:
+        self.route_options = dict(cruise_speed=cruise_speed, turn_speed=turn_speed, turn_decel=turn_decel, q_position=q_position, q_velocity=q_velocity)
+        self.goal_options = dict(speed=goal_speed, slow_down_distance=slow_down_distance, q_gain=q_gain, q_max=q_max)
+        self.common = dict(r=r, low_speed_eps=low_speed_eps, signed_low_speed=signed_low_speed)
+
+    def bind(self, env):
+        super().bind(env)
+        base = self.env
+        if not hasattr(base, "n_vehicles"):
+            raise ConfigError(f"IntersectionLQR drives IntersectionEnv vehicles; got {type(base).__name__}")
+        lr = float(base.config["lr"])
+        self.trackers = []
+        for i in range(base.n_vehicles):
+            slices = dict(agent_slice=agent_slice(i), control_slice=control_slice(i), lr=lr, **self.common)
+            if base.free_layout:
+                tracker = FastBicycleLQR(goal=base.goals[i], **self.goal_options, **slices)
+            else:
+                tracker = RouteLQRTracker(base.routes[i], **self.route_options, **slices)
+            self.trackers.append(tracker.bind(env))
+        return self
+
+    def act(self, x, t):
+        return np.concatenate([tr.act(x, t) for tr in self.trackers])

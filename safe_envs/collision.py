@@ -1,0 +1,156 @@
+"""Planar bodies inside a joint state and the inter-agent collision constraint h0 (thesis (2.10)).
+
+A :class:`PlanarBody` says where one agent (or a moving obstacle) sits in a joint state vector and
+how its planar position p and velocity ṗ follow from its block, with the exact Jacobian ∂ṗ/∂z.
+That is all the collision barriers of Chapter 2 need: h0 (2.13) depends on ξ = p_i − p_j, the
+future-focused barriers (2.17), (2.23) on ξ and ν = ṗ_i − ṗ_j. So the same constraints serve any
+pair of bicycles (intersection, warehouse) or a bicycle and a moving obstacle (highway merge).
+"""
+
+from __future__ import annotations
+
+import abc
+
+import numpy as np
+
+from safe_envs.errors import ConfigError
+from safe_envs.spec import Constraint
+
+
+class PlanarBody(abc.ABC):
+    """One body's block ``x[offset : offset + size]`` of a joint state, with planar kinematics."""
+
+    size: int
+
+    def __init__(self, name: str, offset: int) -> None:
+        if int(offset) < 0:
+            raise ConfigError(f"body offset must be ≥ 0, got {offset}")
+        self.name = name
+        self.offset = int(offset)
+
+    @property
+    def block(self) -> slice:
+        return slice(self.offset, self.offset + self.size)
+
+    def position(self, x: np.ndarray) -> np.ndarray:
+        """p = (x, y), the block's first two entries, shape (..., 2)."""
+        return np.asarray(x, dtype=float)[..., self.offset : self.offset + 2]
+
+    @abc.abstractmethod
+    def velocity(self, x: np.ndarray) -> np.ndarray:
+        """ṗ, shape (..., 2)."""
+
+    @abc.abstractmethod
+    def velocity_jacobian(self, x: np.ndarray) -> np.ndarray:
+        """∂ṗ/∂(block), shape (..., 2, size)."""
+
+
+def bicycle_velocity(b: np.ndarray) -> np.ndarray:
+    """ṗ of bicycle blocks b = [x, y, ψ, β, v] (..., 5): v(cos ψ − sin ψ tan β, sin ψ + cos ψ tan β) (2.8a-b)."""
+    psi, beta, v = b[..., 2], b[..., 3], b[..., 4]
+    c, s, tb = np.cos(psi), np.sin(psi), np.tan(beta)
+    return np.stack([v * (c - s * tb), v * (s + c * tb)], axis=-1)
+
+
+def bicycle_velocity_jacobian(b: np.ndarray) -> np.ndarray:
+    """∂ṗ/∂[x, y, ψ, β, v] of bicycle blocks (..., 5) → (..., 2, 5), from (2.8a-b)."""
+    psi, beta, v = b[..., 2], b[..., 3], b[..., 4]
+    c, s, tb = np.cos(psi), np.sin(psi), np.tan(beta)
+    sec2 = 1.0 / np.cos(beta) ** 2
+    J = np.zeros(b.shape[:-1] + (2, 5))
+    J[..., 0, 2] = -v * (s + c * tb)
+    J[..., 0, 3] = -v * s * sec2
+    J[..., 0, 4] = c - s * tb
+    J[..., 1, 2] = v * (c - s * tb)
+    J[..., 1, 3] = v * c * sec2
+    J[..., 1, 4] = s + c * tb
+    return J
+
+
+class BicycleBody(PlanarBody):
+    """A dynamic bicycle block [x, y, ψ, β, v]: ṗ = v(cos ψ − sin ψ tan β, sin ψ + cos ψ tan β) (2.8a-b)."""
+
+    size = 5
+
+    def velocity(self, x):
+        return bicycle_velocity(np.asarray(x, dtype=float)[..., self.block])
+
+    def velocity_jacobian(self, x):
+        return bicycle_velocity_jacobian(np.asarray(x, dtype=float)[..., self.block])
+
+
+class PointMassBody(PlanarBody):
+    """A block [x, y, ẋ, ẏ] (double integrator, or a constant-velocity moving obstacle): ṗ = (ẋ, ẏ)."""
+
+    size = 4
+
+    def velocity(self, x):
+        return np.asarray(x, dtype=float)[..., self.offset + 2 : self.offset + 4]
+
+    def velocity_jacobian(self, x):
+        x = np.asarray(x, dtype=float)
+        J = np.zeros(x.shape[:-1] + (2, 4))
+        J[..., 0, 2] = 1.0
+        J[..., 1, 3] = 1.0
+        return J
+
+
+class PairDistance(Constraint):
+    """h0_ij = (x_i − x_j)² + (y_i − y_j)² − (2R)² = D_ij² − (2R)²  (thesis (2.10), (2.13)).
+
+    ``distance`` is the safe separation 2R (for an agent and an obstacle, the sum of their radii).
+    Relative degree 2 in the accelerations: ḣ0 = 2ξ·ν does not contain u, ḧ0 does.
+    """
+
+    relative_degree = 2
+
+    def __init__(self, name: str, body_i: PlanarBody, body_j: PlanarBody, distance: float, state_dim: int) -> None:
+        if not float(distance) > 0:
+            raise ConfigError(f"safe distance 2R must be positive, got {distance}")
+        if body_i.offset == body_j.offset:
+            raise ConfigError(f"{name}: a pair needs two different bodies")
+        for body in (body_i, body_j):
+            if body.offset + body.size > state_dim:
+                raise ConfigError(f"{name}: body {body.name} does not fit in a {state_dim}-dimensional state")
+        self.name = name
+        self.body_i, self.body_j = body_i, body_j
+        self.distance = float(distance)
+        self.state_dim = int(state_dim)
+        self._pi = slice(body_i.offset, body_i.offset + 2)
+        self._pj = slice(body_j.offset, body_j.offset + 2)
+
+    def relative_position(self, x: np.ndarray) -> np.ndarray:
+        """ξ_ij = p_i − p_j, shape (..., 2)."""
+        return self.body_i.position(x) - self.body_j.position(x)
+
+    def relative_velocity(self, x: np.ndarray) -> np.ndarray:
+        """ν_ij = ṗ_i − ṗ_j, shape (..., 2)."""
+        return self.body_i.velocity(x) - self.body_j.velocity(x)
+
+    def value(self, t, x):
+        x = np.asarray(x, dtype=float)
+        if x.ndim == 1:  # one state: plain floats (numpy on 2-vectors costs more than the arithmetic)
+            i, j = self.body_i.offset, self.body_j.offset
+            dx, dy = float(x[i] - x[j]), float(x[i + 1] - x[j + 1])
+            return np.float64(dx * dx + dy * dy - self.distance**2)
+        xi = self.relative_position(x)
+        return xi[..., 0] ** 2 + xi[..., 1] ** 2 - self.distance**2
+
+    def grad(self, t, x):
+        x = np.asarray(x, dtype=float)
+        xi = self.relative_position(x)
+        out = np.zeros(x.shape)
+        out[..., self._pi] = 2.0 * xi
+        out[..., self._pj] = -2.0 * xi
+        return out
+
+    def hessian(self, t, x):
+        x = np.asarray(x, dtype=float)
+        out = np.zeros(x.shape + x.shape[-1:])
+        i, j = self.body_i.offset, self.body_j.offset
+        for k in range(2):
+            out[..., i + k, i + k] = 2.0
+            out[..., j + k, j + k] = 2.0
+            out[..., i + k, j + k] = -2.0
+            out[..., j + k, i + k] = -2.0
+        return out

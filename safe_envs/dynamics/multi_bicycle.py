@@ -1,0 +1,104 @@
+"""N dynamic bicycles (thesis (2.8)) as one control-affine model, batched, with exact Jacobians.
+
+The joint state is the concatenation of thesis-ordered agent states (thesis §2.1.3,
+z = [z_1 … z_p]),
+
+    z = [x_1, y_1, ψ_1, β_1, v_1,  x_2, …,  v_N] ∈ ℝ^{5N},    u = [ω_1, a_1,  ω_2, a_2, …] ∈ ℝ^{2N},
+
+and agent i's block evolves by (2.8) independently of the others (2.1). Author's-code ordered
+joint vectors ([x, y, ψ, v, β] per agent, SCENARIOS.md §0.1) convert with
+:func:`joint_to_code_order` / :func:`joint_from_code_order`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from safe_envs.dynamics.bicycle import ACCEL, BETA, OMEGA, PSI, V, X, Y, DynamicBicycle, from_code_order, to_code_order
+from safe_envs.dynamics.model import ControlAffineModel
+from safe_envs.errors import ConfigError
+
+AGENT_STATE_DIM = 5
+AGENT_CONTROL_DIM = 2
+
+
+def agent_slice(i: int) -> slice:
+    """Indices of agent i's block [x, y, ψ, β, v] in the joint state."""
+    return slice(AGENT_STATE_DIM * i, AGENT_STATE_DIM * (i + 1))
+
+
+def control_slice(i: int) -> slice:
+    """Indices of agent i's [ω, a] in the joint control."""
+    return slice(AGENT_CONTROL_DIM * i, AGENT_CONTROL_DIM * (i + 1))
+
+
+def accel_indices(n_agents: int) -> list[int]:
+    """Indices of every a_i in the joint control: the QP variables of the centralized controller (2.28)."""
+    return [AGENT_CONTROL_DIM * i + ACCEL for i in range(n_agents)]
+
+
+def joint_to_code_order(z: np.ndarray) -> np.ndarray:
+    """Thesis-ordered joint state → author's-code order, agent by agent (SCENARIOS.md §0.1)."""
+    z = np.asarray(z, dtype=float)
+    blocks = z.reshape(z.shape[:-1] + (-1, AGENT_STATE_DIM))
+    return to_code_order(blocks).reshape(z.shape)
+
+
+def joint_from_code_order(z: np.ndarray) -> np.ndarray:
+    """Author's-code ordered joint state → thesis order (the per-agent permutation is its own inverse)."""
+    z = np.asarray(z, dtype=float)
+    blocks = z.reshape(z.shape[:-1] + (-1, AGENT_STATE_DIM))
+    return from_code_order(blocks).reshape(z.shape)
+
+
+class MultiBicycle(ControlAffineModel):
+    """ż_i = f(z_i) + g(z_i) u_i for i = 1 … N, each block the dynamic bicycle (2.8)."""
+
+    def __init__(self, n_agents: int, lr: float = 1.0) -> None:
+        if int(n_agents) < 1:
+            raise ConfigError(f"MultiBicycle needs at least one agent, got {n_agents}")
+        self.n_agents = int(n_agents)
+        self.lr = float(lr)
+        self.state_dim = AGENT_STATE_DIM * self.n_agents
+        self.control_dim = AGENT_CONTROL_DIM * self.n_agents
+        self.agent = DynamicBicycle(lr)
+        g = np.zeros((self.state_dim, self.control_dim))
+        for i in range(self.n_agents):
+            g[AGENT_STATE_DIM * i + BETA, AGENT_CONTROL_DIM * i + OMEGA] = 1.0  # (2.8d)
+            g[AGENT_STATE_DIM * i + V, AGENT_CONTROL_DIM * i + ACCEL] = 1.0  # (2.8e)
+        self._g = g
+        self._g.setflags(write=False)
+
+    def blocks(self, z: np.ndarray) -> np.ndarray:
+        """View of the joint state as (..., N, 5) agent blocks."""
+        z = np.asarray(z, dtype=float)
+        if z.shape[-1] != self.state_dim:
+            raise ConfigError(f"joint state must have {self.state_dim} entries, got shape {z.shape}")
+        return z.reshape(z.shape[:-1] + (self.n_agents, AGENT_STATE_DIM))
+
+    def f(self, z):
+        b = self.blocks(z)
+        psi, beta, v = b[..., PSI], b[..., BETA], b[..., V]
+        c, s, tb = np.cos(psi), np.sin(psi), np.tan(beta)
+        out = np.zeros(b.shape)
+        out[..., X] = v * (c - s * tb)  # (2.8a)
+        out[..., Y] = v * (s + c * tb)  # (2.8b)
+        out[..., PSI] = v * tb / self.lr  # (2.8c)
+        return out.reshape(np.shape(z))
+
+    def g(self, z):
+        shape = np.shape(z)[:-1]
+        return np.broadcast_to(self._g, shape + self._g.shape).copy() if shape else self._g.copy()
+
+    def f_jacobian(self, z):
+        b = self.blocks(z)
+        lead = b.shape[:-2]
+        blocks = self.agent.f_jacobian(b)  # (..., N, 5, 5)
+        J = np.zeros(lead + (self.state_dim, self.state_dim))
+        for i in range(self.n_agents):
+            sl = agent_slice(i)
+            J[..., sl, sl] = blocks[..., i, :, :]
+        return J
+
+    def g_jacobian(self, z):
+        return np.zeros(np.shape(z)[:-1] + (self.state_dim, self.control_dim, self.state_dim))

@@ -1,0 +1,178 @@
+"""Geometry of the unsignaled four-way intersection (thesis §2.1.3, §2.3.1; SCENARIOS.md §2.2).
+
+One lane per direction, lane width w (3 m), right-hand traffic, origin at the centre of the box
+|x|, |y| ≤ w. Approach "south" drives north in the lane x = +w/2; the other approaches are that
+one rotated about the origin ("east" drives west at y = +w/2, "north" south at x = −w/2, "west"
+east at y = −w/2), matching the author's agents A1–A4 (SCENARIOS.md §2.2).
+
+Routes are polylines of straight and circular segments, parameterized by arc length s:
+
+* ``straight``: through the box to the far side;
+* ``left``: to the box centre line, a quarter circle of radius w/2 about the origin, then out in the
+  crossing lane (the author's left-turn waypoints (1.5, 0) → (0, 1.5), radius 1.5);
+* ``right``: a quarter circle of radius w/2 about the near corner into the right-hand lane.
+
+The exit of a route is where it leaves the box (the "second waypoint" of the author's code);
+a vehicle has exited when its progress along the route passes it. Everything is pure Python on
+floats: these run once per vehicle per step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from safe_envs.errors import ConfigError
+
+APPROACHES = ("south", "north", "east", "west")
+ROUTE_KINDS = ("straight", "left", "right")
+#: rotation of each approach relative to "south" (which heads +y)
+_ROTATION = {"south": 0.0, "east": 0.5 * math.pi, "north": math.pi, "west": -0.5 * math.pi}
+
+
+def _rotate(x: float, y: float, angle: float) -> tuple[float, float]:
+    c, s = math.cos(angle), math.sin(angle)
+    return c * x - s * y, s * x + c * y
+
+
+@dataclass(frozen=True)
+class Line:
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+
+    @property
+    def length(self) -> float:
+        return math.hypot(self.x1 - self.x0, self.y1 - self.y0)
+
+    def closest(self, px: float, py: float):
+        """(local s, point, unit tangent, curvature) of the closest point to p."""
+        L = self.length
+        tx, ty = (self.x1 - self.x0) / L, (self.y1 - self.y0) / L
+        s = min(max((px - self.x0) * tx + (py - self.y0) * ty, 0.0), L)
+        return s, self.x0 + s * tx, self.y0 + s * ty, tx, ty, 0.0
+
+    def at(self, s: float):
+        L = self.length
+        return self.x0 + s * (self.x1 - self.x0) / L, self.y0 + s * (self.y1 - self.y0) / L
+
+
+@dataclass(frozen=True)
+class Arc:
+    cx: float
+    cy: float
+    radius: float
+    theta0: float
+    sweep: float  # signed: > 0 counter-clockwise (left turn)
+
+    @property
+    def length(self) -> float:
+        return abs(self.sweep) * self.radius
+
+    def closest(self, px: float, py: float):
+        ang = math.atan2(py - self.cy, px - self.cx)
+        # angle travelled from theta0 in the sweep direction, wrapped into [−π, π)
+        sign = 1.0 if self.sweep > 0 else -1.0
+        d = (sign * (ang - self.theta0) + math.pi) % (2 * math.pi) - math.pi
+        d = min(max(d, 0.0), abs(self.sweep))
+        theta = self.theta0 + sign * d
+        c, s = math.cos(theta), math.sin(theta)
+        return d * self.radius, self.cx + self.radius * c, self.cy + self.radius * s, -sign * s, sign * c, sign / self.radius
+
+    def at(self, s: float):
+        sign = 1.0 if self.sweep > 0 else -1.0
+        theta = self.theta0 + sign * s / self.radius
+        return self.cx + self.radius * math.cos(theta), self.cy + self.radius * math.sin(theta)
+
+
+@dataclass(frozen=True)
+class Projection:
+    s: float  # arc length of the closest route point
+    x: float
+    y: float
+    tx: float  # unit tangent there
+    ty: float
+    curvature: float  # signed, > 0 turning left
+
+
+class Route:
+    """A vehicle's path through the intersection: segments, the exit arc length, speed schedule."""
+
+    def __init__(self, segments, s_exit: float, approach: str, kind: str) -> None:
+        self.segments = tuple(segments)
+        self.starts = []
+        s = 0.0
+        for seg in self.segments:
+            self.starts.append(s)
+            s += seg.length
+        self.length = s
+        self.s_exit = float(s_exit)
+        self.approach, self.kind = approach, kind
+
+    def project(self, px: float, py: float) -> Projection:
+        best, best_d = None, math.inf
+        for start, seg in zip(self.starts, self.segments):
+            s, qx, qy, tx, ty, k = seg.closest(px, py)
+            d = (px - qx) ** 2 + (py - qy) ** 2
+            if d < best_d - 1e-12:
+                best, best_d = Projection(start + s, qx, qy, tx, ty, k), d
+        return best
+
+    def point(self, s: float) -> tuple[float, float]:
+        s = min(max(s, 0.0), self.length)
+        for start, seg in zip(reversed(self.starts), reversed(self.segments)):
+            if s >= start:
+                return seg.at(s - start)
+        return self.segments[0].at(0.0)
+
+    def turn_start(self) -> float | None:
+        """Arc length where the first circular segment begins (None for a straight route)."""
+        for start, seg in zip(self.starts, self.segments):
+            if isinstance(seg, Arc):
+                return start
+        return None
+
+    def turn_end(self) -> float | None:
+        for start, seg in zip(self.starts, self.segments):
+            if isinstance(seg, Arc):
+                return start + seg.length
+        return None
+
+
+def make_route(approach: str, kind: str, start_distance: float, lane_width: float, far: float) -> Route:
+    """The route of a vehicle entering from ``approach`` at ``start_distance`` from the centre."""
+    if approach not in APPROACHES:
+        raise ConfigError(f"approach must be one of {APPROACHES}, got {approach!r}")
+    if kind not in ROUTE_KINDS:
+        raise ConfigError(f"route must be one of {ROUTE_KINDS}, got {kind!r}")
+    hw, w = 0.5 * lane_width, lane_width
+    if not start_distance > w:
+        raise ConfigError(f"vehicles must start outside the box (distance > {w}), got {start_distance}")
+    # built for the "south" approach (heading +y in the lane x = +w/2), then rotated
+    if kind == "straight":
+        local = [("line", hw, -start_distance, hw, far)]
+        s_exit = start_distance + w
+    elif kind == "left":
+        local = [("line", hw, -start_distance, hw, 0.0), ("arc", 0.0, 0.0, hw, 0.0, 0.5 * math.pi), ("line", 0.0, hw, -far, hw)]
+        s_exit = start_distance + 0.5 * math.pi * hw + w
+    else:
+        local = [("line", hw, -start_distance, hw, -w), ("arc", w, -w, hw, math.pi, -0.5 * math.pi), ("line", w, -hw, far, -hw)]
+        s_exit = start_distance - w + 0.5 * math.pi * hw
+    rot = _ROTATION[approach]
+    segments = []
+    for seg in local:
+        if seg[0] == "line":
+            (x0, y0), (x1, y1) = _rotate(seg[1], seg[2], rot), _rotate(seg[3], seg[4], rot)
+            segments.append(Line(x0, y0, x1, y1))
+        else:
+            cx, cy = _rotate(seg[1], seg[2], rot)
+            segments.append(Arc(cx, cy, seg[3], seg[4] + rot, seg[5]))
+    return Route(segments, s_exit, approach, kind)
+
+
+def start_pose(approach: str, distance: float, lane_width: float) -> tuple[float, float, float]:
+    """(x, y, ψ) of a vehicle in ``approach``'s lane at ``distance`` from the centre, facing the box."""
+    rot = _ROTATION[approach]
+    x, y = _rotate(0.5 * lane_width, -distance, rot)
+    return x, y, math.atan2(math.sin(0.5 * math.pi + rot), math.cos(0.5 * math.pi + rot))

@@ -1,0 +1,83 @@
+"""Per-agent speed constraints on a speed entry v = x[index] of the state (thesis (2.9)).
+
+* :class:`SpeedEnvelope` — the thesis's h_s = (v_max − v)·v ≥ 0 (2.9): speed limit and no reversing
+  in one function.
+* :class:`SpeedLimit` — h = v_max − v, and :class:`NoReverse` — h = v: the author's code's two
+  linear CBFs instead of the product (SCENARIOS.md §2.4, §11 #8).
+
+All are relative degree 1 in the acceleration (v̇ = a).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from safe_envs.errors import ConfigError
+from safe_envs.spec import Constraint
+
+
+class _SpeedConstraint(Constraint):
+    relative_degree = 1
+
+    def __init__(self, name: str, index: int, v_max: float | None = None) -> None:
+        self.name = name
+        self.index = int(index)
+        if v_max is not None and not float(v_max) > 0:
+            raise ConfigError(f"{name}: v_max must be positive, got {v_max}")
+        self.v_max = None if v_max is None else float(v_max)
+
+    def _speed(self, x):
+        return np.asarray(x, dtype=float)[..., self.index]
+
+    def _unit(self, x, slope):
+        x = np.asarray(x, dtype=float)
+        out = np.zeros(x.shape)
+        out[..., self.index] = slope
+        return out
+
+    def hessian(self, t, x):
+        x = np.asarray(x, dtype=float)
+        out = np.zeros(x.shape + x.shape[-1:])
+        out[..., self.index, self.index] = self._curvature
+        return out
+
+    _curvature = 0.0
+
+
+class SpeedEnvelope(_SpeedConstraint):
+    """h_s = (v_max − v)·v (thesis (2.9)); ∂h/∂v = v_max − 2v."""
+
+    _curvature = -2.0
+
+    def __init__(self, name: str, index: int, v_max: float) -> None:
+        super().__init__(name, index, v_max)
+
+    def value(self, t, x):
+        v = self._speed(x)
+        return (self.v_max - v) * v
+
+    def grad(self, t, x):
+        return self._unit(x, self.v_max - 2.0 * self._speed(x))
+
+
+class SpeedLimit(_SpeedConstraint):
+    """h = v_max − v (author's code, SCENARIOS.md §2.4)."""
+
+    def __init__(self, name: str, index: int, v_max: float) -> None:
+        super().__init__(name, index, v_max)
+
+    def value(self, t, x):
+        return self.v_max - self._speed(x)
+
+    def grad(self, t, x):
+        return self._unit(x, -1.0)
+
+
+class NoReverse(_SpeedConstraint):
+    """h = v (author's code, SCENARIOS.md §2.4)."""
+
+    def value(self, t, x):
+        return self._speed(x).copy()
+
+    def grad(self, t, x):
+        return self._unit(x, 1.0)

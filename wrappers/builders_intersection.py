@@ -1,0 +1,120 @@
+"""Builders of the multi-agent collision filters ``e-cbf``, ``ff-cbf`` and ``rff-cbf`` (thesis Ch. 2).
+
+Each builds one SafetyFilter with
+
+* the agent constraints (speed limit / no reversing, (2.28c)): zeroing CBF rows (2.4) with
+  α_i = ``speed_alpha`` (10h, the author's speed-CBF gain), optionally the author's slack on the
+  linear speed-limit rows (``speed_slack: {max: 1.0, weight: 1.0}``, SCENARIOS.md §2.4);
+* one collision row per PairDistance constraint h0_ij (2.28d):
+  ``e-cbf`` the exponential CBF on h0 (l0 = 10, l1 = √60, the "0-CBF" of §2.3.1),
+  ``ff-cbf`` the FF-CBF (2.17) with α(h) = 10h, ``rff-cbf`` the RFF-CBF (2.23) with α0 = k0·h0,
+  k0 = 0.1·max(τ̂ − 1, 10⁻³); τ̄ = 5 s, k = 1000, ε = 10⁻³ (§2.3.1, SCENARIOS.md §0.3).
+
+Which controls the QP decides is ``free_controls`` (the scenario sets the centralized
+accelerations-only QP (2.26)–(2.28); the decentralized agent views set the ego's controls (2.7)).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+from safe_envs.collision import PairDistance
+from safe_envs.errors import ConfigError
+from safe_envs.speed import SpeedLimit
+from safe_envs.config import merge_config
+from wrappers.builders import _filter, resolve_options
+from wrappers.cbf import ZeroingCBF, parse_class_k
+from wrappers.cbf.exponential import ExponentialCBF
+from wrappers.cbf.future_focused import CollisionCBF, Horizon, Relaxation
+from wrappers.cbf.slacked import SlackedCBF
+from wrappers.filter import SafetyFilter
+
+
+def collision_defaults() -> dict[str, Any]:
+    return {
+        "tau_bar": 5.0,  # τ̄ (§2.3.1); the author's later code used 4.0 (SCENARIOS.md §11 #7)
+        "k": 1000.0,  # K_δ shape (2.18)
+        "eps": 1e-3,  # ε of (2.19)
+        "alpha": "linear:10",  # α_ij(h) = 10h (§2.3.1)
+        "alpha_mode": "linear",  # | "h0_scaled": α(h) = h0·h, the CDC-era code (§11 #6)
+        # α0 of (2.23): k0 = gain·max(τ̂ − offset, floor) ("tau_scaled") | gain ("constant", rovers)
+        "relaxation": {"mode": "tau_scaled", "gain": 0.1, "offset": 1.0, "floor": 1e-3},
+        "l0": 10.0,  # e-cbf: ḧ0 + l1 ḣ0 + l0 h0 ≥ 0 (§11 #5)
+        "l1": 60.0**0.5,
+        "speed_alpha": "linear:10",  # α_i of the speed rows (2.28c)
+        "speed_slack": None,  # {"max": 1.0, "weight": 1.0}: the author's slack on v_max − v rows
+        "collision_constraints": None,  # default: every PairDistance constraint of the spec
+        "speed_constraints": None,  # default: every other constraint
+        "control_weights": None,
+        "solver": "auto",
+        "solver_options": {},
+        "fallback": "relax",
+        "record_timing": True,
+        "free_controls": None,
+    }
+
+
+def _split_constraints(env: gym.Env, opts: dict, name: str):
+    spec = env.unwrapped.safety_spec
+    pairs = [c.name for c in spec.constraints if isinstance(c, PairDistance)]
+    if not pairs:
+        raise ConfigError(
+            f"'{name}' is a multi-agent collision filter: it needs pairwise collision constraints h0_ij (PairDistance); "
+            f"{type(env.unwrapped).__name__} has none"
+        )
+    collision = pairs if opts["collision_constraints"] is None else list(opts["collision_constraints"])
+    speed = [n for n in spec.names if n not in pairs] if opts["speed_constraints"] is None else list(opts["speed_constraints"])
+    return spec, collision, speed
+
+
+def _speed_conditions(spec, speed: list[str], opts: dict) -> list:
+    if not speed:
+        return []
+    alpha = parse_class_k(opts["speed_alpha"])
+    if opts["speed_slack"] is None:
+        return [ZeroingCBF(speed, alpha)]
+    slack = merge_config({"max": 1.0, "weight": 1.0}, opts["speed_slack"], where="speed_slack")
+    soft = [n for n in speed if isinstance(spec.constraint(n), SpeedLimit)]
+    if not soft:
+        raise ConfigError("speed_slack softens the linear speed-limit rows; use the scenario's speed_constraint='linear'")
+    hard = [n for n in speed if n not in soft]
+    conditions = [SlackedCBF(soft, alpha, slack["max"], slack["weight"])]
+    if hard:
+        conditions.append(ZeroingCBF(hard, alpha))
+    return conditions
+
+
+def _build(env: gym.Env, name: str, options: dict) -> SafetyFilter:
+    opts = resolve_options(env, name, collision_defaults(), options)
+    spec, collision, speed = _split_constraints(env, opts, name)
+    if name == "e-cbf":
+        pair_condition = ExponentialCBF(collision, opts["l0"], opts["l1"])
+    else:
+        relax = merge_config(collision_defaults()["relaxation"], opts["relaxation"], where="relaxation")
+        pair_condition = CollisionCBF(
+            collision,
+            barrier="ff" if name == "ff-cbf" else "rff",
+            horizon=Horizon(float(opts["tau_bar"]), float(opts["k"]), float(opts["eps"])),
+            relaxation=Relaxation(float(relax["gain"]), float(relax["offset"]), float(relax["floor"]), relax["mode"]),
+            alpha=parse_class_k(opts["alpha"]),
+            alpha_mode=opts["alpha_mode"],
+            name=name,
+        )
+    return _filter(env, _speed_conditions(spec, speed, opts) + [pair_condition], opts, name)
+
+
+def build_e_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
+    """Exponential CBF on every h0_ij (the thesis's 0-CBF) and the speed rows."""
+    return _build(env, "e-cbf", options)
+
+
+def build_ff_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
+    """FF-CBF (2.17) on every h0_ij and the speed rows."""
+    return _build(env, "ff-cbf", options)
+
+
+def build_rff_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
+    """RFF-CBF (2.23) on every h0_ij and the speed rows."""
+    return _build(env, "rff-cbf", options)

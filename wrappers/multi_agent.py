@@ -1,0 +1,66 @@
+"""Decentralized safety filters for PettingZoo ``ParallelEnv``s (thesis (2.7)).
+
+``make_parallel_filter(parallel_env, name, builder, **options)`` (called by
+``wrappers.make_filter`` for a ParallelEnv) builds, for every agent, the named filter on the env's
+single-agent view ``parallel_env.agent_env(agent)`` — the joint model with only the constraints
+that involve the agent, and the agent's own controls as the QP's free controls. Each step, agent
+i's QP (2.7) sees its own nominal u_i⁰ and, because the agents do not communicate, the others'
+inputs as zero (they sit in the drift); only the ego's L_g terms enter its rows (2.7c). The safe
+u_i of every agent is then applied together.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+from pettingzoo.utils.wrappers import BaseParallelWrapper
+
+from safe_envs.errors import ConfigError
+
+
+class ParallelSafetyFilter(BaseParallelWrapper):
+    """Every agent behind its own SafetyFilter; ``infos[agent]["safety"]`` per agent and step."""
+
+    def __init__(self, env, filters: dict) -> None:
+        super().__init__(env)
+        self.filters = dict(filters)
+        self._views = {a: env.agent_env(a) for a in env.possible_agents}
+
+    def reset(self, seed=None, options=None):
+        obs, infos = self.env.reset(seed=seed, options=options)
+        for agent, filt in self.filters.items():
+            view = self._views[agent]
+            for part in (*filt.estimators, *filt.conditions):
+                part.reset(view.t, view.state)
+        return obs, infos
+
+    def step(self, actions):
+        safe, diags = {}, {}
+        any_view = next(iter(self._views.values()))
+        t, x = any_view.t, any_view.state
+        m = any_view.safety_spec.model.control_dim
+        for agent in self.env.agents:
+            view = self._views[agent]
+            ctrl = view.control_indices
+            u_nom = np.zeros(m)  # the others' inputs are unknown to agent i: predicted zero
+            u_nom[ctrl] = np.asarray(actions[agent], dtype=float)
+            u, diag = self.filters[agent].filter(t, x, u_nom)
+            safe[agent] = u[ctrl]
+            diag["u_nominal"], diag["u_safe"] = diag["u_nominal"][ctrl], diag["u_safe"][ctrl]
+            diags[agent] = diag
+        obs, rewards, terms, truncs, infos = self.env.step(safe)
+        for agent, diag in diags.items():
+            infos.setdefault(agent, {})["safety"] = diag
+        return obs, rewards, terms, truncs, infos
+
+
+def make_parallel_filter(parallel_env, name: str, builder: Callable, **options: Any) -> ParallelSafetyFilter:
+    """Give every agent of ``parallel_env`` its own decentralized filter ``name`` (see the module docstring)."""
+    if not hasattr(parallel_env, "agent_env"):
+        raise ConfigError(
+            f"decentralized filters need a ParallelEnv exposing agent_env(agent) (its single-agent view); "
+            f"{type(parallel_env).__name__} has none"
+        )
+    filters = {agent: builder(parallel_env.agent_env(agent), **options) for agent in parallel_env.possible_agents}
+    return ParallelSafetyFilter(parallel_env, filters)
