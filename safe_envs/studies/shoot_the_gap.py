@@ -256,7 +256,7 @@ def run_robustness_sweep(ctx: StudyContext, sweep: dict, env_over: dict, filt_op
             ("safety_rate", "safe", ".2f"),
             ("errors", "errors", "d"),
         ],
-        title=f"Robustness sweep (beyond the thesis): random x₀ and θ* ∈ Θ, {n} runs each",
+        title=f"Robustness sweep (beyond the thesis): random safe x₀ in {sweep['initial_state_box']}, θ* in {sweep.get('theta_box') or 'Θ'}, {n} runs each",
     )
     return rows, table
 

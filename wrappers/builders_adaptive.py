@@ -1,0 +1,201 @@
+"""Builders for the Chapter 3 filters: ``robust-adaptive-cbf``, ``bla``, ``pro`` and the literature
+baselines ``tay``, ``lop``, ``lsm``, ``zha`` (``blr`` lives in :mod:`wrappers.builders`).
+
+Every builder follows :func:`wrappers.builders.resolve_options`: its defaults, then the scenario's
+``config["filters"][name]`` (e.g. the relaxed rows and FxT-CLF of the shoot-the-gap QP (3.60)),
+then the caller's options. Each applies to any env whose model has a parametric regressor Δ(x)
+and publishes the admissible box Θ; otherwise it raises :class:`ConfigError` saying why.
+"""
+
+from __future__ import annotations
+
+import inspect
+from typing import Any
+
+import gymnasium as gym
+
+from safe_envs.config import merge_config
+from safe_envs.errors import ConfigError, UnknownNameError
+from wrappers.builders import resolve_options
+from wrappers.cbf import FixedTimeCLF, WorstCaseParameters, parse_class_k
+from wrappers.cbf.baselines import AdaptiveBarrierCBF, DisturbanceRobustCBF, DisturbanceRobustCLF
+from wrappers.cbf.robust_adaptive import ErrorBoxParameters, EstimatedParameters, RobustAdaptiveCBF
+from wrappers.estimators.baselines import CLFGradientAdaptation, PiecewiseConstantDisturbanceEstimator, RaCBFAdaptation
+from wrappers.estimators.fixed_time import FilteredFixedTimeEstimator, RegressionFixedTimeEstimator
+from wrappers.filter import SafetyFilter
+
+#: estimator names usable with ``robust-adaptive-cbf`` → (class, fixed keyword arguments)
+ROBUST_ADAPTIVE_ESTIMATORS = {
+    "fxts-filter": (FilteredFixedTimeEstimator, {}),
+    "fxts-perfect-rate": (RegressionFixedTimeEstimator, {"scheme": "perfect-rate"}),
+    "fxts-finite-difference": (RegressionFixedTimeEstimator, {"scheme": "finite-difference"}),
+    "fxts-predictor": (RegressionFixedTimeEstimator, {"scheme": "predictor"}),
+    "racbf-gradient": (RaCBFAdaptation, {}),
+    "racbf-smid": (RaCBFAdaptation, {"smid": {}}),
+}
+
+_CLF_DEFAULTS = {"settling_time": 4.0, "mu": 5.0, "weight": 100.0}
+_RELAX_DEFAULTS = {"delta_min": 1.0, "weight": 10.0}
+
+
+def _common() -> dict[str, Any]:
+    return {
+        "constraints": None,  # subset of constraint names (default: all)
+        "clf": None,  # {"settling_time", "mu", "weight"}: FxT-CLF row (3.60d)
+        "control_weights": None,
+        "solver": "auto",
+        "solver_options": {},
+        "fallback": "relax",
+        "record_timing": True,
+        "free_controls": None,
+    }
+
+
+def _require_parametric(env: gym.Env, name: str):
+    spec = env.unwrapped.safety_spec
+    if not spec.model.has_regressor:
+        raise ConfigError(f"{name!r} adapts to parametric uncertainty Δ(x)θ; {type(env.unwrapped).__name__} has no parametric regressor")
+    if spec.parameter_bounds is None:
+        raise ConfigError(f"{name!r} needs the admissible parameter box Θ, which {type(env.unwrapped).__name__} does not publish")
+    return spec
+
+
+def make_estimator(cls, spec, fixed: dict, options: dict, where: str):
+    """``cls(spec, **fixed, **options)`` with unknown options reported as a :class:`ConfigError`."""
+    params = inspect.signature(cls.__init__).parameters
+    unknown = sorted(set(options) - set(params) | (set(options) & set(fixed)))
+    if unknown:
+        valid = sorted(set(params) - {"self", "spec"} - set(fixed))
+        raise ConfigError(f"unknown {where} option(s) {unknown}; valid: {valid}")
+    return cls(spec, **fixed, **options)
+
+
+def _clf(opts, treatment):
+    if opts["clf"] is None:
+        return []
+    clf = merge_config(_CLF_DEFAULTS, opts["clf"], where="clf")
+    return [FixedTimeCLF(clf["settling_time"], clf["mu"], clf["weight"], parameters=treatment)]
+
+
+def _relaxation(opts):
+    return None if opts["relaxation"] is None else merge_config(_RELAX_DEFAULTS, opts["relaxation"], where="relaxation")
+
+
+def _filter(env, conditions, estimator, opts, name) -> SafetyFilter:
+    return SafetyFilter(
+        env,
+        conditions,
+        estimators=(estimator,),
+        control_weights=opts["control_weights"],
+        solver=opts["solver"],
+        solver_options=opts["solver_options"],
+        fallback=opts["fallback"],
+        record_timing=opts["record_timing"],
+        free_controls=opts["free_controls"],
+        name=name,
+    )
+
+
+def _robust_adaptive(env, name: str, estimator_name: str | None, options: dict) -> SafetyFilter:
+    spec = _require_parametric(env, name)
+    defaults = {
+        **_common(),
+        "estimator_options": {},  # gains of the estimator (see wrappers.estimators.fixed_time)
+        "alpha": "linear:1.0",  # class-K α of (3.51); ignored when `relaxation` is set
+        "relaxation": None,  # {"delta_min", "weight"}: the relaxed rows −δ_i·h_r of (3.60e)
+        "high_order": None,  # {"k1", "k0"}: Remark 3.7 rows for relative-degree-2 constraints
+    }
+    if estimator_name is None:
+        defaults["estimator"] = "fxts-predictor"
+    opts = resolve_options(env, name, defaults, options)
+    est_name = estimator_name if estimator_name is not None else opts["estimator"]
+    if est_name not in ROBUST_ADAPTIVE_ESTIMATORS:
+        raise UnknownNameError(f"unknown estimator {est_name!r} for {name!r}; available: {', '.join(ROBUST_ADAPTIVE_ESTIMATORS)}")
+    cls, fixed = ROBUST_ADAPTIVE_ESTIMATORS[est_name]
+    estimator = make_estimator(cls, spec, fixed, opts["estimator_options"], f"{name}.estimator_options")
+    treatment = ErrorBoxParameters(estimator)  # (3.53); the CLF takes the worst case too (author's code)
+    cbf = RobustAdaptiveCBF(
+        estimator,
+        opts["constraints"],
+        alpha=parse_class_k(opts["alpha"]),
+        relaxation=_relaxation(opts),
+        high_order=opts["high_order"],
+        parameters=treatment,
+    )
+    return _filter(env, [cbf, *_clf(opts, treatment)], estimator, opts, name)
+
+
+def build_robust_adaptive_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
+    """Robust-adaptive CBF (3.51) with a chosen estimator (``estimator=``, default ``fxts-predictor``)."""
+    return _robust_adaptive(env, "robust-adaptive-cbf", None, options)
+
+
+def build_bla(env: gym.Env, **options: Any) -> SafetyFilter:
+    """Thesis Proposed Method 1: (3.51) with the Theorem 3.3 filtered estimator (3.18)–(3.22)."""
+    return _robust_adaptive(env, "bla", "fxts-filter", options)
+
+
+def build_pro(env: gym.Env, **options: Any) -> SafetyFilter:
+    """Thesis Proposed Method 2: (3.51) with the Theorem 3.4 law (3.35) on the perfect rate measurement (3.25)."""
+    return _robust_adaptive(env, "pro", "fxts-perfect-rate", options)
+
+
+def build_tay(env: gym.Env, **options: Any) -> SafetyFilter:
+    """TAY (Taylor & Ames [32]): aCBF rows on h_a (worst case over Θ) and an aCLF with θ̂̇ = Γ(∂V/∂x·Δ)ᵀ."""
+    spec = _require_parametric(env, "tay")
+    defaults = {**_common(), "alpha_a": 1.3, "estimator_options": {}}
+    opts = resolve_options(env, "tay", defaults, options)
+    estimator = make_estimator(CLFGradientAdaptation, spec, {}, opts["estimator_options"], "tay.estimator_options")
+    bounds = spec.parameter_bounds
+    cbf = AdaptiveBarrierCBF(WorstCaseParameters(bounds.lower, bounds.upper), opts["constraints"], opts["alpha_a"])
+    return _filter(env, [cbf, *_clf(opts, EstimatedParameters(estimator))], estimator, opts, "tay")
+
+
+def _lopez(env, name: str, smid: bool, options: dict) -> SafetyFilter:
+    spec = _require_parametric(env, name)
+    defaults = {
+        **_common(),
+        "relaxation": None,
+        "alpha": "linear:1.0",
+        "parameters": "worst_case",  # "worst_case": over the (SMID) box, as the author's code | "estimate": θ̂ as in [198]
+        "estimator_options": {},
+    }
+    if smid:
+        defaults["smid"] = {}
+    opts = resolve_options(env, name, defaults, options)
+    fixed = {"smid": dict(opts["smid"])} if smid else {}
+    estimator = make_estimator(RaCBFAdaptation, spec, fixed, opts["estimator_options"], f"{name}.estimator_options")
+    if opts["parameters"] == "worst_case":
+        treatment = ErrorBoxParameters(estimator)
+    elif opts["parameters"] == "estimate":
+        treatment = EstimatedParameters(estimator)
+    else:
+        raise ConfigError(f"{name}.parameters must be 'worst_case' or 'estimate', got {opts['parameters']!r}")
+    cbf = RobustAdaptiveCBF(estimator, opts["constraints"], alpha=parse_class_k(opts["alpha"]), relaxation=_relaxation(opts), parameters=treatment)
+    return _filter(env, [cbf, *_clf(opts, treatment)], estimator, opts, name)
+
+
+def build_lop(env: gym.Env, **options: Any) -> SafetyFilter:
+    """LOP (Lopez et al. [198] RaCBF, no SMID): h_r = h − ½ϑᵀΓ⁻¹ϑ with ϑ = width of Θ."""
+    return _lopez(env, "lop", False, options)
+
+
+def build_lsm(env: gym.Env, **options: Any) -> SafetyFilter:
+    """LSM (Lopez et al. [198] RaCBF with set-membership identification shrinking Θ and ϑ)."""
+    return _lopez(env, "lsm", True, options)
+
+
+def build_zha(env: gym.Env, **options: Any) -> SafetyFilter:
+    """ZHA (Zhao et al. [87] adaptive robust QP): piecewise-constant d̂ with bound γ(t) in CBF and CLF rows."""
+    spec = _require_parametric(env, "zha")
+    defaults = {**_common(), "relaxation": dict(_RELAX_DEFAULTS), "clf_sign": "robust", "estimator_options": {}}
+    opts = resolve_options(env, "zha", defaults, options)
+    if opts["relaxation"] is None:
+        raise ConfigError("zha's barrier rows are the relaxed −δ_i·h rows of [87]; relaxation cannot be None")
+    estimator = make_estimator(PiecewiseConstantDisturbanceEstimator, spec, {}, opts["estimator_options"], "zha.estimator_options")
+    relax = _relaxation(opts)
+    conditions = [DisturbanceRobustCBF(estimator, opts["constraints"], relax["delta_min"], relax["weight"])]
+    if opts["clf"] is not None:
+        clf = merge_config(_CLF_DEFAULTS, opts["clf"], where="clf")
+        conditions.append(DisturbanceRobustCLF(estimator, clf["settling_time"], clf["mu"], clf["weight"], opts["clf_sign"]))
+    return _filter(env, conditions, estimator, opts, "zha")

@@ -1,0 +1,213 @@
+"""The robust-adaptive CBF condition (thesis Theorem 3.5, (3.51)) and the estimator-based
+parameter treatments it and the Chapter 3 CLF rows use.
+
+With an estimator providing θ̂, Γ (diagonal) and a componentwise error bound η(t) (‖θ̃‖∞ ≤ η):
+
+* shrunk barrier (3.10) with ϑ → η(t):   h_r(t, x) = h(x) − ½ηᵀΓ⁻¹η
+* worst case over the estimate's box (3.53), projected onto Θ:
+      ν(θ̂) = Σ_i min{C_i·P_Θ(θ̂_i − η_i), C_i·P_Θ(θ̂_i + η_i)},   C = L_Δh = ∂h/∂x·Δ(x)
+* condition (3.51):
+      ∂h/∂t + L_f h + ν(θ̂) − ηᵀΓ⁻¹η̇ + L_g h·u ≥ −α(h_r)          (ηᵀΓ⁻¹η̇ = Tr(Γ⁻¹)ηη̇ for η·1)
+  or, relaxed as in the §3.4.1 QP (3.60e),  … ≥ −δ_i·h_r with δ_i ≥ δ_min.
+
+Sign note: (3.51) prints r = Tr(Γ⁻¹)ηη̇ + ν on the right-hand side; its proof needs ν as a lower
+bound of L_Δh·θ* on the *left* (L_F h ≥ L_f h + ν), which is what is implemented (as in the
+author's code).
+
+Remark 3.7 (``high_order``): for a constraint of relative degree 2 whose first derivative does not
+see θ (∂h/∂x·Δ(x) = 0, e.g. drag entering a velocity row and h on position), h_r is differentiated
+once more:
+      ψ₁ = L_f h − ηᵀΓ⁻¹η̇ + k₁·h_r                   (ḣ_r, exactly known)
+      L_f²h + L_g L_f h·u + ν₂(θ̂) − Γ⁻¹-weighted(η̇² + ηη̈) + k₁(L_f h − ηᵀΓ⁻¹η̇) + k₀·h_r ≥ 0
+with ν₂ the (3.53) worst case of ∂(L_f h)/∂x·Δ(x)·θ. It needs ∂f/∂x and ∂²h/∂x².
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from safe_envs.errors import ConfigError, MissingModelTermError
+from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, StepContext
+from wrappers.cbf.class_k import ClassK, Linear
+from wrappers.cbf.uncertainty import ParameterTreatment
+from wrappers.estimators.fixed_time import AssumptionError
+
+
+def project_onto_box(theta: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """P_Θ of (3.53) for a box Θ: the Euclidean projection, i.e. componentwise clipping."""
+    return np.minimum(np.maximum(theta, lower), upper)
+
+
+def _estimator_box(estimator) -> tuple[np.ndarray, np.ndarray]:
+    return np.asarray(estimator.lower, float), np.asarray(estimator.upper, float)
+
+
+class ErrorBoxParameters(ParameterTreatment):
+    """ν of (3.53): the worst case of c·θ over [P_Θ(θ̂ − η), P_Θ(θ̂ + η)] (min for a barrier, max for a CLF).
+
+    Θ is the estimator's current admissible box (``estimator.lower/upper``: the scenario's Θ, or a
+    set-membership estimate of it). With η ≥ width of Θ this is the purely robust worst case over Θ.
+    """
+
+    def __init__(self, estimator) -> None:
+        self.estimator = estimator
+
+    def interval(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        est = self.estimator
+        lo, hi = _estimator_box(est)
+        theta, eta = est.theta_hat, est.error_bound(t)
+        return project_onto_box(theta - eta, lo, hi), project_onto_box(theta + eta, lo, hi)
+
+    def term(self, ctx: StepContext, c: np.ndarray, lower: bool) -> float:
+        a, b = self.interval(ctx.t)
+        ca, cb = c * a, c * b
+        return float(np.sum(np.minimum(ca, cb)) if lower else np.sum(np.maximum(ca, cb)))
+
+    def __repr__(self) -> str:
+        return f"ErrorBoxParameters({self.estimator.name})"
+
+
+class EstimatedParameters(ParameterTreatment):
+    """Certainty equivalence: c·θ̂ with the estimator's current θ̂ (aCLF of [32], RaCBF of [198])."""
+
+    def __init__(self, estimator) -> None:
+        self.estimator = estimator
+
+    def term(self, ctx, c, lower):
+        return float(c @ self.estimator.theta_hat)
+
+    def __repr__(self) -> str:
+        return f"EstimatedParameters({self.estimator.name})"
+
+
+class RobustAdaptiveCBF(Condition):
+    """Condition (3.51) on the shrunk barrier h_r = h − ½η(t)ᵀΓ⁻¹η(t) (see the module docstring).
+
+    ``estimator`` provides ``theta_hat``, ``gamma`` (diagonal Γ), ``error_bound(t)``,
+    ``error_bound_rate(t)`` (and ``error_bound_accel(t)`` for ``high_order``) and its box
+    ``lower``/``upper``. ``parameters`` defaults to :class:`ErrorBoxParameters` (3.53).
+
+    At every reset the premise x₀ ∈ S_r (h(x₀) ≥ ½η(0)ᵀΓ⁻¹η(0), (3.9)) is checked and an
+    :class:`~wrappers.estimators.fixed_time.AssumptionError` raised if it fails.
+    """
+
+    name = "racbf"
+
+    def __init__(
+        self,
+        estimator,
+        constraint_names: Sequence[str] | None = None,
+        alpha: ClassK | None = None,
+        relaxation: dict | None = None,
+        high_order: dict | None = None,
+        parameters: ParameterTreatment | None = None,
+    ) -> None:
+        self.estimator = estimator
+        self.constraint_names = constraint_names
+        self.alpha = alpha if alpha is not None else Linear(1.0)
+        if relaxation is not None:
+            unknown = set(relaxation) - {"delta_min", "weight"}
+            if unknown:
+                raise ConfigError(f"relaxation takes delta_min and weight, got {sorted(unknown)}")
+            self.delta_min = float(relaxation.get("delta_min", 1.0))
+            self.weight = float(relaxation.get("weight", 10.0))
+            if not self.weight > 0:
+                raise ConfigError(f"relaxation weight must be positive, got {self.weight}")
+        self.relaxed = relaxation is not None
+        if high_order is not None:
+            unknown = set(high_order) - {"k0", "k1"}
+            if unknown:
+                raise ConfigError(f"high_order takes k0 and k1, got {sorted(unknown)}")
+            self.k0, self.k1 = float(high_order.get("k0", 1.0)), float(high_order.get("k1", 2.0))
+            if not (self.k0 > 0 and self.k1 > 0):
+                raise ConfigError(f"high_order gains must be positive, got k0={self.k0}, k1={self.k1}")
+        self.high_order = high_order is not None
+        self.parameters = parameters if parameters is not None else ErrorBoxParameters(estimator)
+
+    def bind(self, spec) -> None:
+        if not spec.model.has_regressor:
+            raise ConfigError(
+                f"the robust-adaptive CBF treats parametric uncertainty Δ(x)θ; {type(spec.model).__name__} has no regressor"
+            )
+        names = spec.names if self.constraint_names is None else tuple(self.constraint_names)
+        self._constraints = tuple(spec.constraint(n) for n in names)
+        if not self._constraints:
+            raise ConfigError("RobustAdaptiveCBF needs at least one constraint")
+        for c in self._constraints:
+            if c.relative_degree == 2 and not self.high_order:
+                raise ConfigError(f"constraint {c.name!r} has relative degree 2: pass high_order={{'k1': ..., 'k0': ...}} (Remark 3.7)")
+            if c.relative_degree > 2:
+                raise ConfigError(f"constraint {c.name!r} has relative degree {c.relative_degree} > 2, which this condition does not treat")
+
+    def extra_variables(self):
+        if not self.relaxed:
+            return ()
+        return tuple(
+            DecisionVariable(f"delta:{c.name}", lower=self.delta_min, upper=np.inf, weight=self.weight) for c in self._constraints
+        )
+
+    def _shrink(self, t: float) -> tuple[float, float, float]:
+        """½ηᵀΓ⁻¹η, its rate ηᵀΓ⁻¹η̇ (3.55) and (for high_order) its second derivative."""
+        est = self.estimator
+        ginv = 1.0 / np.diag(est.gamma)
+        eta, eta_dot = est.error_bound(t), est.error_bound_rate(t)
+        shrink = 0.5 * float(np.sum(ginv * eta * eta))
+        rate = float(np.sum(ginv * eta * eta_dot))
+        accel = float(np.sum(ginv * (eta_dot * eta_dot + eta * est.error_bound_accel(t)))) if self.high_order else 0.0
+        return shrink, rate, accel
+
+    def reset(self, t, x):
+        shrink, _, _ = self._shrink(t)
+        for c in self._constraints:
+            h = float(c.value(t, x))
+            if h < shrink:
+                raise AssumptionError(
+                    f"x₀ is outside the shrunk set S_r (3.9) for {c.name!r}: h(x₀) = {h:.4g} < ½η(0)ᵀΓ⁻¹η(0) = {shrink:.4g}; "
+                    "increase Γ (k_gamma) or start further from the boundary"
+                )
+
+    def rows(self, ctx: StepContext) -> ConditionRows:
+        shrink, shrink_rate, shrink_accel = self._shrink(ctx.t)
+        model = ctx.spec.model
+        Delta = model.regressor(ctx.x)
+        k = len(self._constraints)
+        h_r = np.empty(k)
+        drift = np.empty(k)
+        lg = np.empty((k, ctx.g.shape[-1]))
+        for i, c in enumerate(self._constraints):
+            grad = c.grad(ctx.t, ctx.x)
+            h = float(c.value(ctx.t, ctx.x))
+            h_r[i] = h - shrink
+            if c.relative_degree == 2:
+                drift[i], lg[i] = self._second_order_terms(ctx, c, grad, Delta, h_r[i], shrink_rate, shrink_accel)
+                continue
+            dh = grad @ ctx.f + (c.time_derivative(ctx.t, ctx.x) if c.time_varying else 0.0)
+            drift[i] = dh + self.parameters.term(ctx, grad @ Delta, lower=True) - shrink_rate
+            lg[i] = grad @ ctx.g
+        labels = tuple(f"{self.name}:{c.name}" for c in self._constraints)
+        second = np.array([c.relative_degree == 2 for c in self._constraints])
+        if self.relaxed:
+            # the δ_i·h_r relaxation (3.60e) applies to first-order rows; Remark 3.7 rows carry k₀h_r in the drift
+            A_z = np.diag(np.where(second, 0.0, h_r))
+            return ConditionRows(A_u=lg, A_z=A_z, b=-drift, labels=labels, values=h_r)
+        b = -(drift + np.where(second, 0.0, self.alpha(h_r)))
+        return ConditionRows(A_u=lg, A_z=np.zeros((k, 0)), b=b, labels=labels, values=h_r)
+
+    def _second_order_terms(self, ctx, c, grad, Delta, h_r, shrink_rate, shrink_accel):
+        """Remark 3.7: drift and L_gL_f h of  ḧ_r + k₁ḣ_r + k₀h_r ≥ 0  (θ enters only at the second derivative)."""
+        if np.max(np.abs(grad @ Delta)) > 1e-9 * (1.0 + np.max(np.abs(grad))):
+            raise MissingModelTermError(
+                f"high_order (Remark 3.7) needs θ to enter only the second derivative of {c.name!r} (∂h/∂x·Δ(x) = 0)"
+            )
+        if c.time_varying:
+            raise ConfigError(f"high_order (Remark 3.7) is implemented for time-invariant constraints; {c.name!r} varies with t")
+        H = c.hessian(ctx.t, ctx.x)
+        J = ctx.drift_jacobian()
+        lf_h = float(grad @ ctx.f)
+        d_lf_h = ctx.f @ H + grad @ J  # ∂(L_f h)/∂x
+        lf2_h = float(d_lf_h @ ctx.f)
+        nu2 = self.parameters.term(ctx, d_lf_h @ Delta, lower=True)
+        drift = lf2_h + nu2 - shrink_accel + self.k1 * (lf_h - shrink_rate) + self.k0 * h_r
+        return drift, d_lf_h @ ctx.g
