@@ -29,6 +29,8 @@ _FILTERS: dict[str, tuple[str, str]] = {
     "e-cbf": ("wrappers.builders_intersection:build_e_cbf", "exponential CBF on h0 (the 0-CBF of §2.3.1) + speed CBFs"),
     "ff-cbf": ("wrappers.builders_intersection:build_ff_cbf", "future-focused CBF (2.17)-(2.20) + speed CBFs"),
     "rff-cbf": ("wrappers.builders_intersection:build_rff_cbf", "relaxed future-focused CBF (2.23) + speed CBFs"),
+    "s-cbf": ("wrappers.builders_stochastic:build_s_cbf", "stochastic CBF-QP (5.6): generator ≤ −αB + β, risk bound (5.7)"),
+    "ra-cbf": ("wrappers.builders_stochastic:build_ra_cbf", "risk-aware CBF-QP (5.12)–(5.13): risk ≤ ρ_d over [0, T] [cascaded levels, Thm 5.4]"),
 }
 
 

@@ -1,0 +1,26 @@
+# Thesis §5.1.3 (Example 5.1, Table 5.1) and §5.3.1 (Table 5.2, Figs 5.1–5.2): stochastic robot.
+# Scenario numbers (dynamics (5.9), R_c, s_g, R_g, z0, T, Δt, v_max, σ = 0.3·v_max·Δt, noise convention)
+# are StochasticRobotEnv.default_config(): safe_envs/scenarios/stochastic_robot.py. This file says what the study runs.
+study: stochastic-robot
+seed: 0
+trials: 100000                   # N per row (Tables 5.1 and 5.2)
+chunk: 10000                     # trials per stored record: the unit a killed run resumes from and --workers splits
+nominal_gain: 2.0                # u0 = −k(z − s_g), k = 2
+gamma: 0.5                       # γ = B(z0) (5.5)
+scbf_cases: table                # (5.7) case conditions: "table" (Table 5.1, Remark 5.1) | "printed"
+scbf_rows:                       # Table 5.1
+  - {alpha: 0.1, beta: 0.01}
+  - {alpha: 10.0, beta: 4.0}
+racbf_rows:                      # Table 5.2: the specified risk ρ_d
+  - {rho_d: 0.010}
+  - {rho_d: 0.505}
+env: {}                          # overrides of StochasticRobotEnv.default_config(), e.g. {noise_convention: euler_maruyama}
+filters:                         # options for every row of that filter (see docs/stochastic.md)
+  s-cbf: {}
+  ra-cbf: {}
+figure_rows: {s-cbf: 0, ra-cbf: 0}   # Fig 5.2: S-CBF at ρ_S-CBF ≤ 0.505 vs RA-CBF at ρ ≤ 0.01
+figure_paths: 25                 # sample paths per filter drawn on Fig 5.1
+quick:
+  trials: 2000
+  chunk: 1000
+  figure_paths: 5
