@@ -106,3 +106,18 @@ def test_render_rgb_array(env_id):
     env.reset(seed=0)
     frame = env.render()
     assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+
+
+def test_make_filter_dispatches_vector_envs():
+    from wrappers.vector_filter import VectorSafetyFilter
+
+    venv = gym.make_vec("safe_envs/StochasticRobot-v0", num_envs=4, vectorization_mode="vector_entry_point")
+    assert isinstance(make_filter(venv, "ra-cbf"), VectorSafetyFilter)
+
+
+def test_wilson_interval_is_exact_at_the_ends():
+    from safe_envs.studies.base import proportion_ci95
+
+    assert proportion_ci95(0, 1000)[0] == 0.0 and proportion_ci95(1000, 1000)[1] == 1.0
+    lo, hi = proportion_ci95(30, 100)
+    assert lo < 0.3 < hi

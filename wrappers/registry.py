@@ -52,11 +52,17 @@ def _builder(name: str):
 def make_filter(env: Any, name: str, **options: Any) -> Any:
     """Wrap ``env`` with the filter called ``name``.
 
-    For a Gymnasium env this returns a :class:`~wrappers.filter.SafetyFilter`. A name that does
+    For a Gymnasium env this returns a :class:`~wrappers.filter.SafetyFilter`; for a native vector
+    env the batched filter of :mod:`wrappers.vector_filter`; for a PettingZoo ParallelEnv one
+    decentralized filter per agent (:mod:`wrappers.multi_agent`). A name that does
     not apply to the env raises a clear error saying why. ``"a+b"`` composes filters into ONE
     QP holding the conditions and estimators of both (never two sequential projections); the
     objective, solver and fallback come from the first, and ``options`` go to every part.
     """
+    if isinstance(env, gym.vector.VectorEnv):
+        from wrappers.vector_filter import make_vector_filter
+
+        return make_vector_filter(env, name, **options)
     if not isinstance(env, gym.Env) and hasattr(env, "possible_agents"):
         from wrappers.multi_agent import make_parallel_filter
 

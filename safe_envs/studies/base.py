@@ -148,7 +148,10 @@ def proportion_ci95(successes: int, n: int) -> tuple[float, float]:
     denom = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    # at p = 0 (or 1) the interval's end is exactly 0 (1); the formula leaves rounding residue
+    lower = 0.0 if successes == 0 else max(0.0, centre - half)
+    upper = 1.0 if successes == n else min(1.0, centre + half)
+    return (lower, upper)
 
 
 def format_table(rows: Iterable[dict], columns: Sequence[tuple[str, str, str]], title: str = "") -> str:
