@@ -15,8 +15,9 @@ sweep:
   runs: 10                       # per controller and regressor (--trials overrides)
   initial_state_box: [[1.5, -3.0], [3.0, -1.0]]
   # θ* box (null: all of Θ = [−10, 10]²). Over all of Θ the disturbance |Δ_F θ*| reaches
-  # 1.67·10 ≫ ū = 2.5 and no controller can be safe (Assumption 3.2 fails); ±1.4 keeps
-  # |Δ_F θ*|∞ ≤ 2.33 < ū, the regime of the thesis's θ* = (−1, 1)
+  # 1.67·10 ≫ ū = 2.5 and no controller can be safe; ±1.4 keeps |Δ_F θ*|∞ ≤ 2.33 < ū, the regime
+  # of the thesis's θ* = (−1, 1). It does not do so for Δ_D: |Δ_D θ*|∞ = ½|x|·|θ₁ + 2θ₂| reaches
+  # 6.3 at x = 3, so some rank-deficient draws exceed ū (see docs/fixed_time.md)
   theta_box: [[-1.4, -1.4], [1.4, 1.4]]
   env: {}                        # env overrides for the sweep only (over `env` above)
 quick:

@@ -168,3 +168,101 @@ def test_quick_study_reproduces_with_the_issue_keys(tmp_path):
     names = {p.name for p in result.figures}
     assert {"fig3_1_setup.png", "fig3_2_full_rank.png", "fig3_3_rank_deficient.png", "fig3_4_estimates.png"} <= names
     assert all(p.exists() for p in result.figures)
+
+
+def _authors_tay_qp(filt, t, x):
+    """The author's TAY QP solved directly: min ½vᵀv + inner costs + Σ½p·δ_j² s.t. the inner rows on
+    v, lo − δ ≤ v ≤ hi + δ, δ ≥ δ_min, v free (SCENARIOS.md §3.3/§3.6)."""
+    from wrappers.qp import make_solver
+
+    soft = filt.conditions[0]
+    spec = filt.safety_spec
+    ctx = StepContext.build(spec, t, x, np.zeros(2), filt.unwrapped.dt)
+    parts = [c.rows(ctx) for c in soft.conditions]
+    inner = [v for c in soft.conditions for v in c.extra_variables()]
+    m, e = 2, len(inner)
+    n = m + e + m
+    P = np.diag(np.concatenate([np.ones(m), [v.weight for v in inner], np.full(m, soft.weight)]))
+    q = np.concatenate([np.zeros(m), [-v.weight * v.target for v in inner], np.zeros(m)])
+    rows, b = [], []
+    col = m
+    for part in parts:
+        for i in range(len(part.b)):
+            row = np.zeros(n)
+            row[:m] = part.A_u[i]
+            row[col : col + part.A_z.shape[1]] = part.A_z[i]
+            rows.append(row)
+            b.append(part.b[i])
+        col += part.A_z.shape[1]
+    lo, hi = spec.input_bounds.lower, spec.input_bounds.upper
+    for j in range(m):
+        up, down = np.zeros(n), np.zeros(n)
+        up[j], up[m + e + j] = -1.0, 1.0  # v_j ≤ hi_j + δ_j
+        down[j], down[m + e + j] = 1.0, 1.0  # v_j ≥ lo_j − δ_j
+        rows += [up, down]
+        b += [-hi[j], lo[j]]
+    lb = np.concatenate([np.full(m, -np.inf), [v.lower for v in inner], np.full(m, soft.delta_min)])
+    ub = np.concatenate([np.full(m, np.inf), [v.upper for v in inner], np.full(m, np.inf)])
+    sol = make_solver("clarabel").solve(P, q, np.array(rows), np.array(b), lb, ub)
+    assert sol.status == "optimal"
+    return sol.x[:m]
+
+
+@pytest.mark.parametrize("clf_parameters", ["estimate", "worst_case"])
+def test_tay_softened_input_bounds_apply_the_saturated_solution_of_the_authors_qp(rng, clf_parameters):
+    """input_relaxation: the filter's u is clip_𝒰(v*) of the author's QP with |v_j| ≤ ū + δ_j, and the
+    diagnostic row input_excess:<j> records |v*_j − u_j|."""
+    env = make_filter(_env(), "tay", input_relaxation={}, clf_parameters=clf_parameters, solver="clarabel")
+    env.reset(seed=0)
+    spec = env.unwrapped.safety_spec
+    lo, hi = spec.input_bounds.lower, spec.input_bounds.upper
+    saw_excess = saw_inside = False
+    states = []
+    while len(states) < 10:
+        x = rng.uniform([-0.5, -3.0], [3.0, 1.0])
+        if min(c.value(0.0, x) for c in spec.constraints) > 0.0:
+            states.append(x)
+    states += [np.array([-0.6, -0.3]), np.array([-0.8, 0.2])]  # h ≥ α_a (aCBF rows inactive), near the goal
+    for x in states:
+        v = _authors_tay_qp(env, 0.0, x)
+        u, diag = env.filter(0.0, x, np.zeros(2))
+        assert diag["status"] == "optimal"
+        scale = 1.0 + np.max(np.abs(v))
+        assert np.allclose(u, np.clip(v, lo, hi), atol=1e-5 * scale), (x, u, v)
+        excess = np.array([diag["conditions"][f"input_excess:{j}"]["residual"] for j in range(2)])
+        assert np.allclose(excess, np.abs(v - np.clip(v, lo, hi)), atol=1e-5 * scale)
+        saw_excess |= bool(np.any(excess > 1e-3))
+        saw_inside |= bool(np.all(excess < 1e-6))
+    assert saw_excess
+    if clf_parameters == "estimate":  # with θ̂ = 0 the CLF near the goal needs little: v ∈ 𝒰, u = v
+        assert saw_inside
+
+
+def test_tay_defaults_keep_the_input_bounds_hard():
+    """Thesis (3.60b): by default TAY's rows are on u ∈ 𝒰 itself; in the study's scenario they are
+    infeasible (the worst case over Θ needs |u| ≫ ū) and the filter says so."""
+    from wrappers.cbf import FixedTimeCLF
+    from wrappers.cbf.baselines import AdaptiveBarrierCBF
+
+    env = make_filter(_env(dt=1e-4, horizon=0.002), "tay")
+    assert [type(c) for c in env.conditions] == [AdaptiveBarrierCBF, FixedTimeCLF]
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.zeros(2))
+    assert info["safety"]["status"] == "infeasible" and info["safety"]["fallback"] == "relax"
+    soft = make_filter(_env(dt=1e-4, horizon=0.002), "tay", input_relaxation={"delta_min": 1.0, "weight": 10.0})
+    soft.reset(seed=0)
+    _, _, _, _, info = soft.step(np.zeros(2))
+    assert info["safety"]["status"] == "optimal"
+    assert np.all(np.abs(info["safety"]["u_safe"]) <= 2.5 + 1e-9)  # what is applied stays in 𝒰
+    assert info["safety"]["conditions"]["input_excess:0"]["residual"] > 0  # …but the rows needed more
+
+
+def test_tay_option_errors():
+    with pytest.raises(ConfigError, match="input_relaxation"):
+        make_filter(_env(), "tay", input_relaxation=True)
+    with pytest.raises(ConfigError, match="unknown"):
+        make_filter(_env(), "tay", input_relaxation={"slack": 1.0})
+    with pytest.raises(ConfigError, match="weight"):
+        make_filter(_env(), "tay", input_relaxation={"weight": 0.0})
+    with pytest.raises(ConfigError, match="clf_parameters"):
+        make_filter(_env(), "tay", clf_parameters="optimistic")

@@ -18,7 +18,7 @@ from safe_envs.config import merge_config
 from safe_envs.errors import ConfigError, UnknownNameError
 from wrappers.builders import resolve_options
 from wrappers.cbf import FixedTimeCLF, WorstCaseParameters, parse_class_k
-from wrappers.cbf.baselines import AdaptiveBarrierCBF, DisturbanceRobustCBF, DisturbanceRobustCLF
+from wrappers.cbf.baselines import AdaptiveBarrierCBF, DisturbanceRobustCBF, DisturbanceRobustCLF, SoftenedInputBounds
 from wrappers.cbf.robust_adaptive import ErrorBoxParameters, EstimatedParameters, RobustAdaptiveCBF
 from wrappers.estimators.baselines import CLFGradientAdaptation, PiecewiseConstantDisturbanceEstimator, RaCBFAdaptation
 from wrappers.estimators.fixed_time import FilteredFixedTimeEstimator, RegressionFixedTimeEstimator
@@ -141,14 +141,40 @@ def build_pro(env: gym.Env, **options: Any) -> SafetyFilter:
 
 
 def build_tay(env: gym.Env, **options: Any) -> SafetyFilter:
-    """TAY (Taylor & Ames [32]): aCBF rows on h_a (worst case over Θ) and an aCLF with θ̂̇ = Γ(∂V/∂x·Δ)ᵀ."""
+    """TAY (Taylor & Ames [32]): aCBF rows on h_a (worst case over Θ) and an aCLF with θ̂̇ = Γ(∂V/∂x·Δ)ᵀ.
+
+    Two options reproduce the author's TAY code (SCENARIOS.md §3.6); the defaults are [32] with the
+    thesis's QP (3.60):
+
+    * ``input_relaxation`` (default None: 𝒰 hard, (3.60b)) = ``{"delta_min", "weight"}`` (defaults 1
+      and 10, the δ slots the code reuses) puts the rows on a virtual input allowed outside 𝒰 at a
+      price (:class:`~wrappers.cbf.baselines.SoftenedInputBounds`); the applied input is its
+      saturation to 𝒰, for which the rows then need not hold.
+    * ``clf_parameters``: ``"estimate"`` (default, the aCLF of [32]: θ̂) or ``"worst_case"`` (the
+      code's CLF drift, max over Θ; θ̂ is still adapted but no row uses it).
+    """
     spec = _require_parametric(env, "tay")
-    defaults = {**_common(), "alpha_a": 1.3, "estimator_options": {}}
+    defaults = {**_common(), "alpha_a": 1.3, "estimator_options": {}, "input_relaxation": None, "clf_parameters": "estimate"}
     opts = resolve_options(env, "tay", defaults, options)
     estimator = make_estimator(CLFGradientAdaptation, spec, {}, opts["estimator_options"], "tay.estimator_options")
     bounds = spec.parameter_bounds
-    cbf = AdaptiveBarrierCBF(WorstCaseParameters(bounds.lower, bounds.upper), opts["constraints"], opts["alpha_a"])
-    return _filter(env, [cbf, *_clf(opts, EstimatedParameters(estimator))], estimator, opts, "tay")
+    worst_case = WorstCaseParameters(bounds.lower, bounds.upper)
+    cbf = AdaptiveBarrierCBF(worst_case, opts["constraints"], opts["alpha_a"])
+    if opts["clf_parameters"] == "estimate":
+        clf_treatment = EstimatedParameters(estimator)
+    elif opts["clf_parameters"] == "worst_case":
+        clf_treatment = worst_case
+    else:
+        raise ConfigError(f"tay.clf_parameters must be 'estimate' or 'worst_case', got {opts['clf_parameters']!r}")
+    conditions = [cbf, *_clf(opts, clf_treatment)]
+    if opts["input_relaxation"] is not None:
+        if not isinstance(opts["input_relaxation"], dict):
+            raise ConfigError(f"tay.input_relaxation must be None or a mapping {{delta_min, weight}}, got {opts['input_relaxation']!r}")
+        soft = merge_config(_RELAX_DEFAULTS, opts["input_relaxation"], where="tay.input_relaxation")
+        conditions = [
+            SoftenedInputBounds(conditions, soft["delta_min"], soft["weight"], opts["control_weights"], opts["free_controls"])
+        ]
+    return _filter(env, conditions, estimator, opts, "tay")
 
 
 def _lopez(env, name: str, smid: bool, options: dict) -> SafetyFilter:

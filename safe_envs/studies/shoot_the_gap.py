@@ -200,7 +200,7 @@ def run(ctx: StudyContext) -> StudyResult:
         ],
         title="Shoot the Gap (thesis §3.4.1): CLF-CBF-QP (3.60) per controller",
     )
-    figures = [plot_setup(ctx.out_dir / "fig3_1_setup.png", records, traj_dir)]
+    figures = [plot_setup(ctx.out_dir / "fig3_1_setup.png", records, cfg["controllers"], traj_dir)]
     for regressor, number in (("full_rank", "3_2"), ("rank_deficient", "3_3")):
         if regressor in cfg["regressors"]:
             figures.append(plot_runs(ctx.out_dir / f"fig{number}_{regressor}.png", regressor, cfg["controllers"], traj_dir))
@@ -268,72 +268,122 @@ def _scene(ax) -> None:
     a1, a2 = env.config["ellipse_axes"]
     for center in env.config["ellipse_centers"]:
         ax.add_patch(Ellipse(center, 2 * a1, 2 * a2, color="0.7", zorder=0))
-    ax.plot(*env.config["initial_state"], "ks", label="start")
-    ax.plot(*env.config["goal"], "g*", ms=12, label="goal")
+    ax.plot(*env.config["initial_state"], "ks")
+    ax.plot(*env.config["goal"], "g*", ms=12)
 
 
-def plot_setup(path: Path, records, traj_dir: Path) -> Path:
+def _colors(controllers) -> dict:
+    """One colour per controller, the same in every figure."""
+    return {name: f"C{i % 10}" for i, name in enumerate(controllers)}
+
+
+_REGRESSOR_STYLE = {"full_rank": "-", "rank_deficient": "--"}
+
+
+def _style_key(fig, colors: dict, styles: dict[str, str], title: str) -> None:
+    """One figure legend outside the axes: a colour per controller, then the line-style key."""
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=c, lw=2) for c in colors.values()]
+    handles += [Line2D([], [], color="k", ls=ls, lw=1.2) for ls in styles.values()]
+    fig.legend(handles, [*colors, *styles], loc="outside right center", fontsize=8, title=title, title_fontsize=8)
+
+
+def plot_setup(path: Path, records, controllers, traj_dir: Path) -> Path:
     """Fig 3.1: the problem setup, with every run's path (the 0.02 m gap is at (1, −1))."""
-    fig, axes = new_figure(1, 2, size=(10, 4.5))
+    fig, axes = new_figure(1, 2, size=(11, 4.6))
+    colors = _colors(controllers)
     for ax, (xlim, ylim) in zip(axes[0], (((-1, 3.5), (-3.5, 1.5)), ((0.9, 1.1), (-1.06, -0.94)))):
         _scene(ax)
         for rec in records:
             k = rec["key"]
             data = np.load(traj_dir / f"{k['regressor']}_{k['controller']}.npz")
-            ax.plot(data["states"][:, 0], data["states"][:, 1], lw=1, label=f"{k['controller']} ({k['regressor']})")
+            ax.plot(data["states"][:, 0], data["states"][:, 1], lw=1.1, color=colors[k["controller"]], ls=_REGRESSOR_STYLE[k["regressor"]])
         ax.set_xlim(*xlim)
         ax.set_ylim(*ylim)
         ax.set_aspect("equal")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
-    axes[0][0].set_title("Shoot the Gap: setup and paths")
+    axes[0][0].set_title("Shoot the Gap: setup and paths (■ start, ★ goal)")
     axes[0][1].set_title("zoom on the 0.02 m gap")
-    axes[0][0].legend(fontsize=6)
+    _style_key(fig, colors, {r.replace("_", "-"): ls for r, ls in _REGRESSOR_STYLE.items()}, "controller / regressor")
     return save_figure(fig, path)
 
 
 def plot_runs(path: Path, regressor: str, controllers, traj_dir: Path) -> Path:
-    """Figs 3.2 / 3.3: (a) states, (b) control inputs, (c) minimum CBF value, per controller."""
-    fig, axes = new_figure(1, 3, size=(15, 4.2))
-    ax_x, ax_u, ax_h = axes[0]
-    for name in controllers:
+    """Figs 3.2 / 3.3: (a) states, (b) control inputs (one panel per controller, so that one
+    chattering input does not hide the others), (c) minimum CBF value (symlog: the approach to 0
+    and any violation stay visible next to h ≈ 1)."""
+    n = len(controllers)
+    fig, axes = new_figure(n, 3, size=(15, max(4.5, 0.85 * n + 1.0)))
+    grid = axes[0][0].get_gridspec()
+    for ax in (*axes[:, 0], *axes[:, 2]):
+        ax.remove()
+    ax_x, ax_h = fig.add_subplot(grid[:, 0]), fig.add_subplot(grid[:, 2])
+    colors = _colors(controllers)
+    for row, name in enumerate(controllers):
         data = np.load(traj_dir / f"{regressor}_{name}.npz")
-        line = ax_x.plot(data["t"], data["states"][:, 0], lw=1.2, label=f"{name} x")[0]
-        ax_x.plot(data["t"], data["states"][:, 1], lw=1.2, ls="--", color=line.get_color(), label=f"{name} y")
-        ax_u.plot(data["t"], data["u"][:, 0], lw=1.0, color=line.get_color(), label=f"{name} u_x")
-        ax_u.plot(data["t"], data["u"][:, 1], lw=1.0, ls="--", color=line.get_color(), label=f"{name} u_y")
-        ax_h.plot(data["t"], data["h_min"], lw=1.2, color=line.get_color(), label=name)
+        c = colors[name]
+        ax_x.plot(data["t"], data["states"][:, 0], lw=1.2, color=c)
+        ax_x.plot(data["t"], data["states"][:, 1], lw=1.2, ls="--", color=c)
+        ax_u = axes[row][1]
+        ax_u.plot(data["t"], data["u"][:, 0], lw=0.8, color=c)
+        ax_u.plot(data["t"], data["u"][:, 1], lw=0.8, ls="--", color=c)
+        ax_u.set_ylim(-2.8, 2.8)
+        ax_u.set_yticks([-2.5, 0.0, 2.5])
+        ax_u.tick_params(labelsize=7)
+        ax_u.text(1.01, 0.5, name, transform=ax_u.transAxes, ha="left", va="center", fontsize=8, color=c, fontweight="bold")
+        if row < n - 1:
+            ax_u.tick_params(labelbottom=False)
+        ax_h.plot(data["t"], data["h_min"], lw=1.2, color=c)
+    axes[0][1].set_title("(b) control inputs u_x (solid), u_y (dashed) [m/s]")
+    axes[n - 1][1].set_xlabel("t [s]")
+    ax_x.set_title("(a) states x (solid), y (dashed) [m]")
+    ax_x.set_xlabel("t [s]")
     ax_h.axhline(0.0, color="k", lw=0.8)
-    for ax, title in ((ax_x, "(a) states"), (ax_u, "(b) control inputs"), (ax_h, "(c) minimum CBF value")):
-        ax.set_title(title)
-        ax.set_xlabel("t [s]")
-        ax.legend(fontsize=6)
+    ax_h.axhspan(-1.0, 0.0, color="r", alpha=0.08, lw=0)
+    ax_h.set_yscale("symlog", linthresh=1e-2)
+    lowest = min(float(np.load(traj_dir / f"{regressor}_{c}.npz")["h_min"].min()) for c in controllers)
+    ax_h.set_ylim(1.5 * lowest if lowest < 0 else 0.0, 2.0)
+    ax_h.set_title("(c) minimum CBF value min_i h_i (symlog, linear below 0.01)")
+    ax_h.set_xlabel("t [s]")
+    _style_key(fig, colors, {"x / u_x": "-", "y / u_y": "--"}, "controller")
     fig.suptitle(f"Shoot the Gap, {regressor.replace('_', '-')} regressor")
     return save_figure(fig, path)
 
 
 def plot_estimates(path: Path, regressors, controllers, traj_dir: Path) -> Path:
     """Fig 3.4: θ̂ against θ* per regressor, with each estimator's fixed-time bound T marked."""
-    fig, axes = new_figure(1, len(regressors), size=(6.5 * len(regressors), 4.2))
+    fig, axes = new_figure(1, len(regressors), size=(6.0 * len(regressors) + 1.8, 4.4))
+    colors = _colors(controllers)
+    window = 11.0
+    peaks: dict[str, float] = {}
     for ax, regressor in zip(axes[0], regressors):
-        theta_true = None
+        theta_true, t_end = None, 0.0
         for name in controllers:
             data = np.load(traj_dir / f"{regressor}_{name}.npz")
             theta_true = data["theta_true"]
+            t_end = max(t_end, float(data["t"][-1]))
             if len(data["theta"]) == 0:
                 continue
+            c = colors[name]
             n = min(len(data["t"]), len(data["theta"]))
-            line = ax.plot(data["t"][:n], data["theta"][:n, 0], lw=1.2, label=f"{name} θ̂₁")[0]
-            ax.plot(data["t"][:n], data["theta"][:n, 1], lw=1.2, ls="--", color=line.get_color(), label=f"{name} θ̂₂")
+            ax.plot(data["t"][:n], data["theta"][:n, 0], lw=1.2, color=c)
+            ax.plot(data["t"][:n], data["theta"][:n, 1], lw=1.2, ls="--", color=c)
             if np.isfinite(data["bound"][0]):
-                ax.axvline(data["bound"][0], color=line.get_color(), lw=0.8, ls=":", label=f"{name} bound T")
+                ax.axvline(data["bound"][0], color=c, lw=1.0, ls=":")
+            peaks[name] = max(peaks.get(name, 0.0), float(np.max(np.abs(data["theta"][:n]))))
         for j, value in enumerate(theta_true):
-            ax.axhline(value, color="k", lw=1.0, ls="-" if j == 0 else "--", label=f"θ*_{j + 1}")
+            ax.axhline(value, color="k", lw=1.0, ls="-" if j == 0 else "--")
         ax.set_xscale("symlog", linthresh=0.01)  # the estimators settle in ms, the run lasts seconds
-        ax.set_xlim(left=0.0)
-        ax.set_ylim(-11, 11)
-        ax.set_xlabel("t [s] (symlog)")
+        ax.set_xlim(0.0, t_end)
+        ax.set_ylim(-window, window)
+        ax.set_xlabel("t [s] (symlog, linear below 0.01 s)")
+        ax.set_ylabel("θ̂")
         ax.set_title(f"({'ab'[list(regressors).index(regressor)]}) {regressor.replace('_', '-')} regressor")
-        ax.legend(fontsize=6, ncol=2)
-    fig.suptitle("Shoot the Gap: parameter estimates θ̂ and θ*")
+    labelled = {
+        (name if peak <= window else f"{name} (off the window: |θ̂| up to {peak:.1e})"): colors[name] for name, peak in peaks.items()
+    }
+    _style_key(fig, labelled, {"θ̂₁ (θ*₁: black)": "-", "θ̂₂ (θ*₂: black)": "--", "bound T": ":"}, "estimator")
+    fig.suptitle("Shoot the Gap: parameter estimates θ̂ and θ* (dotted: each estimator's fixed-time bound T)")
     return save_figure(fig, path)

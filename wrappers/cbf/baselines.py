@@ -12,6 +12,8 @@
       L_f V + L_g V·u + ∂V/∂x·d̂ ± ‖∂V/∂x‖γ ≤ δ₀ − c₁V^{1−1/μ} − c₂V^{1+1/μ}     (goal)
   The robust CLF adds +‖∂V/∂x‖γ (the worst case); ``clf_sign="code"`` subtracts it, as the
   author's code does (which relaxes the CLF instead).
+* :class:`SoftenedInputBounds` — the author's TAY code's softened input bounds (SCENARIOS.md §3.6),
+  an option of the ``tay`` filter; the thesis's QP (3.60b) keeps 𝒰 hard (the default).
 """
 
 from __future__ import annotations
@@ -140,3 +142,109 @@ class DisturbanceRobustCLF(Condition):
         Vp = max(V, 0.0)
         rate = self.c * (Vp ** (1.0 - 1.0 / self.mu) + Vp ** (1.0 + 1.0 / self.mu))
         return ConditionRows(-(grad @ ctx.g)[None, :], np.ones((1, 1)), np.array([drift + rate]), (f"{self.name}:{V_fn.name}",), np.array([V]))
+
+
+class SoftenedInputBounds(Condition):
+    """The rows of ``conditions`` on a virtual input v that may leave 𝒰 at a price — the author's TAY
+    code's softened input bounds (SCENARIOS.md §3.6 "|u_j| ≤ u_max + δ_{j+2}"; the δ's are the slots
+    of the CBF relaxations of (3.60), δ_j ≥ 1 with weight p = 10, SCENARIOS.md §3.3):
+
+        min ½vᵀWv + Σ_j ½p·δ_j²   s.t.  inner rows on v,   lo_j − δ_j ≤ v_j ≤ hi_j + δ_j,  δ_j ≥ δ_min.
+
+    The SafetyFilter keeps u ∈ 𝒰 = [lo, hi] hard, so v is split as v = u + e⁺ − e⁻ with e± ≥ 0 extra
+    variables, priced ½W_j(e⁺_j + hi_j)² and ½W_j(e⁻_j − lo_j)², and δ_j ≥ e⁺_j + e⁻_j. For every v
+    the cheapest split is u = clip_𝒰(v), e± = the excess (moving mass from u to e± costs
+    W_j(hi_j − v_j) ≥ 0 while v_j ≤ hi_j), and the split's cost is ½W_j v_j² + ½p·δ_j² + const: the
+    QP above for the minimum-norm objective (zero nominal input, as in (3.60a)). With a nonzero
+    nominal the excess is priced from 0 rather than from u_nom.
+
+    The applied input is u = clip_𝒰(v): what the plant's saturation would make of the author's v.
+    The inner rows hold for v, so for the applied input they hold only on steps without excess;
+    on the other steps there is no CBF guarantee (as on a ``relax`` fallback step), although the QP
+    reports "optimal". The excess |v_j − u_j| = e⁺_j + e⁻_j is recorded as the residual of the
+    diagnostic row ``input_excess:<j>`` (e⁺_j + e⁻_j ≥ 0, always true).
+    """
+
+    name = "soft_input"
+
+    def __init__(
+        self,
+        conditions: Sequence[Condition],
+        delta_min: float = 1.0,
+        weight: float = 10.0,
+        control_weights: Sequence[float] | None = None,
+        free_controls: Sequence[int] | None = None,
+    ) -> None:
+        if not conditions:
+            raise ConfigError("SoftenedInputBounds needs at least one condition to soften")
+        if not (weight > 0 and delta_min >= 0):
+            raise ConfigError(f"input relaxation needs weight > 0 and delta_min ≥ 0, got weight={weight}, delta_min={delta_min}")
+        self.conditions = tuple(conditions)
+        self.delta_min, self.weight = float(delta_min), float(weight)
+        self._control_weights = control_weights
+        self._free_option = free_controls
+        #: hard rows (softened by the ``relax`` fallback) if any inner condition is
+        self.safety_critical = any(c.safety_critical for c in self.conditions)
+
+    def bind(self, spec) -> None:
+        for cond in self.conditions:
+            cond.bind(spec)
+        m_all = spec.model.control_dim
+        free = np.arange(m_all) if self._free_option is None else np.asarray(sorted(set(int(i) for i in self._free_option)), dtype=int)
+        W = np.ones(m_all) if self._control_weights is None else np.asarray(self._control_weights, dtype=float)
+        if W.shape != (m_all,) or np.any(W <= 0):
+            raise ConfigError(f"control_weights must be {m_all} positive numbers, got {self._control_weights}")
+        lo, hi = spec.input_bounds.lower[free], spec.input_bounds.upper[free]
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ConfigError("softened input bounds need finite input bounds 𝒰")
+        if np.any(lo > 0) or np.any(hi < 0):
+            raise ConfigError(f"softened input bounds need 0 ∈ 𝒰 (the minimum-norm input), got [{lo.tolist()}, {hi.tolist()}]")
+        self._lo, self._hi, self._W = lo, hi, W[free]
+        self._inner_vars = [cond.extra_variables() for cond in self.conditions]
+        self._n_inner = sum(len(v) for v in self._inner_vars)
+        self._m = len(free)
+
+    def extra_variables(self):
+        m, W = self._m, self._W
+        excess_up = tuple(DecisionVariable(f"excess+:{j}", 0.0, np.inf, float(W[j]), -float(self._hi[j])) for j in range(m))
+        excess_down = tuple(DecisionVariable(f"excess-:{j}", 0.0, np.inf, float(W[j]), float(self._lo[j])) for j in range(m))
+        deltas = tuple(DecisionVariable(f"delta_u:{j}", self.delta_min, np.inf, self.weight) for j in range(m))
+        return tuple(v for vs in self._inner_vars for v in vs) + excess_up + excess_down + deltas
+
+    def reset(self, t, x) -> None:
+        for cond in self.conditions:
+            cond.reset(t, x)
+
+    def observe(self, measurement) -> None:
+        for cond in self.conditions:
+            cond.observe(measurement)
+
+    def rows(self, ctx: StepContext) -> ConditionRows:
+        parts = [cond.rows(ctx) for cond in self.conditions]
+        m, n_in = self._m, self._n_inner
+        k_in = sum(len(p.b) for p in parts)
+        k = k_in + 2 * m
+        A_u = np.zeros((k, m))
+        A_z = np.zeros((k, n_in + 3 * m))
+        b = np.zeros(k)
+        r = c = 0
+        for part in parts:
+            kk, ee = len(part.b), part.A_z.shape[1]
+            A_u[r : r + kk] = part.A_u
+            A_z[r : r + kk, c : c + ee] = part.A_z
+            A_z[r : r + kk, n_in : n_in + m] = part.A_u  # e⁺ adds to v
+            A_z[r : r + kk, n_in + m : n_in + 2 * m] = -part.A_u  # e⁻ subtracts
+            b[r : r + kk] = part.b
+            r, c = r + kk, c + ee
+        eye = np.eye(m)
+        # δ_j − e⁺_j − e⁻_j ≥ 0  (|v_j| ≤ ū_j + δ_j)
+        A_z[k_in : k_in + m, n_in : n_in + m] = -eye
+        A_z[k_in : k_in + m, n_in + m : n_in + 2 * m] = -eye
+        A_z[k_in : k_in + m, n_in + 2 * m :] = eye
+        # e⁺_j + e⁻_j ≥ 0: always true; its residual is the excess |v_j − u_j|
+        A_z[k_in + m :, n_in : n_in + m] = eye
+        A_z[k_in + m :, n_in + m : n_in + 2 * m] = eye
+        labels = tuple(label for p in parts for label in p.labels)
+        labels += tuple(f"input_bound:{j}" for j in range(m)) + tuple(f"input_excess:{j}" for j in range(m))
+        values = np.concatenate([*(p.values for p in parts), self._hi, self._hi])
+        return ConditionRows(A_u, A_z, b, labels, values)

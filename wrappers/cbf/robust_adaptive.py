@@ -14,12 +14,18 @@ Sign note: (3.51) prints r = Tr(Γ⁻¹)ηη̇ + ν on the right-hand side; its 
 bound of L_Δh·θ* on the *left* (L_F h ≥ L_f h + ν), which is what is implemented (as in the
 author's code).
 
-Remark 3.7 (``high_order``): for a constraint of relative degree 2 whose first derivative does not
-see θ (∂h/∂x·Δ(x) = 0, e.g. drag entering a velocity row and h on position), h_r is differentiated
-once more:
-      ψ₁ = L_f h − ηᵀΓ⁻¹η̇ + k₁·h_r                   (ḣ_r, exactly known)
-      L_f²h + L_g L_f h·u + ν₂(θ̂) − Γ⁻¹-weighted(η̇² + ηη̈) + k₁(L_f h − ηᵀΓ⁻¹η̇) + k₀·h_r ≥ 0
-with ν₂ the (3.53) worst case of ∂(L_f h)/∂x·Δ(x)·θ. It needs ∂f/∂x and ∂²h/∂x².
+Remark 3.7 (``high_order``): for a constraint of relative degree 2 whose first derivative sees
+neither u nor θ (∂h/∂x·g(x) = 0 and ∂h/∂x·Δ(x) = 0, e.g. drag entering a velocity row and h on
+position), h_r is differentiated once more ("continuing to differentiate h and η"):
+      ḣ_r = L_f h − ηᵀΓ⁻¹η̇                                        (exactly known)
+      ḧ_r = ∂(L_f h)/∂x·(f + g u + Δθ*) − (η̇ᵀΓ⁻¹η̇ + ηᵀΓ⁻¹η̈)
+and the row is ḧ_r + k₁ḣ_r + k₀h_r ≥ 0 with ∂(L_f h)/∂x·Δθ* replaced by its (3.53) worst case ν₂(θ̂)
+(the same argument as the proof of Theorem 3.5, applied to the row C = ∂(L_f h)/∂x·Δ):
+      L_f²h + L_g L_f h·u + ν₂(θ̂) − (η̇ᵀΓ⁻¹η̇ + ηᵀΓ⁻¹η̈) + k₁(L_f h − ηᵀΓ⁻¹η̇) + k₀·h_r ≥ 0.
+It needs ∂f/∂x and ∂²h/∂x². Why it keeps h_r ≥ 0: write s² + k₁s + k₀ = (s + λ₁)(s + λ₂) with real
+roots λ₁ ≥ λ₂ > 0 (k₁² ≥ 4k₀; complex roots let h_r oscillate through zero, so they are refused) and
+ψ = ḣ_r + λ₁h_r. The row is ψ̇ + λ₂ψ ≥ 0, so ψ(0) ≥ 0 gives ψ ≥ 0, i.e. ḣ_r ≥ −λ₁h_r, and h_r(0) ≥ 0
+gives h_r ≥ 0. Both premises, h_r(x₀) ≥ 0 and ψ(x₀) ≥ 0, are checked at reset.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from typing import Sequence
 
 import numpy as np
 
-from safe_envs.errors import ConfigError, MissingModelTermError
+from safe_envs.errors import ConfigError
 from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, StepContext
 from wrappers.cbf.class_k import ClassK, Linear
 from wrappers.cbf.uncertainty import ParameterTreatment
@@ -123,6 +129,14 @@ class RobustAdaptiveCBF(Condition):
             self.k0, self.k1 = float(high_order.get("k0", 1.0)), float(high_order.get("k1", 2.0))
             if not (self.k0 > 0 and self.k1 > 0):
                 raise ConfigError(f"high_order gains must be positive, got k0={self.k0}, k1={self.k1}")
+            disc = self.k1 * self.k1 - 4.0 * self.k0
+            if disc < 0:
+                raise ConfigError(
+                    f"high_order needs real roots of s² + k1·s + k0 (k1² ≥ 4·k0), got k1={self.k1}, k0={self.k0}: "
+                    "with complex roots ḧ_r + k1ḣ_r + k0h_r ≥ 0 lets h_r oscillate below zero"
+                )
+            #: the larger root λ₁ of s² + k₁s + k₀; the row keeps ψ = ḣ_r + λ₁h_r ≥ 0 (module docstring)
+            self.lambda1 = 0.5 * (self.k1 + np.sqrt(disc))
         self.high_order = high_order is not None
         self.parameters = parameters if parameters is not None else ErrorBoxParameters(estimator)
 
@@ -138,8 +152,11 @@ class RobustAdaptiveCBF(Condition):
         for c in self._constraints:
             if c.relative_degree == 2 and not self.high_order:
                 raise ConfigError(f"constraint {c.name!r} has relative degree 2: pass high_order={{'k1': ..., 'k0': ...}} (Remark 3.7)")
+            if c.relative_degree == 2 and c.time_varying:
+                raise ConfigError(f"high_order (Remark 3.7) is implemented for time-invariant constraints; {c.name!r} varies with t")
             if c.relative_degree > 2:
                 raise ConfigError(f"constraint {c.name!r} has relative degree {c.relative_degree} > 2, which this condition does not treat")
+        self._spec = spec
 
     def extra_variables(self):
         if not self.relaxed:
@@ -159,7 +176,8 @@ class RobustAdaptiveCBF(Condition):
         return shrink, rate, accel
 
     def reset(self, t, x):
-        shrink, _, _ = self._shrink(t)
+        shrink, shrink_rate, _ = self._shrink(t)
+        model = self._spec.model
         for c in self._constraints:
             h = float(c.value(t, x))
             if h < shrink:
@@ -167,6 +185,16 @@ class RobustAdaptiveCBF(Condition):
                     f"x₀ is outside the shrunk set S_r (3.9) for {c.name!r}: h(x₀) = {h:.4g} < ½η(0)ᵀΓ⁻¹η(0) = {shrink:.4g}; "
                     "increase Γ (k_gamma) or start further from the boundary"
                 )
+            if c.relative_degree == 2:
+                grad = c.grad(t, x)
+                self._check_second_order(c, grad, model.g(x), model.regressor(x))
+                psi = float(grad @ model.f(x)) - shrink_rate + self.lambda1 * (h - shrink)
+                if psi < 0:
+                    raise AssumptionError(
+                        f"x₀ is outside the set the Remark 3.7 row keeps invariant for {c.name!r}: "
+                        f"ψ = ḣ_r + λ₁h_r = {psi:.4g} < 0 (λ₁ = {self.lambda1:.4g}); start moving away from the boundary "
+                        "or raise k1/k0"
+                    )
 
     def rows(self, ctx: StepContext) -> ConditionRows:
         shrink, shrink_rate, shrink_accel = self._shrink(ctx.t)
@@ -197,12 +225,7 @@ class RobustAdaptiveCBF(Condition):
 
     def _second_order_terms(self, ctx, c, grad, Delta, h_r, shrink_rate, shrink_accel):
         """Remark 3.7: drift and L_gL_f h of  ḧ_r + k₁ḣ_r + k₀h_r ≥ 0  (θ enters only at the second derivative)."""
-        if np.max(np.abs(grad @ Delta)) > 1e-9 * (1.0 + np.max(np.abs(grad))):
-            raise MissingModelTermError(
-                f"high_order (Remark 3.7) needs θ to enter only the second derivative of {c.name!r} (∂h/∂x·Δ(x) = 0)"
-            )
-        if c.time_varying:
-            raise ConfigError(f"high_order (Remark 3.7) is implemented for time-invariant constraints; {c.name!r} varies with t")
+        self._check_second_order(c, grad, ctx.g, Delta)
         H = c.hessian(ctx.t, ctx.x)
         J = ctx.drift_jacobian()
         lf_h = float(grad @ ctx.f)
@@ -211,3 +234,17 @@ class RobustAdaptiveCBF(Condition):
         nu2 = self.parameters.term(ctx, d_lf_h @ Delta, lower=True)
         drift = lf2_h + nu2 - shrink_accel + self.k1 * (lf_h - shrink_rate) + self.k0 * h_r
         return drift, d_lf_h @ ctx.g
+
+    @staticmethod
+    def _check_second_order(c, grad, g, Delta) -> None:
+        """The premise of the Remark 3.7 row: neither u nor θ enters ḣ (∂h/∂x·g = 0, ∂h/∂x·Δ = 0)."""
+        tol = 1e-9 * (1.0 + float(np.max(np.abs(grad))))
+        if np.max(np.abs(grad @ g), initial=0.0) > tol:
+            raise AssumptionError(
+                f"{c.name!r} is declared relative degree 2, but u enters its first derivative (∂h/∂x·g(x) ≠ 0)"
+            )
+        if np.max(np.abs(grad @ Delta), initial=0.0) > tol:
+            raise AssumptionError(
+                f"high_order (Remark 3.7) needs θ to enter only the second derivative of {c.name!r}, "
+                "but ∂h/∂x·Δ(x) ≠ 0: θ enters ḣ, which the row treats as exactly known"
+            )
