@@ -35,6 +35,19 @@ from safe_envs.spec import SafetySpec
 _INTEGRATORS = {"euler": euler_step, "rk4": rk4_step}
 
 
+def validate_action(action: Any, shape: tuple[int, ...], what: str = "action") -> np.ndarray:
+    """``action`` as a float array of ``shape`` with finite entries, else :class:`InvalidActionError`."""
+    try:
+        a = np.asarray(action, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidActionError(f"{what} must be numeric, got {action!r}") from exc
+    if a.shape != shape:
+        raise InvalidActionError(f"{what} must have shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InvalidActionError(f"{what} must be finite, got {a}")
+    return a
+
+
 class SafeControlEnv(gym.Env, abc.ABC):
     """A continuous-time control-affine plant, stepped at ``dt``, with published safety spec."""
 
@@ -140,15 +153,7 @@ class SafeControlEnv(gym.Env, abc.ABC):
 
     def check_action(self, action: Any) -> np.ndarray:
         """Validate an action: numeric, the action space's shape, finite. Raises :class:`InvalidActionError`."""
-        try:
-            a = np.asarray(action, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise InvalidActionError(f"action must be numeric, got {action!r}") from exc
-        if a.shape != self.action_space.shape:
-            raise InvalidActionError(f"action must have shape {self.action_space.shape}, got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise InvalidActionError(f"action must be finite, got {a}")
-        return a
+        return validate_action(action, self.action_space.shape)
 
     # ------------------------------------------------------------------ Gymnasium API
     @property

@@ -23,7 +23,8 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from safe_envs.errors import ConfigError, InvalidActionError
+from safe_envs.env import validate_action
+from safe_envs.errors import ConfigError
 from safe_envs.scenarios.stochastic_robot import StochasticRobotEnv, draw_scene, goal_distance, plant_step
 
 #: noise prefetched per block, in float64 entries over all sub-envs: 32 MB, reused block after block (a
@@ -95,15 +96,7 @@ class StochasticRobotVectorEnv(gym.vector.VectorEnv):
 
     def check_actions(self, actions: Any) -> np.ndarray:
         """Validate a batch of actions (numeric, shape (N, m), finite); raises :class:`InvalidActionError`."""
-        try:
-            a = np.asarray(actions, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise InvalidActionError(f"actions must be numeric, got {actions!r}") from exc
-        if a.shape != self.action_space.shape:
-            raise InvalidActionError(f"actions must have shape {self.action_space.shape}, got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise InvalidActionError("actions must be finite")
-        return a
+        return validate_action(actions, self.action_space.shape, what="actions")
 
     # ------------------------------------------------------------------ noise
     def _draw_noise(self, active: np.ndarray) -> np.ndarray:
