@@ -16,6 +16,7 @@ _AGENTS: dict[str, tuple[str, str]] = {
     "zero": ("agents.base:ZeroPolicy", "u = 0 (minimum-norm CLF-CBF-QPs)"),
     "proportional": ("agents.base:ProportionalGoalPolicy", "u = −k(p − p_goal), saturated"),
     "bicycle-lqr": ("agents.bicycle_lqr:BicycleLQRTracker", "Appendix-A LQR goal tracking for a bicycle"),
+    "sb3": ("agents.sb3:SB3Policy", "a trained Stable-Baselines3 model (path=..., algorithm=...; the 'rl' extra)"),
     "intersection-lqr": ("agents.intersection_lqr:IntersectionLQR", "Appendix-A LQR per vehicle on intersection routes / rover goals"),
 }
 

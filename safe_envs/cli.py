@@ -41,14 +41,25 @@ def _cmd_run(args) -> int:
 
     import safe_envs  # noqa: F401  (registers the ids)
     from agents.registry import make_agent
+    from safe_envs.errors import ConfigError
     from safe_envs.plotting import save_run_figure
     from safe_envs.rollout import run_episode
     from wrappers.registry import make_filter
 
     kwargs = {"config": args.config} if args.config else {}
+    agent_options = {}
+    if args.model:
+        if args.agent != "sb3":
+            raise ConfigError("--model is the path of a trained SB3 model: use it with --agent sb3")
+        model = Path(args.model)
+        trained = model.with_name("training.json")
+        setup = json.loads(trained.read_text()) if trained.exists() else {}
+        # the agent acts in the normalized action space it was trained in
+        kwargs.update({"normalize_actions": True, **setup.get("env_kwargs", {})})
+        agent_options = {"path": model, "algorithm": setup.get("algorithm", args.algo)}
     env = gym.make(args.env_id, render_mode="rgb_array", **kwargs)
     env = make_filter(env, args.filter)
-    policy = make_agent(args.agent, env)
+    policy = make_agent(args.agent, env, **agent_options)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     episodes, summaries = [], []
@@ -78,6 +89,21 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_train(args) -> int:
+    import safe_envs  # noqa: F401  (registers the ids)
+    from agents.sb3 import train
+
+    from safe_envs.config import load_yaml
+
+    # the overrides themselves (not the file's path) go into training.json, so `run --model` can rebuild the env
+    env_kwargs = load_yaml(args.config) if args.config else {}
+    path = train(args.env_id, args.filter, args.algo, args.timesteps, args.seed, args.out, env_kwargs=env_kwargs)
+    print(f"trained {args.algo} on {args.env_id} behind filter '{args.filter}' for {args.timesteps} steps")
+    print(f"wrote {path}, {Path(args.out) / 'monitor.monitor.csv'}, {Path(args.out) / 'training.png'}")
+    print(f"evaluate: safe-envs run {args.env_id} --filter {args.filter} --agent sb3 --model {path}")
+    return 0
+
+
 def _cmd_reproduce(args) -> int:
     from safe_envs.studies.base import reproduce
 
@@ -101,6 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     sub.add_parser("list", help="list env ids, filters, estimators, agents and studies").set_defaults(fn=_cmd_list)
 
+
     run = sub.add_parser("run", help="run episodes of an env with a filter and a nominal agent")
     run.add_argument("env_id")
     run.add_argument("--filter", default="none")
@@ -109,7 +136,19 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--config", default=None, help="YAML file overriding the env's default_config()")
     run.add_argument("--out", default="runs")
+    run.add_argument("--model", default=None, help="trained SB3 model (.zip) for --agent sb3")
+    run.add_argument("--algo", default="PPO", help="SB3 algorithm of --model when no training.json is beside it")
     run.set_defaults(fn=_cmd_run)
+
+    train = sub.add_parser("train", help="train a Stable-Baselines3 agent behind a safety filter (the 'rl' extra)")
+    train.add_argument("env_id")
+    train.add_argument("--filter", default="none")
+    train.add_argument("--algo", default="PPO", help="PPO | SAC | TD3 | A2C | DDPG")
+    train.add_argument("--timesteps", type=int, default=10_000)
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--config", default=None, help="YAML file overriding the env's default_config()")
+    train.add_argument("--out", default="runs/train")
+    train.set_defaults(fn=_cmd_train)
 
     rep = sub.add_parser("reproduce", help="reproduce a thesis study")
     rep.add_argument("study")
