@@ -57,10 +57,17 @@ class FastBicycleLQR(BicycleLQRTracker):
         q_star, Q = self.reference(z, t)
         return q_star.tolist(), diagonal_double_integrator_gain(np.diagonal(Q), np.diagonal(self.R)).tolist()
 
+    def _reference_and_gain_floats(self, zl: list[float], t: float):
+        return self.reference_and_gain(np.array(zl), t)
+
     def act(self, x, t):
-        z = np.asarray(x, dtype=float)[self.agent_slice]
-        qs, K = self.reference_and_gain(z, t)
-        px, py, psi, beta, v = z.tolist()
+        zl = np.asarray(x, dtype=float)[self.agent_slice].tolist()
+        return np.array(self.act_floats(zl, t))
+
+    def act_floats(self, zl: list[float], t: float) -> tuple[float, float]:
+        """(ω⁰, a⁰) for one vehicle's [x, y, ψ, β, v] given as floats (the Appendix-A law, saturated)."""
+        qs, K = self._reference_and_gain_floats(zl, t)
+        px, py, psi, beta, v = zl
         c, s, tb = math.cos(psi), math.sin(psi), math.tan(beta)
         vx, vy = v * (c - s * tb), v * (s + c * tb)
         e = (px - qs[0], py - qs[1], vx - qs[2], vy - qs[3])
@@ -80,8 +87,13 @@ class FastBicycleLQR(BicycleLQRTracker):
             det = -v * sec2
             omega = (r0 * s11 - s01 * r1) / det
             accel = (s00 * r1 - s10 * r0) / det
-        lo, hi = self._u_lo, self._u_hi
-        return np.array([min(max(omega, lo[0]), hi[0]), min(max(accel, lo[1]), hi[1])])
+        lo, hi = self._bounds
+        return min(max(omega, lo[0]), hi[0]), min(max(accel, lo[1]), hi[1])
+
+    def bind(self, env):
+        super().bind(env)
+        self._bounds = (self._u_lo.tolist(), self._u_hi.tolist())
+        return self
 
 
 class RouteLQRTracker(FastBicycleLQR):
@@ -126,6 +138,9 @@ class RouteLQRTracker(FastBicycleLQR):
     def reference_and_gain(self, z, t):
         return self._reference_floats(z), self._K
 
+    def _reference_and_gain_floats(self, zl, t):
+        return self._reference_floats(zl), self._K
+
 
 class IntersectionLQR(Policy):
     """Joint nominal u⁰ = [ω⁰_1, a⁰_1, …] from one Appendix-A tracker per vehicle."""
@@ -166,4 +181,8 @@ class IntersectionLQR(Policy):
         return self
 
     def act(self, x, t):
-        return np.concatenate([tr.act(x, t) for tr in self.trackers])
+        xl = np.asarray(x, dtype=float).tolist()
+        u = []
+        for tr in self.trackers:
+            u.extend(tr.act_floats(xl[tr.agent_slice], t))
+        return np.array(u)

@@ -1,13 +1,21 @@
-"""Intersection study performance: per-step filter cost and the 6000-trial wall time (thesis §2.3.1).
+"""Intersection study performance: per-step costs and the 6000-trial wall time (thesis §2.3.1).
 
-    python benchmarks/intersection.py [--trials-per-row 50] [--workers 2]
+    python benchmarks/intersection.py [--trials-per-row 40] [--workers 2] [--episodes 5]
 
-Reports, measured in this one run:
-* per controller, the mean cost of one centralized filter step (``SafetyFilter.filter``: rows +
-  QP) and of one full env step with the nominal LQR, and the QP solve alone (the floor), plus the
-  same QP through qpsolvers→clarabel for the ratio;
-* the wall time of ``reproduce("intersection")`` for ``--trials-per-row`` trials on every row with
-  ``--workers`` processes, and its linear extrapolation to 1000 trials per row (6000 trials).
+Everything is measured in this one run (absolute numbers move with the machine's load; the ratios
+are what to compare):
+
+* per controller (left_turn, ``--episodes`` seeded trials of the study's setup): the mean cost of
+  one study step split into the nominal LQR, the safety filter (``SafetyFilter.filter``: rows + QP
+  + diagnostics), the base env step (physics, constraints, exits) and the wrapper rest;
+* the collision rows on the same recorded states through the three implementations: the scalar
+  path of small scenes, the vectorized path, and the generic conditions over the barrier objects
+  (ZeroingCBF over FF/RFF barriers, the Hessian form of the exponential CBF) — the ratios are the
+  speed-up of the pair-vectorized code;
+* the QP alone: daqp (the filter's backend) and qpsolvers→clarabel on the same problems;
+* the study: ``reproduce("intersection")`` with ``--trials-per-row`` trials on every row, first in
+  one process, then with ``--workers`` processes; ms/trial, the parallel speed-up (which shows
+  whether the cores were free), and the extrapolation to 1000 trials per row (6000 trials).
 """
 
 from __future__ import annotations
@@ -16,77 +24,132 @@ import argparse
 import tempfile
 import time
 
-import gymnasium as gym
 import numpy as np
 
-import safe_envs  # noqa: F401
-from agents.registry import make_agent
+from safe_envs.spec import SafetySpec
 from safe_envs.studies.base import reproduce
-from wrappers import make_filter
-from wrappers.qp import make_solver
+from safe_envs.studies.intersection import _setup, trial_seed
+from wrappers.cbf.base import StepContext
+from wrappers.cbf.exponential import ExponentialCBF
+from wrappers.cbf.future_focused import CollisionCBF
+from wrappers.cbf.zeroing import ZeroingCBF
+from wrappers.filter import find_filter
+from wrappers.qp import available_solver_names, make_solver
+
+CONTROLLERS = ("cbf", "ff-cbf", "rff-cbf")
 
 
-def step_costs(controller: str, scenario: str = "left_turn", episodes: int = 5) -> dict:
-    env = make_filter(gym.make("safe_envs/Intersection-v0", disable_env_checker=True, scenario=scenario), controller, record_timing=False)
-    policy = make_agent(None, env)
-    base = env.unwrapped
-    filt_t, step_t, qp_t, clarabel_t, n = 0.0, 0.0, 0.0, 0.0, 0
-    clarabel = make_solver("qpsolvers:clarabel") if "qpsolvers:clarabel" in __import__("wrappers.qp", fromlist=["x"]).available_solver_names() else None
+def step_costs(controller: str, episodes: int) -> tuple[dict, list]:
+    """Mean µs per study step of each part, and (t, x, u_nominal) samples for the row benchmarks."""
+    env, policy = _setup("left_turn", controller, {}, {})
+    base, filt = env.unwrapped, find_filter(env)
+    parts = {"nominal": 0.0, "filter": 0.0, "base_env": 0.0, "total": 0.0}
+    original_filter, original_step = filt.filter, type(base).step
+
+    def timed_filter(*args):
+        t0 = time.perf_counter()
+        out = original_filter(*args)
+        parts["filter"] += time.perf_counter() - t0
+        return out
+
+    def timed_step(self, action):
+        t0 = time.perf_counter()
+        out = original_step(self, action)
+        parts["base_env"] += time.perf_counter() - t0
+        return out
+
+    filt.filter, type(base).step = timed_filter, timed_step
+    samples, n = [], 0
+    try:
+        for k in range(episodes):
+            env.reset(seed=trial_seed(0, k))
+            policy.reset()
+            done = False
+            while not done:
+                t0 = time.perf_counter()
+                u = policy.act(base.state, base.t)
+                t1 = time.perf_counter()
+                if n % 10 == 0:
+                    samples.append((base.t, base.state, u))
+                _, _, term, trunc, _ = env.step(u)
+                t2 = time.perf_counter()
+                parts["nominal"] += t1 - t0
+                parts["total"] += t2 - t0
+                done = term or trunc
+                n += 1
+    finally:
+        del filt.filter
+        type(base).step = original_step
+    out = {k: 1e6 * v / n for k, v in parts.items()}
+    out["wrapper_rest"] = out["total"] - out["nominal"] - out["filter"] - out["base_env"]
+    out["steps"] = n
+    return out, samples
+
+
+def _mean_us(fn, items, repeat: int = 3) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for it in items:
+            fn(it)
+        best = min(best, time.perf_counter() - t0)
+    return 1e6 * best / len(items)
+
+
+def row_costs(controller: str, samples: list) -> dict:
+    """µs per evaluation of the collision rows: scalar path, vectorized path, generic conditions."""
+    env, _ = _setup("left_turn", controller, {}, {})
+    filt = find_filter(env)
+    spec = filt.safety_spec
+    ctxs = [StepContext._build_split(spec, t, x, u, 0.01, filt._split) for t, x, u in samples]
+    cond = next(c for c in filt.conditions if isinstance(c, (CollisionCBF, ExponentialCBF)))
+    if isinstance(cond, CollisionCBF):
+        scalar, vector = cond._rows_floats, cond._rows_vectorized
+        generic = ZeroingCBF(alpha=cond.alpha)
+        generic.bind(SafetySpec(spec.model, cond.barriers, spec.input_bounds))
+        generic_rows = generic.rows
+    else:
+        scalar, vector, generic_rows = cond._pair_rows_floats, cond._pair_rows, cond._generic_rows
+    qps = [filt.build_qp(t, x, u)[0] for t, x, u in samples]
     daqp = make_solver("daqp")
-    for seed in range(episodes):
-        env.reset(seed=seed)
-        done = False
-        while not done:
-            t0 = time.perf_counter()
-            u_nom = policy.act(base.state, base.t)
-            t1 = time.perf_counter()
-            env.filter(base.t, base.state, u_nom)
-            t2 = time.perf_counter()
-            _, _, term, trunc, _ = env.step(u_nom)
-            t3 = time.perf_counter()
-            done = term or trunc
-            step_t += t3 - t2 + t1 - t0  # the step re-runs the filter: count nominal + step
-            filt_t += t2 - t1
-            if n % 10 == 0:
-                qp, _ = env.build_qp(base.t, base.state, u_nom)
-                s0 = time.perf_counter()
-                daqp.solve(*qp)
-                s1 = time.perf_counter()
-                qp_t += s1 - s0
-                if clarabel is not None:
-                    clarabel.solve(*qp)
-                    clarabel_t += time.perf_counter() - s1
-            n += 1
-    k = (n + 9) // 10
+    clarabel = make_solver("qpsolvers:clarabel") if "qpsolvers:clarabel" in available_solver_names() else None
     return {
-        "steps": n,
-        "filter_us": 1e6 * filt_t / n,
-        "env_step_with_filter_us": 1e6 * step_t / n,
-        "daqp_solve_us": 1e6 * qp_t / k,
-        "qpsolvers_clarabel_us": 1e6 * clarabel_t / k if clarabel is not None else float("nan"),
+        "scalar": _mean_us(scalar, ctxs),
+        "vectorized": _mean_us(vector, ctxs),
+        "generic": _mean_us(generic_rows, ctxs),
+        "daqp": _mean_us(lambda qp: daqp.solve(*qp), qps),
+        "clarabel": _mean_us(lambda qp: clarabel.solve(*qp), qps[::5], 1) if clarabel is not None else float("nan"),
     }
+
+
+def study_time(trials_per_row: int, workers: int) -> tuple[float, int]:
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        result = reproduce("intersection", out_dir=out, trials=trials_per_row, workers=workers)
+        return time.perf_counter() - start, result.trials
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--trials-per-row", type=int, default=50)
+    ap.add_argument("--trials-per-row", type=int, default=40)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--episodes", type=int, default=5)
     args = ap.parse_args()
-    print("per-step costs (left_turn, 5 episodes each):")
-    for controller in ("cbf", "ff-cbf", "rff-cbf"):
-        c = step_costs(controller)
+    print(f"per study step (left_turn, {args.episodes} trials each), µs:")
+    print("  controller  total   nominal  filter  base env  rest | collision rows: scalar  vectorized  generic (ratio) | QP daqp  clarabel")
+    for controller in CONTROLLERS:
+        c, samples = step_costs(controller, args.episodes)
+        r = row_costs(controller, samples)
         print(
-            f"  {controller:8s} filter {c['filter_us']:7.1f} µs | full step (nominal + filter + env) {c['env_step_with_filter_us']:7.1f} µs"
-            f" | daqp QP alone {c['daqp_solve_us']:5.1f} µs | qpsolvers→clarabel {c['qpsolvers_clarabel_us']:7.1f} µs"
+            f"  {controller:9s} {c['total']:6.1f}  {c['nominal']:6.1f}  {c['filter']:6.1f}  {c['base_env']:7.1f}  {c['wrapper_rest']:5.1f}"
+            f" |  {r['scalar']:20.1f}  {r['vectorized']:9.1f}  {r['generic']:7.1f} ({r['generic'] / r['scalar']:4.1f}x)"
+            f" | {r['daqp']:7.1f}  {r['clarabel']:8.1f}"
         )
-    with tempfile.TemporaryDirectory() as out:
-        start = time.perf_counter()
-        result = reproduce("intersection", out_dir=out, trials=args.trials_per_row, workers=args.workers)
-        elapsed = time.perf_counter() - start
-    total = result.trials
-    per_trial = elapsed / total
-    print(f"study: {total} trials ({args.trials_per_row}/row) in {elapsed:.1f} s with {args.workers} workers = {1e3 * per_trial:.1f} ms/trial")
-    print(f"extrapolated to 6000 trials (1000/row): {6000 * per_trial / 60:.1f} min (target ≤ 10 min)")
+    one, total = study_time(args.trials_per_row, 1)
+    many, _ = study_time(args.trials_per_row, args.workers)
+    print(f"study, {total} trials ({args.trials_per_row}/row): 1 process {1e3 * one / total:.1f} ms/trial;"
+          f" {args.workers} workers {1e3 * many / total:.1f} ms/trial (parallel speed-up {one / many:.2f}x)")
+    print(f"extrapolated to 6000 trials (1000/row) with {args.workers} workers: {6000 * many / total / 60:.1f} min (target ≤ 10 min)")
 
 
 if __name__ == "__main__":

@@ -36,4 +36,4 @@ agent:
   q_max: 40.0
   r: [1.0, 0.1]
   low_speed_eps: 0.1     # code: 0.001, which lets β drift to ±π/2 at near-zero speed in simulation
-  signed_low_speed: true
+  signed_low_speed: false  # thesis Appendix A (a⁰ = ‖μ‖); see docs/intersection.md "Rover configuration"

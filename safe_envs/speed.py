@@ -27,13 +27,20 @@ class _SpeedConstraint(Constraint):
         self.v_max = None if v_max is None else float(v_max)
 
     def _speed(self, x):
-        return np.asarray(x, dtype=float)[..., self.index]
+        x = np.asarray(x, dtype=float)
+        if x.ndim == 1:  # one state: a float (numpy scalar arithmetic costs more than the formula)
+            return float(x[self.index])
+        return x[..., self.index]
 
     def _unit(self, x, slope):
         x = np.asarray(x, dtype=float)
         out = np.zeros(x.shape)
         out[..., self.index] = slope
         return out
+
+    @staticmethod
+    def _out(h):
+        return np.float64(h) if isinstance(h, float) else h
 
     def hessian(self, t, x):
         x = np.asarray(x, dtype=float)
@@ -54,7 +61,7 @@ class SpeedEnvelope(_SpeedConstraint):
 
     def value(self, t, x):
         v = self._speed(x)
-        return (self.v_max - v) * v
+        return self._out((self.v_max - v) * v)
 
     def grad(self, t, x):
         return self._unit(x, self.v_max - 2.0 * self._speed(x))
@@ -67,7 +74,7 @@ class SpeedLimit(_SpeedConstraint):
         super().__init__(name, index, v_max)
 
     def value(self, t, x):
-        return self.v_max - self._speed(x)
+        return self._out(self.v_max - self._speed(x))
 
     def grad(self, t, x):
         return self._unit(x, -1.0)
@@ -77,7 +84,8 @@ class NoReverse(_SpeedConstraint):
     """h = v (author's code, SCENARIOS.md §2.4)."""
 
     def value(self, t, x):
-        return self._speed(x).copy()
+        v = self._speed(x)
+        return np.float64(v) if isinstance(v, float) else v.copy()
 
     def grad(self, t, x):
         return self._unit(x, 1.0)

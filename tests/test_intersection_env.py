@@ -188,3 +188,22 @@ def test_cbf_on_the_intersection_is_the_exponential_0_cbf():
     env = make_filter(_env(), "cbf")
     assert [type(c).__name__ for c in env.conditions] == ["ExponentialCBF", "ZeroingCBF"]
     assert env.conditions[0].l0 == 10.0 and env.conditions[0].l1 == pytest.approx(math.sqrt(60.0))
+
+
+@pytest.mark.parametrize("speed_constraint", ["product", "linear"])
+def test_fast_constraint_values_equal_the_spec(speed_constraint, rng):
+    """IntersectionEnv.constraint_values (floats, the per-step path) returns exactly spec.values."""
+    env = _env(speed_constraint=speed_constraint).unwrapped
+    env.reset(seed=0)
+    for _ in range(20):
+        env._state = rng.normal(size=20) * 6
+        fast, generic = env.constraint_values(), env.safety_spec.values(env.t, env._state)
+        assert list(fast) == list(generic) and fast == generic
+
+
+def test_route_projection_memo_matches_a_fresh_projection(rng):
+    route = make_route("east", "left", 12.0, 3.0, 225.0)
+    for p in rng.normal(size=(50, 2)) * 8:
+        first = route.project(float(p[0]), float(p[1]))
+        assert route.project(float(p[0]), float(p[1])) is first  # the remembered query
+        assert first == route._project(float(p[0]), float(p[1]))

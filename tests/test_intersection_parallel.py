@@ -91,6 +91,32 @@ def test_rover_configuration_runs_decentralized():
     assert worst >= -1e-2
 
 
+def test_rovers_reach_their_goals_and_the_signed_low_speed_rule_stalls_them():
+    """§2.3.2 in simulation: with the thesis's Appendix-A low-speed rule (a⁰ = ‖μ‖) all five rovers
+    reach their goals; the author's ±‖μ‖ asks a slow rover whose goal is behind it to reverse, which
+    the no-reverse constraint (2.9) forbids while ω⁰ = 0 keeps it from turning — it stalls, far from
+    every other rover (docs/intersection.md, "Rover configuration")."""
+    for signed in (False, True):
+        penv = make_filter(parallel_env(config=str(configs_dir() / "rovers.yaml")), "rff-cbf")
+        scene = penv.env.scene
+        policy = make_agent(None, scene)
+        for tracker in policy.trackers:
+            tracker.signed_low_speed = signed
+        penv.reset(seed=0)
+        while penv.agents:
+            u = policy.act(scene.state, scene.t)
+            penv.step({a: u[2 * i : 2 * i + 2] for i, a in enumerate(penv.possible_agents)})
+        if not signed:
+            assert all(scene.exited) and not scene.deadlock
+        else:
+            assert scene.deadlock
+            z = scene.state.reshape(5, 5)
+            for i in (k for k, e in enumerate(scene.exited) if not e):
+                others = [j for j in range(5) if j != i]
+                assert min(np.hypot(*(z[i, :2] - z[j, :2])) for j in others) > 1.0  # not blocked by a neighbour
+                assert abs(z[i, 4]) < 0.1  # below the low-speed threshold, where ω⁰ = 0
+
+
 def test_filter_needs_an_agent_view():
     class NoViews:
         possible_agents = ["a"]

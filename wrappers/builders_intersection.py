@@ -8,7 +8,8 @@ Each builds one SafetyFilter with
 * one collision row per PairDistance constraint h0_ij (2.28d):
   ``e-cbf`` the exponential CBF on h0 (l0 = 10, l1 = √60, the "0-CBF" of §2.3.1),
   ``ff-cbf`` the FF-CBF (2.17) with α(h) = 10h, ``rff-cbf`` the RFF-CBF (2.23) with α0 = k0·h0,
-  k0 = 0.1·max(τ̂ − 1, 10⁻³); τ̄ = 5 s, k = 1000, ε = 10⁻³ (§2.3.1, SCENARIOS.md §0.3).
+  k0 = 0.1·max(τ̂ − 1, 10⁻³); τ̄ = 5 s, k = 1000, ε = 10⁻³ (§2.3.1, SCENARIOS.md §0.3);
+  ``prediction: turning`` uses the turning-agent prediction of §2.2.2 (wrappers/cbf/turning.py).
 
 Which controls the QP decides is ``free_controls`` (the scenario sets the centralized
 accelerations-only QP (2.26)–(2.28); the decentralized agent views set the ego's controls (2.7)).
@@ -41,6 +42,9 @@ def collision_defaults() -> dict[str, Any]:
         "alpha_mode": "linear",  # | "h0_scaled": α(h) = h0·h, the CDC-era code (§11 #6)
         # α0 of (2.23): k0 = gain·max(τ̂ − offset, floor) ("tau_scaled") | gain ("constant", rovers)
         "relaxation": {"mode": "tau_scaled", "gain": 0.1, "offset": 1.0, "floor": 1e-3},
+        # zero-control prediction: "constant_velocity" (§2.2.1, the thesis's studies) | "turning" (§2.2.2, (2.16))
+        "prediction": "constant_velocity",
+        "turning_samples": 50,  # samples of [0, τ̄] bracketing the minimizers of D² (turning prediction)
         "l0": 10.0,  # e-cbf: ḧ0 + l1 ḣ0 + l0 h0 ≥ 0 (§11 #5)
         "l1": 60.0**0.5,
         "speed_alpha": "linear:10",  # α_i of the speed rows (2.28c)
@@ -90,6 +94,8 @@ def _build(env: gym.Env, name: str, options: dict) -> SafetyFilter:
     opts = resolve_options(env, name, collision_defaults(), options)
     spec, collision, speed = _split_constraints(env, opts, name)
     if name == "e-cbf":
+        if opts["prediction"] != "constant_velocity":
+            raise ConfigError("'prediction' is an option of the future-focused filters (ff-cbf, rff-cbf); the e-cbf predicts nothing")
         pair_condition = ExponentialCBF(collision, opts["l0"], opts["l1"])
     else:
         relax = merge_config(collision_defaults()["relaxation"], opts["relaxation"], where="relaxation")
@@ -101,6 +107,8 @@ def _build(env: gym.Env, name: str, options: dict) -> SafetyFilter:
             alpha=parse_class_k(opts["alpha"]),
             alpha_mode=opts["alpha_mode"],
             name=name,
+            prediction=opts["prediction"],
+            turning_samples=int(opts["turning_samples"]),
         )
     return _filter(env, _speed_conditions(spec, speed, opts) + [pair_condition], opts, name)
 

@@ -131,15 +131,23 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         bounds = self.safety_spec.input_bounds
         self._lb = np.concatenate([bounds.lower[free], [v.lower for v in flat]])
         self._ub = np.concatenate([bounds.upper[free], [v.upper for v in flat]])
+        self._split = StepContext.split_plan(self.safety_spec, self._free, self._fixed)
+        #: conditions that override observe() (the others need no Measurement)
+        self._observers = [c for c in self.conditions if type(c).observe is not Condition.observe]
         self._last_u = np.zeros(m_all)
         self._reset_totals()
 
     # ------------------------------------------------------------------ the filter itself
     def build_qp(self, t: float, x: np.ndarray, u_nominal: np.ndarray):
         """Assemble (P, q, A, b, lb, ub) and the per-condition rows at (t, x)."""
-        ctx = StepContext.build(self.safety_spec, t, x, u_nominal, self.env.unwrapped.dt, self._free, self._fixed)
-        q = np.concatenate([-self._w_u * ctx.u_nominal, self._q_extra])
+        ctx = StepContext.from_plan(self.safety_spec, t, x, u_nominal, self.env.unwrapped.dt, self._split)
         parts = [cond.rows(ctx) for cond in self.conditions]
+        if self._n == self._m:  # no extra variables: the rows are the A_u blocks stacked
+            q = -self._w_u * ctx.u_nominal
+            A = np.concatenate([p.A_u for p in parts], dtype=float) if parts else np.zeros((0, self._n))
+            b = np.concatenate([p.b for p in parts], dtype=float) if parts else np.zeros(0)
+            return (self._P, q, A, b, self._lb, self._ub), parts
+        q = np.concatenate([-self._w_u * ctx.u_nominal, self._q_extra])
         k = sum(len(p.b) for p in parts)
         A = np.zeros((k, self._n))
         b = np.empty(k)
@@ -158,19 +166,19 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         (P, q, A, b, lb, ub), parts = self.build_qp(t, x, u_nominal)
         sol = self.solver.solve(P, q, A, b, lb, ub)
         fallback, slack, z = None, None, None
-        bounds = self.safety_spec.input_bounds
-        u = bounds.clip(np.asarray(u_nominal, dtype=float))  # fixed controls keep their bounded nominal values
+        u_nom = np.asarray(u_nominal, dtype=float)
+        u_bounded = self.safety_spec.input_bounds.clip(u_nom)  # fixed controls keep their bounded nominal values
+        u = u_bounded.copy()
         if sol.status == "optimal":
             z = sol.x
             self._set_free(u, z[: self._m])
         else:
             fallback = self.fallback_name
             u, z, slack = self._apply_fallback(t, x, u, P, q, A, b, lb, ub, parts, sol)
-        u_bounded = bounds.clip(np.asarray(u_nominal, dtype=float))
         diag = {
-            "u_nominal": np.asarray(u_nominal, dtype=float).copy(),
+            "u_nominal": u_nom.copy(),
             "u_safe": u.copy(),
-            "intervened": bool(np.max(np.abs(u - u_bounded)) > 1e-6 * (1.0 + np.max(np.abs(u_bounded)))),
+            "intervened": bool(np.abs(u - u_bounded).max() > 1e-6 * (1.0 + np.abs(u_bounded).max())),
             "status": sol.status,
             "fallback": fallback,
             "solve_time_s": sol.solve_time_s if self.record_timing else None,
@@ -233,15 +241,17 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
     @staticmethod
     def _row_diagnostics(parts, A, b, z, slack) -> dict:
         out, r = {}, 0
-        residual = A @ z - b if z is not None else None
+        residual = (A @ z - b).tolist() if z is not None else None
+        slack = slack.tolist() if slack is not None else None
         for part in parts:
+            values = np.asarray(part.values, dtype=float).tolist()
             for j, label in enumerate(part.labels):
                 if label in out:  # two conditions guarding the same constraint (a composite filter)
                     label = f"{label}#{r}"
                 out[label] = {
-                    "value": float(part.values[j]),
-                    "residual": None if residual is None else float(residual[r]),
-                    "slack": None if slack is None else float(slack[r]),
+                    "value": values[j],
+                    "residual": None if residual is None else residual[r],
+                    "slack": None if slack is None else slack[r],
                 }
                 r += 1
         return out
@@ -268,11 +278,12 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         t, x = base.t, base.state
         u, diag = self.filter(t, x, u_nom)
         obs, reward, terminated, truncated, info = self.env.step(base.control_to_action(u))
-        measurement = Measurement(t=t, x=x, u=u, x_next=base.state, dt=base.dt, xdot=base.state_derivative)
-        for est in self.estimators:
-            est.update(measurement)
-        for cond in self.conditions:
-            cond.observe(measurement)
+        if self.estimators or self._observers:
+            measurement = Measurement(t=t, x=x, u=u, x_next=base.state, dt=base.dt, xdot=base.state_derivative)
+            for est in self.estimators:
+                est.update(measurement)
+            for cond in self._observers:
+                cond.observe(measurement)
         self._last_u = u
         tot = self._totals
         tot["steps"] += 1

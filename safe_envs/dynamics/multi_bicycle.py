@@ -77,6 +77,15 @@ class MultiBicycle(ControlAffineModel):
         return z.reshape(z.shape[:-1] + (self.n_agents, AGENT_STATE_DIM))
 
     def f(self, z):
+        z = np.asarray(z, dtype=float)
+        if z.ndim == 1 and z.shape[0] == self.state_dim:  # one joint state: strided views, no reshape
+            psi, beta, v = z[PSI::AGENT_STATE_DIM], z[BETA::AGENT_STATE_DIM], z[V::AGENT_STATE_DIM]
+            c, s, tb = np.cos(psi), np.sin(psi), np.tan(beta)
+            out = np.zeros(self.state_dim)
+            out[X::AGENT_STATE_DIM] = v * (c - s * tb)  # (2.8a)
+            out[Y::AGENT_STATE_DIM] = v * (s + c * tb)  # (2.8b)
+            out[PSI::AGENT_STATE_DIM] = v * tb / self.lr  # (2.8c)
+            return out
         b = self.blocks(z)
         psi, beta, v = b[..., PSI], b[..., BETA], b[..., V]
         c, s, tb = np.cos(psi), np.sin(psi), np.tan(beta)
@@ -85,6 +94,16 @@ class MultiBicycle(ControlAffineModel):
         out[..., Y] = v * (s + c * tb)  # (2.8b)
         out[..., PSI] = v * tb / self.lr  # (2.8c)
         return out.reshape(np.shape(z))
+
+    def xdot(self, x, u, theta=None):
+        """f(z) + g u: g only routes ω_i to β̇_i (2.8d) and a_i to v̇_i (2.8e), so u is added there."""
+        if theta is not None:
+            return super().xdot(x, u, theta)
+        dx = self.f(x)
+        u = np.asarray(u, dtype=float)
+        dx[..., BETA::AGENT_STATE_DIM] += u[..., OMEGA::AGENT_CONTROL_DIM]
+        dx[..., V::AGENT_STATE_DIM] += u[..., ACCEL::AGENT_CONTROL_DIM]
+        return dx
 
     def g(self, z):
         shape = np.shape(z)[:-1]

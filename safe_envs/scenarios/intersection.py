@@ -144,7 +144,7 @@ class IntersectionEnv(SafeControlEnv):
             self._setup_lanes()
         n = self.n_vehicles
         model = MultiBicycle(n, float(c["lr"]))
-        bodies = [BicycleBody(f"vehicle_{i}", AGENT_STATE_DIM * i) for i in range(n)]
+        bodies = [BicycleBody(f"vehicle_{i}", AGENT_STATE_DIM * i, float(c["lr"])) for i in range(n)]
         constraints = []
         #: names of the constraints that involve vehicle i (its speed rows and its pairs)
         self.agent_constraints = [[] for _ in range(n)]
@@ -164,6 +164,7 @@ class IntersectionEnv(SafeControlEnv):
             self.agent_constraints[i].append(f"h0_{i}_{j}")
             self.agent_constraints[j].append(f"h0_{i}_{j}")
         self.bodies = tuple(bodies)
+        self._fast_values = self._constraint_value_plan(constraints)
         limits = np.tile([float(c["omega_max"]), float(c["accel_max"])], n)
         for name in CENTRALIZED_FILTERS:
             # the centralized controller (2.26)–(2.28): ω = bounded nominal, the QP decides the a_i
@@ -174,6 +175,44 @@ class IntersectionEnv(SafeControlEnv):
             input_bounds=InputBounds.symmetric(limits),
             metadata={"n_agents": n, "pairs": self.pairs, "agent_state_dim": AGENT_STATE_DIM},
         )
+
+    @staticmethod
+    def _constraint_value_plan(constraints) -> list[tuple]:
+        """Per constraint (kind, name, indices, constant) so constraint_values() runs on floats.
+
+        The values are the constraints' own formulas (h0 (2.13), h_s (2.9), v_max − v, v), on the
+        same float operations as their ``value`` methods (tested equal to ``spec.values``).
+        """
+        plan = []
+        for c in constraints:
+            if isinstance(c, PairDistance):
+                plan.append(("pair", c.name, c.body_i.offset, c.body_j.offset, c.distance**2))
+            elif isinstance(c, SpeedEnvelope):
+                plan.append(("envelope", c.name, c.index, 0, c.v_max))
+            elif isinstance(c, SpeedLimit):
+                plan.append(("limit", c.name, c.index, 0, c.v_max))
+            elif isinstance(c, NoReverse):
+                plan.append(("no_reverse", c.name, c.index, 0, 0.0))
+            else:
+                plan.append(("generic", c.name, c, 0, 0.0))
+        return plan
+
+    def constraint_values(self) -> dict[str, float]:
+        z = self._state.tolist()
+        out = {}
+        for kind, name, i, j, k in self._fast_values:
+            if kind == "pair":
+                dx, dy = z[i] - z[j], z[i + 1] - z[j + 1]
+                out[name] = dx * dx + dy * dy - k
+            elif kind == "envelope":
+                out[name] = (k - z[i]) * z[i]
+            elif kind == "limit":
+                out[name] = k - z[i]
+            elif kind == "no_reverse":
+                out[name] = z[i]
+            else:
+                out[name] = float(i.value(self.t, self._state))
+        return out
 
     def _setup_lanes(self) -> None:
         c = self.config
@@ -287,8 +326,13 @@ class IntersectionEnv(SafeControlEnv):
         return self.safety_spec.model.xdot(x, u)
 
     def _post_step(self, x):
-        psi = x[PSI::AGENT_STATE_DIM]
-        x[PSI::AGENT_STATE_DIM] = np.where(psi > math.pi, psi - 2 * math.pi, np.where(psi <= -math.pi, psi + 2 * math.pi, psi))
+        # wrap ψ_i to (−π, π] (SCENARIOS.md §0.2)
+        for k in range(PSI, self.n_vehicles * AGENT_STATE_DIM, AGENT_STATE_DIM):
+            psi = x[k]
+            if psi > math.pi:
+                x[k] = psi - 2 * math.pi
+            elif psi <= -math.pi:
+                x[k] = psi + 2 * math.pi
         return x
 
     def _reward(self, x, u, x_next):
@@ -304,19 +348,19 @@ class IntersectionEnv(SafeControlEnv):
         if all(self.exited):
             return True
         d2min = (2.0 * float(self.config["safe_radius"])) ** 2
-        blocks = x.reshape(self.n_vehicles, AGENT_STATE_DIM)
+        z = x.tolist()
         for i, j in self.pairs:
-            dx, dy = blocks[i, 0] - blocks[j, 0], blocks[i, 1] - blocks[j, 1]
+            dx, dy = z[5 * i] - z[5 * j], z[5 * i + 1] - z[5 * j + 1]
             if dx * dx + dy * dy < d2min:
                 self.collision = True
         if self.collision and self.config["terminate_on_collision"]:
             return True
         window = int(round(float(self.config["stop_window"]) / self.dt))
         if len(self._trajectory) > window:
-            past = self._trajectory[-window - 1].reshape(self.n_vehicles, AGENT_STATE_DIM)
-            moved = np.hypot(blocks[:, 0] - past[:, 0], blocks[:, 1] - past[:, 1])
-            waiting = [not e for e in self.exited]
-            if all(m < float(self.config["stop_distance"]) for m, w in zip(moved, waiting) if w):
+            past = self._trajectory[-window - 1]
+            moved = np.hypot(x[0::AGENT_STATE_DIM] - past[0::AGENT_STATE_DIM], x[1::AGENT_STATE_DIM] - past[1::AGENT_STATE_DIM]).tolist()
+            stop = float(self.config["stop_distance"])
+            if all(m < stop for m, e in zip(moved, self.exited) if not e):
                 self.deadlock = True
                 return True
         return False

@@ -42,14 +42,18 @@ class Line:
     x1: float
     y1: float
 
+    def __post_init__(self) -> None:
+        # length and unit tangent, computed once (closest() runs per vehicle per step)
+        L = math.hypot(self.x1 - self.x0, self.y1 - self.y0)
+        object.__setattr__(self, "_geom", (L, (self.x1 - self.x0) / L, (self.y1 - self.y0) / L))
+
     @property
     def length(self) -> float:
-        return math.hypot(self.x1 - self.x0, self.y1 - self.y0)
+        return self._geom[0]
 
     def closest(self, px: float, py: float):
         """(local s, point, unit tangent, curvature) of the closest point to p."""
-        L = self.length
-        tx, ty = (self.x1 - self.x0) / L, (self.y1 - self.y0) / L
+        L, tx, ty = self._geom
         s = min(max((px - self.x0) * tx + (py - self.y0) * ty, 0.0), L)
         return s, self.x0 + s * tx, self.y0 + s * ty, tx, ty, 0.0
 
@@ -109,15 +113,27 @@ class Route:
         self.length = s
         self.s_exit = float(s_exit)
         self.approach, self.kind = approach, kind
+        self._last = (None, None, None)
 
     def project(self, px: float, py: float) -> Projection:
+        """The closest route point to (px, py) (the last query is remembered: the env's progress and
+        the next nominal step project the same position)."""
+        lx, ly, last = self._last
+        if px == lx and py == ly:
+            return last
+        best = self._project(px, py)
+        self._last = (px, py, best)
+        return best
+
+    def _project(self, px: float, py: float) -> Projection:
         best, best_d = None, math.inf
         for start, seg in zip(self.starts, self.segments):
-            s, qx, qy, tx, ty, k = seg.closest(px, py)
-            d = (px - qx) ** 2 + (py - qy) ** 2
+            c = seg.closest(px, py)
+            d = (px - c[1]) ** 2 + (py - c[2]) ** 2
             if d < best_d - 1e-12:
-                best, best_d = Projection(start + s, qx, qy, tx, ty, k), d
-        return best
+                best, best_d = (start, c), d
+        start, (s, qx, qy, tx, ty, k) = best
+        return Projection(start + s, qx, qy, tx, ty, k)
 
     def point(self, s: float) -> tuple[float, float]:
         s = min(max(s, 0.0), self.length)

@@ -68,12 +68,25 @@ class StepContext:
         free: np.ndarray | None = None,
         fixed: np.ndarray | None = None,
     ) -> "StepContext":
+        return cls.from_plan(spec, t, x, u_nominal, dt, cls.split_plan(spec, free, fixed))
+
+    @staticmethod
+    def split_plan(spec: SafetySpec, free: np.ndarray | None, fixed: np.ndarray | None) -> tuple | None:
+        """What :meth:`build` needs about a free/fixed split, computed once (a filter keeps it)."""
+        if free is None:
+            return None
+        fixed = np.asarray(fixed, dtype=int)
+        return free, fixed, spec.input_bounds.lower[fixed], spec.input_bounds.upper[fixed]
+
+    @classmethod
+    def from_plan(cls, spec: SafetySpec, t: float, x: np.ndarray, u_nominal: np.ndarray, dt: float, split: tuple | None) -> "StepContext":
         model = spec.model
         f, g = model.f(x), model.g(x)
-        if free is None:
+        if split is None:
             return cls(t=t, x=x, u_nominal=u_nominal, spec=spec, f=f, g=g, dt=dt)
-        u_fixed = np.zeros_like(u_nominal)
-        u_fixed[fixed] = np.minimum(np.maximum(u_nominal[fixed], spec.input_bounds.lower[fixed]), spec.input_bounds.upper[fixed])
+        free, fixed, lo, hi = split
+        u_fixed = np.zeros(u_nominal.shape)
+        u_fixed[fixed] = np.minimum(np.maximum(u_nominal[fixed], lo), hi)
         return cls(
             t=t, x=x, u_nominal=u_nominal[free], spec=spec, f=f + g @ u_fixed, g=g[:, free], dt=dt, free=free, u_fixed=u_fixed
         )

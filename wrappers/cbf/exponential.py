@@ -15,6 +15,11 @@ x' = f(x) + g(x)u (f, g the filter's effective drift and free-control input matr
 
 It needs each constraint's Hessian and the model's drift Jacobian (``StepContext.drift_jacobian``);
 it is generic in the model and the constraint.
+
+Pair constraints h0_ij = ‖ξ‖² − (2R)² (2.13) of planar bodies (:class:`~safe_envs.collision.PairDistance`,
+all of them bicycles or point masses) take a vectorized path with the same numbers: with ξ, ν,
+α = α^f + α^g u of the pair (:mod:`wrappers.cbf.pairs`), L_f h0 = 2ξ·ν, L_f²h0 = 2ν·ν + 2ξ·α^f
+and L_gL_f h0 = 2ξᵀα^g (tested equal to the generic rows).
 """
 
 from __future__ import annotations
@@ -23,8 +28,10 @@ from typing import Sequence
 
 import numpy as np
 
+from safe_envs.collision import PairDistance
 from safe_envs.errors import ConfigError, MissingModelTermError
 from wrappers.cbf.base import Condition, ConditionRows, StepContext
+from wrappers.cbf.pairs import PairGeometry
 
 
 class ExponentialCBF(Condition):
@@ -59,8 +66,40 @@ class ExponentialCBF(Condition):
         except MissingModelTermError as exc:
             raise ConfigError(f"ExponentialCBF needs ∂f/∂x: {exc}") from exc
         self._labels = tuple(f"{self.name}:{c.name}" for c in self._constraints)
+        self._geometry = PairGeometry(self._constraints) if all(isinstance(c, PairDistance) for c in self._constraints) else None
 
     def rows(self, ctx: StepContext) -> ConditionRows:
+        if self._geometry is None:
+            return self._generic_rows(ctx)
+        if self._geometry.small:
+            return self._pair_rows_floats(ctx)
+        return self._pair_rows(ctx)
+
+    def _pair_rows_floats(self, ctx: StepContext) -> ConditionRows:
+        """:meth:`_pair_rows` on Python floats, for the few pairs of a small scene."""
+        l0, l1 = self.l0, self.l1
+        hs, bs, As = [], [], []
+        for (x0, x1, n0, n1, af0, af1, agx, agy), d2 in zip(self._geometry.evaluate_floats(ctx), self._geometry.distance_sq):
+            h = x0 * x0 + x1 * x1 - d2  # (2.13)
+            lf = 2.0 * (x0 * n0 + x1 * n1)
+            lf2 = 2.0 * (n0 * n0 + n1 * n1 + x0 * af0 + x1 * af1)
+            hs.append(h)
+            bs.append(-(lf2 + l1 * lf + l0 * h))
+            As.append([2.0 * (x0 * gx + x1 * gy) for gx, gy in zip(agx, agy)])
+        k = len(hs)
+        return ConditionRows(A_u=np.array(As).reshape(k, ctx.g.shape[1]), A_z=np.zeros((k, 0)), b=np.array(bs), labels=self._labels, values=np.array(hs))
+
+    def _pair_rows(self, ctx: StepContext) -> ConditionRows:
+        ps = self._geometry.evaluate(ctx)
+        xi, nu = ps.xi, ps.nu
+        h = xi[0] * xi[0] + xi[1] * xi[1] - self._geometry.distance**2  # (2.13)
+        lf = 2.0 * (xi[0] * nu[0] + xi[1] * nu[1])
+        lf2 = 2.0 * (nu[0] * nu[0] + nu[1] * nu[1] + xi[0] * ps.acc_f[0] + xi[1] * ps.acc_f[1])
+        A = 2.0 * np.einsum("kp,kpm->pm", xi, ps.acc_g)
+        b = -(lf2 + self.l1 * lf + self.l0 * h)
+        return ConditionRows(A_u=A, A_z=np.zeros((len(h), 0)), b=b, labels=self._labels, values=h)
+
+    def _generic_rows(self, ctx: StepContext) -> ConditionRows:
         k = len(self._constraints)
         Jf = ctx.drift_jacobian()
         f, g, t, x = ctx.f, ctx.g, ctx.t, ctx.x
