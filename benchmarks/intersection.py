@@ -101,7 +101,7 @@ def row_costs(controller: str, samples: list) -> dict:
     env, _ = _setup("left_turn", controller, {}, {})
     filt = find_filter(env)
     spec = filt.safety_spec
-    ctxs = [StepContext._build_split(spec, t, x, u, 0.01, filt._split) for t, x, u in samples]
+    ctxs = [StepContext.from_plan(spec, t, x, u, 0.01, filt.split_plan) for t, x, u in samples]
     cond = next(c for c in filt.conditions if isinstance(c, (CollisionCBF, ExponentialCBF)))
     if isinstance(cond, CollisionCBF):
         scalar, vector = cond._rows_floats, cond._rows_vectorized

@@ -131,7 +131,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         bounds = self.safety_spec.input_bounds
         self._lb = np.concatenate([bounds.lower[free], [v.lower for v in flat]])
         self._ub = np.concatenate([bounds.upper[free], [v.upper for v in flat]])
-        self._split = StepContext.split_plan(self.safety_spec, self._free, self._fixed)
+        self.split_plan = StepContext.split_plan(self.safety_spec, self._free, self._fixed)
         #: conditions that override observe() (the others need no Measurement)
         self._observers = [c for c in self.conditions if type(c).observe is not Condition.observe]
         self._last_u = np.zeros(m_all)
@@ -140,7 +140,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
     # ------------------------------------------------------------------ the filter itself
     def build_qp(self, t: float, x: np.ndarray, u_nominal: np.ndarray):
         """Assemble (P, q, A, b, lb, ub) and the per-condition rows at (t, x)."""
-        ctx = StepContext.from_plan(self.safety_spec, t, x, u_nominal, self.env.unwrapped.dt, self._split)
+        ctx = StepContext.from_plan(self.safety_spec, t, x, u_nominal, self.env.unwrapped.dt, self.split_plan)
         parts = [cond.rows(ctx) for cond in self.conditions]
         if self._n == self._m:  # no extra variables: the rows are the A_u blocks stacked
             q = -self._w_u * ctx.u_nominal
