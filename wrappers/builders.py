@@ -19,6 +19,34 @@ from wrappers.cbf import FixedTimeCLF, KnownParameters, RelaxedCBF, WorstCasePar
 from wrappers.filter import SafetyFilter
 
 
+def filter_defaults() -> dict[str, Any]:
+    """Options every filter takes: the QP objective, the solver, and what to do when it fails."""
+    return {
+        "control_weights": None,  # W of the objective (default: identity)
+        "solver": "auto",
+        "solver_options": {},
+        "fallback": "relax",
+        "record_timing": True,
+        "free_controls": None,  # indices of the controls the QP decides (others: bounded nominal)
+    }
+
+
+def build_safety_filter(env: gym.Env, conditions, opts: dict, name: str, estimators=()) -> SafetyFilter:
+    """The SafetyFilter of resolved options ``opts`` (which hold every :func:`filter_defaults` key)."""
+    return SafetyFilter(
+        env,
+        conditions,
+        estimators=estimators,
+        control_weights=opts["control_weights"],
+        solver=opts["solver"],
+        solver_options=opts["solver_options"],
+        fallback=opts["fallback"],
+        record_timing=opts["record_timing"],
+        free_controls=opts["free_controls"],
+        name=name,
+    )
+
+
 def cbf_defaults() -> dict[str, Any]:
     return {
         "alpha": "linear:1.0",  # class-K α of (2.4); ignored when `relaxation` is set
@@ -28,12 +56,7 @@ def cbf_defaults() -> dict[str, Any]:
         "parameters": "nominal",  # models with Δ(x)θ: "nominal" (θ̂ = nominal_theta) | "worst_case" (over Θ)
         "nominal_theta": None,  # default θ̂ = 0
         "constraints": None,  # subset of constraint names (default: all)
-        "control_weights": None,  # W of the objective (default: identity)
-        "solver": "auto",
-        "solver_options": {},
-        "fallback": "relax",
-        "record_timing": True,
-        "free_controls": None,  # indices of the controls the QP decides (others: bounded nominal)
+        **filter_defaults(),
     }
 
 
@@ -80,31 +103,17 @@ def cbf_conditions(opts: dict, treatment, spec) -> list:
     return conditions
 
 
-def _filter(env, conditions, opts, name) -> SafetyFilter:
-    return SafetyFilter(
-        env,
-        conditions,
-        control_weights=opts["control_weights"],
-        solver=opts["solver"],
-        solver_options=opts["solver_options"],
-        fallback=opts["fallback"],
-        record_timing=opts["record_timing"],
-        free_controls=opts.get("free_controls"),
-        name=name,
-    )
-
-
 def build_none(env: gym.Env, **options: Any) -> SafetyFilter:
     """No conditions: the QP is the projection of u_nom onto 𝒰 (diagnostics stay uniform)."""
-    opts = resolve_options(env, "none", {"control_weights": None, "solver": "auto", "solver_options": {}, "fallback": "relax", "record_timing": True}, options)
-    return _filter(env, [], opts, "none")
+    opts = resolve_options(env, "none", filter_defaults(), options)
+    return build_safety_filter(env, [], opts, "none")
 
 
 def build_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
     """Standard CBF-QP on the nominal model (θ̂ = nominal_theta, default 0)."""
     opts = resolve_options(env, "cbf", cbf_defaults(), options)
     treatment = parameter_treatment(env, opts["parameters"], opts["nominal_theta"])
-    return _filter(env, cbf_conditions(opts, treatment, env.unwrapped.safety_spec), opts, "cbf")
+    return build_safety_filter(env, cbf_conditions(opts, treatment, env.unwrapped.safety_spec), opts, "cbf")
 
 
 def build_blr(env: gym.Env, **options: Any) -> SafetyFilter:
@@ -119,4 +128,4 @@ def build_blr(env: gym.Env, **options: Any) -> SafetyFilter:
     defaults["parameters"] = "worst_case"
     opts = resolve_options(env, "blr", defaults, options)
     treatment = parameter_treatment(env, opts["parameters"], opts["nominal_theta"])
-    return _filter(env, cbf_conditions(opts, treatment, spec), opts, "blr")
+    return build_safety_filter(env, cbf_conditions(opts, treatment, spec), opts, "blr")

@@ -16,7 +16,7 @@ import gymnasium as gym
 
 from safe_envs.config import merge_config
 from safe_envs.errors import ConfigError, UnknownNameError
-from wrappers.builders import resolve_options
+from wrappers.builders import build_safety_filter, filter_defaults, resolve_options
 from wrappers.cbf import FixedTimeCLF, WorstCaseParameters, parse_class_k
 from wrappers.cbf.baselines import AdaptiveBarrierCBF, DisturbanceRobustCBF, DisturbanceRobustCLF, SoftenedInputBounds
 from wrappers.cbf.robust_adaptive import ErrorBoxParameters, EstimatedParameters, RobustAdaptiveCBF
@@ -42,12 +42,7 @@ def _common() -> dict[str, Any]:
     return {
         "constraints": None,  # subset of constraint names (default: all)
         "clf": None,  # {"settling_time", "mu", "weight"}: FxT-CLF row (3.60d)
-        "control_weights": None,
-        "solver": "auto",
-        "solver_options": {},
-        "fallback": "relax",
-        "record_timing": True,
-        "free_controls": None,
+        **filter_defaults(),
     }
 
 
@@ -81,21 +76,6 @@ def _relaxation(opts):
     return None if opts["relaxation"] is None else merge_config(_RELAX_DEFAULTS, opts["relaxation"], where="relaxation")
 
 
-def _filter(env, conditions, estimator, opts, name) -> SafetyFilter:
-    return SafetyFilter(
-        env,
-        conditions,
-        estimators=(estimator,),
-        control_weights=opts["control_weights"],
-        solver=opts["solver"],
-        solver_options=opts["solver_options"],
-        fallback=opts["fallback"],
-        record_timing=opts["record_timing"],
-        free_controls=opts["free_controls"],
-        name=name,
-    )
-
-
 def _robust_adaptive(env, name: str, estimator_name: str | None, options: dict) -> SafetyFilter:
     spec = _require_parametric(env, name)
     defaults = {
@@ -122,7 +102,7 @@ def _robust_adaptive(env, name: str, estimator_name: str | None, options: dict) 
         high_order=opts["high_order"],
         parameters=treatment,
     )
-    return _filter(env, [cbf, *_clf(opts, treatment)], estimator, opts, name)
+    return build_safety_filter(env, [cbf, *_clf(opts, treatment)], opts, name, estimators=(estimator,))
 
 
 def build_robust_adaptive_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
@@ -174,7 +154,7 @@ def build_tay(env: gym.Env, **options: Any) -> SafetyFilter:
         conditions = [
             SoftenedInputBounds(conditions, soft["delta_min"], soft["weight"], opts["control_weights"], opts["free_controls"])
         ]
-    return _filter(env, conditions, estimator, opts, "tay")
+    return build_safety_filter(env, conditions, opts, "tay", estimators=(estimator,))
 
 
 def _lopez(env, name: str, smid: bool, options: dict) -> SafetyFilter:
@@ -198,7 +178,7 @@ def _lopez(env, name: str, smid: bool, options: dict) -> SafetyFilter:
     else:
         raise ConfigError(f"{name}.parameters must be 'worst_case' or 'estimate', got {opts['parameters']!r}")
     cbf = RobustAdaptiveCBF(estimator, opts["constraints"], alpha=parse_class_k(opts["alpha"]), relaxation=_relaxation(opts), parameters=treatment)
-    return _filter(env, [cbf, *_clf(opts, treatment)], estimator, opts, name)
+    return build_safety_filter(env, [cbf, *_clf(opts, treatment)], opts, name, estimators=(estimator,))
 
 
 def build_lop(env: gym.Env, **options: Any) -> SafetyFilter:
@@ -224,4 +204,4 @@ def build_zha(env: gym.Env, **options: Any) -> SafetyFilter:
     if opts["clf"] is not None:
         clf = merge_config(_CLF_DEFAULTS, opts["clf"], where="clf")
         conditions.append(DisturbanceRobustCLF(estimator, clf["settling_time"], clf["mu"], clf["weight"], opts["clf_sign"]))
-    return _filter(env, conditions, estimator, opts, "zha")
+    return build_safety_filter(env, conditions, opts, "zha", estimators=(estimator,))

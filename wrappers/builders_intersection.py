@@ -25,7 +25,7 @@ from safe_envs.collision import PairDistance
 from safe_envs.errors import ConfigError
 from safe_envs.speed import SpeedLimit
 from safe_envs.config import merge_config
-from wrappers.builders import _filter, resolve_options
+from wrappers.builders import build_safety_filter, filter_defaults, resolve_options
 from wrappers.cbf import ZeroingCBF, parse_class_k
 from wrappers.cbf.exponential import ExponentialCBF
 from wrappers.cbf.future_focused import CollisionCBF, Horizon, Relaxation
@@ -51,12 +51,7 @@ def collision_defaults() -> dict[str, Any]:
         "speed_slack": None,  # {"max": 1.0, "weight": 1.0}: the author's slack on v_max − v rows
         "collision_constraints": None,  # default: every PairDistance constraint of the spec
         "speed_constraints": None,  # default: every other constraint
-        "control_weights": None,
-        "solver": "auto",
-        "solver_options": {},
-        "fallback": "relax",
-        "record_timing": True,
-        "free_controls": None,
+        **filter_defaults(),
     }
 
 
@@ -110,7 +105,7 @@ def _build(env: gym.Env, name: str, options: dict) -> SafetyFilter:
             prediction=opts["prediction"],
             turning_samples=int(opts["turning_samples"]),
         )
-    return _filter(env, _speed_conditions(spec, speed, opts) + [pair_condition], opts, name)
+    return build_safety_filter(env, _speed_conditions(spec, speed, opts) + [pair_condition], opts, name)
 
 
 def build_e_cbf(env: gym.Env, **options: Any) -> SafetyFilter:

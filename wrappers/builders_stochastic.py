@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.builders import _filter, resolve_options
+from wrappers.builders import build_safety_filter, filter_defaults, resolve_options
 from wrappers.cbf.stochastic import RiskAwareCBF, StochasticCBF, eta_empirical, parse_barrier
 from wrappers.filter import SafetyFilter
 
@@ -23,12 +23,7 @@ def _common_defaults() -> dict[str, Any]:
     return {
         "constraints": None,  # subset of constraint names (default: all)
         "barrier": "complement",  # B = 1 − h; or "exponential[:k]" for B = e^{−k h}
-        "control_weights": None,
-        "solver": "auto",
-        "solver_options": {},
-        "fallback": "relax",
-        "record_timing": True,
-        "free_controls": None,
+        **filter_defaults(),
     }
 
 
@@ -129,11 +124,11 @@ def build_s_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
     """S-CBF-QP (5.8) with the stochastic CBF condition (5.6)."""
     require_stochastic(env, "s-cbf")
     opts = resolve_options(env, "s-cbf", scbf_defaults(), options)
-    return _filter(env, [scbf_condition(env, opts)], opts, "s-cbf")
+    return build_safety_filter(env, [scbf_condition(env, opts)], opts, "s-cbf")
 
 
 def build_ra_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
     """RA-CBF-QP (5.8) with the risk-aware condition (5.12)–(5.13), one row per constraint."""
     require_stochastic(env, "ra-cbf")
     opts = resolve_options(env, "ra-cbf", racbf_defaults(), options)
-    return _filter(env, racbf_conditions(env, opts), opts, "ra-cbf")
+    return build_safety_filter(env, racbf_conditions(env, opts), opts, "ra-cbf")
