@@ -209,14 +209,6 @@ class SafeControlEnv(gym.Env, abc.ABC):
     def render(self):
         if self.render_mode != "rgb_array" or self._state is None:
             return None
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
+        from safe_envs.plotting import render_frame
 
-        fig = Figure(figsize=(4, 4), dpi=80)
-        canvas = FigureCanvasAgg(fig)
-        ax = fig.add_subplot(1, 1, 1)
-        self._draw(ax)
-        ax.set_title(f"t = {self.t:.2f} s")
-        canvas.draw()
-        frame = np.asarray(canvas.buffer_rgba())[..., :3].copy()
-        return frame
+        return render_frame(self._draw, f"t = {self.t:.2f} s")

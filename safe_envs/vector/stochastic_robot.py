@@ -191,13 +191,10 @@ class StochasticRobotVectorEnv(gym.vector.VectorEnv):
         """All sub-envs' current positions over the scene of Fig. 5.1 (``rgb_array``)."""
         if self.render_mode != "rgb_array" or self._state is None:
             return None
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
+        from safe_envs.plotting import render_frame
 
-        fig = Figure(figsize=(4, 4), dpi=80)
-        canvas = FigureCanvasAgg(fig)
-        ax = fig.add_subplot(1, 1, 1)
-        draw_scene(ax, self.config)
-        ax.plot(self._state[:, 0], self._state[:, 1], "b.", ms=2)
-        canvas.draw()
-        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+        def draw(ax):
+            draw_scene(ax, self.config)
+            ax.plot(self._state[:, 0], self._state[:, 1], "b.", ms=2)
+
+        return render_frame(draw)
