@@ -163,12 +163,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from gymnasium.error import Error as GymnasiumError
+
     from safe_envs.errors import SafeEnvsError
 
     args = build_parser().parse_args(argv)
     try:
         return args.fn(args)
-    except SafeEnvsError as exc:
+    except (SafeEnvsError, GymnasiumError) as exc:  # bad names, configs, actions: a message, not a traceback
         print(f"safe-envs: error: {exc}", file=sys.stderr)
         return 2
 

@@ -72,7 +72,12 @@ class TrialStore:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.records: dict[str, dict] = {}
         if self.path.exists():
-            for line in self.path.read_text().splitlines():
+            text = self.path.read_text()
+            if text and not text.endswith("\n"):
+                # a run killed mid-write left half a line: end it, so the next record starts on its own line
+                with self.path.open("a") as fh:
+                    fh.write("\n")
+            for line in text.splitlines():
                 line = line.strip()
                 if not line:
                     continue

@@ -1,0 +1,28 @@
+"""Full-size study reproductions on their default configs (slow: run with ``pytest -m slow``).
+
+They check the result files' contract and the per-row invariants, not numbers from the thesis.
+"""
+
+import json
+
+import pytest
+
+from safe_envs.studies.base import reproduce
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize(
+    "study, keys",
+    [
+        ("intersection", {"scenario", "cbf", "success", "feasible", "deadlock", "unsafe", "avg_time", "rejected_ics"}),
+        ("shoot-the-gap", {"regressor", "controller", "reached_goal", "min_h", "safe", "feasible", "settled_before_bound"}),
+        ("stochastic-robot", {"cbf", "theoretical_rho", "measured_rho", "measured_rho_ci95", "alpha", "beta", "gamma", "eta"}),
+    ],
+)
+def test_full_study(study, keys, tmp_path):
+    reproduce(study, out_dir=tmp_path, workers=2)
+    payload = json.loads((tmp_path / "results.json").read_text())
+    assert payload["study"] == study and payload["elapsed_s"] > 0
+    for row in payload["rows"]:
+        assert keys <= set(row)
