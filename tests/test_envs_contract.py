@@ -27,9 +27,9 @@ def test_check_env_filtered(env_id, filter_name):
     """Every filter that applies to an env passes check_env; one that does not says why (ConfigError)."""
     try:
         env = make_filter(_make(env_id), filter_name, record_timing=False)  # timings differ run to run
-    except ConfigError as exc:
-        assert str(exc), "a filter that does not apply must say why"
-        pytest.skip(f"{filter_name} does not apply to {env_id}: {exc}")
+    except ConfigError as exc:  # the name does not apply to this env: the error must say why
+        assert filter_name in str(exc), str(exc)
+        return
     check_env(env, skip_render_check=True)
 
 

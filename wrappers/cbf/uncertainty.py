@@ -22,6 +22,10 @@ class ParameterTreatment(abc.ABC):
     def term(self, ctx: StepContext, c: np.ndarray, lower: bool) -> float:
         """``lower=True`` for a barrier (need a lower bound on ḣ), False for a Lyapunov function."""
 
+    def terms(self, ctx: StepContext, C: np.ndarray, lower: bool) -> np.ndarray:
+        """:meth:`term` of every row of C (k, p) at once; treatments override it with one vectorized pass."""
+        return np.array([self.term(ctx, c, lower) for c in C], dtype=float)
+
 
 class KnownParameters(ParameterTreatment):
     """Uses fixed parameter values θ̂ (the "nominal model" CLF-CBF-QP uses θ̂ = 0)."""
@@ -31,6 +35,9 @@ class KnownParameters(ParameterTreatment):
 
     def term(self, ctx, c, lower):
         return float(np.dot(c, self.theta))
+
+    def terms(self, ctx, C, lower):
+        return C @ self.theta
 
     def __repr__(self) -> str:
         return f"KnownParameters({self.theta.tolist()})"
@@ -48,6 +55,10 @@ class WorstCaseParameters(ParameterTreatment):
         # a handful of parameters: plain floats beat numpy's per-call overhead here
         pick = min if lower else max
         return sum(pick(ci * lo, ci * hi) for ci, (lo, hi) in zip(c.tolist(), self._bounds))
+
+    def terms(self, ctx, C, lower):
+        a, b = C * self.lower, C * self.upper
+        return (np.minimum(a, b) if lower else np.maximum(a, b)).sum(axis=-1)
 
     def __repr__(self) -> str:
         return f"WorstCaseParameters({self.lower.tolist()}, {self.upper.tolist()})"

@@ -31,6 +31,7 @@ class _ConstraintRowsMixin:
         names = spec.names if self.constraint_names is None else tuple(self.constraint_names)
         self._constraints = tuple(spec.constraint(n) for n in names)
         self._time_varying = any(c.time_varying for c in self._constraints)
+        self._labels = tuple(f"{self.name}:{c.name}" for c in self._constraints)
         if not self._constraints:
             raise ConfigError(f"{type(self).__name__} needs at least one constraint")
         if self.parameters is not None and not spec.model.has_regressor:
@@ -51,8 +52,7 @@ class _ConstraintRowsMixin:
         if self._time_varying:
             drift = drift + np.array([c.time_derivative(t, x) if c.time_varying else 0.0 for c in cons])
         if self.parameters is not None:
-            rows = grads @ ctx.regressor
-            drift = drift + np.array([self.parameters.term(ctx, r, lower=True) for r in rows])
+            drift = drift + self.parameters.terms(ctx, grads @ ctx.regressor, lower=True)
         return h, drift, grads @ ctx.g
 
 
@@ -81,7 +81,7 @@ class ZeroingCBF(_ConstraintRowsMixin, Condition):
             A_u=lg,
             A_z=np.zeros((len(h), 0)),
             b=b,
-            labels=tuple(f"{self.name}:{c.name}" for c in self._constraints),
+            labels=self._labels,
             values=h,
         )
 
@@ -124,6 +124,6 @@ class RelaxedCBF(_ConstraintRowsMixin, Condition):
             A_u=lg,
             A_z=np.diag(h),
             b=-drift,
-            labels=tuple(f"{self.name}:{c.name}" for c in self._constraints),
+            labels=self._labels,
             values=h,
         )
