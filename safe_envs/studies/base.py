@@ -114,6 +114,7 @@ def run_trials(
     store: TrialStore,
     workers: int = 1,
     desc: str = "trials",
+    unit: str = "trial",
 ) -> list[dict]:
     """Run ``trial_fn(key) -> result`` for every key not yet in ``store``; return all records in key order.
 
@@ -124,7 +125,7 @@ def run_trials(
 
     todo = [k for k in keys if not store.has(k)]
     if todo:
-        bar = tqdm(total=len(keys), initial=len(keys) - len(todo), desc=desc, unit="trial")
+        bar = tqdm(total=len(keys), initial=len(keys) - len(todo), desc=desc, unit=unit)
         if workers > 1:
             from joblib import Parallel, delayed
 

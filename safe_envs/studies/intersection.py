@@ -32,26 +32,26 @@ ENV_ID = "safe_envs/Intersection-v0"
 DEADLOCK_RULES = ("stopped", "timeout")
 CBF_LABELS = {"cbf": "h_ij = h0_ij (0-CBF)", "ff-cbf": "h_ij = h_tau,ij (FF-CBF)", "rff-cbf": "h_ij = H_ij (RFF-CBF)"}
 
-#: per-process cache of (env, filter, policy) per (scenario, controller, overrides): trials reuse them via reset(seed)
-_CACHE: dict[str, tuple] = {}
-
-
 def trial_seed(seed: int, trial: int) -> int:
     """Seed of trial ``trial``: the same initial condition for every controller of a scenario."""
     return int(np.random.SeedSequence([int(seed), int(trial)]).generate_state(1)[0])
 
 
 def _setup(scenario: str, controller: str, env_overrides: dict, filter_options: dict):
+    """The (filtered env, nominal policy) of a row; built once per process, trials reuse it via reset(seed)."""
+    return _cached_setup(json.dumps([scenario, controller, env_overrides, filter_options], sort_keys=True))
+
+
+@functools.lru_cache(maxsize=16)
+def _cached_setup(key: str):
     import safe_envs  # noqa: F401  (registers the ids in worker processes)
     from agents.registry import make_agent
     from wrappers.registry import make_filter
 
-    key = json.dumps([scenario, controller, env_overrides, filter_options], sort_keys=True)
-    if key not in _CACHE:
-        env = gym.make(ENV_ID, disable_env_checker=True, scenario=scenario, **env_overrides)
-        env = make_filter(env, controller, record_timing=False, **filter_options.get(controller, {}))
-        _CACHE[key] = (env, make_agent(None, env))
-    return _CACHE[key]
+    scenario, controller, env_overrides, filter_options = json.loads(key)
+    env = gym.make(ENV_ID, disable_env_checker=True, scenario=scenario, **env_overrides)
+    env = make_filter(env, controller, record_timing=False, **filter_options.get(controller, {}))
+    return env, make_agent(None, env)
 
 
 def simulate(key: dict, env_overrides: dict, filter_options: dict, stop_on_infeasible: bool, record: bool = False) -> dict:

@@ -86,7 +86,7 @@ def run(ctx: StudyContext) -> StudyResult:
             for s in range(0, n, chunk)
         ]
         fn = functools.partial(run_chunk, env_overrides=env_overrides, gain=gain)
-        records = run_trials(keys, fn, store, workers=ctx.workers, desc=f"{cbf} row {index + 1}")
+        records = run_trials(keys, fn, store, workers=ctx.workers, desc=f"{cbf} row {index + 1}", unit="chunk")
         max_b = np.concatenate([np.asarray(r["max_barrier"]) for r in records])
         max_b_by_row[(cbf, index)] = max_b
         unsafe = int(np.sum(max_b >= 1.0))
