@@ -78,6 +78,11 @@ def _cmd_run(args) -> int:
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     fig = save_run_figure(env, episodes[-1], out / "trajectory.png", title=f"{args.env_id} — filter {args.filter}")
+    if args.gif:
+        from safe_envs.video import record_episode
+
+        gif = record_episode(env, policy, out / "episode.gif", seed=args.seed)
+        print(f"wrote {gif} (episode with seed {args.seed})")
     print(f"{args.env_id}  filter={args.filter}  agent={summary['agent']}  episodes={args.episodes}")
     for s in summaries:
         print(
@@ -136,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--config", default=None, help="YAML file overriding the env's default_config()")
     run.add_argument("--out", default="runs")
+    run.add_argument("--gif", action="store_true", help="also write the first episode as an animated GIF")
     run.add_argument("--model", default=None, help="trained SB3 model (.zip) for --agent sb3")
     run.add_argument("--algo", default="PPO", help="SB3 algorithm of --model when no training.json is beside it")
     run.set_defaults(fn=_cmd_run)

@@ -64,3 +64,13 @@ def test_a_killed_run_resumes_without_repeating_trials(tmp_path):
 def test_errors_are_messages_not_tracebacks(argv, message, capsys):
     assert main(argv) == 2
     assert message in capsys.readouterr().err
+
+
+def test_run_exports_an_animated_gif(tmp_path):
+    from PIL import Image
+
+    cfg = tmp_path / "short.yaml"
+    cfg.write_text("horizon: 1.0\n")
+    assert main(["run", "safe_envs/Intersection-v0", "--filter", "rff-cbf", "--config", str(cfg), "--gif", "--out", str(tmp_path)]) == 0
+    with Image.open(tmp_path / "episode.gif") as gif:
+        assert gif.n_frames > 5
