@@ -132,8 +132,8 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._lb = np.concatenate([bounds.lower[free], [v.lower for v in flat]])
         self._ub = np.concatenate([bounds.upper[free], [v.upper for v in flat]])
         self.split_plan = StepContext.split_plan(self.safety_spec, self._free, self._fixed)
-        #: conditions that override observe() (the others need no Measurement)
-        self._observers = [c for c in self.conditions if type(c).observe is not Condition.observe]
+        #: the conditions that override observe() (only they need a Measurement)
+        self.observers = [c for c in self.conditions if type(c).observe is not Condition.observe]
         self._last_u = np.zeros(m_all)
         self._reset_totals()
 
@@ -278,11 +278,11 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         t, x = base.t, base.state
         u, diag = self.filter(t, x, u_nom)
         obs, reward, terminated, truncated, info = self.env.step(base.control_to_action(u))
-        if self.estimators or self._observers:
+        if self.estimators or self.observers:
             measurement = Measurement(t=t, x=x, u=u, x_next=base.state, dt=base.dt, xdot=base.state_derivative)
             for est in self.estimators:
                 est.update(measurement)
-            for cond in self._observers:
+            for cond in self.observers:
                 cond.observe(measurement)
         self._last_u = u
         tot = self._totals

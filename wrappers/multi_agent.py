@@ -17,6 +17,7 @@ import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from safe_envs.errors import ConfigError
+from wrappers.cbf.base import Measurement
 
 
 class ParallelSafetyFilter(BaseParallelWrapper):
@@ -52,7 +53,22 @@ class ParallelSafetyFilter(BaseParallelWrapper):
         obs, rewards, terms, truncs, infos = self.env.step(safe)
         for agent, diag in diags.items():
             infos.setdefault(agent, {})["safety"] = diag
+        self._observe(t, x, safe, any_view)
         return obs, rewards, terms, truncs, infos
+
+    def _observe(self, t: float, x: np.ndarray, safe: dict, view) -> None:
+        """Hand every agent's estimators and stateful conditions what was measured over the step."""
+        if not any(f.estimators or f.observers for f in self.filters.values()):
+            return
+        u = np.zeros(view.safety_spec.model.control_dim)
+        for agent, u_i in safe.items():
+            u[self._views[agent].control_indices] = u_i
+        measurement = Measurement(t=t, x=x, u=u, x_next=view.state, dt=view.dt)
+        for filt in self.filters.values():
+            for part in filt.estimators:
+                part.update(measurement)
+            for cond in filt.observers:
+                cond.observe(measurement)
 
 
 def make_parallel_filter(parallel_env, name: str, builder: Callable, **options: Any) -> ParallelSafetyFilter:
