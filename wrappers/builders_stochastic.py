@@ -99,25 +99,23 @@ def scbf_condition(env: gym.Env, opts: dict) -> StochasticCBF:
     return StochasticCBF(_constraint_names(env, opts), opts["alpha"], opts["beta"], opts["barrier"])
 
 
+def racbf_parameters(env: gym.Env, opts: dict, name: str) -> dict[str, Any]:
+    """The RA-CBF parameters of constraint ``name`` from resolved options (single-env and batched filters)."""
+    levels = pick_for(opts["levels"], name)
+    return {
+        "rho_d": pick_for(opts["rho_d"], name),
+        "eta": resolve_eta_option(env, opts, name, levels),
+        "horizon": float(env.unwrapped.config["horizon"] if opts["horizon"] is None else opts["horizon"]),
+        "gamma": pick_for(opts["gamma"], name),
+        "alpha": opts["alpha"],
+        "levels": levels,
+        "barrier": opts["barrier"],
+        "convention": opts["convention"],
+    }
+
+
 def racbf_conditions(env: gym.Env, opts: dict) -> list[RiskAwareCBF]:
-    horizon = float(env.unwrapped.config["horizon"] if opts["horizon"] is None else opts["horizon"])
-    conditions = []
-    for name in _constraint_names(env, opts):
-        levels = pick_for(opts["levels"], name)
-        conditions.append(
-            RiskAwareCBF(
-                name,
-                rho_d=pick_for(opts["rho_d"], name),
-                eta=resolve_eta_option(env, opts, name, levels),
-                horizon=horizon,
-                gamma=pick_for(opts["gamma"], name),
-                alpha=opts["alpha"],
-                levels=levels,
-                barrier=opts["barrier"],
-                convention=opts["convention"],
-            )
-        )
-    return conditions
+    return [RiskAwareCBF(name, **racbf_parameters(env, opts, name)) for name in _constraint_names(env, opts)]
 
 
 def build_s_cbf(env: gym.Env, **options: Any) -> SafetyFilter:

@@ -262,7 +262,7 @@ def make_vector_filter(env: gym.vector.VectorEnv, name: str, **options: Any) -> 
     vector env's single-env template.
     """
     from wrappers.builders import resolve_options
-    from wrappers.builders_stochastic import pick_for, racbf_defaults, require_stochastic, resolve_eta_option, scbf_defaults
+    from wrappers.builders_stochastic import racbf_defaults, racbf_parameters, require_stochastic, scbf_defaults
 
     base = env.unwrapped
     template = getattr(base, "template", None)
@@ -277,19 +277,7 @@ def make_vector_filter(env: gym.vector.VectorEnv, name: str, **options: Any) -> 
         opts = resolve_options(template, name, racbf_defaults(), options)
         constraint = _batched_constraint(template, opts)
         cname = constraint or template.safety_spec.constraints[0].name
-        horizon = float(template.config["horizon"] if opts["horizon"] is None else opts["horizon"])
-        levels = pick_for(opts["levels"], cname)
-        condition = BatchedRiskAwareCBF(
-            constraint,
-            rho_d=pick_for(opts["rho_d"], cname),
-            eta=resolve_eta_option(template, opts, cname, levels),
-            horizon=horizon,
-            gamma=pick_for(opts["gamma"], cname),
-            alpha=opts["alpha"],
-            levels=levels,
-            barrier=opts["barrier"],
-            convention=opts["convention"],
-        )
+        condition = BatchedRiskAwareCBF(constraint, **racbf_parameters(template, opts, cname))
     else:
         raise ConfigError(f"no batched filter named {name!r}; batched filters: 's-cbf', 'ra-cbf'")
     unsupported = [k for k in ("solver_options", "free_controls") if opts[k]]
