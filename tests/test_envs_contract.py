@@ -121,3 +121,12 @@ def test_wilson_interval_is_exact_at_the_ends():
     assert proportion_ci95(0, 1000)[0] == 0.0 and proportion_ci95(1000, 1000)[1] == 1.0
     lo, hi = proportion_ci95(30, 100)
     assert lo < 0.3 < hi
+
+
+def test_sync_vector_env_filters_each_sub_env_and_says_how():
+    venv = gym.make_vec(ENV_IDS[0], num_envs=3, vectorization_mode="sync", wrappers=[lambda e: make_filter(e, "none")])
+    venv.reset(seed=0)
+    _, _, _, _, infos = venv.step(np.zeros(venv.action_space.shape))
+    assert "safety" in infos
+    with pytest.raises(ConfigError, match="wrappers="):
+        make_filter(gym.make_vec(ENV_IDS[0], num_envs=2, vectorization_mode="sync"), "cbf")

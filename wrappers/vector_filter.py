@@ -267,7 +267,11 @@ def make_vector_filter(env: gym.vector.VectorEnv, name: str, **options: Any) -> 
     base = env.unwrapped
     template = getattr(base, "template", None)
     if template is None:
-        raise ConfigError(f"make_vector_filter needs a safe-envs native vector env, got {type(base).__name__}")
+        raise ConfigError(
+            f"batched filters need a safe-envs native vector env (vectorization_mode='vector_entry_point'), got "
+            f"{type(base).__name__}; to filter each sub-env of a sync/async vector env instead, pass "
+            f"wrappers=[lambda env: make_filter(env, {name!r})] to gymnasium.make_vec"
+        )
     require_stochastic(template, name)
     if name == "s-cbf":
         opts = resolve_options(template, name, scbf_defaults(), options)
