@@ -94,6 +94,18 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_config(args) -> int:
+    import gymnasium as gym
+    import yaml
+
+    import safe_envs  # noqa: F401  (registers the ids)
+
+    env = gym.make(args.env_id, disable_env_checker=True).unwrapped
+    header = f"# {args.env_id}: {type(env).__name__}.default_config() (override any key with --config FILE)\n"
+    print(header + yaml.safe_dump(type(env).default_config(), sort_keys=False), end="")
+    return 0
+
+
 def _cmd_train(args) -> int:
     import safe_envs  # noqa: F401  (registers the ids)
     from agents.sb3 import train
@@ -132,6 +144,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     sub.add_parser("list", help="list env ids, filters, estimators, agents and studies").set_defaults(fn=_cmd_list)
 
+
+    cfg = sub.add_parser("config", help="print an env's default configuration as YAML (a starting point for --config)")
+    cfg.add_argument("env_id")
+    cfg.set_defaults(fn=_cmd_config)
 
     run = sub.add_parser("run", help="run episodes of an env with a filter and a nominal agent")
     run.add_argument("env_id")

@@ -74,3 +74,20 @@ def test_run_exports_an_animated_gif(tmp_path):
     assert main(["run", "safe_envs/Intersection-v0", "--filter", "rff-cbf", "--config", str(cfg), "--gif", "--out", str(tmp_path)]) == 0
     with Image.open(tmp_path / "episode.gif") as gif:
         assert gif.n_frames > 5
+
+
+@pytest.mark.parametrize("env_id", ["safe_envs/ShootTheGap-v0", "safe_envs/Intersection-v0", "safe_envs/StochasticRobot-v0"])
+def test_scenario_yaml_mirrors_default_config(env_id, capsys):
+    """configs/scenarios/<id>.yaml is `safe-envs config <id>`: every scenario number, in sync with the code."""
+    import gymnasium as gym
+    import yaml
+
+    from safe_envs.config import configs_dir
+
+    mirror = configs_dir() / "scenarios" / f"{env_id.split('/')[1]}.yaml"
+    assert main(["config", env_id]) == 0
+    printed = capsys.readouterr().out
+    assert printed == mirror.read_text(), f"regenerate {mirror} with `safe-envs config {env_id} > {mirror}`"
+    env = gym.make(env_id, config=str(mirror), disable_env_checker=True).unwrapped
+    assert type(env).default_config() == yaml.safe_load(printed)
+    assert env.config == gym.make(env_id, disable_env_checker=True).unwrapped.config
