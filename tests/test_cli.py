@@ -4,6 +4,7 @@ import json
 
 import pytest
 
+import safe_envs
 from safe_envs.cli import main
 
 
@@ -76,7 +77,7 @@ def test_run_exports_an_animated_gif(tmp_path):
         assert gif.n_frames > 5
 
 
-@pytest.mark.parametrize("env_id", ["safe_envs/ShootTheGap-v0", "safe_envs/Intersection-v0", "safe_envs/StochasticRobot-v0"])
+@pytest.mark.parametrize("env_id", safe_envs.env_ids())
 def test_scenario_yaml_mirrors_default_config(env_id, capsys):
     """configs/scenarios/<id>.yaml is `safe-envs config <id>`: every scenario number, in sync with the code."""
     import gymnasium as gym
