@@ -7,6 +7,7 @@ every backend qpsolvers finds installed. Options are forwarded as backend settin
 
 from __future__ import annotations
 
+from safe_envs.errors import SafeEnvsError
 from wrappers.qp.closed_form import ClosedFormNotApplicable, ClosedFormSolver
 from wrappers.qp.daqp_backend import DaqpSolver
 from wrappers.qp.problem import QPSolution, QPSolver
@@ -15,7 +16,7 @@ _NATIVE_NAMES = ("auto", "closed-form", "daqp", "clarabel")
 _QPSOLVERS_PREFIX = "qpsolvers:"
 
 
-class UnknownSolverError(ValueError):
+class UnknownSolverError(SafeEnvsError, ValueError):
     """``make_solver`` was given a name it does not know; the message lists the valid names."""
 
 
