@@ -49,6 +49,8 @@ class StepContext:
     free: np.ndarray | None = None  # indices of the decided controls (None: all)
     u_fixed: np.ndarray | None = None
     _regressor: np.ndarray | None = field(default=None, repr=False)
+    #: per-step memo for values several conditions share (e.g. an estimator's error box); dies with the step
+    memo: dict = field(default_factory=dict, repr=False)
 
     @property
     def regressor(self) -> np.ndarray:

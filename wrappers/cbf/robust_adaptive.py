@@ -66,10 +66,22 @@ class ErrorBoxParameters(ParameterTreatment):
         theta, eta = est.theta_hat, est.error_bound(t)
         return project_onto_box(theta - eta, lo, hi), project_onto_box(theta + eta, lo, hi)
 
+    def _step_interval(self, ctx: StepContext) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`interval` at this step, computed once for all the rows that use it."""
+        key = ("error_box", id(self))
+        if key not in ctx.memo:
+            ctx.memo[key] = self.interval(ctx.t)
+        return ctx.memo[key]
+
     def term(self, ctx: StepContext, c: np.ndarray, lower: bool) -> float:
-        a, b = self.interval(ctx.t)
+        a, b = self._step_interval(ctx)
         ca, cb = c * a, c * b
         return float(np.sum(np.minimum(ca, cb)) if lower else np.sum(np.maximum(ca, cb)))
+
+    def terms(self, ctx: StepContext, C: np.ndarray, lower: bool) -> np.ndarray:
+        a, b = self._step_interval(ctx)
+        ca, cb = C * a, C * b
+        return (np.minimum(ca, cb) if lower else np.maximum(ca, cb)).sum(axis=-1)
 
     def __repr__(self) -> str:
         return f"ErrorBoxParameters({self.estimator.name})"
@@ -198,8 +210,7 @@ class RobustAdaptiveCBF(Condition):
 
     def rows(self, ctx: StepContext) -> ConditionRows:
         shrink, shrink_rate, shrink_accel = self._shrink(ctx.t)
-        model = ctx.spec.model
-        Delta = model.regressor(ctx.x)
+        Delta = ctx.regressor
         k = len(self._constraints)
         h_r = np.empty(k)
         drift = np.empty(k)
