@@ -18,8 +18,7 @@ safe, so stacking is refused: put all conditions in one filter.
 
 from __future__ import annotations
 
-import time
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import gymnasium as gym
 import numpy as np

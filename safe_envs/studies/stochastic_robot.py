@@ -161,7 +161,7 @@ def plot_setup(path: Path, cfg: dict, env_overrides: dict, gain: float) -> Path:
     probe = gym.make(ENV_ID, disable_env_checker=True, **env_overrides).unwrapped
     draw_scene(ax, probe.config)
     first = {}
-    for cbf, index, options in _rows(cfg):
+    for cbf, _index, options in _rows(cfg):
         first.setdefault(cbf, options)
     for cbf, options in first.items():
         env = _make(int(cfg["figure_paths"]), env_overrides, cbf, options)
