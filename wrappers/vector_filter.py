@@ -31,8 +31,7 @@ import gymnasium as gym
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.cbf.class_k import Linear, parse_class_k
-from wrappers.cbf.stochastic import RiskAwareSpec, RiskSpecificationError, parse_barrier, per_level, racbf_row, resolve_eta, scbf_row
+from wrappers.cbf.stochastic import RiskAwareParameters, RiskAwareSpec, RiskSpecificationError, parse_barrier, racbf_row, resolve_eta, scbf_row
 from wrappers.fallback import InfeasibleQPError
 from wrappers.qp import solve_one_row_box_batch
 
@@ -65,7 +64,7 @@ class BatchedStochasticCBF:
         """Stateless."""
 
 
-class BatchedRiskAwareCBF:
+class BatchedRiskAwareCBF(RiskAwareParameters):
     """The RA-CBF row (5.12)–(5.13) for every sub-env, each with its own I_L (5.11) and γ.
 
     Same parameters as :class:`wrappers.cbf.stochastic.RiskAwareCBF`; ``eta`` as a number, a list
@@ -73,27 +72,6 @@ class BatchedRiskAwareCBF:
     """
 
     name = "ra-cbf"
-
-    def __init__(
-        self,
-        constraint_name: str | None = None,
-        rho_d: Any = 0.01,
-        eta: Any = "analytic",
-        horizon: float = 1.0,
-        gamma: float | None = None,
-        alpha: Any = None,
-        levels=None,
-        barrier: Any = "complement",
-        convention: str = "thesis",
-    ) -> None:
-        self.constraint_name = constraint_name
-        self.levels, self.rho_d = per_level(levels, rho_d)
-        self.eta_spec = eta
-        self.horizon = float(horizon)
-        self.gamma = None if gamma is None else float(gamma)
-        self.alpha = Linear(1.0) if alpha is None else parse_class_k(alpha)
-        self.barrier_spec = barrier
-        self.convention = convention
 
     def bind(self, spec, num_envs: int) -> None:
         self.barrier = parse_barrier(_one_constraint(spec, self.constraint_name), self.barrier_spec)

@@ -413,18 +413,14 @@ class StochasticCBF(Condition):
         )
 
 
-class RiskAwareCBF(Condition):
-    """The RA-CBF row (5.12)–(5.13) for one constraint, with its integrator state I_L (5.11).
+class RiskAwareParameters:
+    """The specification of an RA-CBF (5.12)–(5.13), shared by the single-env and batched conditions.
 
-    ``rho_d``, ``eta``: one number (or one per level); ``eta="analytic"`` computes (5.14) from the
-    spec. ``gamma``: the bound of (5.5) (None: B(x₀) at each reset). ``levels``: μ_1 < … < μ_k = 1
-    for cascaded sub-level sets (Theorem 5.4; None: the single set S). ``alpha``: the class-𝒦∞ α of
-    (5.12) (the thesis does not give one for §5.3.1; default α(h) = h). ρ_d outside its admissible
-    interval raises :class:`RiskSpecificationError` (at bind when γ is given, else at reset).
-    Diagnostic value: h(I_L) of (5.13).
+    ``rho_d``, ``eta``: one number (or one per level); ``horizon``: T; ``gamma``: the bound of (5.5)
+    (None: B(x₀) at each reset); ``alpha``: the class-𝒦∞ α of (5.12) (default α(h) = h); ``levels``:
+    μ_1 < … < μ_k = 1 (Theorem 5.4; None: the single set S); ``barrier``, ``convention``: see the
+    module docstring.
     """
-
-    name = "ra-cbf"
 
     def __init__(
         self,
@@ -446,6 +442,23 @@ class RiskAwareCBF(Condition):
         self.alpha = Linear(1.0) if alpha is None else parse_class_k(alpha)
         self.barrier_spec = barrier
         self.convention = convention
+
+
+class RiskAwareCBF(RiskAwareParameters, Condition):
+    """The RA-CBF row (5.12)–(5.13) for one constraint, with its integrator state I_L (5.11).
+
+    ``rho_d``, ``eta``: one number (or one per level); ``eta="analytic"`` computes (5.14) from the
+    spec. ``gamma``: the bound of (5.5) (None: B(x₀) at each reset). ``levels``: μ_1 < … < μ_k = 1
+    for cascaded sub-level sets (Theorem 5.4; None: the single set S). ``alpha``: the class-𝒦∞ α of
+    (5.12) (the thesis does not give one for §5.3.1; default α(h) = h). ρ_d outside its admissible
+    interval raises :class:`RiskSpecificationError` (at bind when γ is given, else at reset).
+    Diagnostic value: h(I_L) of (5.13).
+    """
+
+    name = "ra-cbf"
+
+    def __init__(self, constraint_name: str | None = None, **parameters: Any) -> None:
+        RiskAwareParameters.__init__(self, constraint_name, **parameters)
         self.drift_integral = 0.0
 
     def bind(self, spec) -> None:
