@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Sequence
 
 import numpy as np
 
@@ -27,45 +26,11 @@ from safe_envs.errors import ConfigError
 from safe_envs.spec import SafetySpec
 from wrappers.cbf.base import Measurement
 from wrappers.estimators.base import Estimator
-from wrappers.estimators.fixed_time import CriticallyDampedFilter, _theta_box, diagonal_gain, initial_state_gain
+from wrappers.estimators.fixed_time import CriticallyDampedFilter, DiagonalGainEstimator, _theta_box
 
 
-class _GainEstimator(Estimator):
-    """θ̂ ∈ ℝᵖ with a diagonal gain Γ ("auto": the initial-state rule of the author's code)."""
-
-    def __init__(self, spec: SafetySpec, gamma="auto", k_gamma: float = 1.0, theta0: Sequence[float] | None = None) -> None:
-        self.spec = spec
-        self.theta_lower, self.theta_upper = _theta_box(spec)
-        self.p = spec.model.param_dim
-        self._gamma_option = gamma
-        if not (isinstance(gamma, str) and gamma == "auto"):
-            diagonal_gain(gamma, self.p)
-        self.k_gamma = float(k_gamma)
-        self.theta0 = 0.5 * (self.theta_lower + self.theta_upper) if theta0 is None else np.asarray(theta0, float)
-        if self.theta0.shape != (self.p,):
-            raise ConfigError(f"theta0 must have {self.p} entries, got {self.theta0.shape}")
-        self.gamma: np.ndarray | None = None
-        self._theta: np.ndarray | None = None
-
-    def _reset_gain(self, t, x) -> None:
-        opt = self._gamma_option
-        g = initial_state_gain(self.spec, t, x, self.k_gamma) if isinstance(opt, str) and opt == "auto" else opt
-        self.gamma = diagonal_gain(g, self.p)
-        self._theta = self.theta0.copy()
-
-    @property
-    def theta_hat(self) -> np.ndarray:
-        if self._theta is None:
-            raise RuntimeError(f"{self.name}: call reset() before reading θ̂")
-        return self._theta.copy()
-
-    @property
-    def lower(self) -> np.ndarray:
-        return self.theta_lower
-
-    @property
-    def upper(self) -> np.ndarray:
-        return self.theta_upper
+class _GainEstimator(DiagonalGainEstimator):
+    """θ̂ ∈ ℝᵖ with a diagonal gain Γ and no error bound tighter than the box Θ."""
 
     def error_bound(self, t: float) -> np.ndarray:
         """|θ̃_i| ≤ θ_max,i − θ_min,i: θ̂ and θ* both lie in the box."""

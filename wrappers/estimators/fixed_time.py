@@ -226,7 +226,48 @@ class FixedTimeErrorBound:
 # estimators
 
 
-class _FixedTimeEstimator(Estimator):
+class DiagonalGainEstimator(Estimator):
+    """Shared by every parametric estimator here and in :mod:`wrappers.estimators.baselines`:
+    θ̂ ∈ ℝᵖ started at θ̂(0) (default: the centre of Θ) with a diagonal gain Γ, which ``"auto"`` sets
+    at reset by the initial-state rule of the author's code (:func:`initial_state_gain`)."""
+
+    def __init__(self, spec: SafetySpec, gamma="auto", k_gamma: float = 1.0, theta0: Sequence[float] | None = None) -> None:
+        self.spec = spec
+        self.theta_lower, self.theta_upper = _theta_box(spec)
+        self.p = spec.model.param_dim
+        self._gamma_option = gamma
+        if not (isinstance(gamma, str) and gamma == "auto"):
+            diagonal_gain(gamma, self.p)  # fail at construction, not at the first reset
+        self.k_gamma = float(k_gamma)
+        self.theta0 = 0.5 * (self.theta_lower + self.theta_upper) if theta0 is None else np.asarray(theta0, dtype=float)
+        if self.theta0.shape != (self.p,):
+            raise ConfigError(f"theta0 must have {self.p} entries, got {self.theta0.shape}")
+        self.gamma: np.ndarray | None = None
+        self._theta: np.ndarray | None = None
+
+    def _reset_gain(self, t: float, x: np.ndarray) -> None:
+        opt = self._gamma_option
+        g = initial_state_gain(self.spec, t, x, self.k_gamma) if isinstance(opt, str) and opt == "auto" else opt
+        self.gamma = diagonal_gain(g, self.p)
+        self._theta = self.theta0.copy()
+
+    @property
+    def theta_hat(self) -> np.ndarray:
+        if self._theta is None:
+            raise RuntimeError(f"{self.name}: call reset() before reading θ̂")
+        return self._theta.copy()
+
+    @property
+    def lower(self) -> np.ndarray:
+        """The admissible box Θ the estimate lives in (lower corner)."""
+        return self.theta_lower
+
+    @property
+    def upper(self) -> np.ndarray:
+        return self.theta_upper
+
+
+class _FixedTimeEstimator(DiagonalGainEstimator):
     """Shared state: Γ, θ̂, the box Θ, optional projection, the error bound and a log of assumption checks."""
 
     def __init__(
@@ -239,16 +280,7 @@ class _FixedTimeEstimator(Estimator):
         cap_error_bound: bool = True,
         warmup: float = 0.0,
     ) -> None:
-        self.spec = spec
-        self.lower, self.upper = _theta_box(spec)
-        self.p = spec.model.param_dim
-        self._gamma_option = gamma
-        if not (isinstance(gamma, str) and gamma == "auto"):
-            diagonal_gain(gamma, self.p)  # fail at construction, not at the first reset
-        self.k_gamma = float(k_gamma)
-        self.theta0 = (0.5 * (self.lower + self.upper)) if theta0 is None else np.asarray(theta0, dtype=float)
-        if self.theta0.shape != (self.p,):
-            raise ConfigError(f"theta0 must have {self.p} entries, got {self.theta0.shape}")
+        super().__init__(spec, gamma, k_gamma, theta0)
         if np.any(self.theta0 < self.lower) or np.any(self.theta0 > self.upper):
             raise AssumptionError(f"Corollaries 3.1/3.2 (i) need θ̂(0) ∈ Θ, got {self.theta0.tolist()}")
         #: keep θ̂ in Θ by clipping after each step (never increases any |θ̃_i| since θ* ∈ Θ);
@@ -258,18 +290,13 @@ class _FixedTimeEstimator(Estimator):
         if not warmup >= 0:
             raise ConfigError(f"warm-up time must be ≥ 0, got {warmup}")
         self.warmup = float(warmup)
-        self.gamma: np.ndarray | None = None
-        self._theta: np.ndarray | None = None
         self._bound: FixedTimeErrorBound | None = None
         self.t0 = 0.0
         #: assumption checks that failed during the episode: {name: first time it failed}
         self.violations: dict[str, float] = {}
 
     def _reset_common(self, t: float, x: np.ndarray) -> None:
-        opt = self._gamma_option
-        g = initial_state_gain(self.spec, t, x, self.k_gamma) if isinstance(opt, str) and opt == "auto" else opt
-        self.gamma = diagonal_gain(g, self.p)
-        self._theta = self.theta0.copy()
+        self._reset_gain(t, x)
         self.t0 = float(t)
         self.violations = {}
         self._bound = None
@@ -281,12 +308,6 @@ class _FixedTimeEstimator(Estimator):
 
     def _violate(self, name: str, t: float) -> None:
         self.violations.setdefault(name, float(t))
-
-    @property
-    def theta_hat(self) -> np.ndarray:
-        if self._theta is None:
-            raise RuntimeError(f"{self.name}: call reset() before reading θ̂")
-        return self._theta.copy()
 
     @property
     def gamma_diag(self) -> np.ndarray:
