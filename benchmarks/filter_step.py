@@ -11,15 +11,19 @@ For each case, on states recorded along a closed-loop run, we time (medians, µs
 
 * ``env_step``: the bare env step (no filter);
 * ``filter_step``: ``SafetyFilter.filter(t, x, u_nom)`` — building every row from the spec,
-  solving, fallback logic and diagnostics (what the wrapper adds to an env step);
-* ``our_solve``: our solver on the prebuilt QP;
-* ``floor``: the bare solver on the prebuilt QP (``daqp.solve``; for one row the pure-Python
-  closed form on floats);
+  solving, fallback logic and diagnostics (what the wrapper adds to an env step), on its default
+  compiled step (:mod:`wrappers.compiled_step`);
+* ``general_step``: the same with ``compile_step=False`` (rows built with numpy, any solver);
+* ``our_solve``: our solver object on the prebuilt QP (with input validation);
+* ``floor``: the bare solver on the prebuilt QP — for one row the pure-Python closed form on
+  floats; otherwise the faster of ``daqp.solve`` and a persistent ``daqp.Model`` (``update`` +
+  ``solve``), both on prebuilt arrays;
 * ``qpsolvers_clarabel``: ``qpsolvers.solve_qp(..., solver="clarabel")`` on the prebuilt QP — what
   a naive implementation pays for the solve alone;
 * ``wrapped_step``: the full filtered env step.
 
-Printed ratios: filter_step / floor, qpsolvers_clarabel / filter_step, wrapped_step / env_step.
+Printed ratios: filter_step / floor (target ≤ 2), qpsolvers_clarabel / filter_step (target ≥ 50),
+wrapped_step / env_step.
 Run ``python benchmarks/filter_step.py``.
 """
 
@@ -58,6 +62,18 @@ def _median_us(fn, args_list) -> float:
     return statistics.median(times) / 1e3
 
 
+def _persistent_daqp(first):
+    """update + solve of one daqp.Model set up on the first QP (P and the box never change here)."""
+    model = daqp.Model()
+    model.setup(*first)
+
+    def solve(H, f, A, bupper, blower):
+        model.update(f=f, A=A, blower=blower)
+        return model.solve()
+
+    return solve
+
+
 def _case(filter_name: str, options: dict, env_kwargs: dict) -> dict:
     env = make_filter(gym.make("safe_envs/ShootTheGap-v0", disable_env_checker=True, **env_kwargs), filter_name, **options)
     base = env.unwrapped
@@ -68,11 +84,17 @@ def _case(filter_name: str, options: dict, env_kwargs: dict) -> dict:
         u_nom = rng.uniform(-2.5, 2.5, 2)
         samples.append((base.t, base.state, u_nom))
         env.step(u_nom)
+    assert env.compiled_step is not None, "the benchmark measures the default, compiled step"
+    general = make_filter(
+        gym.make("safe_envs/ShootTheGap-v0", disable_env_checker=True, **env_kwargs), filter_name, compile_step=False, **options
+    )
+    general.reset(seed=0)
     qps = [env.build_qp(t, x, u)[0] for t, x, u in samples]
     result = {
         "rows": int(qps[0][2].shape[0]),
         "variables": int(qps[0][0].shape[0]),
         "filter_step": _median_us(env.filter, samples),
+        "general_step": _median_us(general.filter, samples),
         "our_solve": _median_us(env.solver.solve, qps),
     }
     if result["rows"] == 1:
@@ -81,8 +103,10 @@ def _case(filter_name: str, options: dict, env_kwargs: dict) -> dict:
         result["floor_name"] = "closed form on floats"
     else:
         daqp_args = [(P, q, A, np.concatenate([ub, np.full(len(b), np.inf)]), np.concatenate([lb, b])) for P, q, A, b, lb, ub in qps]
-        result["floor"] = _median_us(daqp.solve, daqp_args)
-        result["floor_name"] = "daqp.solve"
+        result["daqp_solve"] = _median_us(daqp.solve, daqp_args)
+        result["daqp_model"] = _median_us(_persistent_daqp(daqp_args[0]), daqp_args)
+        result["floor"] = min(result["daqp_solve"], result["daqp_model"])
+        result["floor_name"] = "daqp.Model update+solve" if result["daqp_model"] < result["daqp_solve"] else "daqp.solve"
     qp_args = [(P, q, -A, -b, None, None, lb, ub) for P, q, A, b, lb, ub in qps]
     result["qpsolvers_clarabel"] = _median_us(lambda *a: qpsolvers.solve_qp(*a, solver="clarabel"), qp_args)
 
@@ -108,16 +132,22 @@ def measure_filter_step() -> dict:
 
 def main() -> None:
     results = measure_filter_step()
-    print(f"{'case':12s} {'vars':>4s} {'rows':>4s} {'env step':>9s} {'filter':>8s} {'our solve':>9s} {'floor':>7s} {'qpsolvers-clarabel':>18s}   ratios")
+    print(
+        f"{'case':12s} {'vars':>4s} {'rows':>4s} {'env step':>9s} {'filter':>7s} {'general':>8s} {'our solve':>9s} "
+        f"{'floor':>6s} {'qpsolvers-clarabel':>18s}   ratios"
+    )
     for name, r in results.items():
         print(
-            f"{name:12s} {r['variables']:4d} {r['rows']:4d} {r['env_step']:9.1f} {r['filter_step']:8.1f} {r['our_solve']:9.1f} "
-            f"{r['floor']:7.1f} {r['qpsolvers_clarabel']:18.1f}   "
+            f"{name:12s} {r['variables']:4d} {r['rows']:4d} {r['env_step']:9.1f} {r['filter_step']:7.1f} {r['general_step']:8.1f} "
+            f"{r['our_solve']:9.1f} {r['floor']:6.1f} {r['qpsolvers_clarabel']:18.1f}   "
             f"filter/floor = {r['filter_step'] / r['floor']:.1f}x ({r['floor_name']}), "
-            f"clarabel/filter = {r['qpsolvers_clarabel'] / r['filter_step']:.1f}x, "
+            f"clarabel/filter = {r['qpsolvers_clarabel'] / r['filter_step']:.0f}x, "
             f"wrapped/bare step = {r['wrapped_step'] / r['env_step']:.1f}x"
         )
-    print("(all µs, medians; filter = SafetyFilter.filter(): rows from the spec + solve + diagnostics)")
+        if "daqp_solve" in r:
+            print(f"{'':12s} floors: daqp.solve {r['daqp_solve']:.1f}, daqp.Model update+solve {r['daqp_model']:.1f}")
+    print("(all µs, medians; filter = SafetyFilter.filter() on its compiled step; general = compile_step=False)")
+    print("targets: filter/floor <= 2x, clarabel/filter >= 50x")
 
 
 if __name__ == "__main__":

@@ -43,6 +43,26 @@ class ScalarFunction(abc.ABC):
         """∂²φ/∂x², shape ``(..., n, n)``; needed by the stochastic generator (5.3) and (6.36)."""
         raise MissingModelTermError(f"{type(self).__name__} ({self.name}) does not provide its Hessian")
 
+    def evaluate(self, t: float, x: list[float]) -> tuple[float, list[float], float]:
+        """(φ, ∂φ/∂x, ∂φ/∂t) at one state given as a list of floats.
+
+        The compiled filter step calls this for functions without an :meth:`expression`; it goes
+        through the array methods.
+        """
+        xa = np.asarray(x, dtype=float)
+        dt = float(self.time_derivative(t, xa)) if self.time_varying else 0.0
+        return float(self.value(t, xa)), self.grad(t, xa).tolist(), dt
+
+    def expression(self, x: list[str], constant: Callable[[float], str]) -> tuple[str, list[str], str] | None:
+        """(φ, ∂φ/∂x, ∂φ/∂t) as Python source in the state variables named ``x``, or None.
+
+        The compiled filter step (:mod:`wrappers.compiled_step`) inlines these expressions, which is
+        several times faster than a call; ``constant(v)`` gives source text for a number, the literal
+        ``"0.0"`` marks a structural zero (folded away) and ``math`` is available. None (the
+        default): the compiled step calls :meth:`evaluate`. The test suite checks both agree.
+        """
+        return None
+
 
 class Constraint(ScalarFunction):
     """A safety constraint h(t, x) ≥ 0 (thesis (2.2)); ``relative_degree`` is w.r.t. the input."""
@@ -121,6 +141,14 @@ class EllipseExterior(Constraint):
         out[..., self._j, self._j] = 2.0 * self._ky
         return out
 
+    def expression(self, x, constant):
+        dx = f"({x[self._i]} - {constant(self._cx)})"
+        dy = f"({x[self._j]} - {constant(self._cy)})"
+        grad = ["0.0"] * len(x)
+        grad[self._i] = f"{constant(2.0 * self._kx)} * {dx}"
+        grad[self._j] = f"{constant(2.0 * self._ky)} * {dy}"
+        return f"{dx} * {dx} * {constant(self._kx)} + {dy} * {dy} * {constant(self._ky)} - 1.0", grad, "0.0"
+
 
 class QuadraticForm(ScalarFunction):
     """φ(x) = k·‖x[i:j] − x_goal‖² over a contiguous block of the state — the CLF V(z) = K_V(x² + y²)
@@ -148,6 +176,12 @@ class QuadraticForm(ScalarFunction):
         for i in range(self._block.start, self._block.stop):
             out[..., i, i] = 2.0 * self.gain
         return out
+
+    def expression(self, x, constant):
+        offsets = [f"({xi} - {constant(gi)})" for xi, gi in zip(x[self._block], self.goal.tolist())]
+        grad = ["0.0"] * len(x)
+        grad[self._block] = [f"{constant(2.0 * self.gain)} * {d}" for d in offsets]
+        return f"{constant(self.gain)} * ({' + '.join(f'{d} * {d}' for d in offsets)})", grad, "0.0"
 
 
 @dataclass(frozen=True)

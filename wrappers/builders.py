@@ -28,6 +28,7 @@ def filter_defaults() -> dict[str, Any]:
         "fallback": "relax",
         "record_timing": True,
         "free_controls": None,  # indices of the controls the QP decides (others: bounded nominal)
+        "compile_step": True,  # fuse rows + QP into one generated function when possible (wrappers/compiled_step.py)
     }
 
 
@@ -43,6 +44,7 @@ def build_safety_filter(env: gym.Env, conditions, opts: dict, name: str, estimat
         fallback=opts["fallback"],
         record_timing=opts["record_timing"],
         free_controls=opts["free_controls"],
+        compile_step=opts["compile_step"],
         name=name,
     )
 

@@ -25,6 +25,7 @@ import numpy as np
 
 from safe_envs.errors import ConfigError, SafeEnvsError
 from wrappers.cbf.base import Condition, Measurement, StepContext
+from wrappers.compiled_step import CompiledFilterStep
 from wrappers.estimators.base import Estimator
 from wrappers.fallback import InfeasibleQPError, resolve_fallback
 from wrappers.qp import QPSolution, make_solver
@@ -64,6 +65,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         relax_weight: float = 1e6,
         record_timing: bool = True,
         free_controls: Sequence[int] | None = None,
+        compile_step: bool = True,
         name: str = "cbf",
     ) -> None:
         if find_filter(env) is not None:
@@ -82,6 +84,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             relax_weight=relax_weight,
             record_timing=record_timing,
             free_controls=free_controls,
+            compile_step=compile_step,
             name=name,
         )
         gym.Wrapper.__init__(self, env)
@@ -135,6 +138,9 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.observers = [c for c in self.conditions if type(c).observe is not Condition.observe]
         self._last_u = np.zeros(m_all)
         self._reset_totals()
+        #: the compiled step (see :mod:`wrappers.compiled_step`), or None when a condition or the solver
+        #: has no compiled form (or ``compile_step=False``); then every step takes the general path
+        self.compiled_step = CompiledFilterStep.build(self, solver, solver_options) if compile_step else None
 
     # ------------------------------------------------------------------ the filter itself
     def build_qp(self, t: float, x: np.ndarray, u_nominal: np.ndarray):
@@ -161,7 +167,15 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return (self._P, q, A, b, self._lb, self._ub), parts
 
     def filter(self, t: float, x: np.ndarray, u_nominal: np.ndarray) -> tuple[np.ndarray, dict]:
-        """Return the safe control and its diagnostics for state x at time t (no env step)."""
+        """Return the safe control and its diagnostics for state x at time t (no env step).
+
+        The compiled step answers when it can certify an optimum; otherwise (or without one) the
+        general path below builds the QP with numpy, solves it and applies the fallback.
+        """
+        if self.compiled_step is not None:
+            out = self.compiled_step.step(t, np.asarray(x, dtype=float), np.asarray(u_nominal, dtype=float))
+            if out is not None:
+                return out
         (P, q, A, b, lb, ub), parts = self.build_qp(t, x, u_nominal)
         sol = self.solver.solve(P, q, A, b, lb, ub)
         fallback, slack, z = None, None, None

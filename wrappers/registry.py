@@ -93,6 +93,7 @@ def _composite_builder(name: str):
             fallback=first._saved_kwargs["fallback"],
             record_timing=first.record_timing,
             free_controls=first._saved_kwargs["free_controls"],
+            compile_step=first._saved_kwargs["compile_step"],
             name=name,
         )
 

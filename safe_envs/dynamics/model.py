@@ -17,6 +17,7 @@ not know (the true θ*, disturbances, noise realizations), and keeps those to it
 from __future__ import annotations
 
 import abc
+from typing import Callable
 
 import numpy as np
 
@@ -56,6 +57,32 @@ class ControlAffineModel(abc.ABC):
     def diffusion(self, x: np.ndarray) -> np.ndarray:
         """Diffusion σ(x), shape ``(..., n, q)`` (thesis (5.1))."""
         raise MissingModelTermError(f"{type(self).__name__} is deterministic: it has no diffusion σ(x)")
+
+    def evaluate(self, x: list[float]) -> tuple[list[float], list[list[float]]]:
+        """(f(x), g(x)) at one state given as a list of floats (the safety filter's per-step path).
+
+        The compiled filter step calls this for models without :meth:`expressions`; it goes
+        through the array methods.
+        """
+        xa = np.asarray(x, dtype=float)
+        return self.f(xa).tolist(), self.g(xa).tolist()
+
+    def evaluate_regressor(self, x: list[float]) -> list[list[float]]:
+        """Δ(x) at one state as nested lists of floats (rows over the state), like :meth:`evaluate`."""
+        return self.regressor(np.asarray(x, dtype=float)).tolist()
+
+    def expressions(self, x: list[str], constant: Callable[[float], str]) -> tuple[list[str], list[list[str]]] | None:
+        """f(x) and g(x) as Python source in the state variables named ``x``, or None.
+
+        The compiled filter step (:mod:`wrappers.compiled_step`) inlines them and folds the literal
+        ``"0.0"``/``"1.0"`` entries away; ``constant(v)`` gives source text for a number and ``math``
+        is available. None (the default): the compiled step calls :meth:`evaluate`.
+        """
+        return None
+
+    def regressor_expressions(self, x: list[str], constant: Callable[[float], str]) -> list[list[str]] | None:
+        """Δ(x) as Python source, like :meth:`expressions`; None: the compiled step calls :meth:`evaluate_regressor`."""
+        return None
 
     @property
     def has_regressor(self) -> bool:

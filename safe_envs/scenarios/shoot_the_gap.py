@@ -72,6 +72,19 @@ class SingleIntegratorWithRegressor(ControlAffineModel):
             out[..., 1, 0], out[..., 1, 1] = -0.5 * ax, -ax
         return out
 
+    def expressions(self, x, constant):
+        return ["0.0", "0.0"], [["1.0", "0.0"], ["0.0", "1.0"]]
+
+    def regressor_expressions(self, x, constant):
+        px, py = x
+        if self.kind == "full_rank":
+            k = constant(self.k_delta)
+            s = f"math.sin({constant(2 * math.pi * self.f1)} * {px})"
+            c = f"math.cos({constant(2 * math.pi * self.f2)} * {py})"
+            return [[f"{k} * (1.0 + {s} ** 2)", "0.0"], ["0.0", f"{k} * (1.0 + {c} ** 2)"]]
+        c = self.k_d * self.a
+        return [[f"{constant(-c)} * {px}", f"{constant(-2.0 * c)} * {px}"], [f"{constant(-0.5 * c)} * {px}", f"{constant(-c)} * {px}"]]
+
     def regressor_jacobian(self, x):
         """∂Δ/∂z, shape (..., 2, 2, 2), entry [i, j, k] = ∂Δ_ij/∂z_k."""
         x = np.asarray(x, dtype=float)

@@ -12,10 +12,15 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from safe_envs.spec import SafetySpec
+from safe_envs.spec import ScalarFunction, SafetySpec
+
+if TYPE_CHECKING:
+    from wrappers.cbf.class_k import ClassK
+    from wrappers.cbf.uncertainty import ParameterTreatment
 
 
 @dataclass(frozen=True)
@@ -115,6 +120,29 @@ class ConditionRows:
 
 
 @dataclass(frozen=True)
+class LieRow:
+    """One row in the Lie-derivative form shared by the standard CBF and CLF conditions:
+
+        s·L_g φ·u + Σ_j c_j·z_j ≥ −s·(∂φ/∂t + L_f φ + T(φ) + κ(φ)),
+
+    with s = +1 for a barrier h (T is the parameter treatment's lower bound of ∂h/∂x·Δ(x)θ, κ the
+    class-K α of (2.4), or None for the relaxed row (3.60e)) and s = −1 for a Lyapunov function V
+    (T the upper bound, κ the decay rate of (3.60d)). Each c_j multiplies one of the condition's own
+    extra variables: a constant, or None for φ itself (the h·δ_i of (3.60e)).
+
+    A condition that states its rows this way (:meth:`Condition.lie_rows`) lets the filter compile
+    its whole step into one fused function (:mod:`wrappers.compiled_step`).
+    """
+
+    function: ScalarFunction
+    sign: float
+    parameters: "ParameterTreatment | None"
+    kappa: "ClassK | None"
+    z_coefficients: tuple[tuple[int, float | None], ...]
+    label: str
+
+
+@dataclass(frozen=True)
 class Measurement:
     """Data measured over one env step, handed to estimators and stateful conditions."""
 
@@ -150,3 +178,13 @@ class Condition(abc.ABC):
     @abc.abstractmethod
     def rows(self, ctx: StepContext) -> ConditionRows:
         """The linear rows of this condition at the current step."""
+
+    def lie_rows(self) -> tuple[LieRow, ...] | None:
+        """The same rows as :meth:`rows` in the declarative :class:`LieRow` form, or None.
+
+        Asked once after :meth:`bind`. The filter compiles the rows when every condition returns
+        them and every parameter treatment can be written as an expression (see
+        :meth:`~wrappers.cbf.uncertainty.ParameterTreatment.expression`); the test suite checks the
+        compiled step agrees with :meth:`rows`.
+        """
+        return None

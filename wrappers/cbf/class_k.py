@@ -21,6 +21,11 @@ class ClassK(abc.ABC):
     def derivative(self, h):
         """α'(h), needed when α(h) appears inside a higher-order condition."""
 
+    def expression(self, h: str, constant: Callable[[float], str]) -> str | None:
+        """α(h) as Python source in the variable named ``h`` (inlined by the compiled filter step),
+        or None (the default) to have the step call α."""
+        return None
+
 
 class Linear(ClassK):
     """α(h) = k·h."""
@@ -35,6 +40,9 @@ class Linear(ClassK):
 
     def derivative(self, h):
         return self.gain * np.ones_like(h)
+
+    def expression(self, h, constant):
+        return f"{constant(self.gain)} * {h}"
 
     def __repr__(self) -> str:
         return f"Linear({self.gain})"
@@ -53,6 +61,9 @@ class Cubic(ClassK):
 
     def derivative(self, h):
         return 3.0 * self.gain * h**2
+
+    def expression(self, h, constant):
+        return f"{constant(self.gain)} * {h} ** 3"
 
     def __repr__(self) -> str:
         return f"Cubic({self.gain})"

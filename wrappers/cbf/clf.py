@@ -13,8 +13,28 @@ import math
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, StepContext
+from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext
+from wrappers.cbf.class_k import ClassK
 from wrappers.cbf.uncertainty import ParameterTreatment
+
+
+class FixedTimeRate(ClassK):
+    """The fixed-time decay rate κ(V) = c₁V^γ₁ + c₂V^γ₂ of (3.60d), with V clipped at 0 against round-off."""
+
+    def __init__(self, c1: float, c2: float, gamma1: float, gamma2: float) -> None:
+        self.c1, self.c2, self.gamma1, self.gamma2 = float(c1), float(c2), float(gamma1), float(gamma2)
+
+    def __call__(self, V):
+        Vp = np.maximum(V, 0.0)
+        return self.c1 * Vp**self.gamma1 + self.c2 * Vp**self.gamma2
+
+    def derivative(self, V):
+        Vp = np.maximum(V, 0.0)
+        return self.c1 * self.gamma1 * Vp ** (self.gamma1 - 1.0) + self.c2 * self.gamma2 * Vp ** (self.gamma2 - 1.0)
+
+    def expression(self, V, constant):
+        Vp = f"max({V}, 0.0)"
+        return f"{constant(self.c1)} * {Vp} ** {constant(self.gamma1)} + {constant(self.c2)} * {Vp} ** {constant(self.gamma2)}"
 
 
 class FixedTimeCLF(Condition):
@@ -34,6 +54,7 @@ class FixedTimeCLF(Condition):
             raise ConfigError(f"FxT-CLF needs T > 0, μ > 1, weight > 0; got T={settling_time}, μ={mu}, weight={weight}")
         self.c1 = self.c2 = math.pi * mu / (2.0 * settling_time)
         self.gamma1, self.gamma2 = 1.0 - 1.0 / mu, 1.0 + 1.0 / mu
+        self.rate = FixedTimeRate(self.c1, self.c2, self.gamma1, self.gamma2)
         self.weight = float(weight)
         self.parameters = parameters
 
@@ -49,6 +70,9 @@ class FixedTimeCLF(Condition):
     def extra_variables(self):
         return (DecisionVariable("delta0:clf", lower=0.0, upper=np.inf, weight=self.weight),)
 
+    def lie_rows(self):
+        return (LieRow(self._V, -1.0, self.parameters, self.rate, ((0, 1.0),), self._labels[0]),)
+
     def rows(self, ctx: StepContext) -> ConditionRows:
         V_fn = self._V
         V = float(V_fn.value(ctx.t, ctx.x))
@@ -56,12 +80,10 @@ class FixedTimeCLF(Condition):
         drift = grad @ ctx.f + (V_fn.time_derivative(ctx.t, ctx.x) if V_fn.time_varying else 0.0)
         if self.parameters is not None:
             drift += self.parameters.term(ctx, grad @ ctx.regressor, lower=False)
-        Vp = max(V, 0.0)
-        rate = self.c1 * Vp**self.gamma1 + self.c2 * Vp**self.gamma2
         return ConditionRows(
             A_u=-(grad @ ctx.g)[None, :],
             A_z=self._one,
-            b=np.array([drift + rate]),
+            b=np.array([drift + float(self.rate(V))]),
             labels=self._labels,
             values=np.array([V]),
         )

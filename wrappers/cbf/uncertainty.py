@@ -9,6 +9,7 @@ SCENARIOS.md §3.6. Adaptive treatments (Chapter 3 estimators) implement the sam
 from __future__ import annotations
 
 import abc
+from typing import Callable
 
 import numpy as np
 
@@ -26,6 +27,15 @@ class ParameterTreatment(abc.ABC):
         """:meth:`term` of every row of C (k, p) at once; treatments override it with one vectorized pass."""
         return np.array([self.term(ctx, c, lower) for c in C], dtype=float)
 
+    def expression(self, c: list[str], lower: bool, constant: Callable[[float], str]) -> str | None:
+        """:meth:`term` as a Python expression in the variables named ``c`` (for the compiled step).
+
+        ``constant(v)`` returns source text for the number v; entries of ``c`` that are the literal
+        ``"0.0"`` contribute nothing and may be skipped. None (the default) means the term
+        depends on per-step state and cannot be compiled, so the filter keeps its general path.
+        """
+        return None
+
 
 class KnownParameters(ParameterTreatment):
     """Uses fixed parameter values θ̂ (the "nominal model" CLF-CBF-QP uses θ̂ = 0)."""
@@ -38,6 +48,9 @@ class KnownParameters(ParameterTreatment):
 
     def terms(self, ctx, C, lower):
         return C @ self.theta
+
+    def expression(self, c, lower, constant):
+        return " + ".join(f"{ci} * {constant(th)}" for ci, th in zip(c, self.theta.tolist()) if th and ci != "0.0") or "0.0"
 
     def __repr__(self) -> str:
         return f"KnownParameters({self.theta.tolist()})"
@@ -59,6 +72,16 @@ class WorstCaseParameters(ParameterTreatment):
     def terms(self, ctx, C, lower):
         a, b = C * self.lower, C * self.upper
         return (np.minimum(a, b) if lower else np.maximum(a, b)).sum(axis=-1)
+
+    def expression(self, c, lower, constant):
+        # min(cθ) over [lo, hi] is c·lo for c > 0 and c·hi otherwise (max: the other way round)
+        terms = []
+        for ci, (lo, hi) in zip(c, self._bounds):
+            if ci == "0.0":
+                continue
+            pos, neg = (lo, hi) if lower else (hi, lo)
+            terms.append(f"({ci} * {constant(pos)} if {ci} > 0.0 else {ci} * {constant(neg)})")
+        return " + ".join(terms) or "0.0"
 
     def __repr__(self) -> str:
         return f"WorstCaseParameters({self.lower.tolist()}, {self.upper.tolist()})"

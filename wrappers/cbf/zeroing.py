@@ -16,7 +16,7 @@ from typing import Sequence
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, StepContext
+from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext
 from wrappers.cbf.class_k import ClassK, Linear
 from wrappers.cbf.uncertainty import ParameterTreatment
 
@@ -85,6 +85,9 @@ class ZeroingCBF(_ConstraintRowsMixin, Condition):
             values=h,
         )
 
+    def lie_rows(self):
+        return tuple(LieRow(c, 1.0, self.parameters, self.alpha, (), label) for c, label in zip(self._constraints, self._labels))
+
 
 class RelaxedCBF(_ConstraintRowsMixin, Condition):
     """Rows L_g h·u + h·δ_i ≥ −(∂h/∂t + L_f h + φ_h) with δ_i ≥ δ_min penalized by ½p·δ_i² (3.60e).
@@ -126,4 +129,10 @@ class RelaxedCBF(_ConstraintRowsMixin, Condition):
             b=-drift,
             labels=self._labels,
             values=h,
+        )
+
+    def lie_rows(self):
+        return tuple(
+            LieRow(c, 1.0, self.parameters, None, ((i, None),), label)
+            for i, (c, label) in enumerate(zip(self._constraints, self._labels))
         )

@@ -1,0 +1,195 @@
+"""The compiled filter step (wrappers/compiled_step.py) against the general numpy path it replaces.
+
+Same action and the same ``info["safety"]`` on random states and along closed-loop runs (DAQP warm
+starts included); everything the compiled step cannot certify goes to the general path; the inlined
+expressions of models, constraints and class-K functions equal their array methods.
+"""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from safe_envs.registration import GYM_ENVS
+from wrappers import make_filter
+from wrappers.cbf import Cubic, Linear
+from wrappers.cbf.clf import FixedTimeRate
+from wrappers.compiled_step import CompiledFilterStep
+from wrappers.filter import find_filter
+
+STG = "safe_envs/ShootTheGap-v0"
+ONE_ROW = {"constraints": ["obstacle_1"], "relaxation": None, "clf": None, "nominal_theta": [-1.0, 1.0]}
+
+CASES = [
+    (STG, {}, "blr", {}),
+    (STG, {"regressor": "rank_deficient"}, "blr", {}),
+    (STG, {}, "cbf", {"nominal_theta": [-1.0, 1.0]}),
+    (STG, {}, "cbf", ONE_ROW),  # one row: the closed form
+    (STG, {}, "cbf", {**ONE_ROW, "solver": "daqp"}),  # one row through the persistent DAQP model
+    (STG, {}, "cbf", {"relaxation": None, "clf": None, "alpha": "cubic:2"}),
+    (STG, {}, "cbf", {**ONE_ROW, "free_controls": [1]}),  # u_x fixed to its bounded nominal value
+    (STG, {}, "cbf", {"control_weights": [1.0, 4.0], "clf": {"settling_time": 2.0}}),
+    (STG, {}, "none", {}),
+    (STG, {}, "cbf+blr", {}),  # one QP, labels used twice
+    ("safe_envs/StochasticRobot-v0", {}, "cbf", {}),  # a model and constraints without expressions
+]
+
+
+def _pair(env_id, env_kwargs, name, options):
+    """The same filter twice: compiled, and general only."""
+    make = lambda compile_step: make_filter(  # noqa: E731
+        gym.make(env_id, disable_env_checker=True, **env_kwargs), name, compile_step=compile_step, **options
+    )
+    compiled, general = make(True), make(False)
+    assert compiled.compiled_step is not None and general.compiled_step is None
+    return compiled, general
+
+
+def _assert_same(out, ref):
+    (u, diag), (u_ref, diag_ref) = out, ref
+    np.testing.assert_allclose(u, u_ref, atol=1e-7)
+    assert diag.keys() == diag_ref.keys()
+    for key in ("status", "fallback", "intervened"):
+        assert diag[key] == diag_ref[key], key
+    np.testing.assert_allclose(diag["u_nominal"], diag_ref["u_nominal"])
+    np.testing.assert_allclose(diag["u_safe"], diag_ref["u_safe"], atol=1e-7)
+    assert diag["conditions"].keys() == diag_ref["conditions"].keys()
+    for label, row in diag["conditions"].items():
+        ref_row = diag_ref["conditions"][label]
+        assert row["value"] == pytest.approx(ref_row["value"], rel=1e-12, abs=1e-12, nan_ok=True)
+        if ref_row["residual"] is None:
+            assert row["residual"] is None
+        else:
+            assert row["residual"] == pytest.approx(ref_row["residual"], abs=1e-6)
+        assert row["slack"] == ref_row["slack"]
+
+
+def _state_box(env):
+    base = env.unwrapped
+    if hasattr(base, "goal") and base.safety_spec.model.state_dim == 2:
+        return np.array([-1.5, -4.0]), np.array([4.0, 3.0])
+    x0 = base.state
+    return x0 - 2.0, x0 + 2.0
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c[0].split('/')[1]}-{c[2]}-{len(c[3])}")
+def test_compiled_step_matches_general_path_on_random_states(case, rng):
+    compiled, general = _pair(*case)
+    compiled.reset(seed=0)
+    general.reset(seed=0)
+    lo, hi = _state_box(compiled)
+    bounds = compiled.unwrapped.safety_spec.input_bounds
+    statuses = set()
+    for _ in range(400):
+        x = rng.uniform(lo, hi)
+        u_nom = rng.uniform(1.5 * bounds.lower, 1.5 * bounds.upper)  # some outside the box
+        t = float(rng.uniform(0, 3))
+        out = compiled.filter(t, x, u_nom)
+        _assert_same(out, general.filter(t, x, u_nom))
+        statuses.add(out[1]["status"])
+    assert "optimal" in statuses
+
+
+@pytest.mark.parametrize("case", CASES[:4] + CASES[9:10], ids=["blr", "blr-rank-deficient", "cbf", "one-row", "composite"])
+def test_compiled_step_matches_general_path_along_closed_loop_runs(case, rng):
+    """Consecutive similar QPs: the persistent DAQP model's warm start must not change any answer."""
+    compiled, general = _pair(*case)
+    for episode in range(3):
+        compiled.reset(seed=episode)
+        general.reset(seed=episode)
+        for _ in range(300):
+            u_nom = rng.uniform(-2.5, 2.5, 2)
+            a = compiled.step(u_nom)
+            b = general.step(u_nom)
+            np.testing.assert_allclose(compiled.unwrapped.state, general.unwrapped.state, atol=1e-6)
+            _assert_same((a[4]["safety"]["u_safe"], a[4]["safety"]), (b[4]["safety"]["u_safe"], b[4]["safety"]))
+
+
+def test_infeasible_qp_goes_to_the_general_path_and_its_fallback():
+    env = make_filter(gym.make(STG, disable_env_checker=True), "cbf", relaxation=None, clf=None, alpha="linear:100")
+    x, u_nom = np.array([1.0, -2.0]), np.array([2.5, 2.5])  # deep inside obstacle 1, saturated input
+    assert env.compiled_step.step(0.0, x, u_nom) is None
+    u, diag = env.filter(0.0, x, u_nom)
+    assert diag["status"] == "infeasible" and diag["fallback"] == "relax"
+    assert max(row["slack"] for row in diag["conditions"].values()) > 0
+    assert np.all(np.abs(u) <= 2.5 + 1e-9)
+
+
+def test_non_finite_data_goes_to_the_general_path():
+    compiled, general = _pair(STG, {}, "blr", {})
+    x = np.array([np.nan, 0.0])
+    assert compiled.compiled_step.step(0.0, x, np.zeros(2)) is None
+    _assert_same(compiled.filter(0.0, x, np.zeros(2)), general.filter(0.0, x, np.zeros(2)))
+    assert compiled.compiled_step.step(0.0, np.array([2.0, -2.0]), np.array([np.inf, 0.0])) is None
+
+
+def test_filters_without_a_compiled_form_stay_general():
+    env = gym.make(STG, disable_env_checker=True)
+    assert make_filter(env, "pro").compiled_step is None  # its parameter term needs the estimator's state
+    assert make_filter(gym.make(STG, disable_env_checker=True), "blr", solver="clarabel").compiled_step is None
+    assert make_filter(gym.make("safe_envs/Intersection-v0", disable_env_checker=True), "cbf").compiled_step is None
+
+
+def test_compiled_source_is_kept_and_the_option_is_recorded():
+    env = make_filter(gym.make(STG, disable_env_checker=True), "blr")
+    assert env.compiled_step.source.startswith("def step(t, x, u_nominal):")
+    compile(env.compiled_step.source, "<check>", "exec")
+    assert isinstance(env.compiled_step, CompiledFilterStep)
+    off = make_filter(gym.make(STG, disable_env_checker=True), "blr", compile_step=False)
+    assert off.compiled_step is None
+    assert find_filter(off.spec.make()).compiled_step is None  # the option survives env.spec.make()
+
+
+def _run_expression(expr: str, names: list[str], values: list[float]) -> float:
+    return eval(expr, {"math": math}, dict(zip(names, values)))  # noqa: S307 — our own generated source
+
+
+def _constant(v: float) -> str:
+    return repr(float(v)) if math.isfinite(v) else f"float('{v}')"
+
+
+@pytest.mark.parametrize("env_id", [f"safe_envs/{e[0]}" for e in GYM_ENVS] + [(STG, "rank_deficient")])
+def test_inlined_expressions_equal_the_array_methods(env_id, rng):
+    """Every expression a model or spec function publishes for the compiled step equals its array method."""
+    kwargs = {}
+    if isinstance(env_id, tuple):
+        env_id, kwargs = env_id[0], {"regressor": env_id[1]}
+    spec = gym.make(env_id, disable_env_checker=True, **kwargs).unwrapped.safety_spec
+    model = spec.model
+    names = [f"x{i}" for i in range(model.state_dim)]
+    functions = list(spec.constraints) + ([spec.lyapunov] if spec.lyapunov is not None else [])
+    for _ in range(50):
+        x = rng.uniform(-5, 5, model.state_dim)
+        t = float(rng.uniform(0, 5))
+        for fn in functions:
+            terms = fn.expression(names, _constant)
+            value, grad, dt = fn.evaluate(t, x.tolist())
+            assert value == pytest.approx(float(fn.value(t, x)), rel=1e-12, abs=1e-12)
+            np.testing.assert_allclose(grad, fn.grad(t, x), rtol=1e-12, atol=1e-12)
+            if terms is None:
+                continue
+            assert _run_expression(terms[0], names, x.tolist()) == pytest.approx(value, rel=1e-12, abs=1e-12)
+            np.testing.assert_allclose([_run_expression(e, names, x.tolist()) for e in terms[1]], grad, rtol=1e-12, atol=1e-12)
+            assert _run_expression(terms[2], names, x.tolist()) == pytest.approx(dt, abs=1e-12)
+        f, g = model.evaluate(x.tolist())
+        np.testing.assert_allclose(f, model.f(x))
+        np.testing.assert_allclose(g, model.g(x))
+        terms = model.expressions(names, _constant)
+        if terms is not None:
+            np.testing.assert_allclose([_run_expression(e, names, x.tolist()) for e in terms[0]], f, atol=1e-12)
+            np.testing.assert_allclose([[_run_expression(e, names, x.tolist()) for e in row] for row in terms[1]], g, atol=1e-12)
+        if model.has_regressor:
+            D = model.regressor(x)
+            np.testing.assert_allclose(model.evaluate_regressor(x.tolist()), D)
+            terms = model.regressor_expressions(names, _constant)
+            if terms is not None:
+                got = [[_run_expression(e, names, x.tolist()) for e in row] for row in terms]
+                np.testing.assert_allclose(got, D, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("kappa", [Linear(3.0), Cubic(0.5), FixedTimeRate(1.9, 2.1, 0.8, 1.2)])
+def test_inlined_class_k_expressions_equal_the_functions(kappa):
+    for h in np.linspace(-2.0, 3.0, 41):
+        expected = float(kappa(h))
+        assert _run_expression(kappa.expression("h", _constant), ["h"], [float(h)]) == pytest.approx(expected, rel=1e-12, abs=1e-14)

@@ -1,0 +1,321 @@
+"""The SafetyFilter's compiled step: one fused Python function per filter, no numpy on the hot path.
+
+A numpy call on a tiny array costs 0.3–1 µs, and a generic Python loop over rows and coordinates
+about as much per element, while a whole CBF row is a few dozen multiplications (QP_SOLVERS.md §1,
+§6). So when every condition states its rows in the declarative :class:`~wrappers.cbf.base.LieRow`
+form and the solver is ``"auto"``, ``"closed-form"`` or ``"daqp"``, the filter generates the source
+of one function for its exact dimensions and compiles it once. Per step that function
+
+1. evaluates the known model (:meth:`ControlAffineModel.evaluate`, and Δ(x) if a row needs it) and
+   each distinct φ (:meth:`ScalarFunction.evaluate`) on floats;
+2. forms every row with the Lie derivatives, the parameter term and κ(φ) written out term by term
+   (the treatment's own :meth:`~wrappers.cbf.uncertainty.ParameterTreatment.expression`);
+3. solves the QP: the exact closed form on floats for at most one row (what ``"auto"`` and
+   ``"closed-form"`` choose, :func:`~wrappers.qp.closed_form.solve_one_row_box`), otherwise one
+   persistent native ``daqp.Model`` whose arrays are rewritten in place (only q, A and the row bounds
+   change, the box and P are fixed, so its warm start is always valid);
+4. returns the safe control and the same ``info["safety"]`` the general path reports.
+
+Only a certified optimum is returned. Anything else (non-finite data, an infeasible QP, a solver
+failure) returns None, and the filter's general path re-solves the same QP with numpy and applies
+the configured fallback, so both paths share one fallback implementation. The general path is the
+reference; the test suite checks the two agree. ``source`` holds the generated code.
+"""
+
+from __future__ import annotations
+
+import math
+from time import perf_counter
+from typing import TYPE_CHECKING
+
+import daqp
+import numpy as np
+
+from wrappers.cbf.base import LieRow
+from wrappers.qp.closed_form import solve_one_row_box
+
+if TYPE_CHECKING:
+    from wrappers.filter import SafetyFilter
+
+COMPILED_SOLVERS = ("auto", "closed-form", "daqp")
+"""Solver names the compiled step reproduces exactly; with any other solver the filter stays general."""
+
+_DAQP_OPTIMAL = 1
+
+
+def is_literal(expr: str) -> bool:
+    """Whether generated source text is a plain finite number (folded at generation time)."""
+    try:
+        return math.isfinite(float(expr))
+    except ValueError:
+        return False
+
+
+def linear_combination(a: list[str], b: list[str]) -> str:
+    """Σ aᵢbᵢ as source, with literal zeros dropped and literal ones not multiplied."""
+    terms = []
+    for ai, bi in zip(a, b):
+        if ai == "0.0" or bi == "0.0":
+            continue
+        terms.append(bi if ai == "1.0" else (ai if bi == "1.0" else f"{ai} * {bi}"))
+    return " + ".join(terms) or "0.0"
+
+
+def total(*terms: str) -> str:
+    """Σ terms as source, literal zeros dropped."""
+    return " + ".join(t for t in terms if t != "0.0") or "0.0"
+
+
+def negate(expr: str) -> str:
+    """−expr as source."""
+    return repr(-float(expr)) if is_literal(expr) else f"-({expr})"
+
+
+class _Source:
+    """Lines of generated code and the objects they refer to by name."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+        self.namespace: dict = {"isfinite": math.isfinite, "perf_counter": perf_counter, "array": np.array, "math": math}
+
+    def add(self, line: str) -> None:
+        self.lines.append("    " + line)
+
+    def let(self, name: str, expr: str) -> str:
+        """Assign ``expr`` to ``name`` unless it is a literal, which is returned to be folded in."""
+        if is_literal(expr):
+            return repr(float(expr))
+        self.add(f"{name} = {expr}")
+        return name
+
+    def bind(self, name: str, obj) -> str:
+        self.namespace[name] = obj
+        return name
+
+    def constant(self, value: float) -> str:
+        """Source text for a number: a literal when finite, a bound name otherwise (inf has no literal)."""
+        value = float(value)
+        if math.isfinite(value):
+            return repr(value)
+        return self.bind("POS_INF" if value > 0 else ("NEG_INF" if value < 0 else "NAN"), value)
+
+
+class CompiledFilterStep:
+    """``step(t, x, u_nominal) -> (u, info["safety"]) | None`` for one SafetyFilter (module docstring)."""
+
+    def __init__(self, filt: "SafetyFilter", rows: list[tuple[int, LieRow]], solver: str, solver_options: dict | None) -> None:
+        self._n, k = filt._n, len(rows)
+        self._P = filt._P
+        # daqp's data; entries the generated code never writes (constants) are set here once
+        self._q = np.zeros(self._n)
+        self._q[filt._m :] = filt._q_extra
+        self._A = np.zeros((k, self._n))
+        self._bupper = np.concatenate([filt._ub, np.full(k, np.inf)])
+        self._blower = np.concatenate([filt._lb, np.zeros(k)])
+        self._daqp_settings = dict(solver_options or {})
+        self._daqp_model: daqp.Model | None = None
+        src = _Source()
+        self.source = self._generate(src, filt, rows, closed_form=k == 0 or (k == 1 and solver != "daqp"))
+        exec(compile(self.source, "<compiled safety-filter step>", "exec"), src.namespace)
+        self.step = src.namespace["step"]
+
+    @classmethod
+    def build(cls, filt: "SafetyFilter", solver: str, solver_options: dict | None) -> "CompiledFilterStep | None":
+        """The compiled step for ``filt``, or None when a condition, treatment or the solver has no compiled form."""
+        if solver not in COMPILED_SOLVERS:
+            return None
+        rows = []
+        for cond, offset in zip(filt.conditions, filt._offsets):
+            lie = cond.lie_rows()
+            if lie is None:
+                return None
+            rows.extend((offset, row) for row in lie)
+        if any(row.parameters is not None and row.parameters.expression(["c"], True, repr) is None for _, row in rows):
+            return None
+        if solver == "closed-form" and len(rows) > 1:
+            return None  # the general path raises ClosedFormNotApplicable, as it should
+        return cls(filt, rows, solver, solver_options)
+
+    # ------------------------------------------------------------------ code generation
+    def _generate(self, src: _Source, filt: "SafetyFilter", rows: list[tuple[int, LieRow]], closed_form: bool) -> str:
+        spec = filt.safety_spec
+        model = spec.model
+        nx, m_all, n = model.state_dim, model.control_dim, filt._n
+        free = list(range(m_all)) if filt._free is None else filt._free.tolist()
+        fixed = [] if filt._fixed is None else filt._fixed.tolist()
+        lower, upper = spec.input_bounds.lower.tolist(), spec.input_bounds.upper.tolist()
+        c = src.constant
+
+        xs = [f"x{i}" for i in range(nx)]
+        src.add(f"{', '.join(xs)}, = xs = x.tolist()")
+        un = [f"un{j}" for j in range(m_all)]
+        src.add(f"{', '.join(un)}, = u_nominal.tolist()")
+        ub = [
+            src.let(f"ub{j}", f"{c(lo)} if {un[j]} < {c(lo)} else ({c(hi)} if {un[j]} > {c(hi)} else {un[j]})")
+            for j, (lo, hi) in enumerate(zip(lower, upper))
+        ]
+        f, g = self._model_terms(src, model, xs)
+        if fixed:  # fixed controls take their bounded nominal values and move into the drift
+            f = [src.let(f"fe{i}", total(f[i], linear_combination([g[i][j] for j in fixed], [ub[j] for j in fixed]))) for i in range(nx)]
+        g_free = [[g[i][j] for i in range(nx)] for j in free]  # columns over the decided controls
+        if any(row.parameters is not None for _, row in rows):
+            D = self._regressor_terms(src, model, xs)
+            D_columns = [[D[i][k] for i in range(nx)] for k in range(model.param_dim)]
+
+        evaluated: dict[int, tuple[str, list[str], str]] = {}
+        entries, b_terms, values = [], [], []
+        for r, (offset, row) in enumerate(rows):
+            if id(row.function) not in evaluated:
+                evaluated[id(row.function)] = self._function_terms(src, row.function, xs, len(evaluated))
+            v, grad, dt = evaluated[id(row.function)]
+            drift = [linear_combination(grad, f), dt]
+            if row.parameters is not None:
+                cs = [src.let(f"c{r}_{k}", linear_combination(grad, col)) for k, col in enumerate(D_columns)]
+                drift.append(row.parameters.expression(cs, row.sign > 0, c))
+            if row.kappa is not None:
+                drift.append(row.kappa.expression(v, c) or f"{src.bind(f'kappa_{r}', row.kappa)}({v})")
+            p = src.let(f"p{r}", total(*drift))
+            coefficients = ["0.0"] * n
+            for j, col in enumerate(g_free):
+                lg = linear_combination(grad, col)
+                coefficients[j] = src.let(f"a{r}_{j}", lg if row.sign > 0 else negate(lg))
+            for index, coefficient in row.z_coefficients:
+                coefficients[offset + index] = v if coefficient is None else c(coefficient)
+            entries.append(coefficients)
+            b_terms.append(src.let(f"b{r}", negate(p) if row.sign > 0 else p))
+            values.append(v)
+
+        x_u = [un[j] for j in free] + [c(v.target) for ex in filt._extras for v in ex]
+        checked = [e for e in b_terms + [a for row in entries for a in row] + x_u if not is_literal(e)]
+        if checked:
+            src.add(f"if not isfinite({' + '.join(dict.fromkeys(checked))}):")
+            src.add("    return None")
+        src.add("start = perf_counter()")
+        self._emit_solve(src, filt, entries, b_terms, x_u, closed_form)
+        src.add("solve_time = perf_counter() - start")
+        zs = [f"z{i}" for i in range(n)]
+        src.add(f"{', '.join(zs)}, = z")
+
+        u_safe = list(ub)
+        for i, j in enumerate(free):
+            u_safe[j] = zs[i]
+        src.add(f"scale = 1e-06 * (1.0 + max({', '.join(f'abs({u})' for u in ub)}, 0.0))")
+        changed = " or ".join(f"abs({zs[i]} - {ub[j]}) > scale" for i, j in enumerate(free))
+        conditions = []
+        for r, (label, coefficients) in enumerate(zip(self._labels(rows), entries)):
+            residual = linear_combination(coefficients, zs)
+            conditions.append(f"{label!r}: {{'value': {values[r]}, 'residual': {residual} - {b_terms[r]}, 'slack': None}}")
+        src.add(f"u = array(({', '.join(u_safe)},))")
+        src.add(
+            f"return u, {{'u_nominal': u_nominal.copy(), 'u_safe': u.copy(), 'intervened': {changed}, "
+            f"'status': 'optimal', 'fallback': None, 'solve_time_s': {'solve_time' if filt.record_timing else 'None'}, "
+            f"'conditions': {{{', '.join(conditions)}}}}}"
+        )
+        return "def step(t, x, u_nominal):\n" + "\n".join(src.lines) + "\n"
+
+    @staticmethod
+    def _model_terms(src: _Source, model, xs: list[str]) -> tuple[list[str], list[list[str]]]:
+        """f and g as source: the model's own expressions (folded), or a call to its float evaluate."""
+        terms = model.expressions(xs, src.constant)
+        nx, m = model.state_dim, model.control_dim
+        if terms is None:
+            f = [f"f{i}" for i in range(nx)]
+            g = [[f"g{i}_{j}" for j in range(m)] for i in range(nx)]
+            g_rows = ", ".join(f"({', '.join(row)},)" for row in g)
+            src.add(f"({', '.join(f)},), ({g_rows},) = {src.bind('model_evaluate', model.evaluate)}(xs)")
+            return f, g
+        f_expr, g_expr = terms
+        f = [src.let(f"f{i}", e) for i, e in enumerate(f_expr)]
+        g = [[src.let(f"g{i}_{j}", e) for j, e in enumerate(row)] for i, row in enumerate(g_expr)]
+        return f, g
+
+    @staticmethod
+    def _regressor_terms(src: _Source, model, xs: list[str]) -> list[list[str]]:
+        """Δ(x) as source, like :meth:`_model_terms`."""
+        terms = model.regressor_expressions(xs, src.constant)
+        if terms is None:
+            D = [[f"D{i}_{k}" for k in range(model.param_dim)] for i in range(model.state_dim)]
+            D_rows = ", ".join(f"({', '.join(row)},)" for row in D)
+            src.add(f"({D_rows},) = {src.bind('model_regressor', model.evaluate_regressor)}(xs)")
+            return D
+        return [[src.let(f"D{i}_{k}", e) for k, e in enumerate(row)] for i, row in enumerate(terms)]
+
+    @staticmethod
+    def _function_terms(src: _Source, fn, xs: list[str], e: int) -> tuple[str, list[str], str]:
+        """(φ, ∂φ/∂x, ∂φ/∂t) as source: the function's own expressions (folded), or a call to evaluate."""
+        terms = fn.expression(xs, src.constant)
+        if terms is None:
+            grad = [f"d{e}_{i}" for i in range(len(xs))]
+            src.add(f"v{e}, ({', '.join(grad)},), dt{e} = {src.bind(f'evaluate_{e}', fn.evaluate)}(t, xs)")
+            return f"v{e}", grad, f"dt{e}"
+        value, grad, dt = terms
+        return (
+            src.let(f"v{e}", value),
+            [src.let(f"d{e}_{i}", expr) for i, expr in enumerate(grad)],
+            src.let(f"dt{e}", dt),
+        )
+
+    def _emit_solve(self, src: _Source, filt: "SafetyFilter", entries, b_terms, x_u, closed_form: bool) -> None:
+        """Code that leaves the QP's minimizer in ``z`` (a list) or returns None."""
+        c = src.constant
+        lb, ub = filt._lb.tolist(), filt._ub.tolist()
+        if closed_form and entries:
+            src.bind("D", np.diag(filt._P).tolist())
+            src.bind("LB", lb)
+            src.bind("UB", ub)
+            src.add(f"z = {src.bind('solve_one_row_box', solve_one_row_box)}(D, [{', '.join(x_u)}], [{', '.join(entries[0])}], {b_terms[0]}, LB, UB)")
+            src.add("if z is None:")
+            src.add("    return None")
+            return
+        if closed_form:  # no rows: the minimizer is the clipped nominal point
+            clipped = [f"({c(lo)} if {v} < {c(lo)} else ({c(hi)} if {v} > {c(hi)} else {v}))" for v, lo, hi in zip(x_u, lb, ub)]
+            src.add(f"z = [{', '.join(clipped)}]")
+            return
+        n = self._n
+        src.bind("q", self._q)
+        src.bind("A", self._A)
+        src.bind("blower", self._blower)
+        for j, (w, v) in enumerate(zip(np.diag(filt._P)[: filt._m].tolist(), x_u)):
+            src.add(f"q[{j}] = {-w!r} * {v}")
+        for r, (row, b) in enumerate(zip(entries, b_terms)):
+            for j, a in enumerate(row):
+                if is_literal(a):
+                    self._A[r, j] = float(a)
+                else:
+                    src.add(f"A[{r}, {j}] = {a}")
+            if is_literal(b):
+                self._blower[n + r] = float(b)
+            else:
+                src.add(f"blower[{n + r}] = {b}")
+        src.add(f"z = {src.bind('solve_daqp', self._solve_daqp)}()")
+        src.add("if z is None:")
+        src.add("    return None")
+
+    @staticmethod
+    def _labels(rows: list[tuple[int, LieRow]]) -> list[str]:
+        """The general path's labels: a label used twice gets ``#row`` appended."""
+        seen, out = set(), []
+        for r, (_, row) in enumerate(rows):
+            out.append(f"{row.label}#{r}" if row.label in seen else row.label)
+            seen.add(row.label)
+        return out
+
+    def _solve_daqp(self) -> list[float] | None:
+        """One solve of the persistent model on the rewritten arrays; None unless certified optimal."""
+        model = self._daqp_model
+        if model is None:
+            model = daqp.Model()
+            if self._daqp_settings:
+                model.settings = self._daqp_settings
+            flag, _ = model.setup(self._P, self._q, self._A, self._bupper, self._blower)
+        else:
+            flag = model.update(f=self._q, A=self._A, blower=self._blower)
+        if flag < 0:
+            self._daqp_model = None
+            return None
+        z, fval, exitflag, _ = model.solve()
+        if exitflag != _DAQP_OPTIMAL or not math.isfinite(fval):
+            self._daqp_model = None  # a failed solve's working set is no warm start
+            return None
+        self._daqp_model = model
+        return z.tolist()
