@@ -18,6 +18,9 @@ For each case, on states recorded along a closed-loop run, we time (medians, µs
 * ``floor``: the bare solver on the prebuilt QP — for one row the pure-Python closed form on
   floats; otherwise the faster of ``daqp.solve`` and a persistent ``daqp.Model`` (``update`` +
   ``solve``), both on prebuilt arrays;
+* ``interface``: what any filter step owes the ``info["safety"]`` contract with no rows and no
+  solve — numpy state and action to floats and back, the solve timer, and the diagnostics dict with
+  one entry per row (a lower bound for every implementation of this wrapper);
 * ``qpsolvers_clarabel``: ``qpsolvers.solve_qp(..., solver="clarabel")`` on the prebuilt QP — what
   a naive implementation pays for the solve alone;
 * ``wrapped_step``: the full filtered env step.
@@ -32,7 +35,7 @@ from __future__ import annotations
 import statistics
 import sys
 from pathlib import Path
-from time import perf_counter_ns
+from time import perf_counter, perf_counter_ns
 
 import daqp
 import gymnasium as gym
@@ -74,6 +77,29 @@ def _persistent_daqp(first):
     return solve
 
 
+def _interface(rows: int):
+    labels = [f"row{r}" for r in range(rows)]
+
+    def step(t, x, u_nominal):
+        x, u_nominal = np.asarray(x, dtype=float), np.asarray(u_nominal, dtype=float)
+        xs, un = x.tolist(), u_nominal.tolist()
+        start = perf_counter()
+        solve_time = perf_counter() - start
+        u = np.array(un)
+        conditions = {label: {"value": xs[0], "residual": 0.0, "slack": None} for label in labels}
+        return u, {
+            "u_nominal": u_nominal.copy(),
+            "u_safe": u.copy(),
+            "intervened": False,
+            "status": "optimal",
+            "fallback": None,
+            "solve_time_s": solve_time,
+            "conditions": conditions,
+        }
+
+    return step
+
+
 def _case(filter_name: str, options: dict, env_kwargs: dict) -> dict:
     env = make_filter(gym.make("safe_envs/ShootTheGap-v0", disable_env_checker=True, **env_kwargs), filter_name, **options)
     base = env.unwrapped
@@ -96,6 +122,7 @@ def _case(filter_name: str, options: dict, env_kwargs: dict) -> dict:
         "filter_step": _median_us(env.filter, samples),
         "general_step": _median_us(general.filter, samples),
         "our_solve": _median_us(env.solver.solve, qps),
+        "interface": _median_us(_interface(int(qps[0][2].shape[0])), samples),
     }
     if result["rows"] == 1:
         floats = [(np.diag(P).tolist(), (-q / np.diag(P)).tolist(), A[0].tolist(), float(b[0]), lb.tolist(), ub.tolist()) for P, q, A, b, lb, ub in qps]
@@ -144,8 +171,8 @@ def main() -> None:
             f"clarabel/filter = {r['qpsolvers_clarabel'] / r['filter_step']:.0f}x, "
             f"wrapped/bare step = {r['wrapped_step'] / r['env_step']:.1f}x"
         )
-        if "daqp_solve" in r:
-            print(f"{'':12s} floors: daqp.solve {r['daqp_solve']:.1f}, daqp.Model update+solve {r['daqp_model']:.1f}")
+        floors = f"daqp.solve {r['daqp_solve']:.1f}, daqp.Model update+solve {r['daqp_model']:.1f}; " if "daqp_solve" in r else ""
+        print(f"{'':12s} {floors}interface alone (numpy <-> floats, timer, info dict) {r['interface']:.1f}")
     print("(all µs, medians; filter = SafetyFilter.filter() on its compiled step; general = compile_step=False)")
     print("targets: filter/floor <= 2x, clarabel/filter >= 50x")
 

@@ -25,6 +25,7 @@ reference; the test suite checks the two agree. ``source`` holds the generated c
 from __future__ import annotations
 
 import math
+import re
 from time import perf_counter
 from typing import TYPE_CHECKING
 
@@ -41,6 +42,8 @@ COMPILED_SOLVERS = ("auto", "closed-form", "daqp")
 """Solver names the compiled step reproduces exactly; with any other solver the filter stays general."""
 
 _DAQP_OPTIMAL = 1
+_ASSIGNMENT = re.compile(r"^\s*([A-Za-z_]\w*) = (.*)$")
+_NAME = re.compile(r"[A-Za-z_]\w*")
 
 
 def is_literal(expr: str) -> bool:
@@ -80,6 +83,18 @@ class _Source:
 
     def add(self, line: str) -> None:
         self.lines.append("    " + line)
+
+    def function(self, signature: str) -> str:
+        """The function's source, without assignments nobody reads (e.g. Δ(x) when θ̂ = 0)."""
+        used: set[str] = set()
+        kept = []
+        for line in reversed(self.lines):
+            assignment = _ASSIGNMENT.match(line)
+            if assignment and assignment.group(1) not in used:
+                continue
+            used.update(_NAME.findall(assignment.group(2) if assignment else line))
+            kept.append(line)
+        return f"def {signature}:\n" + "\n".join(reversed(kept)) + "\n"
 
     def let(self, name: str, expr: str) -> str:
         """Assign ``expr`` to ``name`` unless it is a literal, which is returned to be folded in."""
@@ -211,7 +226,7 @@ class CompiledFilterStep:
             f"'status': 'optimal', 'fallback': None, 'solve_time_s': {'solve_time' if filt.record_timing else 'None'}, "
             f"'conditions': {{{', '.join(conditions)}}}}}"
         )
-        return "def step(t, x, u_nominal):\n" + "\n".join(src.lines) + "\n"
+        return src.function("step(t, x, u_nominal)")
 
     @staticmethod
     def _model_terms(src: _Source, model, xs: list[str]) -> tuple[list[str], list[list[str]]]:
