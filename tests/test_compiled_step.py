@@ -100,10 +100,9 @@ def test_compiled_step_matches_general_path_along_closed_loop_runs(case, rng):
         general.reset(seed=episode)
         for _ in range(300):
             u_nom = rng.uniform(-2.5, 2.5, 2)
-            a = compiled.step(u_nom)
-            b = general.step(u_nom)
+            a, b = compiled.step(u_nom)[4]["safety"], general.step(u_nom)[4]["safety"]
             np.testing.assert_allclose(compiled.unwrapped.state, general.unwrapped.state, atol=1e-6)
-            _assert_same((a[4]["safety"]["u_safe"], a[4]["safety"]), (b[4]["safety"]["u_safe"], b[4]["safety"]))
+            _assert_same((a["u_safe"], a), (b["u_safe"], b))
 
 
 def test_infeasible_qp_goes_to_the_general_path_and_its_fallback():
@@ -193,3 +192,20 @@ def test_inlined_class_k_expressions_equal_the_functions(kappa):
     for h in np.linspace(-2.0, 3.0, 41):
         expected = float(kappa(h))
         assert _run_expression(kappa.expression("h", _constant), ["h"], [float(h)]) == pytest.approx(expected, rel=1e-12, abs=1e-14)
+
+
+def test_a_copied_filter_compiles_its_own_step(rng):
+    """deepcopy must not share the generated step (it binds the original's arrays and DAQP model)."""
+    import copy
+
+    original = make_filter(gym.make(STG, disable_env_checker=True), "blr")
+    clone = copy.deepcopy(original)
+    assert clone.compiled_step is not None and clone.compiled_step is not original.compiled_step
+    assert clone.compiled_step.step is not original.compiled_step.step
+    original.reset(seed=0)
+    clone.reset(seed=0)
+    for _ in range(50):
+        u_nom = rng.uniform(-2.5, 2.5, 2)
+        a, b = original.step(u_nom)[4]["safety"], clone.step(u_nom)[4]["safety"]
+        _assert_same((a["u_safe"], a), (b["u_safe"], b))
+    np.testing.assert_array_equal(original.unwrapped.state, clone.unwrapped.state)

@@ -142,6 +142,19 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         #: has no compiled form (or ``compile_step=False``); then every step takes the general path
         self.compiled_step = CompiledFilterStep.build(self, solver, solver_options) if compile_step else None
 
+    def __getstate__(self) -> dict:
+        # The generated step binds this filter's arrays, DAQP model and model/constraint methods; a
+        # copy regenerates its own instead of sharing them (see __setstate__).
+        state = self.__dict__.copy()
+        state["compiled_step"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        kwargs = self._saved_kwargs
+        if kwargs["compile_step"]:
+            self.compiled_step = CompiledFilterStep.build(self, kwargs["solver"], kwargs["solver_options"])
+
     # ------------------------------------------------------------------ the filter itself
     def build_qp(self, t: float, x: np.ndarray, u_nominal: np.ndarray):
         """Assemble (P, q, A, b, lb, ub) and the per-condition rows at (t, x)."""
