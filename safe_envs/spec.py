@@ -16,6 +16,7 @@ from typing import Callable
 
 import numpy as np
 
+from safe_envs.codegen import SourceContext
 from safe_envs.dynamics.model import ControlAffineModel
 from safe_envs.errors import MissingModelTermError
 
@@ -53,13 +54,13 @@ class ScalarFunction(abc.ABC):
         dt = float(self.time_derivative(t, xa)) if self.time_varying else 0.0
         return float(self.value(t, xa)), self.grad(t, xa).tolist(), dt
 
-    def expression(self, x: list[str], constant: Callable[[float], str]) -> tuple[str, list[str], str] | None:
-        """(φ, ∂φ/∂x, ∂φ/∂t) as Python source in the state variables named ``x``, or None.
+    def expression(self, x: list[str], code: SourceContext) -> tuple[str, list[str], str] | None:
+        """(φ, ∂φ/∂x, ∂φ/∂t) as Python source in the state variables named ``x`` (and ``t``), or None.
 
         The compiled filter step (:mod:`wrappers.compiled_step`) inlines these expressions, which is
-        several times faster than a call; ``constant(v)`` gives source text for a number, the literal
-        ``"0.0"`` marks a structural zero (folded away) and ``math`` is available. None (the
-        default): the compiled step calls :meth:`evaluate`. The test suite checks both agree.
+        several times faster than a call; see :mod:`safe_envs.codegen` for ``code``. Structural
+        zeros written as the literal ``"0.0"`` are folded away. None (the default): the compiled
+        step calls :meth:`evaluate`. The test suite checks both agree.
         """
         return None
 
@@ -141,13 +142,14 @@ class EllipseExterior(Constraint):
         out[..., self._j, self._j] = 2.0 * self._ky
         return out
 
-    def expression(self, x, constant):
-        dx = f"({x[self._i]} - {constant(self._cx)})"
-        dy = f"({x[self._j]} - {constant(self._cy)})"
+    def expression(self, x, code):
+        c = code.constant
+        dx = f"({x[self._i]} - {c(self._cx)})"
+        dy = f"({x[self._j]} - {c(self._cy)})"
         grad = ["0.0"] * len(x)
-        grad[self._i] = f"{constant(2.0 * self._kx)} * {dx}"
-        grad[self._j] = f"{constant(2.0 * self._ky)} * {dy}"
-        return f"{dx} * {dx} * {constant(self._kx)} + {dy} * {dy} * {constant(self._ky)} - 1.0", grad, "0.0"
+        grad[self._i] = f"{c(2.0 * self._kx)} * {dx}"
+        grad[self._j] = f"{c(2.0 * self._ky)} * {dy}"
+        return f"{dx} * {dx} * {c(self._kx)} + {dy} * {dy} * {c(self._ky)} - 1.0", grad, "0.0"
 
 
 class QuadraticForm(ScalarFunction):
@@ -177,11 +179,12 @@ class QuadraticForm(ScalarFunction):
             out[..., i, i] = 2.0 * self.gain
         return out
 
-    def expression(self, x, constant):
-        offsets = [f"({xi} - {constant(gi)})" for xi, gi in zip(x[self._block], self.goal.tolist())]
+    def expression(self, x, code):
+        c = code.constant
+        offsets = [f"({xi} - {c(gi)})" for xi, gi in zip(x[self._block], self.goal.tolist())]
         grad = ["0.0"] * len(x)
-        grad[self._block] = [f"{constant(2.0 * self.gain)} * {d}" for d in offsets]
-        return f"{constant(self.gain)} * ({' + '.join(f'{d} * {d}' for d in offsets)})", grad, "0.0"
+        grad[self._block] = [f"{c(2.0 * self.gain)} * {d}" for d in offsets]
+        return f"{c(self.gain)} * ({' + '.join(f'{d} * {d}' for d in offsets)})", grad, "0.0"
 
 
 @dataclass(frozen=True)

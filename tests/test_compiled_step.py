@@ -33,7 +33,14 @@ CASES = [
     (STG, {}, "none", {}),
     (STG, {}, "cbf+blr", {}),  # one QP, labels used twice
     ("safe_envs/StochasticRobot-v0", {}, "cbf", {}),  # a model and constraints without expressions
+    # (3.51) on the shrunk barrier h_r = h − ½ηᵀΓ⁻¹η with the estimators' error box / estimate
+    (STG, {}, "bla", {}),
+    (STG, {"regressor": "rank_deficient"}, "pro", {}),
+    (STG, {}, "robust-adaptive-cbf", {"relaxation": None, "alpha": "linear:3"}),
+    (STG, {}, "lop", {"parameters": "estimate"}),
+    (STG, {}, "lsm", {}),
 ]
+ADAPTIVE = CASES[-5:]
 
 
 def _pair(env_id, env_kwargs, name, options):
@@ -91,9 +98,12 @@ def test_compiled_step_matches_general_path_on_random_states(case, rng):
     assert "optimal" in statuses
 
 
-@pytest.mark.parametrize("case", CASES[:4] + CASES[9:10], ids=["blr", "blr-rank-deficient", "cbf", "one-row", "composite"])
+@pytest.mark.parametrize(
+    "case", CASES[:4] + CASES[9:10] + ADAPTIVE, ids=["blr", "blr-rank-deficient", "cbf", "one-row", "composite", "bla", "pro", "racbf", "lop", "lsm"]
+)
 def test_compiled_step_matches_general_path_along_closed_loop_runs(case, rng):
-    """Consecutive similar QPs: the persistent DAQP model's warm start must not change any answer."""
+    """Consecutive similar QPs (the persistent DAQP model's warm start) and, for the adaptive filters,
+    estimates that move every step: no answer may change."""
     compiled, general = _pair(*case)
     for episode in range(3):
         compiled.reset(seed=episode)
@@ -125,7 +135,9 @@ def test_non_finite_data_goes_to_the_general_path():
 
 def test_filters_without_a_compiled_form_stay_general():
     env = gym.make(STG, disable_env_checker=True)
-    assert make_filter(env, "pro").compiled_step is None  # its parameter term needs the estimator's state
+    assert make_filter(env, "zha").compiled_step is None  # disturbance-observer rows have no LieRow form
+    high_order = make_filter(gym.make(STG, disable_env_checker=True), "pro", high_order={"k0": 1.0, "k1": 2.0})
+    assert high_order.compiled_step is None  # Remark 3.7 rows need ∂f/∂x and ∂²h/∂x²
     assert make_filter(gym.make(STG, disable_env_checker=True), "blr", solver="clarabel").compiled_step is None
     assert make_filter(gym.make("safe_envs/Intersection-v0", disable_env_checker=True), "cbf").compiled_step is None
 
@@ -144,8 +156,20 @@ def _run_expression(expr: str, names: list[str], values: list[float]) -> float:
     return eval(expr, {"math": math}, dict(zip(names, values)))  # noqa: S307 — our own generated source
 
 
-def _constant(v: float) -> str:
-    return repr(float(v)) if math.isfinite(v) else f"float('{v}')"
+class _Context:
+    """A SourceContext for evaluating published expressions directly (they only ask for constants)."""
+
+    @staticmethod
+    def constant(v: float) -> str:
+        return repr(float(v)) if math.isfinite(v) else f"float('{v}')"
+
+    def bind(self, name, obj):
+        raise AssertionError("model, constraint and class-K expressions need no bound objects")
+
+    once = bind
+
+
+_constant = _Context()
 
 
 @pytest.mark.parametrize("env_id", [f"safe_envs/{e[0]}" for e in GYM_ENVS] + [(STG, "rank_deficient")])

@@ -75,11 +75,12 @@ def negate(expr: str) -> str:
 
 
 class _Source:
-    """Lines of generated code and the objects they refer to by name."""
+    """Lines of generated code and the objects they refer to by name (a :class:`~safe_envs.codegen.SourceContext`)."""
 
     def __init__(self) -> None:
         self.lines: list[str] = []
         self.namespace: dict = {"isfinite": math.isfinite, "perf_counter": perf_counter, "array": np.array, "math": math}
+        self._once: dict = {}
 
     def add(self, line: str) -> None:
         self.lines.append("    " + line)
@@ -104,15 +105,25 @@ class _Source:
         return name
 
     def bind(self, name: str, obj) -> str:
-        self.namespace[name] = obj
-        return name
+        unique, k = name, 1
+        while unique in self.namespace and self.namespace[unique] is not obj:
+            k += 1
+            unique = f"{name}_{k}"
+        self.namespace[unique] = obj
+        return unique
+
+    def once(self, key, expr: str) -> str:
+        if key not in self._once:
+            self._once[key] = name = f"w{len(self._once)}"
+            self.add(f"{name} = {expr}")
+        return self._once[key]
 
     def constant(self, value: float) -> str:
-        """Source text for a number: a literal when finite, a bound name otherwise (inf has no literal)."""
+        """Source text for a number (inf and nan have no literal: they are read from ``math``)."""
         value = float(value)
         if math.isfinite(value):
             return repr(value)
-        return self.bind("POS_INF" if value > 0 else ("NEG_INF" if value < 0 else "NAN"), value)
+        return "math.nan" if math.isnan(value) else ("math.inf" if value > 0 else "-math.inf")
 
 
 class CompiledFilterStep:
@@ -145,7 +156,7 @@ class CompiledFilterStep:
             if lie is None:
                 return None
             rows.extend((offset, row) for row in lie)
-        if any(row.parameters is not None and row.parameters.expression(["c"], True, repr) is None for _, row in rows):
+        if any(row.parameters is not None and row.parameters.expression(["c"], True, _Source()) is None for _, row in rows):
             return None
         if solver == "closed-form" and len(rows) > 1:
             return None  # the general path raises ClosedFormNotApplicable, as it should
@@ -183,12 +194,16 @@ class CompiledFilterStep:
             if id(row.function) not in evaluated:
                 evaluated[id(row.function)] = self._function_terms(src, row.function, xs, len(evaluated))
             v, grad, dt = evaluated[id(row.function)]
+            if row.shift is not None:  # φ − s(t): the value moves by s, ∂φ/∂t by −ṡ
+                s = src.once(("shift", id(row.shift)), f"{src.bind('shift', row.shift)}(t)")
+                v = src.let(f"h{r}", f"{v} - {s}[0]")
+                dt = total(dt, f"-{s}[1]")
             drift = [linear_combination(grad, f), dt]
             if row.parameters is not None:
                 cs = [src.let(f"c{r}_{k}", linear_combination(grad, col)) for k, col in enumerate(D_columns)]
-                drift.append(row.parameters.expression(cs, row.sign > 0, c))
+                drift.append(row.parameters.expression(cs, row.sign > 0, src))
             if row.kappa is not None:
-                drift.append(row.kappa.expression(v, c) or f"{src.bind(f'kappa_{r}', row.kappa)}({v})")
+                drift.append(row.kappa.expression(v, src) or f"{src.bind(f'kappa_{r}', row.kappa)}({v})")
             p = src.let(f"p{r}", total(*drift))
             coefficients = ["0.0"] * n
             for j, col in enumerate(g_free):
@@ -231,7 +246,7 @@ class CompiledFilterStep:
     @staticmethod
     def _model_terms(src: _Source, model, xs: list[str]) -> tuple[list[str], list[list[str]]]:
         """f and g as source: the model's own expressions (folded), or a call to its float evaluate."""
-        terms = model.expressions(xs, src.constant)
+        terms = model.expressions(xs, src)
         nx, m = model.state_dim, model.control_dim
         if terms is None:
             f = [f"f{i}" for i in range(nx)]
@@ -247,7 +262,7 @@ class CompiledFilterStep:
     @staticmethod
     def _regressor_terms(src: _Source, model, xs: list[str]) -> list[list[str]]:
         """Δ(x) as source, like :meth:`_model_terms`."""
-        terms = model.regressor_expressions(xs, src.constant)
+        terms = model.regressor_expressions(xs, src)
         if terms is None:
             D = [[f"D{i}_{k}" for k in range(model.param_dim)] for i in range(model.state_dim)]
             D_rows = ", ".join(f"({', '.join(row)},)" for row in D)
@@ -258,7 +273,7 @@ class CompiledFilterStep:
     @staticmethod
     def _function_terms(src: _Source, fn, xs: list[str], e: int) -> tuple[str, list[str], str]:
         """(φ, ∂φ/∂x, ∂φ/∂t) as source: the function's own expressions (folded), or a call to evaluate."""
-        terms = fn.expression(xs, src.constant)
+        terms = fn.expression(xs, src)
         if terms is None:
             grad = [f"d{e}_{i}" for i in range(len(xs))]
             src.add(f"v{e}, ({', '.join(grad)},), dt{e} = {src.bind(f'evaluate_{e}', fn.evaluate)}(t, xs)")
@@ -275,10 +290,9 @@ class CompiledFilterStep:
         c = src.constant
         lb, ub = filt._lb.tolist(), filt._ub.tolist()
         if closed_form and entries:
-            src.bind("D", np.diag(filt._P).tolist())
-            src.bind("LB", lb)
-            src.bind("UB", ub)
-            src.add(f"z = {src.bind('solve_one_row_box', solve_one_row_box)}(D, [{', '.join(x_u)}], [{', '.join(entries[0])}], {b_terms[0]}, LB, UB)")
+            d, lo, hi = src.bind("D", np.diag(filt._P).tolist()), src.bind("LB", lb), src.bind("UB", ub)
+            solve = src.bind("solve_one_row_box", solve_one_row_box)
+            src.add(f"z = {solve}({d}, [{', '.join(x_u)}], [{', '.join(entries[0])}], {b_terms[0]}, {lo}, {hi})")
             src.add("if z is None:")
             src.add("    return None")
             return
@@ -287,21 +301,19 @@ class CompiledFilterStep:
             src.add(f"z = [{', '.join(clipped)}]")
             return
         n = self._n
-        src.bind("q", self._q)
-        src.bind("A", self._A)
-        src.bind("blower", self._blower)
+        q, A, blower = src.bind("q", self._q), src.bind("A", self._A), src.bind("blower", self._blower)
         for j, (w, v) in enumerate(zip(np.diag(filt._P)[: filt._m].tolist(), x_u)):
-            src.add(f"q[{j}] = {-w!r} * {v}")
+            src.add(f"{q}[{j}] = {-w!r} * {v}")
         for r, (row, b) in enumerate(zip(entries, b_terms)):
             for j, a in enumerate(row):
                 if is_literal(a):
                     self._A[r, j] = float(a)
                 else:
-                    src.add(f"A[{r}, {j}] = {a}")
+                    src.add(f"{A}[{r}, {j}] = {a}")
             if is_literal(b):
                 self._blower[n + r] = float(b)
             else:
-                src.add(f"blower[{n + r}] = {b}")
+                src.add(f"{blower}[{n + r}] = {b}")
         src.add(f"z = {src.bind('solve_daqp', self._solve_daqp)}()")
         src.add("if z is None:")
         src.add("    return None")

@@ -17,10 +17,10 @@ not know (the true θ*, disturbances, noise realizations), and keeps those to it
 from __future__ import annotations
 
 import abc
-from typing import Callable
 
 import numpy as np
 
+from safe_envs.codegen import SourceContext
 from safe_envs.errors import MissingModelTermError
 
 
@@ -71,16 +71,16 @@ class ControlAffineModel(abc.ABC):
         """Δ(x) at one state as nested lists of floats (rows over the state), like :meth:`evaluate`."""
         return self.regressor(np.asarray(x, dtype=float)).tolist()
 
-    def expressions(self, x: list[str], constant: Callable[[float], str]) -> tuple[list[str], list[list[str]]] | None:
+    def expressions(self, x: list[str], code: SourceContext) -> tuple[list[str], list[list[str]]] | None:
         """f(x) and g(x) as Python source in the state variables named ``x``, or None.
 
         The compiled filter step (:mod:`wrappers.compiled_step`) inlines them and folds the literal
-        ``"0.0"``/``"1.0"`` entries away; ``constant(v)`` gives source text for a number and ``math``
-        is available. None (the default): the compiled step calls :meth:`evaluate`.
+        ``"0.0"``/``"1.0"`` entries away (see :mod:`safe_envs.codegen` for ``code``). None (the
+        default): the compiled step calls :meth:`evaluate`.
         """
         return None
 
-    def regressor_expressions(self, x: list[str], constant: Callable[[float], str]) -> list[list[str]] | None:
+    def regressor_expressions(self, x: list[str], code: SourceContext) -> list[list[str]] | None:
         """Δ(x) as Python source, like :meth:`expressions`; None: the compiled step calls :meth:`evaluate_regressor`."""
         return None
 

@@ -72,10 +72,11 @@ class SingleIntegratorWithRegressor(ControlAffineModel):
             out[..., 1, 0], out[..., 1, 1] = -0.5 * ax, -ax
         return out
 
-    def expressions(self, x, constant):
+    def expressions(self, x, code):
         return ["0.0", "0.0"], [["1.0", "0.0"], ["0.0", "1.0"]]
 
-    def regressor_expressions(self, x, constant):
+    def regressor_expressions(self, x, code):
+        constant = code.constant
         px, py = x
         if self.kind == "full_rank":
             k = constant(self.k_delta)

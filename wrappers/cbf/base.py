@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
-from safe_envs.spec import ScalarFunction, SafetySpec
+from safe_envs.spec import SafetySpec, ScalarFunction
 
 if TYPE_CHECKING:
     from wrappers.cbf.class_k import ClassK
@@ -130,6 +130,9 @@ class LieRow:
     (T the upper bound, κ the decay rate of (3.60d)). Each c_j multiplies one of the condition's own
     extra variables: a constant, or None for φ itself (the h·δ_i of (3.60e)).
 
+    ``shift`` (optional) replaces φ by φ − s(t) throughout, value and ∂φ/∂t alike: it returns
+    (s(t), ṡ(t)) — the shrunk barrier h_r = h − ½ηᵀΓ⁻¹η of the robust-adaptive CBF (3.10), (3.51).
+
     A condition that states its rows this way (:meth:`Condition.lie_rows`) lets the filter compile
     its whole step into one fused function (:mod:`wrappers.compiled_step`).
     """
@@ -140,6 +143,7 @@ class LieRow:
     kappa: "ClassK | None"
     z_coefficients: tuple[tuple[int, float | None], ...]
     label: str
+    shift: "Callable[[float], tuple[float, float]] | None" = None
 
 
 @dataclass(frozen=True)

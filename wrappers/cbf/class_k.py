@@ -7,6 +7,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from safe_envs.codegen import SourceContext
 from safe_envs.errors import ConfigError
 
 
@@ -21,9 +22,9 @@ class ClassK(abc.ABC):
     def derivative(self, h):
         """α'(h), needed when α(h) appears inside a higher-order condition."""
 
-    def expression(self, h: str, constant: Callable[[float], str]) -> str | None:
-        """α(h) as Python source in the variable named ``h`` (inlined by the compiled filter step),
-        or None (the default) to have the step call α."""
+    def expression(self, h: str, code: SourceContext) -> str | None:
+        """α(h) as Python source in the variable named ``h`` (inlined by the compiled filter step,
+        see :mod:`safe_envs.codegen`), or None (the default) to have the step call α."""
         return None
 
 
@@ -41,8 +42,8 @@ class Linear(ClassK):
     def derivative(self, h):
         return self.gain * np.ones_like(h)
 
-    def expression(self, h, constant):
-        return f"{constant(self.gain)} * {h}"
+    def expression(self, h, code):
+        return f"{code.constant(self.gain)} * {h}"
 
     def __repr__(self) -> str:
         return f"Linear({self.gain})"
@@ -62,8 +63,8 @@ class Cubic(ClassK):
     def derivative(self, h):
         return 3.0 * self.gain * h**2
 
-    def expression(self, h, constant):
-        return f"{constant(self.gain)} * {h} ** 3"
+    def expression(self, h, code):
+        return f"{code.constant(self.gain)} * {h} ** 3"
 
     def __repr__(self) -> str:
         return f"Cubic({self.gain})"

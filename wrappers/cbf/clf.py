@@ -13,7 +13,13 @@ import math
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext
+from wrappers.cbf.base import (
+    Condition,
+    ConditionRows,
+    DecisionVariable,
+    LieRow,
+    StepContext,
+)
 from wrappers.cbf.class_k import ClassK
 from wrappers.cbf.uncertainty import ParameterTreatment
 
@@ -32,9 +38,9 @@ class FixedTimeRate(ClassK):
         Vp = np.maximum(V, 0.0)
         return self.c1 * self.gamma1 * Vp ** (self.gamma1 - 1.0) + self.c2 * self.gamma2 * Vp ** (self.gamma2 - 1.0)
 
-    def expression(self, V, constant):
-        Vp = f"max({V}, 0.0)"
-        return f"{constant(self.c1)} * {Vp} ** {constant(self.gamma1)} + {constant(self.c2)} * {Vp} ** {constant(self.gamma2)}"
+    def expression(self, V, code):
+        c, Vp = code.constant, f"max({V}, 0.0)"
+        return f"{c(self.c1)} * {Vp} ** {c(self.gamma1)} + {c(self.c2)} * {Vp} ** {c(self.gamma2)}"
 
 
 class FixedTimeCLF(Condition):

@@ -35,9 +35,15 @@ from typing import Sequence
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, StepContext
+from wrappers.cbf.base import (
+    Condition,
+    ConditionRows,
+    DecisionVariable,
+    LieRow,
+    StepContext,
+)
 from wrappers.cbf.class_k import ClassK, Linear
-from wrappers.cbf.uncertainty import ParameterTreatment
+from wrappers.cbf.uncertainty import ParameterTreatment, box_extremum
 from wrappers.estimators.fixed_time import AssumptionError
 
 
@@ -83,6 +89,15 @@ class ErrorBoxParameters(ParameterTreatment):
         ca, cb = C * a, C * b
         return (np.minimum(ca, cb) if lower else np.maximum(ca, cb)).sum(axis=-1)
 
+    def expression(self, c, lower, code):
+        box = code.once(("error_box", id(self)), f"{code.bind('error_box', self._interval_floats)}(t)")
+        k = range(len(c))
+        return box_extremum(c, [f"{box}[0][{i}]" for i in k], [f"{box}[1][{i}]" for i in k], lower)
+
+    def _interval_floats(self, t: float) -> tuple[list[float], list[float]]:
+        a, b = self.interval(t)
+        return a.tolist(), b.tolist()
+
     def __repr__(self) -> str:
         return f"ErrorBoxParameters({self.estimator.name})"
 
@@ -95,6 +110,13 @@ class EstimatedParameters(ParameterTreatment):
 
     def term(self, ctx, c, lower):
         return float(c @ self.estimator.theta_hat)
+
+    def expression(self, c, lower, code):
+        theta = code.once(("theta_hat", id(self.estimator)), f"{code.bind('theta_hat', self._theta_floats)}()")
+        return " + ".join(f"{ci} * {theta}[{i}]" for i, ci in enumerate(c) if ci != "0.0") or "0.0"
+
+    def _theta_floats(self) -> list[float]:
+        return np.asarray(self.estimator.theta_hat, dtype=float).tolist()
 
     def __repr__(self) -> str:
         return f"EstimatedParameters({self.estimator.name})"
@@ -186,6 +208,20 @@ class RobustAdaptiveCBF(Condition):
         rate = float(np.sum(ginv * eta * eta_dot))
         accel = float(np.sum(ginv * (eta_dot * eta_dot + eta * est.error_bound_accel(t)))) if self.high_order else 0.0
         return shrink, rate, accel
+
+    def _shift(self, t: float) -> tuple[float, float]:
+        """(½ηᵀΓ⁻¹η, ηᵀΓ⁻¹η̇): h_r = h − ½ηᵀΓ⁻¹η as the :class:`LieRow` shift of the compiled step."""
+        shrink, rate, _ = self._shrink(t)
+        return shrink, rate
+
+    def lie_rows(self):
+        if self.high_order:  # Remark 3.7 rows need ∂f/∂x and ∂²h/∂x²: the general path
+            return None
+        shift, kappa = self._shift, (None if self.relaxed else self.alpha)
+        return tuple(
+            LieRow(c, 1.0, self.parameters, kappa, ((i, None),) if self.relaxed else (), f"{self.name}:{c.name}", shift)
+            for i, c in enumerate(self._constraints)
+        )
 
     def reset(self, t, x):
         shrink, shrink_rate, _ = self._shrink(t)

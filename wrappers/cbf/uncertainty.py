@@ -9,10 +9,10 @@ SCENARIOS.md §3.6. Adaptive treatments (Chapter 3 estimators) implement the sam
 from __future__ import annotations
 
 import abc
-from typing import Callable
 
 import numpy as np
 
+from safe_envs.codegen import SourceContext
 from wrappers.cbf.base import StepContext
 
 
@@ -27,14 +27,28 @@ class ParameterTreatment(abc.ABC):
         """:meth:`term` of every row of C (k, p) at once; treatments override it with one vectorized pass."""
         return np.array([self.term(ctx, c, lower) for c in C], dtype=float)
 
-    def expression(self, c: list[str], lower: bool, constant: Callable[[float], str]) -> str | None:
+    def expression(self, c: list[str], lower: bool, code: SourceContext) -> str | None:
         """:meth:`term` as a Python expression in the variables named ``c`` (for the compiled step).
 
-        ``constant(v)`` returns source text for the number v; entries of ``c`` that are the literal
-        ``"0.0"`` contribute nothing and may be skipped. None (the default) means the term
-        depends on per-step state and cannot be compiled, so the filter keeps its general path.
+        Entries of ``c`` that are the literal ``"0.0"`` contribute nothing and may be skipped; per-step
+        state (an estimate, an error box) is read through ``code.once`` (:mod:`safe_envs.codegen`).
+        None (the default): no compiled form, the filter keeps its general path.
         """
         return None
+
+
+def box_extremum(c: list[str], lower_bounds: list[str], upper_bounds: list[str], lower: bool) -> str:
+    """min (``lower``) or max of c·θ over the box [lower_bounds, upper_bounds], as source.
+
+    Per component, min(cθ) over [a, b] (a ≤ b) is c·a for c > 0 and c·b otherwise; max the other way round.
+    """
+    terms = []
+    for ci, a, b in zip(c, lower_bounds, upper_bounds):
+        if ci == "0.0":
+            continue
+        pos, neg = (a, b) if lower else (b, a)
+        terms.append(f"({ci} * {pos} if {ci} > 0.0 else {ci} * {neg})")
+    return " + ".join(terms) or "0.0"
 
 
 class KnownParameters(ParameterTreatment):
@@ -49,8 +63,8 @@ class KnownParameters(ParameterTreatment):
     def terms(self, ctx, C, lower):
         return C @ self.theta
 
-    def expression(self, c, lower, constant):
-        return " + ".join(f"{ci} * {constant(th)}" for ci, th in zip(c, self.theta.tolist()) if th and ci != "0.0") or "0.0"
+    def expression(self, c, lower, code):
+        return " + ".join(f"{ci} * {code.constant(th)}" for ci, th in zip(c, self.theta.tolist()) if th and ci != "0.0") or "0.0"
 
     def __repr__(self) -> str:
         return f"KnownParameters({self.theta.tolist()})"
@@ -73,15 +87,8 @@ class WorstCaseParameters(ParameterTreatment):
         a, b = C * self.lower, C * self.upper
         return (np.minimum(a, b) if lower else np.maximum(a, b)).sum(axis=-1)
 
-    def expression(self, c, lower, constant):
-        # min(cθ) over [lo, hi] is c·lo for c > 0 and c·hi otherwise (max: the other way round)
-        terms = []
-        for ci, (lo, hi) in zip(c, self._bounds):
-            if ci == "0.0":
-                continue
-            pos, neg = (lo, hi) if lower else (hi, lo)
-            terms.append(f"({ci} * {constant(pos)} if {ci} > 0.0 else {ci} * {constant(neg)})")
-        return " + ".join(terms) or "0.0"
+    def expression(self, c, lower, code):
+        return box_extremum(c, [code.constant(lo) for lo, _ in self._bounds], [code.constant(hi) for _, hi in self._bounds], lower)
 
     def __repr__(self) -> str:
         return f"WorstCaseParameters({self.lower.tolist()}, {self.upper.tolist()})"
