@@ -7,7 +7,8 @@ All figures come from one run on the same states. Two cases on ``ShootTheGap-v0`
 * ``one_row`` — one obstacle, the standard CBF (2.4) with known θ: 2 variables, 1 row + box →
   the exact closed form.
 
-For each case, on states recorded along a closed-loop run, we time (medians, µs):
+For each case, on states recorded along a closed-loop run, we time (µs; every candidate is timed
+once per round, in turn, and each figure is the median over rounds of its per-call median):
 
 * ``env_step``: the bare env step (no filter);
 * ``filter_step``: ``SafetyFilter.filter(t, x, u_nom)`` — building every row from the spec,
@@ -26,8 +27,8 @@ For each case, on states recorded along a closed-loop run, we time (medians, µs
 * ``wrapped_step``: the full filtered env step.
 
 Printed ratios: filter_step / floor (target ≤ 2), qpsolvers_clarabel / filter_step (target ≥ 50),
-wrapped_step / env_step.
-Run ``python benchmarks/filter_step.py``.
+wrapped_step / env_step. Then the whole filtered env step of the Chapter 3 filters (estimator
+update included), compiled against the general path. Run ``python benchmarks/filter_step.py``.
 """
 
 from __future__ import annotations
@@ -50,19 +51,30 @@ from wrappers import make_filter  # noqa: E402
 from wrappers.qp import solve_one_row_box  # noqa: E402
 
 STATES = 300
-REPEATS = 4
+ROUNDS = 9
 
 
 def _median_us(fn, args_list) -> float:
-    for args in args_list[:50]:
-        fn(*args)
+    """Median µs per call over one pass of ``args_list`` (after a short warm-up)."""
     times = []
-    for _ in range(REPEATS):
-        for args in args_list:
-            start = perf_counter_ns()
-            fn(*args)
-            times.append(perf_counter_ns() - start)
+    for args in args_list:
+        start = perf_counter_ns()
+        fn(*args)
+        times.append(perf_counter_ns() - start)
     return statistics.median(times) / 1e3
+
+
+def _interleaved(candidates: dict) -> dict:
+    """{name: median µs}: every round times every candidate once, in turn, and the result is the
+    median over rounds — so a slow spell of this noisy VM hits all candidates alike, not one ratio side."""
+    for fn, args_list in candidates.values():
+        for args in args_list[:50]:
+            fn(*args)
+    rounds = {name: [] for name in candidates}
+    for _ in range(ROUNDS):
+        for name, (fn, args_list) in candidates.items():
+            rounds[name].append(_median_us(fn, args_list))
+    return {name: statistics.median(values) for name, values in rounds.items()}
 
 
 def _persistent_daqp(first):
@@ -116,33 +128,36 @@ def _case(filter_name: str, options: dict, env_kwargs: dict) -> dict:
     )
     general.reset(seed=0)
     qps = [env.build_qp(t, x, u)[0] for t, x, u in samples]
-    result = {
-        "rows": int(qps[0][2].shape[0]),
-        "variables": int(qps[0][0].shape[0]),
-        "filter_step": _median_us(env.filter, samples),
-        "general_step": _median_us(general.filter, samples),
-        "our_solve": _median_us(env.solver.solve, qps),
-        "interface": _median_us(_interface(int(qps[0][2].shape[0])), samples),
-    }
-    if result["rows"] == 1:
-        floats = [(np.diag(P).tolist(), (-q / np.diag(P)).tolist(), A[0].tolist(), float(b[0]), lb.tolist(), ub.tolist()) for P, q, A, b, lb, ub in qps]
-        result["floor"] = _median_us(solve_one_row_box, floats)
-        result["floor_name"] = "closed form on floats"
-    else:
-        daqp_args = [(P, q, A, np.concatenate([ub, np.full(len(b), np.inf)]), np.concatenate([lb, b])) for P, q, A, b, lb, ub in qps]
-        result["daqp_solve"] = _median_us(daqp.solve, daqp_args)
-        result["daqp_model"] = _median_us(_persistent_daqp(daqp_args[0]), daqp_args)
-        result["floor"] = min(result["daqp_solve"], result["daqp_model"])
-        result["floor_name"] = "daqp.Model update+solve" if result["daqp_model"] < result["daqp_solve"] else "daqp.solve"
-    qp_args = [(P, q, -A, -b, None, None, lb, ub) for P, q, A, b, lb, ub in qps]
-    result["qpsolvers_clarabel"] = _median_us(lambda *a: qpsolvers.solve_qp(*a, solver="clarabel"), qp_args)
-
+    rows = int(qps[0][2].shape[0])
     bare = gym.make("safe_envs/ShootTheGap-v0", disable_env_checker=True, **env_kwargs).unwrapped
     bare.reset(seed=0)
-    u0 = np.zeros(2)
-    result["env_step"] = _median_us(lambda: bare.step(u0), [()] * STATES)
     env.reset(seed=0)
-    result["wrapped_step"] = _median_us(lambda: env.step(u0), [()] * STATES)
+    u0 = np.zeros(2)
+    candidates = {
+        "filter_step": (env.filter, samples),
+        "general_step": (general.filter, samples),
+        "our_solve": (env.solver.solve, qps),
+        "interface": (_interface(rows), samples),
+        "qpsolvers_clarabel": (
+            lambda *a: qpsolvers.solve_qp(*a, solver="clarabel"),
+            [(P, q, -A, -b, None, None, lb, ub) for P, q, A, b, lb, ub in qps],
+        ),
+        "env_step": (lambda: bare.step(u0), [()] * STATES),
+        "wrapped_step": (lambda: env.step(u0), [()] * STATES),
+    }
+    if rows == 1:
+        floats = [(np.diag(P).tolist(), (-q / np.diag(P)).tolist(), A[0].tolist(), float(b[0]), lb.tolist(), ub.tolist()) for P, q, A, b, lb, ub in qps]
+        candidates["closed_form"] = (solve_one_row_box, floats)
+    else:
+        daqp_args = [(P, q, A, np.concatenate([ub, np.full(len(b), np.inf)]), np.concatenate([lb, b])) for P, q, A, b, lb, ub in qps]
+        candidates["daqp_solve"] = (daqp.solve, daqp_args)
+        candidates["daqp_model"] = (_persistent_daqp(daqp_args[0]), daqp_args)
+    result = {"rows": rows, "variables": int(qps[0][0].shape[0]), **_interleaved(candidates)}
+    if rows == 1:
+        result["floor"], result["floor_name"] = result["closed_form"], "closed form on floats"
+    else:
+        result["floor"] = min(result["daqp_solve"], result["daqp_model"])
+        result["floor_name"] = "daqp.Model update+solve" if result["daqp_model"] < result["daqp_solve"] else "daqp.solve"
     return result
 
 
@@ -155,6 +170,22 @@ def measure_filter_step() -> dict:
             {"dt": 1e-4, "horizon": 100.0},
         ),
     }
+
+
+ADAPTIVE_FILTERS = ("robust-adaptive-cbf", "bla", "pro", "lop", "lsm")
+
+
+def measure_adaptive_steps(steps: int = 300) -> dict:
+    """Full filtered env steps (estimator update included) of the Chapter 3 filters, compiled vs general."""
+    u0 = np.zeros(2)
+    candidates = {}
+    for name in ADAPTIVE_FILTERS:
+        for compiled in (True, False):
+            env = make_filter(gym.make("safe_envs/ShootTheGap-v0", disable_env_checker=True), name, compile_step=compiled)
+            env.reset(seed=0)
+            candidates[(name, "compiled" if compiled else "general")] = (lambda env=env: env.step(u0), [()] * steps)
+    medians = _interleaved(candidates)
+    return {name: {kind: medians[(name, kind)] for kind in ("compiled", "general")} for name in ADAPTIVE_FILTERS}
 
 
 def main() -> None:
@@ -175,6 +206,9 @@ def main() -> None:
         print(f"{'':12s} {floors}interface alone (numpy <-> floats, timer, info dict) {r['interface']:.1f}")
     print("(all µs, medians; filter = SafetyFilter.filter() on its compiled step; general = compile_step=False)")
     print("targets: filter/floor <= 2x, clarabel/filter >= 50x")
+    print("\nChapter 3 filters, whole filtered env step incl. the estimator update (µs, medians):")
+    for name, r in measure_adaptive_steps().items():
+        print(f"{name:20s} compiled {r['compiled']:7.1f}   general {r['general']:7.1f}   {r['general'] / r['compiled']:.1f}x")
 
 
 if __name__ == "__main__":

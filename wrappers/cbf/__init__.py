@@ -1,8 +1,8 @@
 """CBF condition objects: each turns (spec, t, x [, estimator]) into linear rows A·[u; z] ≥ b."""
 
-from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, StepContext
+from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext
 from wrappers.cbf.class_k import ClassK, Cubic, Custom, Linear, parse_class_k
-from wrappers.cbf.clf import FixedTimeCLF
+from wrappers.cbf.clf import FixedTimeCLF, FixedTimeRate
 from wrappers.cbf.uncertainty import KnownParameters, ParameterTreatment, WorstCaseParameters
 from wrappers.cbf.zeroing import RelaxedCBF, ZeroingCBF
 
@@ -10,6 +10,7 @@ __all__ = [
     "Condition",
     "ConditionRows",
     "DecisionVariable",
+    "LieRow",
     "StepContext",
     "ClassK",
     "Linear",
@@ -19,6 +20,7 @@ __all__ = [
     "ZeroingCBF",
     "RelaxedCBF",
     "FixedTimeCLF",
+    "FixedTimeRate",
     "ParameterTreatment",
     "KnownParameters",
     "WorstCaseParameters",

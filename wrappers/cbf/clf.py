@@ -13,13 +13,7 @@ import math
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import (
-    Condition,
-    ConditionRows,
-    DecisionVariable,
-    LieRow,
-    StepContext,
-)
+from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext
 from wrappers.cbf.class_k import ClassK
 from wrappers.cbf.uncertainty import ParameterTreatment
 

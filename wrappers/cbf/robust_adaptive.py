@@ -35,13 +35,7 @@ from typing import Sequence
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import (
-    Condition,
-    ConditionRows,
-    DecisionVariable,
-    LieRow,
-    StepContext,
-)
+from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext
 from wrappers.cbf.class_k import ClassK, Linear
 from wrappers.cbf.uncertainty import ParameterTreatment, box_extremum
 from wrappers.estimators.fixed_time import AssumptionError
