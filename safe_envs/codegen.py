@@ -1,5 +1,5 @@
-"""What a model, a constraint or a filter term sees when it publishes Python source for the
-compiled filter step (:mod:`wrappers.compiled_step`).
+"""Generated Python source: what a model, a constraint or a filter term sees when it publishes
+source for the compiled filter step (:mod:`wrappers.compiled_step`), and the builder behind it.
 
 An ``expression(...)`` method returns source text in variables it is given (the state ``x0, x1, …``,
 ``t``, a condition's Lie-derivative terms) and may use ``math``. For anything else it asks the
@@ -9,7 +9,12 @@ computed once per step and shared by every row that asks for the same key.
 
 from __future__ import annotations
 
+import math
+import re
+from time import perf_counter
 from typing import Any, Hashable, Protocol
+
+import numpy as np
 
 
 class SourceContext(Protocol):
@@ -21,3 +26,92 @@ class SourceContext(Protocol):
 
     def once(self, key: Hashable, expr: str) -> str:
         """A variable holding ``expr``, evaluated once per step before first use (the same key gives the same variable)."""
+
+
+_ASSIGNMENT = re.compile(r"^\s*([A-Za-z_]\w*) = (.*)$")
+_NAME = re.compile(r"[A-Za-z_]\w*")
+
+
+def is_literal(expr: str) -> bool:
+    """Whether generated source text is a plain finite number (folded at generation time)."""
+    try:
+        return math.isfinite(float(expr))
+    except ValueError:
+        return False
+
+
+def linear_combination(a: list[str], b: list[str]) -> str:
+    """Σ aᵢbᵢ as source, with literal zeros dropped and literal ones not multiplied."""
+    terms = []
+    for ai, bi in zip(a, b):
+        if ai == "0.0" or bi == "0.0":
+            continue
+        terms.append(bi if ai == "1.0" else (ai if bi == "1.0" else f"{ai} * {bi}"))
+    return " + ".join(terms) or "0.0"
+
+
+def total(*terms: str) -> str:
+    """Σ terms as source, literal zeros dropped."""
+    return " + ".join(t for t in terms if t != "0.0") or "0.0"
+
+
+def negate(expr: str) -> str:
+    """−expr as source."""
+    return repr(-float(expr)) if is_literal(expr) else f"-({expr})"
+
+
+class SourceBuilder:
+    """The body of one generated function and the objects it refers to by name (a :class:`SourceContext`)."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+        self.namespace: dict = {"isfinite": math.isfinite, "perf_counter": perf_counter, "array": np.array, "math": math}
+        self._once: dict = {}
+
+    def add(self, line: str) -> None:
+        self.lines.append("    " + line)
+
+    def function(self, signature: str) -> str:
+        """The function's source, without assignments nobody reads (e.g. Δ(x) when θ̂ = 0)."""
+        used: set[str] = set()
+        kept = []
+        for line in reversed(self.lines):
+            assignment = _ASSIGNMENT.match(line)
+            if assignment and assignment.group(1) not in used:
+                continue
+            used.update(_NAME.findall(assignment.group(2) if assignment else line))
+            kept.append(line)
+        return f"def {signature}:\n" + "\n".join(reversed(kept)) + "\n"
+
+    def compile(self, source: str, name: str, filename: str):
+        """Execute ``source`` (from :meth:`function`) in this builder's namespace; return the function ``name``."""
+        exec(compile(source, filename, "exec"), self.namespace)
+        return self.namespace[name]
+
+    def let(self, name: str, expr: str) -> str:
+        """Assign ``expr`` to ``name`` unless it is a literal, which is returned to be folded in."""
+        if is_literal(expr):
+            return repr(float(expr))
+        self.add(f"{name} = {expr}")
+        return name
+
+    def bind(self, name: str, obj) -> str:
+        unique, k = name, 1
+        while unique in self.namespace and self.namespace[unique] is not obj:
+            k += 1
+            unique = f"{name}_{k}"
+        self.namespace[unique] = obj
+        return unique
+
+    def once(self, key, expr: str) -> str:
+        if key not in self._once:
+            self._once[key] = name = f"w{len(self._once)}"
+            self.add(f"{name} = {expr}")
+        return self._once[key]
+
+    def constant(self, value: float) -> str:
+        """Source text for a number (inf and nan have no literal: they are read from ``math``)."""
+        value = float(value)
+        if math.isfinite(value):
+            return repr(value)
+        return "math.nan" if math.isnan(value) else ("math.inf" if value > 0 else "-math.inf")

@@ -21,6 +21,7 @@ The env owns the physics and the constraint functions; it never imports ``wrappe
 from __future__ import annotations
 
 import abc
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -43,7 +44,8 @@ def validate_action(action: Any, shape: tuple[int, ...], what: str = "action") -
         raise InvalidActionError(f"{what} must be numeric, got {action!r}") from exc
     if a.shape != shape:
         raise InvalidActionError(f"{what} must have shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    # a finite sum proves every entry finite; only an overflowing or non-finite sum needs the full test
+    if not math.isfinite(a.sum()) and not np.all(np.isfinite(a)):
         raise InvalidActionError(f"{what} must be finite, got {a}")
     return a
 

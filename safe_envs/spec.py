@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from safe_envs.codegen import SourceContext
+from safe_envs.codegen import SourceBuilder, SourceContext
 from safe_envs.dynamics.model import ControlAffineModel
 from safe_envs.errors import MissingModelTermError
 
@@ -228,6 +228,32 @@ class SafetySpec:
         names = [c.name for c in self.constraints]
         if len(set(names)) != len(names):
             raise ValueError(f"constraint names must be unique, got {names}")
+        object.__setattr__(self, "_values", self._compile_values())
+
+    def _compile_values(self):
+        """values(t, x, xs) generated once: constraints with an :meth:`~ScalarFunction.expression`
+        inlined (the same floating-point operations as their ``value``), the others called."""
+        src = SourceBuilder()
+        xs = [f"x{i}" for i in range(self.model.state_dim)]
+        entries, inlined = [], False
+        for k, c in enumerate(self.constraints):
+            terms = c.expression(xs, src)
+            inlined |= terms is not None
+            value = terms[0] if terms is not None else f"float({src.bind(f'value_{k}', c.value)}(t, x))"
+            entries.append(f"{c.name!r}: {value}")
+        if inlined:
+            src.add(f"{', '.join(xs)}, = xs")
+        src.add(f"return {{{', '.join(entries)}}}")
+        return src.compile(src.function("values(t, x, xs)"), "values", "<compiled constraint values>")
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        del state["_values"]  # generated code is rebuilt, not pickled
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        object.__setattr__(self, "_values", self._compile_values())
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -240,5 +266,10 @@ class SafetySpec:
         raise KeyError(f"no constraint named {name!r}; this spec has {list(self.names)}")
 
     def values(self, t: float, x: np.ndarray) -> dict[str, float]:
-        """h_i(t, x) for every constraint, as plain floats (single, unbatched x)."""
-        return {c.name: float(c.value(t, x)) for c in self.constraints}
+        """h_i(t, x) for every constraint, as plain floats (single, unbatched x).
+
+        Every env step reports these (``info["constraints"]``), so they come from one generated
+        function (:meth:`_compile_values`), equal to ``{c.name: float(c.value(t, x))}``.
+        """
+        x = np.asarray(x, dtype=float)
+        return self._values(t, x, x.tolist())

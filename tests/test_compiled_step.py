@@ -233,3 +233,19 @@ def test_a_copied_filter_compiles_its_own_step(rng):
         a, b = original.step(u_nom)[4]["safety"], clone.step(u_nom)[4]["safety"]
         _assert_same((a["u_safe"], a), (b["u_safe"], b))
     np.testing.assert_array_equal(original.unwrapped.state, clone.unwrapped.state)
+
+
+@pytest.mark.parametrize("env_id", [f"safe_envs/{e[0]}" for e in GYM_ENVS])
+def test_compiled_constraint_values_equal_the_value_methods_exactly(env_id, rng):
+    """info["constraints"] comes from SafetySpec's generated values(): bit-for-bit each constraint's value()."""
+    import copy
+    import pickle
+
+    env = gym.make(env_id, disable_env_checker=True).unwrapped
+    env.reset(seed=0)
+    spec = env.safety_spec
+    for s in (spec, copy.deepcopy(spec), pickle.loads(pickle.dumps(spec))):
+        for _ in range(200):
+            x = env.state + rng.normal(0.0, 2.0, env.state.shape)
+            t = float(rng.uniform(0, 5))
+            assert s.values(t, x) == {c.name: float(c.value(t, x)) for c in spec.constraints}

@@ -25,13 +25,12 @@ reference; the test suite checks the two agree. ``source`` holds the generated c
 from __future__ import annotations
 
 import math
-import re
-from time import perf_counter
 from typing import TYPE_CHECKING
 
 import daqp
 import numpy as np
 
+from safe_envs.codegen import SourceBuilder, is_literal, linear_combination, negate, total
 from wrappers.cbf.base import LieRow
 from wrappers.qp.closed_form import solve_one_row_box
 
@@ -42,90 +41,6 @@ COMPILED_SOLVERS = ("auto", "closed-form", "daqp")
 """Solver names the compiled step reproduces exactly; with any other solver the filter stays general."""
 
 _DAQP_OPTIMAL = 1
-_ASSIGNMENT = re.compile(r"^\s*([A-Za-z_]\w*) = (.*)$")
-_NAME = re.compile(r"[A-Za-z_]\w*")
-
-
-def is_literal(expr: str) -> bool:
-    """Whether generated source text is a plain finite number (folded at generation time)."""
-    try:
-        return math.isfinite(float(expr))
-    except ValueError:
-        return False
-
-
-def linear_combination(a: list[str], b: list[str]) -> str:
-    """Σ aᵢbᵢ as source, with literal zeros dropped and literal ones not multiplied."""
-    terms = []
-    for ai, bi in zip(a, b):
-        if ai == "0.0" or bi == "0.0":
-            continue
-        terms.append(bi if ai == "1.0" else (ai if bi == "1.0" else f"{ai} * {bi}"))
-    return " + ".join(terms) or "0.0"
-
-
-def total(*terms: str) -> str:
-    """Σ terms as source, literal zeros dropped."""
-    return " + ".join(t for t in terms if t != "0.0") or "0.0"
-
-
-def negate(expr: str) -> str:
-    """−expr as source."""
-    return repr(-float(expr)) if is_literal(expr) else f"-({expr})"
-
-
-class _Source:
-    """Lines of generated code and the objects they refer to by name (a :class:`~safe_envs.codegen.SourceContext`)."""
-
-    def __init__(self) -> None:
-        self.lines: list[str] = []
-        self.namespace: dict = {"isfinite": math.isfinite, "perf_counter": perf_counter, "array": np.array, "math": math}
-        self._once: dict = {}
-
-    def add(self, line: str) -> None:
-        self.lines.append("    " + line)
-
-    def function(self, signature: str) -> str:
-        """The function's source, without assignments nobody reads (e.g. Δ(x) when θ̂ = 0)."""
-        used: set[str] = set()
-        kept = []
-        for line in reversed(self.lines):
-            assignment = _ASSIGNMENT.match(line)
-            if assignment and assignment.group(1) not in used:
-                continue
-            used.update(_NAME.findall(assignment.group(2) if assignment else line))
-            kept.append(line)
-        return f"def {signature}:\n" + "\n".join(reversed(kept)) + "\n"
-
-    def let(self, name: str, expr: str) -> str:
-        """Assign ``expr`` to ``name`` unless it is a literal, which is returned to be folded in."""
-        if is_literal(expr):
-            return repr(float(expr))
-        self.add(f"{name} = {expr}")
-        return name
-
-    def bind(self, name: str, obj) -> str:
-        unique, k = name, 1
-        while unique in self.namespace and self.namespace[unique] is not obj:
-            k += 1
-            unique = f"{name}_{k}"
-        self.namespace[unique] = obj
-        return unique
-
-    def once(self, key, expr: str) -> str:
-        if key not in self._once:
-            self._once[key] = name = f"w{len(self._once)}"
-            self.add(f"{name} = {expr}")
-        return self._once[key]
-
-    def constant(self, value: float) -> str:
-        """Source text for a number (inf and nan have no literal: they are read from ``math``)."""
-        value = float(value)
-        if math.isfinite(value):
-            return repr(value)
-        return "math.nan" if math.isnan(value) else ("math.inf" if value > 0 else "-math.inf")
-
-
 class CompiledFilterStep:
     """``step(t, x, u_nominal) -> (u, info["safety"]) | None`` for one SafetyFilter (module docstring)."""
 
@@ -140,10 +55,9 @@ class CompiledFilterStep:
         self._blower = np.concatenate([filt._lb, np.zeros(k)])
         self._daqp_settings = dict(solver_options or {})
         self._daqp_model: daqp.Model | None = None
-        src = _Source()
+        src = SourceBuilder()
         self.source = self._generate(src, filt, rows, closed_form=k == 0 or (k == 1 and solver != "daqp"))
-        exec(compile(self.source, "<compiled safety-filter step>", "exec"), src.namespace)
-        self.step = src.namespace["step"]
+        self.step = src.compile(self.source, "step", "<compiled safety-filter step>")
 
     @classmethod
     def build(cls, filt: "SafetyFilter", solver: str, solver_options: dict | None) -> "CompiledFilterStep | None":
@@ -156,14 +70,14 @@ class CompiledFilterStep:
             if lie is None:
                 return None
             rows.extend((offset, row) for row in lie)
-        if any(row.parameters is not None and row.parameters.expression(["c"], True, _Source()) is None for _, row in rows):
+        if any(row.parameters is not None and row.parameters.expression(["c"], True, SourceBuilder()) is None for _, row in rows):
             return None
         if solver == "closed-form" and len(rows) > 1:
             return None  # the general path raises ClosedFormNotApplicable, as it should
         return cls(filt, rows, solver, solver_options)
 
     # ------------------------------------------------------------------ code generation
-    def _generate(self, src: _Source, filt: "SafetyFilter", rows: list[tuple[int, LieRow]], closed_form: bool) -> str:
+    def _generate(self, src: SourceBuilder, filt: "SafetyFilter", rows: list[tuple[int, LieRow]], closed_form: bool) -> str:
         spec = filt.safety_spec
         model = spec.model
         nx, m_all, n = model.state_dim, model.control_dim, filt._n
@@ -244,7 +158,7 @@ class CompiledFilterStep:
         return src.function("step(t, x, u_nominal)")
 
     @staticmethod
-    def _model_terms(src: _Source, model, xs: list[str]) -> tuple[list[str], list[list[str]]]:
+    def _model_terms(src: SourceBuilder, model, xs: list[str]) -> tuple[list[str], list[list[str]]]:
         """f and g as source: the model's own expressions (folded), or a call to its float evaluate."""
         terms = model.expressions(xs, src)
         nx, m = model.state_dim, model.control_dim
@@ -260,7 +174,7 @@ class CompiledFilterStep:
         return f, g
 
     @staticmethod
-    def _regressor_terms(src: _Source, model, xs: list[str]) -> list[list[str]]:
+    def _regressor_terms(src: SourceBuilder, model, xs: list[str]) -> list[list[str]]:
         """Δ(x) as source, like :meth:`_model_terms`."""
         terms = model.regressor_expressions(xs, src)
         if terms is None:
@@ -271,7 +185,7 @@ class CompiledFilterStep:
         return [[src.let(f"D{i}_{k}", e) for k, e in enumerate(row)] for i, row in enumerate(terms)]
 
     @staticmethod
-    def _function_terms(src: _Source, fn, xs: list[str], e: int) -> tuple[str, list[str], str]:
+    def _function_terms(src: SourceBuilder, fn, xs: list[str], e: int) -> tuple[str, list[str], str]:
         """(φ, ∂φ/∂x, ∂φ/∂t) as source: the function's own expressions (folded), or a call to evaluate."""
         terms = fn.expression(xs, src)
         if terms is None:
@@ -285,7 +199,7 @@ class CompiledFilterStep:
             src.let(f"dt{e}", dt),
         )
 
-    def _emit_solve(self, src: _Source, filt: "SafetyFilter", entries, b_terms, x_u, closed_form: bool) -> None:
+    def _emit_solve(self, src: SourceBuilder, filt: "SafetyFilter", entries, b_terms, x_u, closed_form: bool) -> None:
         """Code that leaves the QP's minimizer in ``z`` (a list) or returns None."""
         c = src.constant
         lb, ub = filt._lb.tolist(), filt._ub.tolist()
