@@ -6,8 +6,9 @@ about as much per element, while a whole CBF row is a few dozen multiplications 
 form and the solver is ``"auto"``, ``"closed-form"`` or ``"daqp"``, the filter generates the source
 of one function for its exact dimensions and compiles it once. Per step that function
 
-1. evaluates the known model (:meth:`ControlAffineModel.evaluate`, and Δ(x) if a row needs it) and
-   each distinct φ (:meth:`ScalarFunction.evaluate`) on floats;
+1. evaluates the known model f, g (and Δ(x) if a row needs it) and each distinct φ on floats:
+   inlined from their ``expressions``/``expression`` source where they publish one (see
+   :mod:`safe_envs.codegen`), else through their float ``evaluate``;
 2. forms every row with the Lie derivatives, the parameter term and κ(φ) written out term by term
    (the treatment's own :meth:`~wrappers.cbf.uncertainty.ParameterTreatment.expression`);
 3. solves the QP: the exact closed form on floats for at most one row (what ``"auto"`` and
@@ -41,6 +42,8 @@ COMPILED_SOLVERS = ("auto", "closed-form", "daqp")
 """Solver names the compiled step reproduces exactly; with any other solver the filter stays general."""
 
 _DAQP_OPTIMAL = 1
+
+
 class CompiledFilterStep:
     """``step(t, x, u_nominal) -> (u, info["safety"]) | None`` for one SafetyFilter (module docstring)."""
 
