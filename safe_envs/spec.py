@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from safe_envs.codegen import SourceBuilder, SourceContext
+from safe_envs.codegen import SourceBuilder, SourceContext, publishes
 from safe_envs.dynamics.model import ControlAffineModel
 from safe_envs.errors import MissingModelTermError
 
@@ -237,7 +237,7 @@ class SafetySpec:
         xs = [f"x{i}" for i in range(self.model.state_dim)]
         entries, inlined = [], False
         for k, c in enumerate(self.constraints):
-            terms = c.expression(xs, src)
+            terms = c.expression(xs, src) if publishes(c, "expression", "value") else None
             inlined |= terms is not None
             value = terms[0] if terms is not None else f"float({src.bind(f'value_{k}', c.value)}(t, x))"
             entries.append(f"{c.name!r}: {value}")

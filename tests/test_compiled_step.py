@@ -249,3 +249,46 @@ def test_compiled_constraint_values_equal_the_value_methods_exactly(env_id, rng)
             x = env.state + rng.normal(0.0, 2.0, env.state.shape)
             t = float(rng.uniform(0, 5))
             assert s.values(t, x) == {c.name: float(c.value(t, x)) for c in spec.constraints}
+
+
+def test_subclasses_that_override_the_math_are_not_inlined_with_their_parents_source(rng):
+    """A subclass that changes value()/rows() but inherits expression()/lie_rows() must not get the
+    parent's formula compiled: it is called (or the filter stays general)."""
+    from safe_envs.spec import EllipseExterior, SafetySpec
+    from wrappers import SafetyFilter
+    from wrappers.cbf import KnownParameters, ZeroingCBF
+
+    class Inflated(EllipseExterior):  # h = 2·(parent h): same zero set, different values and gradient
+        def value(self, t, x):
+            return 2.0 * super().value(t, x)
+
+        def grad(self, t, x):
+            return 2.0 * super().grad(t, x)
+
+    class Doubled(ZeroingCBF):  # rows() changes, lie_rows() is inherited
+        def rows(self, ctx):
+            rows = super().rows(ctx)
+            rows.b = rows.b - 0.5
+            return rows
+
+    inflated = Inflated("obstacle_1", [1.0, -6.0], [1.0, 4.99])
+
+    def env_with_inflated_obstacle():
+        env = gym.make(STG, disable_env_checker=True)
+        s = env.unwrapped.safety_spec
+        env.unwrapped.safety_spec = SafetySpec(s.model, (inflated,), s.input_bounds, s.lyapunov, s.parameter_bounds)
+        return env
+
+    x = np.array([2.0, -2.0])
+    spec = env_with_inflated_obstacle().unwrapped.safety_spec
+    assert spec.values(0.0, x) == {"obstacle_1": float(inflated.value(0.0, x))}
+
+    theta = KnownParameters([-1.0, 1.0])
+    compiled = SafetyFilter(env_with_inflated_obstacle(), [ZeroingCBF(parameters=theta)])
+    general = SafetyFilter(env_with_inflated_obstacle(), [ZeroingCBF(parameters=theta)], compile_step=False)
+    assert compiled.compiled_step is not None and "evaluate_0" in compiled.compiled_step.source
+    for _ in range(100):
+        x, u_nom = rng.uniform([-1.5, -4.0], [4.0, 3.0]), rng.uniform(-2.5, 2.5, 2)
+        _assert_same(compiled.filter(0.0, x, u_nom), general.filter(0.0, x, u_nom))
+
+    assert SafetyFilter(gym.make(STG, disable_env_checker=True), [Doubled(parameters=theta)]).compiled_step is None

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 import daqp
 import numpy as np
 
-from safe_envs.codegen import SourceBuilder, is_literal, linear_combination, negate, total
+from safe_envs.codegen import SourceBuilder, is_literal, linear_combination, negate, publishes, total
 from wrappers.cbf.base import LieRow
 from wrappers.qp.closed_form import solve_one_row_box
 
@@ -69,12 +69,16 @@ class CompiledFilterStep:
             return None
         rows = []
         for cond, offset in zip(filt.conditions, filt._offsets):
-            lie = cond.lie_rows()
+            lie = cond.lie_rows() if publishes(cond, "lie_rows", "rows") else None
             if lie is None:
                 return None
             rows.extend((offset, row) for row in lie)
-        if any(row.parameters is not None and row.parameters.expression(["c"], True, SourceBuilder()) is None for _, row in rows):
-            return None
+        for _, row in rows:
+            params = row.parameters
+            if params is not None and (
+                not publishes(params, "expression", "term", "terms") or params.expression(["c"], True, SourceBuilder()) is None
+            ):
+                return None
         if solver == "closed-form" and len(rows) > 1:
             return None  # the general path raises ClosedFormNotApplicable, as it should
         return cls(filt, rows, solver, solver_options)
@@ -120,7 +124,8 @@ class CompiledFilterStep:
                 cs = [src.let(f"c{r}_{k}", linear_combination(grad, col)) for k, col in enumerate(D_columns)]
                 drift.append(row.parameters.expression(cs, row.sign > 0, src))
             if row.kappa is not None:
-                drift.append(row.kappa.expression(v, src) or f"{src.bind(f'kappa_{r}', row.kappa)}({v})")
+                inline = row.kappa.expression(v, src) if publishes(row.kappa, "expression", "__call__") else None
+                drift.append(inline or f"{src.bind(f'kappa_{r}', row.kappa)}({v})")
             p = src.let(f"p{r}", total(*drift))
             coefficients = ["0.0"] * n
             for j, col in enumerate(g_free):
@@ -163,7 +168,7 @@ class CompiledFilterStep:
     @staticmethod
     def _model_terms(src: SourceBuilder, model, xs: list[str]) -> tuple[list[str], list[list[str]]]:
         """f and g as source: the model's own expressions (folded), or a call to its float evaluate."""
-        terms = model.expressions(xs, src)
+        terms = model.expressions(xs, src) if publishes(model, "expressions", "f", "g") else None
         nx, m = model.state_dim, model.control_dim
         if terms is None:
             f = [f"f{i}" for i in range(nx)]
@@ -179,7 +184,7 @@ class CompiledFilterStep:
     @staticmethod
     def _regressor_terms(src: SourceBuilder, model, xs: list[str]) -> list[list[str]]:
         """Δ(x) as source, like :meth:`_model_terms`."""
-        terms = model.regressor_expressions(xs, src)
+        terms = model.regressor_expressions(xs, src) if publishes(model, "regressor_expressions", "regressor") else None
         if terms is None:
             D = [[f"D{i}_{k}" for k in range(model.param_dim)] for i in range(model.state_dim)]
             D_rows = ", ".join(f"({', '.join(row)},)" for row in D)
@@ -190,7 +195,7 @@ class CompiledFilterStep:
     @staticmethod
     def _function_terms(src: SourceBuilder, fn, xs: list[str], e: int) -> tuple[str, list[str], str]:
         """(φ, ∂φ/∂x, ∂φ/∂t) as source: the function's own expressions (folded), or a call to evaluate."""
-        terms = fn.expression(xs, src)
+        terms = fn.expression(xs, src) if publishes(fn, "expression", "value", "grad", "time_derivative") else None
         if terms is None:
             grad = [f"d{e}_{i}" for i in range(len(xs))]
             src.add(f"v{e}, ({', '.join(grad)},), dt{e} = {src.bind(f'evaluate_{e}', fn.evaluate)}(t, xs)")
