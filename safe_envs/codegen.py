@@ -55,6 +55,11 @@ def total(*terms: str) -> str:
     return " + ".join(t for t in terms if t != "0.0") or "0.0"
 
 
+def clipped(v: str, lo: str, hi: str) -> str:
+    """min(max(v, lo), hi) as source (branches: cheaper than two calls)."""
+    return f"({lo} if {v} < {lo} else ({hi} if {v} > {hi} else {v}))"
+
+
 def negate(expr: str) -> str:
     """−expr as source."""
     return repr(-float(expr)) if is_literal(expr) else f"-({expr})"

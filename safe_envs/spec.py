@@ -231,7 +231,7 @@ class SafetySpec:
         object.__setattr__(self, "_values", self._compile_values())
 
     def _compile_values(self):
-        """values(t, x, xs) generated once: constraints with an :meth:`~ScalarFunction.expression`
+        """values(t, x) generated once: constraints with an :meth:`~ScalarFunction.expression`
         inlined (the same floating-point operations as their ``value``), the others called."""
         src = SourceBuilder()
         xs = [f"x{i}" for i in range(self.model.state_dim)]
@@ -242,9 +242,9 @@ class SafetySpec:
             value = terms[0] if terms is not None else f"float({src.bind(f'value_{k}', c.value)}(t, x))"
             entries.append(f"{c.name!r}: {value}")
         if inlined:
-            src.add(f"{', '.join(xs)}, = xs")
+            src.add(f"{', '.join(xs)}, = x.tolist()")
         src.add(f"return {{{', '.join(entries)}}}")
-        return src.compile(src.function("values(t, x, xs)"), "values", "<compiled constraint values>")
+        return src.compile(src.function("values(t, x)"), "values", "<compiled constraint values>")
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
@@ -271,5 +271,4 @@ class SafetySpec:
         Every env step reports these (``info["constraints"]``), so they come from one generated
         function (:meth:`_compile_values`), equal to ``{c.name: float(c.value(t, x))}``.
         """
-        x = np.asarray(x, dtype=float)
-        return self._values(t, x, x.tolist())
+        return self._values(t, np.asarray(x, dtype=float))

@@ -31,8 +31,8 @@ from typing import TYPE_CHECKING
 import daqp
 import numpy as np
 
-from safe_envs.codegen import SourceBuilder, is_literal, linear_combination, negate, publishes, total
-from wrappers.cbf.base import LieRow
+from safe_envs.codegen import SourceBuilder, clipped, is_literal, linear_combination, negate, publishes, total
+from wrappers.cbf.base import LieRow, diagnostic_labels
 from wrappers.qp.closed_form import solve_one_row_box
 
 if TYPE_CHECKING:
@@ -98,7 +98,7 @@ class CompiledFilterStep:
         un = [f"un{j}" for j in range(m_all)]
         src.add(f"{', '.join(un)}, = u_nominal.tolist()")
         ub = [
-            src.let(f"ub{j}", f"{c(lo)} if {un[j]} < {c(lo)} else ({c(hi)} if {un[j]} > {c(hi)} else {un[j]})")
+            src.let(f"ub{j}", clipped(un[j], c(lo), c(hi)))
             for j, (lo, hi) in enumerate(zip(lower, upper))
         ]
         f, g = self._model_terms(src, model, xs)
@@ -154,7 +154,7 @@ class CompiledFilterStep:
         src.add(f"scale = 1e-06 * (1.0 + max({', '.join(f'abs({u})' for u in ub)}, 0.0))")
         changed = " or ".join(f"abs({zs[i]} - {ub[j]}) > scale" for i, j in enumerate(free))
         conditions = []
-        for r, (label, coefficients) in enumerate(zip(self._labels(rows), entries)):
+        for r, (label, coefficients) in enumerate(zip(diagnostic_labels(row.label for _, row in rows), entries)):
             residual = linear_combination(coefficients, zs)
             conditions.append(f"{label!r}: {{'value': {values[r]}, 'residual': {residual} - {b_terms[r]}, 'slack': None}}")
         src.add(f"u = array(({', '.join(u_safe)},))")
@@ -219,8 +219,7 @@ class CompiledFilterStep:
             src.add("    return None")
             return
         if closed_form:  # no rows: the minimizer is the clipped nominal point
-            clipped = [f"({c(lo)} if {v} < {c(lo)} else ({c(hi)} if {v} > {c(hi)} else {v}))" for v, lo, hi in zip(x_u, lb, ub)]
-            src.add(f"z = [{', '.join(clipped)}]")
+            src.add(f"z = [{', '.join(clipped(v, c(lo), c(hi)) for v, lo, hi in zip(x_u, lb, ub))}]")
             return
         n = self._n
         q, A, blower = src.bind("q", self._q), src.bind("A", self._A), src.bind("blower", self._blower)
@@ -239,15 +238,6 @@ class CompiledFilterStep:
         src.add(f"z = {src.bind('solve_daqp', self._solve_daqp)}()")
         src.add("if z is None:")
         src.add("    return None")
-
-    @staticmethod
-    def _labels(rows: list[tuple[int, LieRow]]) -> list[str]:
-        """The general path's labels: a label used twice gets ``#row`` appended."""
-        seen, out = set(), []
-        for r, (_, row) in enumerate(rows):
-            out.append(f"{row.label}#{r}" if row.label in seen else row.label)
-            seen.add(row.label)
-        return out
 
     def _solve_daqp(self) -> list[float] | None:
         """One solve of the persistent model on the rewritten arrays; None unless certified optimal."""

@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 from safe_envs.errors import ConfigError, SafeEnvsError
-from wrappers.cbf.base import Condition, Measurement, StepContext
+from wrappers.cbf.base import Condition, Measurement, StepContext, diagnostic_labels
 from wrappers.compiled_step import CompiledFilterStep
 from wrappers.estimators.base import Estimator
 from wrappers.fallback import InfeasibleQPError, resolve_fallback
@@ -140,7 +140,11 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._reset_totals()
         #: the compiled step (see :mod:`wrappers.compiled_step`), or None when a condition or the solver
         #: has no compiled form (or ``compile_step=False``); then every step takes the general path
-        self.compiled_step = CompiledFilterStep.build(self, solver, solver_options) if compile_step else None
+        self.compiled_step = self._compile_step()
+
+    def _compile_step(self) -> CompiledFilterStep | None:
+        kwargs = self._saved_kwargs
+        return CompiledFilterStep.build(self, kwargs["solver"], kwargs["solver_options"]) if kwargs["compile_step"] else None
 
     def __getstate__(self) -> dict:
         # The generated step binds this filter's arrays, DAQP model and model/constraint methods; a
@@ -151,9 +155,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        kwargs = self._saved_kwargs
-        if kwargs["compile_step"]:
-            self.compiled_step = CompiledFilterStep.build(self, kwargs["solver"], kwargs["solver_options"])
+        self.compiled_step = self._compile_step()
 
     # ------------------------------------------------------------------ the filter itself
     def build_qp(self, t: float, x: np.ndarray, u_nominal: np.ndarray):
@@ -266,21 +268,18 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     @staticmethod
     def _row_diagnostics(parts, A, b, z, slack) -> dict:
-        out, r = {}, 0
+        labels = diagnostic_labels([label for part in parts for label in part.labels])
+        values = [v for part in parts for v in np.asarray(part.values, dtype=float).tolist()]
         residual = (A @ z - b).tolist() if z is not None else None
         slack = slack.tolist() if slack is not None else None
-        for part in parts:
-            values = np.asarray(part.values, dtype=float).tolist()
-            for j, label in enumerate(part.labels):
-                if label in out:  # two conditions guarding the same constraint (a composite filter)
-                    label = f"{label}#{r}"
-                out[label] = {
-                    "value": values[j],
-                    "residual": None if residual is None else residual[r],
-                    "slack": None if slack is None else slack[r],
-                }
-                r += 1
-        return out
+        return {
+            label: {
+                "value": values[r],
+                "residual": None if residual is None else residual[r],
+                "slack": None if slack is None else slack[r],
+            }
+            for r, label in enumerate(labels)
+        }
 
     # ------------------------------------------------------------------ Gymnasium API
     def _reset_totals(self) -> None:

@@ -119,6 +119,15 @@ class ConditionRows:
     extra: dict = field(default_factory=dict)
 
 
+def diagnostic_labels(labels) -> list[str]:
+    """The ``info["safety"]["conditions"]`` keys of a filter's rows, in row order: a label already
+    used (two conditions guarding the same constraint, as in a composite filter) gets ``#row``."""
+    out: list[str] = []
+    for r, label in enumerate(labels):
+        out.append(f"{label}#{r}" if label in out else label)
+    return out
+
+
 @dataclass(frozen=True)
 class LieRow:
     """One row in the Lie-derivative form shared by the standard CBF and CLF conditions:
