@@ -111,7 +111,7 @@ def train(
 
 def plot_training(monitor_csv: Path, path: Path, title: str = "") -> Path | None:
     """Episode return and episode cost against environment steps, from SB3's monitor file."""
-    from safe_envs.plotting import new_figure, save_figure
+    from safe_envs.app.plotting import new_figure, save_figure
 
     rows = [line.split(",") for line in Path(monitor_csv).read_text().splitlines()[2:] if line]
     if not rows:

@@ -27,8 +27,8 @@ import time
 import numpy as np
 
 from safe_envs.spec import SafetySpec
-from safe_envs.studies.base import reproduce
-from safe_envs.studies.intersection import _setup, trial_seed
+from safe_envs.app.studies.base import reproduce
+from safe_envs.app.studies.intersection import _setup, trial_seed
 from wrappers.cbf.base import StepContext
 from wrappers.cbf.exponential import ExponentialCBF
 from wrappers.cbf.future_focused import CollisionCBF

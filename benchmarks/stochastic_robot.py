@@ -18,8 +18,8 @@ import gymnasium as gym
 
 import safe_envs  # noqa: F401
 from agents.registry import make_agent
-from safe_envs.rollout import run_episode
-from safe_envs.studies.stochastic_robot import run_chunk
+from safe_envs.app.rollout import run_episode
+from safe_envs.app.studies.stochastic_robot import run_chunk
 from wrappers import make_filter
 
 ENV_ID = "safe_envs/StochasticRobot-v0"

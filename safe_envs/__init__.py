@@ -6,7 +6,8 @@
 from safe_envs.env import SafeControlEnv
 from safe_envs.errors import ConfigError, InvalidActionError, MissingModelTermError, SafeEnvsError, UnknownNameError
 from safe_envs.registration import env_ids, parallel_env_ids, register_envs
-from safe_envs.spec import Constraint, SafetySpec
+from safe_envs.spec import SafetySpec
+from safe_envs.constraints import Constraint
 
 register_envs()
 

@@ -69,6 +69,8 @@ class SafeControlEnv(gym.Env, abc.ABC):
             raise ConfigError(f"dt must be positive, got {self.dt}")
         self.max_steps = int(round(float(self.config["horizon"]) / self.dt))
         self.safety_spec: SafetySpec = self._build_spec()
+        #: what filter plans read about this scenario's QP (wrappers/plan.py): groups of option values
+        self.filter_facts: dict[str, dict[str, Any]] = self._filter_facts()
         bounds = self.safety_spec.input_bounds
         self._u_lo, self._u_hi = bounds.lower, bounds.upper
         if self.config["normalize_actions"]:
@@ -94,7 +96,8 @@ class SafeControlEnv(gym.Env, abc.ABC):
             "horizon": 10.0,  # seconds; the episode is truncated after horizon/dt steps
             "integrator": "euler",  # the thesis code's choice (SCENARIOS.md §0.2)
             "normalize_actions": False,
-            "filters": {},  # per-filter default options, read by wrappers.make_filter
+            "filter_facts": {},  # QP-level facts by condition-type group, read by filter plans (wrappers/plan.py)
+            "filters": {},  # the user's per-filter options (by filter name); the env carries them, never reads them
             "agent": {},  # default nominal agent: {"name": ..., **options}
         }
 
@@ -102,6 +105,10 @@ class SafeControlEnv(gym.Env, abc.ABC):
     @abc.abstractmethod
     def _build_spec(self) -> SafetySpec:
         """Build the known model, constraints and input bounds from ``self.config``."""
+
+    def _filter_facts(self) -> dict[str, dict[str, Any]]:
+        """The scenario's published filter facts; scenarios that derive some from the spec extend this."""
+        return {group: dict(values) for group, values in self.config["filter_facts"].items()}
 
     @abc.abstractmethod
     def _initial_state(self, options: dict | None) -> np.ndarray:
@@ -211,6 +218,6 @@ class SafeControlEnv(gym.Env, abc.ABC):
     def render(self):
         if self.render_mode != "rgb_array" or self._state is None:
             return None
-        from safe_envs.plotting import render_frame
+        from safe_envs.rendering import render_frame
 
         return render_frame(self._draw, f"t = {self.t:.2f} s")

@@ -11,7 +11,8 @@ import pytest
 from safe_envs.dynamics.model import ControlAffineModel
 from safe_envs.env import SafeControlEnv
 from safe_envs.errors import ConfigError, UnknownNameError
-from safe_envs.spec import EllipseExterior, InputBounds, SafetySpec
+from safe_envs.spec import InputBounds, SafetySpec
+from safe_envs.constraints import EllipseExterior
 from wrappers import filter_names, make_filter
 from wrappers.cbf.base import StepContext
 from wrappers.cbf.robust_adaptive import ErrorBoxParameters
@@ -152,7 +153,7 @@ def test_robust_adaptive_filter_keeps_h_nonnegative_on_random_runs(rng, regresso
 
 
 def test_quick_study_reproduces_with_the_issue_keys(tmp_path):
-    from safe_envs.studies.base import reproduce
+    from safe_envs.app.studies.base import reproduce
 
     result = reproduce("shoot-the-gap", out_dir=tmp_path, quick=True)
     payload = json.loads((tmp_path / "results.json").read_text())

@@ -5,7 +5,7 @@ import json
 import pytest
 
 import safe_envs
-from safe_envs.cli import main
+from safe_envs.app.cli import main
 
 
 def test_list_names_everything(capsys):

@@ -254,7 +254,8 @@ def test_compiled_constraint_values_equal_the_value_methods_exactly(env_id, rng)
 def test_subclasses_that_override_the_math_are_not_inlined_with_their_parents_source(rng):
     """A subclass that changes value()/rows() but inherits expression()/lie_rows() must not get the
     parent's formula compiled: it is called (or the filter stays general)."""
-    from safe_envs.spec import EllipseExterior, SafetySpec
+    from safe_envs.spec import SafetySpec
+    from safe_envs.constraints import EllipseExterior
     from wrappers import SafetyFilter
     from wrappers.cbf import KnownParameters, ZeroingCBF
 

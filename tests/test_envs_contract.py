@@ -116,7 +116,7 @@ def test_make_filter_dispatches_vector_envs():
 
 
 def test_wilson_interval_is_exact_at_the_ends():
-    from safe_envs.studies.base import proportion_ci95
+    from safe_envs.app.studies.base import proportion_ci95
 
     assert proportion_ci95(0, 1000)[0] == 0.0 and proportion_ci95(1000, 1000)[1] == 1.0
     lo, hi = proportion_ci95(30, 100)

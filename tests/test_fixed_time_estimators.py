@@ -229,6 +229,6 @@ def test_assumption_checks_raise_named_errors():
         est.update(Measurement(0.0, np.zeros(2), np.zeros(2), np.zeros(2), 1e-3, None))
     with pytest.raises(AssumptionError, match="strictly safe"):
         from wrappers.estimators.fixed_time import initial_state_gain
-        from safe_envs.spec import EllipseExterior
+        from safe_envs.constraints import EllipseExterior
 
         initial_state_gain(SafetySpec(SyntheticModel(), (EllipseExterior("o", [0, 0], [1, 1]),), spec.input_bounds, parameter_bounds=THETA_BOX), 0.0, np.zeros(2), 1.2)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from safe_envs.collision import BicycleBody, PairDistance, PointMassBody
+from safe_envs.constraints.collision import BicycleBody, PairDistance, PointMassBody
 from safe_envs.dynamics.multi_bicycle import MultiBicycle, joint_from_code_order, joint_to_code_order
 from safe_envs.errors import ConfigError
 from safe_envs.spec import InputBounds, SafetySpec
@@ -14,8 +14,8 @@ from wrappers.cbf import ZeroingCBF
 from wrappers.cbf.base import StepContext
 from wrappers.cbf.class_k import Linear
 from wrappers.cbf.exponential import ExponentialCBF
-from wrappers.cbf.future_focused import (
-    CollisionCBF,
+from wrappers.cbf.future_focused import CollisionCBF
+from safe_envs.constraints.future_focused import (
     FutureFocusedBarrier,
     Horizon,
     Relaxation,
@@ -199,7 +199,7 @@ def test_named_errors():
     with pytest.raises(ConfigError):
         FutureFocusedBarrier("not a pair")
     spec = SafetySpec(TWO, (_pair(),), InputBounds.symmetric([1.0, 1.0, 1.0, 1.0]))
-    from safe_envs.speed import SpeedEnvelope
+    from safe_envs.constraints.speed import SpeedEnvelope
 
     spec_speed = SafetySpec(TWO, (SpeedEnvelope("speed_0", 4, 10.0),), spec.input_bounds)
     with pytest.raises(ConfigError, match="relative-degree-2"):
@@ -285,7 +285,7 @@ class _PointMassAndBicycle(MultiBicycle):
 
 
 # ---------------------------------------------------------------------------------------------- §2.2.2
-from wrappers.cbf.turning import TurningFutureFocusedBarrier  # noqa: E402
+from safe_envs.constraints.turning import TurningFutureFocusedBarrier  # noqa: E402
 
 
 def _turning_state(rng, n=2):
@@ -387,7 +387,7 @@ def test_turning_option_through_the_builder_runs_safely():
     import gymnasium as gym
 
     from agents.registry import make_agent
-    from safe_envs.rollout import run_episode
+    from safe_envs.app.rollout import run_episode
     from wrappers import make_filter
 
     env = make_filter(gym.make("safe_envs/Intersection-v0", disable_env_checker=True, scenario="left_turn", horizon=1.5), "rff-cbf", prediction="turning")

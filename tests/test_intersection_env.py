@@ -11,7 +11,7 @@ from agents.intersection_lqr import FastBicycleLQR, diagonal_double_integrator_g
 from agents.lqr import double_integrator_lqr_gain
 from agents.registry import make_agent
 from safe_envs.errors import ConfigError
-from safe_envs.rollout import run_episode
+from safe_envs.app.rollout import run_episode
 from safe_envs.scenarios.intersection import predicted_min_distance_sq
 from safe_envs.scenarios.intersection_layout import make_route
 from wrappers import make_filter

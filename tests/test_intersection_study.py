@@ -2,8 +2,8 @@
 
 import json
 
-from safe_envs.studies.base import reproduce
-from safe_envs.studies.intersection import summarize, trial_seed
+from safe_envs.app.studies.base import reproduce
+from safe_envs.app.studies.intersection import summarize, trial_seed
 
 KEYS = {"scenario", "cbf", "success", "feasible", "deadlock", "unsafe", "avg_time", "rejected_ics"}
 

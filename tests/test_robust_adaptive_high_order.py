@@ -17,7 +17,8 @@ import pytest
 from safe_envs.dynamics.model import ControlAffineModel
 from safe_envs.env import SafeControlEnv
 from safe_envs.errors import ConfigError, MissingModelTermError
-from safe_envs.spec import FunctionConstraint, InputBounds, SafetySpec
+from safe_envs.spec import InputBounds, SafetySpec
+from safe_envs.constraints import FunctionConstraint
 from safe_envs.testing import constraint_derivative_errors, numerical_jacobian, relative_error
 from wrappers import make_filter
 from wrappers.cbf.base import StepContext

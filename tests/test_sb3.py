@@ -10,7 +10,7 @@ pytest.importorskip("stable_baselines3")
 
 from agents.registry import make_agent  # noqa: E402
 from agents.sb3 import EPISODE_KEYS, SB3Policy, make_training_env, train  # noqa: E402
-from safe_envs.rollout import run_episode  # noqa: E402
+from safe_envs.app.rollout import run_episode  # noqa: E402
 from wrappers import make_filter  # noqa: E402
 
 ENV = "safe_envs/ShootTheGap-v0"

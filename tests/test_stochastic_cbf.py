@@ -8,9 +8,9 @@ import pytest
 
 from agents.registry import make_agent
 from safe_envs.errors import ConfigError
-from safe_envs.rollout import run_episode
+from safe_envs.app.rollout import run_episode
 from safe_envs.scenarios.stochastic_robot import DiscInterior, StochasticSingleIntegrator
-from safe_envs.spec import EllipseExterior
+from safe_envs.constraints import EllipseExterior
 from safe_envs.testing import constraint_derivative_errors
 from wrappers import make_filter
 from wrappers.cbf.stochastic import (

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from safe_envs.studies.base import reproduce
+from safe_envs.app.studies.base import reproduce
 
 ROW_KEYS = {"cbf", "theoretical_rho", "measured_rho", "measured_rho_ci95", "alpha", "beta", "gamma", "eta"}
 

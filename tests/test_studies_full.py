@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from safe_envs.studies.base import reproduce
+from safe_envs.app.studies.base import reproduce
 
 pytestmark = pytest.mark.slow
 

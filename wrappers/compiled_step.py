@@ -8,7 +8,7 @@ of one function for its exact dimensions and compiles it once. Per step that fun
 
 1. evaluates the known model f, g (and Δ(x) if a row needs it) and each distinct φ on floats:
    inlined from their ``expressions``/``expression`` source where they publish one (see
-   :mod:`safe_envs.codegen`), else through their float ``evaluate``;
+   :mod:`safe_envs.expressions`), else through their float ``evaluate``;
 2. forms every row with the Lie derivatives, the parameter term and κ(φ) written out term by term
    (the treatment's own :meth:`~wrappers.cbf.uncertainty.ParameterTreatment.expression`);
 3. solves the QP: the exact closed form on floats for at most one row (what ``"auto"`` and
@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 import daqp
 import numpy as np
 
-from safe_envs.codegen import SourceBuilder, clipped, is_literal, linear_combination, negate, publishes, total
+from safe_envs.expressions import SourceBuilder, clipped, is_literal, linear_combination, negate, publishes, total
 from wrappers.cbf.base import LieRow, diagnostic_labels
 from wrappers.qp.closed_form import solve_one_row_box
 

@@ -13,24 +13,25 @@ from typing import Any
 import gymnasium as gym
 
 from safe_envs.errors import UnknownNameError
+from wrappers.plan import FilterPlan
 
 #: name → ("module:builder", one-line description). Builders: (env, **options) -> gym.Env.
 _FILTERS: dict[str, tuple[str, str]] = {
-    "none": ("wrappers.builders:build_none", "no safety conditions: the nominal action, bounded to 𝒰"),
-    "cbf": ("wrappers.builders:build_cbf", "standard CBF-QP (2.4) [relaxed rows (3.60e), FxT-CLF row (3.60d)]"),
-    "blr": ("wrappers.builders:build_blr", "purely robust CBF-QP, worst case over Θ (Black et al. [189], §3.4.1)"),
-    "robust-adaptive-cbf": ("wrappers.builders_adaptive:build_robust_adaptive_cbf", "robust-adaptive CBF (3.51) with a chosen estimator (estimator=, default fxts-predictor)"),
-    "bla": ("wrappers.builders_adaptive:build_bla", "thesis Proposed Method 1: (3.51) + FxTS filtered estimator (3.18)-(3.22), Theorem 3.3"),
-    "pro": ("wrappers.builders_adaptive:build_pro", "thesis Proposed Method 2: (3.51) + FxTS law (3.35) on the perfect rate measurement (3.25)"),
-    "tay": ("wrappers.builders_adaptive:build_tay", "aCBF + aCLF (Taylor & Ames [32], §3.4.1)"),
-    "lop": ("wrappers.builders_adaptive:build_lop", "RaCBF without SMID (Lopez et al. [198], §3.4.1)"),
-    "lsm": ("wrappers.builders_adaptive:build_lsm", "RaCBF with set-membership identification (Lopez et al. [198], §3.4.1)"),
-    "zha": ("wrappers.builders_adaptive:build_zha", "adaptive robust QP, piecewise-constant disturbance estimate (Zhao et al. [87], §3.4.1)"),
-    "e-cbf": ("wrappers.builders_intersection:build_e_cbf", "exponential CBF on h0 (the 0-CBF of §2.3.1) + speed CBFs"),
-    "ff-cbf": ("wrappers.builders_intersection:build_ff_cbf", "future-focused CBF (2.17)-(2.20) + speed CBFs"),
-    "rff-cbf": ("wrappers.builders_intersection:build_rff_cbf", "relaxed future-focused CBF (2.23) + speed CBFs"),
-    "s-cbf": ("wrappers.builders_stochastic:build_s_cbf", "stochastic CBF-QP (5.6): generator ≤ −αB + β, risk bound (5.7)"),
-    "ra-cbf": ("wrappers.builders_stochastic:build_ra_cbf", "risk-aware CBF-QP (5.12)–(5.13): risk ≤ ρ_d over [0, T] [cascaded levels, Thm 5.4]"),
+    "none": ("wrappers.builders.generic:build_none", "no safety conditions: the nominal action, bounded to 𝒰"),
+    "cbf": ("wrappers.builders.generic:build_cbf", "standard CBF-QP (2.4) [relaxed rows (3.60e), FxT-CLF row (3.60d)]"),
+    "blr": ("wrappers.builders.generic:build_blr", "purely robust CBF-QP, worst case over Θ (Black et al. [189], §3.4.1)"),
+    "robust-adaptive-cbf": ("wrappers.builders.adaptive:build_robust_adaptive_cbf", "robust-adaptive CBF (3.51) with a chosen estimator (estimator=, default fxts-predictor)"),
+    "bla": ("wrappers.builders.adaptive:build_bla", "thesis Proposed Method 1: (3.51) + FxTS filtered estimator (3.18)-(3.22), Theorem 3.3"),
+    "pro": ("wrappers.builders.adaptive:build_pro", "thesis Proposed Method 2: (3.51) + FxTS law (3.35) on the perfect rate measurement (3.25)"),
+    "tay": ("wrappers.builders.adaptive:build_tay", "aCBF + aCLF (Taylor & Ames [32], §3.4.1)"),
+    "lop": ("wrappers.builders.adaptive:build_lop", "RaCBF without SMID (Lopez et al. [198], §3.4.1)"),
+    "lsm": ("wrappers.builders.adaptive:build_lsm", "RaCBF with set-membership identification (Lopez et al. [198], §3.4.1)"),
+    "zha": ("wrappers.builders.adaptive:build_zha", "adaptive robust QP, piecewise-constant disturbance estimate (Zhao et al. [87], §3.4.1)"),
+    "e-cbf": ("wrappers.builders.collision:build_e_cbf", "exponential CBF on h0 (the 0-CBF of §2.3.1) + speed CBFs"),
+    "ff-cbf": ("wrappers.builders.collision:build_ff_cbf", "future-focused CBF (2.17)-(2.20) + speed CBFs"),
+    "rff-cbf": ("wrappers.builders.collision:build_rff_cbf", "relaxed future-focused CBF (2.23) + speed CBFs"),
+    "s-cbf": ("wrappers.builders.stochastic:build_s_cbf", "stochastic CBF-QP (5.6): generator ≤ −αB + β, risk bound (5.7)"),
+    "ra-cbf": ("wrappers.builders.stochastic:build_ra_cbf", "risk-aware CBF-QP (5.12)–(5.13): risk ≤ ρ_d over [0, T] [cascaded levels, Thm 5.4]"),
 }
 
 
@@ -69,7 +70,17 @@ def make_filter(env: Any, name: str, **options: Any) -> Any:
         return make_parallel_filter(env, name, _builder(name) if "+" not in name else _composite_builder(name), **options)
     if "+" in name:
         return _composite_builder(name)(env, **options)
-    return _builder(name)(env, **options)
+    built = _builder(name)(env, **options)
+    if isinstance(built, FilterPlan):
+        from wrappers.filter import SafetyFilter
+
+        qp = built.qp
+        return SafetyFilter(
+            env, built.conditions, estimators=built.estimators, control_weights=qp.control_weights, solver=qp.solver,
+            solver_options=dict(qp.solver_options), fallback=qp.fallback, record_timing=qp.record_timing,
+            free_controls=qp.free_controls, compile_step=qp.compile_step, relax_weight=qp.relax_weight, name=built.name,
+        )
+    return built
 
 
 def _composite_builder(name: str):

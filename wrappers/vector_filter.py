@@ -239,8 +239,8 @@ def make_vector_filter(env: gym.vector.VectorEnv, name: str, **options: Any) -> 
     ``config["filters"][name]`` → ``options``. ``eta="empirical"`` samples nominal trials of the
     vector env's single-env template.
     """
-    from wrappers.builders import resolve_options
-    from wrappers.builders_stochastic import racbf_defaults, racbf_parameters, require_stochastic, scbf_defaults
+    from wrappers.builders.generic import resolve_options
+    from wrappers.builders.stochastic import racbf_defaults, racbf_parameters, require_stochastic, scbf_defaults
 
     base = env.unwrapped
     template = getattr(base, "template", None)

@@ -20,7 +20,7 @@ import abc
 
 import numpy as np
 
-from safe_envs.codegen import SourceContext
+from safe_envs.expressions import SourceContext
 from safe_envs.errors import MissingModelTermError
 
 
@@ -75,7 +75,7 @@ class ControlAffineModel(abc.ABC):
         """f(x) and g(x) as Python source in the state variables named ``x``, or None.
 
         The compiled filter step (:mod:`wrappers.compiled_step`) inlines them and folds the literal
-        ``"0.0"``/``"1.0"`` entries away (see :mod:`safe_envs.codegen` for ``code``). None (the
+        ``"0.0"``/``"1.0"`` entries away (see :mod:`safe_envs.expressions` for ``code``). None (the
         default): the compiled step calls :meth:`evaluate`.
         """
         return None

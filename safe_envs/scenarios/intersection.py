@@ -41,14 +41,14 @@ from itertools import combinations
 
 import numpy as np
 
-from safe_envs.collision import BicycleBody, PairDistance
+from safe_envs.constraints.collision import BicycleBody, PairDistance
 from safe_envs.dynamics.bicycle import BETA, PSI, V
 from safe_envs.dynamics.multi_bicycle import AGENT_STATE_DIM, MultiBicycle, accel_indices
 from safe_envs.env import SafeControlEnv
 from safe_envs.errors import ConfigError
 from safe_envs.scenarios.intersection_layout import APPROACHES, make_route, start_pose
 from safe_envs.spec import InputBounds, SafetySpec
-from safe_envs.speed import NoReverse, SpeedEnvelope, SpeedLimit
+from safe_envs.constraints.speed import NoReverse, SpeedEnvelope, SpeedLimit
 
 SCENARIOS = ("straight", "left_turn")
 SPEED_CONSTRAINTS = ("product", "linear")

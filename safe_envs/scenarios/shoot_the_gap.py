@@ -27,7 +27,8 @@ import numpy as np
 from safe_envs.dynamics.model import ControlAffineModel
 from safe_envs.env import SafeControlEnv
 from safe_envs.errors import ConfigError
-from safe_envs.spec import EllipseExterior, InputBounds, QuadraticForm, SafetySpec
+from safe_envs.spec import InputBounds, SafetySpec
+from safe_envs.constraints import EllipseExterior, QuadraticForm
 
 REGRESSORS = ("full_rank", "rank_deficient")
 

@@ -31,7 +31,8 @@ import numpy as np
 from safe_envs.dynamics.model import ControlAffineModel
 from safe_envs.env import SafeControlEnv
 from safe_envs.errors import ConfigError
-from safe_envs.spec import Constraint, InputBounds, SafetySpec
+from safe_envs.spec import InputBounds, SafetySpec
+from safe_envs.constraints import Constraint
 
 NOISE_CONVENTIONS = ("per_step", "euler_maruyama")
 MODEL_DIFFUSIONS = ("stated", "effective")

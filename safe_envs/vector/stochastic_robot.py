@@ -191,7 +191,7 @@ class StochasticRobotVectorEnv(gym.vector.VectorEnv):
         """All sub-envs' current positions over the scene of Fig. 5.1 (``rgb_array``)."""
         if self.render_mode != "rgb_array" or self._state is None:
             return None
-        from safe_envs.plotting import render_frame
+        from safe_envs.rendering import render_frame
 
         def draw(ax):
             draw_scene(ax, self.config)

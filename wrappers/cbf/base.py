@@ -16,7 +16,8 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
-from safe_envs.spec import SafetySpec, ScalarFunction
+from safe_envs.spec import SafetySpec
+from safe_envs.constraints import ScalarFunction
 
 if TYPE_CHECKING:
     from wrappers.cbf.class_k import ClassK

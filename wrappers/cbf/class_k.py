@@ -7,7 +7,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from safe_envs.codegen import SourceContext
+from safe_envs.expressions import SourceContext
 from safe_envs.errors import ConfigError
 
 
@@ -24,7 +24,7 @@ class ClassK(abc.ABC):
 
     def expression(self, h: str, code: SourceContext) -> str | None:
         """α(h) as Python source in the variable named ``h`` (inlined by the compiled filter step,
-        see :mod:`safe_envs.codegen`), or None (the default) to have the step call α."""
+        see :mod:`safe_envs.expressions`), or None (the default) to have the step call α."""
         return None
 
 

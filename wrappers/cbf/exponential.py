@@ -16,7 +16,7 @@ x' = f(x) + g(x)u (f, g the filter's effective drift and free-control input matr
 It needs each constraint's Hessian and the model's drift Jacobian (``StepContext.drift_jacobian``);
 it is generic in the model and the constraint.
 
-Pair constraints h0_ij = ‖ξ‖² − (2R)² (2.13) of planar bodies (:class:`~safe_envs.collision.PairDistance`,
+Pair constraints h0_ij = ‖ξ‖² − (2R)² (2.13) of planar bodies (:class:`~safe_envs.constraints.collision.PairDistance`,
 all of them bicycles or point masses) take a vectorized path with the same numbers: with ξ, ν,
 α = α^f + α^g u of the pair (:mod:`wrappers.cbf.pairs`), L_f h0 = 2ξ·ν, L_f²h0 = 2ν·ν + 2ξ·α^f
 and L_gL_f h0 = 2ξᵀα^g (tested equal to the generic rows).
@@ -28,7 +28,7 @@ from typing import Sequence
 
 import numpy as np
 
-from safe_envs.collision import PairDistance
+from safe_envs.constraints.collision import PairDistance
 from safe_envs.errors import ConfigError, MissingModelTermError
 from wrappers.cbf.base import Condition, ConditionRows, StepContext
 from wrappers.cbf.pairs import PairGeometry

@@ -6,9 +6,9 @@ acceleration of a pair of planar bodies,
     ξ_ij = p_i − p_j,   ν_ij = ṗ_i − ṗ_j,   α_ij = p̈_i − p̈_j = α^f_ij + α^g_ij·u,
 
 where p̈ = J_ṗ(z)·(f + g u) by the chain rule through the body's velocity map ṗ(z)
-(:class:`safe_envs.collision.PlanarBody`), f, g the filter's effective drift and free-control
+(:class:`safe_envs.constraints.collision.PlanarBody`), f, g the filter's effective drift and free-control
 input matrix (:class:`~wrappers.cbf.base.StepContext`). :class:`PairGeometry` binds to a tuple of
-:class:`~safe_envs.collision.PairDistance` constraints, stacks their bodies once, and evaluates
+:class:`~safe_envs.constraints.collision.PairDistance` constraints, stacks their bodies once, and evaluates
 (ξ, ν, α^f, α^g) of all pairs per step with a handful of numpy calls: the bodies' kinematics for
 all bicycles at once, then one gather-and-subtract for all pairs. Used by :class:`~wrappers.cbf.future_focused.CollisionCBF` (FF-/RFF-CBF) and the
 pair path of :class:`~wrappers.cbf.exponential.ExponentialCBF` (the 0-CBF).
@@ -30,7 +30,7 @@ from typing import Sequence
 
 import numpy as np
 
-from safe_envs.collision import BicycleBody, PairDistance
+from safe_envs.constraints.collision import BicycleBody, PairDistance
 from safe_envs.errors import ConfigError
 from wrappers.cbf.base import StepContext
 

@@ -12,7 +12,7 @@ import abc
 
 import numpy as np
 
-from safe_envs.codegen import SourceContext
+from safe_envs.expressions import SourceContext
 from wrappers.cbf.base import StepContext
 
 
@@ -31,7 +31,7 @@ class ParameterTreatment(abc.ABC):
         """:meth:`term` as a Python expression in the variables named ``c`` (for the compiled step).
 
         Entries of ``c`` that are the literal ``"0.0"`` contribute nothing and may be skipped; per-step
-        state (an estimate, an error box) is read through ``code.once`` (:mod:`safe_envs.codegen`).
+        state (an estimate, an error box) is read through ``code.once`` (:mod:`safe_envs.expressions`).
         None (the default): no compiled form, the filter keeps its general path.
         """
         return None

@@ -24,8 +24,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from safe_envs.plotting import downsample, new_figure, save_figure
-from safe_envs.studies.base import StudyContext, StudyResult, TrialStore, format_table, proportion_ci95, run_trials
+from safe_envs.app.plotting import downsample, new_figure, save_figure
+from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, format_table, proportion_ci95, run_trials
 
 ENV_ID = "safe_envs/ShootTheGap-v0"
 

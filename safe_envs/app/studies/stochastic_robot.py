@@ -19,8 +19,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from safe_envs.plotting import new_figure, save_figure
-from safe_envs.studies.base import StudyContext, StudyResult, TrialStore, format_table, proportion_ci95, run_trials
+from safe_envs.app.plotting import new_figure, save_figure
+from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, format_table, proportion_ci95, run_trials
 
 ENV_ID = "safe_envs/StochasticRobot-v0"
 

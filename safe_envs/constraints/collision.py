@@ -19,7 +19,7 @@ import abc
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from safe_envs.spec import Constraint
+from safe_envs.constraints import Constraint
 
 
 class PlanarBody(abc.ABC):

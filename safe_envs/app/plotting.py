@@ -18,21 +18,6 @@ def new_figure(nrows: int = 1, ncols: int = 1, size=(6.0, 4.0), dpi: int = 110):
     return fig, axes
 
 
-def render_frame(draw, title: str = "", size=(4.0, 4.0), dpi: int = 80) -> np.ndarray:
-    """An ``HxWx3 uint8`` frame of what ``draw(ax)`` puts on one Axes (the envs' ``rgb_array`` render)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, dpi=dpi)
-    canvas = FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    draw(ax)
-    if title:
-        ax.set_title(title)
-    canvas.draw()
-    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
-
-
 def save_figure(fig, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,5 +1,5 @@
 """Builders for the Chapter 3 filters: ``robust-adaptive-cbf``, ``bla``, ``pro`` and the literature
-baselines ``tay``, ``lop``, ``lsm``, ``zha`` (``blr`` lives in :mod:`wrappers.builders`).
+baselines ``tay``, ``lop``, ``lsm``, ``zha`` (``blr`` lives in :mod:`wrappers.builders.generic`).
 
 Every builder follows :func:`wrappers.builders.resolve_options`: its defaults, then the scenario's
 ``config["filters"][name]`` (e.g. the relaxed rows and FxT-CLF of the shoot-the-gap QP (3.60)),
@@ -16,7 +16,7 @@ import gymnasium as gym
 
 from safe_envs.config import merge_config
 from safe_envs.errors import ConfigError, UnknownNameError
-from wrappers.builders import build_safety_filter, filter_defaults, resolve_options
+from wrappers.builders.generic import build_safety_filter, filter_defaults, resolve_options
 from wrappers.cbf import FixedTimeCLF, WorstCaseParameters, parse_class_k
 from wrappers.cbf.baselines import AdaptiveBarrierCBF, DisturbanceRobustCBF, DisturbanceRobustCLF, SoftenedInputBounds
 from wrappers.cbf.robust_adaptive import ErrorBoxParameters, EstimatedParameters, RobustAdaptiveCBF

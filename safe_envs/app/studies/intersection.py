@@ -25,8 +25,8 @@ import gymnasium as gym
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from safe_envs.plotting import new_figure, save_figure
-from safe_envs.studies.base import StudyContext, StudyResult, TrialStore, format_table, run_trials
+from safe_envs.app.plotting import new_figure, save_figure
+from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, format_table, run_trials
 
 ENV_ID = "safe_envs/Intersection-v0"
 DEADLOCK_RULES = ("stopped", "timeout")

@@ -2,7 +2,7 @@
 
 With β_i ≠ 0 the zero-control prediction (2.12) is no longer a straight line: under û = 0 a
 bicycle keeps β and v, so ψ̇ = v tan β / l_r is constant and its c.g. runs on a circle
-(:meth:`safe_envs.collision.BicycleBody.predict`, exact). The predicted distance is then nonlinear
+(:meth:`safe_envs.constraints.collision.BicycleBody.predict`, exact). The predicted distance is then nonlinear
 in τ and the thesis takes the first minimizer of D² numerically (2.16):
 
     τ* = min 𝓜,  𝓜 = argmin_{τ ∈ [0, τ̄]} D²(ẑ_i(t + τ), ẑ_j(t + τ)),
@@ -33,9 +33,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from safe_envs.collision import PairDistance
+from safe_envs.constraints.collision import PairDistance
 from safe_envs.errors import ConfigError
-from safe_envs.spec import Constraint
+from safe_envs.constraints import Constraint
 
 #: D² values within this relative tolerance count as the same minimum (then the smaller τ wins, (2.16))
 TIE_TOLERANCE = 1e-12

@@ -1,6 +1,6 @@
 """Builders for the Chapter-5 filters ``s-cbf`` (5.6) and ``ra-cbf`` (5.12) — any env whose model has σ(x).
 
-Options follow :mod:`wrappers.builders`: builder defaults → the scenario's ``config["filters"][name]``
+Options follow :mod:`wrappers.builders.generic`: builder defaults → the scenario's ``config["filters"][name]``
 → the caller's options. On a deterministic model both names raise :class:`ConfigError` saying why.
 ``ra-cbf`` options ``rho_d``, ``eta``, ``gamma``, ``levels`` may be mappings {constraint name: value}
 when several constraints are filtered (one RA-CBF row each).
@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.builders import build_safety_filter, filter_defaults, resolve_options
+from wrappers.builders.generic import build_safety_filter, filter_defaults, resolve_options
 from wrappers.cbf.stochastic import RiskAwareCBF, StochasticCBF, eta_empirical, parse_barrier
 from wrappers.filter import SafetyFilter
 
@@ -76,7 +76,7 @@ def pick_for(value: Any, name: str) -> Any:
 def simulated_states(env: gym.Env, trials: int, seed: int) -> np.ndarray:
     """States visited by ``trials`` episodes of the scenario's nominal agent on a fresh copy of the env."""
     from agents.registry import make_agent
-    from safe_envs.rollout import run_episode
+    from safe_envs.app.rollout import run_episode
 
     base = env.unwrapped
     sim = type(base)(config=base.config)

@@ -28,9 +28,9 @@ from safe_envs.errors import ConfigError, UnknownNameError
 
 #: study name → "module:run"
 STUDIES: dict[str, str] = {
-    "shoot-the-gap": "safe_envs.studies.shoot_the_gap:run",
-    "intersection": "safe_envs.studies.intersection:run",
-    "stochastic-robot": "safe_envs.studies.stochastic_robot:run",
+    "shoot-the-gap": "safe_envs.app.studies.shoot_the_gap:run",
+    "intersection": "safe_envs.app.studies.intersection:run",
+    "stochastic-robot": "safe_envs.app.studies.stochastic_robot:run",
 }
 
 

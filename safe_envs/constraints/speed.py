@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from safe_envs.spec import Constraint
+from safe_envs.constraints import Constraint
 
 
 class _SpeedConstraint(Constraint):

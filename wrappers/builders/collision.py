@@ -21,14 +21,15 @@ from typing import Any
 
 import gymnasium as gym
 
-from safe_envs.collision import PairDistance
+from safe_envs.constraints.collision import PairDistance
 from safe_envs.errors import ConfigError
-from safe_envs.speed import SpeedLimit
+from safe_envs.constraints.speed import SpeedLimit
 from safe_envs.config import merge_config
-from wrappers.builders import build_safety_filter, filter_defaults, resolve_options
+from wrappers.builders.generic import build_safety_filter, filter_defaults, resolve_options
 from wrappers.cbf import ZeroingCBF, parse_class_k
 from wrappers.cbf.exponential import ExponentialCBF
-from wrappers.cbf.future_focused import CollisionCBF, Horizon, Relaxation
+from wrappers.cbf.future_focused import CollisionCBF
+from safe_envs.constraints.future_focused import Horizon, Relaxation
 from wrappers.cbf.slacked import SlackedCBF
 from wrappers.filter import SafetyFilter
 

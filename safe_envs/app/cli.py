@@ -13,7 +13,7 @@ import numpy as np
 def _cmd_list(args) -> int:
     import safe_envs
     from agents.registry import describe_agents
-    from safe_envs.studies.base import STUDIES
+    from safe_envs.app.studies.base import STUDIES
     from wrappers.estimators import describe_estimators
     from wrappers.registry import describe_filters
 
@@ -42,8 +42,8 @@ def _cmd_run(args) -> int:
     import safe_envs  # noqa: F401  (registers the ids)
     from agents.registry import make_agent
     from safe_envs.errors import ConfigError
-    from safe_envs.plotting import save_run_figure
-    from safe_envs.rollout import run_episode
+    from safe_envs.app.plotting import save_run_figure
+    from safe_envs.app.rollout import run_episode
     from wrappers.registry import make_filter
 
     kwargs = {"config": args.config} if args.config else {}
@@ -79,7 +79,7 @@ def _cmd_run(args) -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     fig = save_run_figure(env, episodes[-1], out / "trajectory.png", title=f"{args.env_id} — filter {args.filter}")
     if args.gif:
-        from safe_envs.video import record_episode
+        from safe_envs.app.video import record_episode
 
         gif = record_episode(env, policy, out / "episode.gif", seed=args.seed)
         print(f"wrote {gif} (episode with seed {args.seed})")
@@ -122,7 +122,7 @@ def _cmd_train(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
-    from safe_envs.studies.base import reproduce
+    from safe_envs.app.studies.base import reproduce
 
     result = reproduce(
         args.study,
