@@ -3,6 +3,7 @@ dt: 0.01
 horizon: 20.0
 integrator: euler
 normalize_actions: false
+filter_facts: {}
 filters:
   cbf:
     exponential:

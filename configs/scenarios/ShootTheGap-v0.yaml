@@ -3,6 +3,7 @@ dt: 0.0001
 horizon: 4.0
 integrator: euler
 normalize_actions: false
+filter_facts: {}
 filters:
   cbf:
     relaxation:

@@ -3,6 +3,7 @@ dt: 0.001
 horizon: 1.0
 integrator: euler
 normalize_actions: false
+filter_facts: {}
 filters:
   s-cbf:
     alpha: 0.1
