@@ -212,6 +212,9 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "solve_time_s": sol.solve_time_s if self.record_timing else None,
             "conditions": self._row_diagnostics(parts, A, b, z, slack),
         }
+        for part, cond in zip(parts, self.conditions):  # a condition's own per-step report (e.g. C-CBF weights)
+            if getattr(cond, "reports_extra", False):
+                diag.update(part.extra)
         return u, diag
 
     def _set_free(self, u: np.ndarray, values: np.ndarray) -> None:
