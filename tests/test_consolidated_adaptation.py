@@ -1,0 +1,118 @@
+"""The predictor–corrector weight adaptation (thesis (6.34)–(6.40)): exact derivatives and behaviour."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from safe_envs.errors import ConfigError
+from safe_envs.testing import numerical_jacobian, relative_error
+from wrappers.cbf.class_k import Cubic, Linear
+from wrappers.cbf.consolidated import ConsolidatedState, ExponentialKernel
+from wrappers.cbf.weight_adaptation import PredictorCorrector, viability
+from tests.test_consolidated_core import BOUNDS, CONS, MODEL, _jet, _random_state
+
+
+def _state(t, x, w, alpha):
+    return ConsolidatedState(_jet(t, x), w, ExponentialKernel(), alpha, BOUNDS.lower, BOUNDS.upper, 0.01, 50.0, 0.01)
+
+
+def _case(seed):
+    rng = np.random.default_rng(seed)
+    t, x, w = rng.uniform(0, 3.0), _random_state(rng), rng.uniform(0.3, 2.0, size=len(CONS))
+    mu_f, nu_f = rng.normal(size=len(CONS)), rng.normal(size=(len(CONS), 2))
+    return t, x, w, mu_f, nu_f
+
+
+@pytest.mark.parametrize("alpha", [Linear(1.0), Cubic(0.1)])
+@pytest.mark.parametrize("seed", range(3))
+def test_viability_derivatives_match_finite_differences(seed, alpha):
+    t, x, w, mu_f, nu_f = _case(seed)
+    b = lambda tt, xx, ww: viability(_state(tt, xx, ww, alpha), mu_f, nu_f, 0.02)
+    jet = b(t, x, w)
+    st = _state(t, x, w, alpha)
+    # (6.40)–(6.42) from the consolidated state directly
+    q = st.control_rate + st.grad_w @ nu_f
+    direct = 0.02 - st.grad_t - st.grad_x @ MODEL.f(x) - st.grad_w @ mu_f - alpha(st.value) - np.abs(q) @ BOUNDS.upper
+    assert jet.value == pytest.approx(direct, rel=1e-10, abs=1e-10)
+    eps = 1e-6
+    assert relative_error(jet.grad_w, numerical_jacobian(lambda v: b(t, x, v).value, w)) < 1e-6
+    assert relative_error(jet.hess_ww, numerical_jacobian(lambda v: b(t, x, v).grad_w, w)) < 1e-6
+    assert relative_error(jet.grad_x, numerical_jacobian(lambda y: b(t, y, w).value, x)) < 1e-6
+    assert relative_error(jet.grad_wx, numerical_jacobian(lambda y: b(t, y, w).grad_w, x)) < 1e-6
+    assert relative_error(jet.grad_t, (b(t + eps, x, w).value - b(t - eps, x, w).value) / (2 * eps)) < 1e-6
+    assert relative_error(jet.grad_wt, (b(t + eps, x, w).grad_w - b(t - eps, x, w).grad_w) / (2 * eps)) < 1e-6
+
+
+def _feasible_law_case(seed):
+    """A law and a state inside 𝒲 (b_{2c+1} < 0) for the Φ checks."""
+    for s in range(seed * 100, seed * 100 + 100):
+        t, x, w, mu_f, nu_f = _case(s)
+        law = PredictorCorrector(gain=2.0, barrier=3.0, cost_weights=[1.0, 2.0, 0.5, 1.0], desired_weights="constraint-values")
+        law.bind(len(CONS), 2)
+        law.mu_f, law.nu_f = 0.1 * mu_f, 0.1 * nu_f
+        st = _state(t, x, w, Linear(1.0))
+        if np.isfinite(law.objective(st)):
+            return law, t, x, w
+    raise AssertionError("no feasible case found")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_barrier_function_derivatives_match_finite_differences(seed):
+    law, t, x, w = _feasible_law_case(seed)
+    st = lambda tt, xx, ww: _state(tt, xx, ww, Linear(1.0))
+    derivs = lambda tt, xx, ww: law.barrier_derivatives(st(tt, xx, ww), viability(st(tt, xx, ww), law.mu_f, law.nu_f, law.eta))
+    Phi_w, Phi_ww, Phi_wx, Phi_wt = derivs(t, x, w)
+    eps = 1e-6
+    assert relative_error(Phi_w, numerical_jacobian(lambda v: law.objective(st(t, x, v)), w)) < 1e-5
+    assert relative_error(Phi_ww, numerical_jacobian(lambda v: derivs(t, x, v)[0], w)) < 1e-5
+    assert relative_error(Phi_wx, numerical_jacobian(lambda y: derivs(t, y, w)[0], x)) < 1e-5
+    assert relative_error(Phi_wt, (derivs(t + eps, x, w)[0] - derivs(t - eps, x, w)[0]) / (2 * eps)) < 1e-5
+
+
+def test_rates_are_the_predictor_corrector_law():
+    law, t, x, w = _feasible_law_case(0)
+    s = _state(t, x, w, Linear(1.0))
+    r = law.rates(s)
+    Phi_w, Phi_ww, Phi_wx, Phi_wt = law.barrier_derivatives(s, viability(s, law.mu_f, law.nu_f, law.eta))
+    f, g = MODEL.f(x), MODEL.g(x)
+    assert np.allclose(Phi_ww @ r.mu, -(law.P * Phi_w + Phi_wx @ f + Phi_wt))  # (6.36)
+    assert np.allclose(Phi_ww @ r.nu, -(Phi_wx @ g))  # (6.37)
+    # along ẇ = μ + νu and ẋ = f + gu, Φ_w decays as −PΦ_w (the corrector) whatever u is
+    u = np.array([0.3, -0.2])
+    w_dot, x_dot = r.mu + r.nu @ u, f + g @ u
+    assert np.allclose(Phi_ww @ w_dot + Phi_wx @ x_dot + Phi_wt, -law.P * Phi_w)
+
+
+def test_low_pass_filters_track_their_input():
+    law = PredictorCorrector(filter_bandwidth=50.0)
+    law.bind(2, 1)
+    from wrappers.cbf.consolidated import WeightRates
+
+    rates = WeightRates(np.array([1.0, -2.0]), np.array([[0.5], [0.0]]))
+    for _ in range(100):
+        law.observe(None, rates, np.zeros(1), 0.01)
+    assert np.allclose(law.mu_f, rates.mu) and np.allclose(law.nu_f, rates.nu)
+
+
+def test_initial_weight_correction_enters_the_feasible_set():
+    rng = np.random.default_rng(3)
+    x = _random_state(rng)
+    law = PredictorCorrector()
+    law.bind(len(CONS), 2)
+    st = _state(0.0, x, np.full(len(CONS), 1.0), Linear(1.0))
+    w0 = law.initial_weights(st)
+    b = viability(_state(0.0, x, w0, Linear(1.0)), law.mu_f, law.nu_f, law.eta, second_order=False).value
+    b_start = viability(st, law.mu_f, law.nu_f, law.eta, second_order=False).value
+    assert b <= min(b_start, -law.init_margin) + 1e-12 or b < b_start
+    assert np.all(w0 > 0.01) and np.all(w0 < 50.0)
+
+
+def test_bad_options_raise():
+    with pytest.raises(ConfigError):
+        PredictorCorrector(barrier=0.0)
+    with pytest.raises(ConfigError):
+        PredictorCorrector(desired_weights="nonsense")
+    law = PredictorCorrector(gain=-1.0)
+    with pytest.raises(ConfigError):
+        law.bind(2, 1)
