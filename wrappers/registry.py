@@ -32,6 +32,7 @@ _FILTERS: dict[str, tuple[str, str]] = {
     "rff-cbf": ("wrappers.builders.collision:build_rff_cbf", "relaxed future-focused CBF (2.23) + speed CBFs"),
     "s-cbf": ("wrappers.builders.stochastic:build_s_cbf", "stochastic CBF-QP (5.6): generator ≤ −αB + β, risk bound (5.7)"),
     "ra-cbf": ("wrappers.builders.stochastic:build_ra_cbf", "risk-aware CBF-QP (5.12)–(5.13): risk ≤ ρ_d over [0, T] [cascaded levels, Thm 5.4]"),
+    "ho-cbf": ("wrappers.builders.consolidated:plan_ho_cbf", "input-constrained HO-CBF H = h − ḣ²/(2a_max) (Breeden & Panagou [168]) on relative-degree-2 constraints, levels 1–4 (§6.4.1.2)"),
     "c-cbf": ("wrappers.builders.consolidated:plan_c_cbf", "consolidated CBF-QP (6.46), H = 1 − Σe^{−w_i h_i} (6.18), weights by a named law (default predictor–corrector (6.35))"),
 }
 

@@ -109,8 +109,14 @@ def _build(env: gym.Env, name: str, options: dict) -> SafetyFilter:
     return build_safety_filter(env, _speed_conditions(spec, speed, opts) + [pair_condition], opts, name)
 
 
-def build_e_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
-    """Exponential CBF on every h0_ij (the thesis's 0-CBF) and the speed rows."""
+def build_e_cbf(env: gym.Env, **options: Any):
+    """Exponential CBF on every h0_ij (the thesis's 0-CBF) and the speed rows; on an env without pair
+    constraints, the exponential CBF of every relative-degree-2 constraint (wrappers/builders/consolidated.py)."""
+    spec = getattr(env.unwrapped, "safety_spec", None)
+    if spec is not None and not any(isinstance(c, PairDistance) for c in spec.constraints):
+        from wrappers.builders.consolidated import plan_e_cbf_relative_degree_two
+
+        return plan_e_cbf_relative_degree_two(env, **options)
     return _build(env, "e-cbf", options)
 
 

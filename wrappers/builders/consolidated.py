@@ -71,3 +71,69 @@ def plan_c_cbf(env: Any, **options: Any) -> FilterPlan:
         w_min=opts["w_min"], w_max=opts["w_max"], bound_margin=opts["bound_margin"], substeps=opts["substeps"],
     )
     return FilterPlan("c-cbf", (cond,), qp=QPOptions.from_options(opts))
+
+
+# --------------------------------------------------------------------------- the baselines of §6.4.1.2
+#: HO-CBF levels 1–4 (most → least conservative): the linear class-K gain k of Ḣ ≥ −kH (docs/consolidated.md §Baselines)
+HO_CBF_LEVELS = {1: 0.1, 2: 0.2, 3: 0.5, 4: 0.8}
+#: E-CBF levels 1–4: the author's (l1, l0) of H = l1·ḣ + l1·l0·h with Ḣ + H ≥ 0, i.e. ḧ + (l0 + 1)ḣ + l0·h ≥ 0
+E_CBF_LEVELS = {1: (1.0, 0.25), 2: (2.0, 0.5), 3: (5.0, 1.25), 4: (10.0, 2.5)}
+
+
+def _split_by_relative_degree(env: Any, name: str, constraints) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    spec = env.unwrapped.safety_spec
+    names = spec.names if constraints is None else tuple(constraints)
+    first = tuple(n for n in names if spec.constraint(n).relative_degree == 1)
+    second = tuple(n for n in names if spec.constraint(n).relative_degree == 2)
+    other = [n for n in names if n not in first + second]
+    if other:
+        raise ConfigError(f"'{name}' handles relative degrees 1 and 2; {other} have another relative degree")
+    if not second:
+        raise ConfigError(
+            f"'{name}' is a high-order CBF for relative-degree-2 constraints; {type(env.unwrapped).__name__} has none"
+        )
+    return first, second
+
+
+def _level(opts: dict, table: dict, name: str):
+    if opts["level"] is None:
+        return None
+    if opts["level"] not in table:
+        raise ConfigError(f"'{name}' level must be one of {sorted(table)}, got {opts['level']!r}")
+    return table[opts["level"]]
+
+
+def plan_ho_cbf(env: Any, **options: Any) -> FilterPlan:
+    """Breeden–Panagou HO-CBF rows on the relative-degree-2 constraints, Ḣ ≥ −kH; zeroing rows ḣ ≥ −kh on the others."""
+    from wrappers.cbf.high_order import BreedenHighOrderCBF
+    from wrappers.cbf.zeroing import ZeroingCBF
+    from wrappers.cbf.class_k import Linear
+
+    defaults = {**qp_option_defaults(), "constraints": None, "level": None, "gain": 0.5, "a_max": 4.0}
+    opts = resolve_plan_options(env, "ho-cbf", defaults, options, groups=("high_order",))
+    first, second = _split_by_relative_degree(env, "ho-cbf", opts["constraints"])
+    gain = _level(opts, HO_CBF_LEVELS, "ho-cbf") or float(opts["gain"])
+    conds = [BreedenHighOrderCBF(second, gain, float(opts["a_max"]))]
+    if first:
+        conds.append(ZeroingCBF(first, Linear(gain)))
+    return FilterPlan("ho-cbf", tuple(conds), qp=QPOptions.from_options(opts))
+
+
+def e_cbf_defaults() -> dict[str, Any]:
+    return {**qp_option_defaults(), "constraints": None, "level": None, "l0": 0.5, "l1": 2.0, "alpha": "linear:1.0"}
+
+
+def plan_e_cbf_relative_degree_two(env: Any, **options: Any) -> FilterPlan:
+    """Exponential CBF (Nguyen & Sreenath [40]) ḧ + l1·ḣ + l0·h ≥ 0 on every relative-degree-2 constraint
+    and zeroing rows ḣ ≥ −α(h) on the relative-degree-1 ones; ``level`` selects the author's gains."""
+    from wrappers.cbf.exponential import ExponentialCBF
+    from wrappers.cbf.zeroing import ZeroingCBF
+
+    opts = resolve_plan_options(env, "e-cbf", e_cbf_defaults(), options, groups=("high_order",))
+    first, second = _split_by_relative_degree(env, "e-cbf", opts["constraints"])
+    preset = _level(opts, E_CBF_LEVELS, "e-cbf")
+    l1, l0 = (preset[1] + 1.0, preset[1]) if preset is not None else (float(opts["l1"]), float(opts["l0"]))
+    conds = [ExponentialCBF(second, l0, l1)]
+    if first:
+        conds.append(ZeroingCBF(first, parse_class_k(opts["alpha"])))
+    return FilterPlan("e-cbf", tuple(conds), qp=QPOptions.from_options(opts))

@@ -14,7 +14,9 @@ x' = f(x) + g(x)u (f, g the filter's effective drift and free-control input matr
     L_gL_f h = (fᵀ∇²h + ∇hᵀ ∂f/∂x) g
 
 It needs each constraint's Hessian and the model's drift Jacobian (``StepContext.drift_jacobian``);
-it is generic in the model and the constraint.
+it is generic in the model and the constraint. A time-varying h (the reach set of §6.4.1.2) also
+needs ∂²h/∂t∂x and ∂²h/∂t² (``time_grad``, ``second_time_derivative``): then ḣ = ∂h/∂t + L_f h and
+ḧ = ∂ḣ/∂t + ∇ḣ·(f + g u).
 
 Pair constraints h0_ij = ‖ξ‖² − (2R)² (2.13) of planar bodies (:class:`~safe_envs.constraints.collision.PairDistance`,
 all of them bicycles or point masses) take a vectorized path with the same numbers: with ξ, ν,
@@ -55,8 +57,10 @@ class ExponentialCBF(Condition):
         for c in self._constraints:
             if c.relative_degree != 2:
                 raise ConfigError(f"ExponentialCBF is for relative-degree-2 constraints; {c.name} has relative degree {c.relative_degree}")
-            if c.time_varying:
-                raise ConfigError(f"ExponentialCBF handles time-invariant constraints; {c.name} depends on t")
+            if c.time_varying and not (hasattr(c, "time_grad") and hasattr(c, "second_time_derivative")):
+                raise ConfigError(
+                    f"ExponentialCBF needs ∂²h/∂t∂x and ∂²h/∂t² of the time-varying {c.name} (time_grad, second_time_derivative)"
+                )
         # Fail at construction, not at the first step, when a needed term is missing.
         x0 = np.zeros(spec.model.state_dim)
         for c in self._constraints:
@@ -111,6 +115,13 @@ class ExponentialCBF(Condition):
             d_lf = f @ c.hessian(t, x) + grad @ Jf  # ∂(L_f h)/∂x
             h[r] = c.value(t, x)
             lf = grad @ f
+            if c.time_varying:  # ḣ = ∂h/∂t + L_f h: its x-gradient gains ∇(∂h/∂t), ḧ gains ∂²h/∂t² + ∇(∂h/∂t)·f
+                grad_t = c.time_grad(t, x)
+                d_lf = d_lf + grad_t
+                lf = lf + float(c.time_derivative(t, x))
+                A[r] = d_lf @ g
+                b[r] = -(d_lf @ f + float(c.second_time_derivative(t, x)) + grad_t @ f + self.l1 * lf + self.l0 * h[r])
+                continue
             A[r] = d_lf @ g
             b[r] = -(d_lf @ f + self.l1 * lf + self.l0 * h[r])
         return ConditionRows(A_u=A, A_z=np.zeros((k, 0)), b=b, labels=self._labels, values=h)
