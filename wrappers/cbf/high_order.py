@@ -39,14 +39,14 @@ class BreedenHighOrderCBF(Condition):
 
     def bind(self, spec) -> None:
         if spec.model.has_regressor:
-            raise ConfigError("the HO-CBF uses the known model only; this model has an unknown-parameter term Δ(x)θ")
+            raise ConfigError("ho-cbf uses the known model only; this model has an unknown-parameter term Δ(x)θ")
         names = spec.names if self.constraint_names is None else tuple(self.constraint_names)
         self._constraints = tuple(spec.constraint(n) for n in names)
         if not self._constraints:
-            raise ConfigError("BreedenHighOrderCBF needs at least one constraint")
+            raise ConfigError("ho-cbf (BreedenHighOrderCBF) needs at least one constraint")
         for c in self._constraints:
             if c.relative_degree != 2:
-                raise ConfigError(f"the HO-CBF is for relative-degree-2 constraints; {c.name} has relative degree {c.relative_degree}")
+                raise ConfigError(f"ho-cbf is for relative-degree-2 constraints; {c.name} has relative degree {c.relative_degree}")
         self._model = spec.model
         self._labels = tuple(f"{self.name}:{c.name}" for c in self._constraints)
 
