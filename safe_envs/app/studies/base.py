@@ -31,6 +31,8 @@ STUDIES: dict[str, str] = {
     "shoot-the-gap": "safe_envs.app.studies.shoot_the_gap:run",
     "intersection": "safe_envs.app.studies.intersection:run",
     "stochastic-robot": "safe_envs.app.studies.stochastic_robot:run",
+    "potential-well": "safe_envs.app.studies.potential_well:run",
+    "reach-avoid": "safe_envs.app.studies.reach_avoid:run",
 }
 
 

@@ -1,0 +1,16 @@
+# Thesis §6.4.1.1: the 1-D potential-well system (6.54) under the C-CBF-QP (6.46) with the
+# predictor-corrector adaptation (6.35). Scenario numbers and the published C-CBF gains are the
+# env's default_config() (safe_envs/scenarios/potential_well.py); this file says what the study runs.
+study: potential-well
+seed: 0
+gammas: [0.01, 0.1, 1.0]         # α(H) = γH³
+thetas: [0.0, 3.141592653589793] # x* = 4 sin(2πt/5 + θ)
+# c-cbf option sets run besides "thesis" (the published gains); not thesis values — reported as such
+variants:
+  gain-1: {adaptation: {gain: 1.0}, substeps: 5}   # P = I instead of 100I, ẇ integrated in 5 sub-steps
+abort_box: 3.0                   # stop a run once |x| > 3 (past a well the state escapes to ±∞)
+env: {}
+quick:
+  gammas: [0.1]
+  thetas: [0.0]
+  env: {horizon: 0.3}
