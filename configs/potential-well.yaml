@@ -7,7 +7,9 @@ gammas: [0.01, 0.1, 1.0]         # α(H) = γH³
 thetas: [0.0, 3.141592653589793] # x* = 4 sin(2πt/5 + θ)
 # c-cbf option sets run besides "thesis" (the published gains); not thesis values — reported as such
 variants:
-  gain-1: {adaptation: {gain: 1.0}, substeps: 5}   # P = I instead of 100I, ẇ integrated in 5 sub-steps
+  # the author's 1-D code's viability function b_{2c+1} = −1 + Σ e^{−v_i} (docs/consolidated.md §Departures)
+  code-viability: {adaptation: {viability_form: per-constraint}}
+  gain-1: {adaptation: {gain: 1.0}, substeps: 5}   # thesis (6.40) with P = I instead of 100I, ẇ in 5 sub-steps
 abort_box: 3.0                   # stop a run once |x| > 3 (past a well the state escapes to ±∞)
 env: {}
 quick:

@@ -84,6 +84,22 @@ def viability(state: ConsolidatedState, mu_f: np.ndarray, nu_f: np.ndarray, eta:
     return ViabilityJet(value, grad_w, hess_ww, grad_x, grad_t, grad_wx, grad_wt)
 
 
+def per_constraint_viability(state: ConsolidatedState) -> ViabilityJet:
+    """The author's 1-D code's b_{2c+1} (docs/consolidated.md §Departures): −1 + Σ_i e^{−v_i} with
+    v_i = ∂h_i/∂t + L_f h_i + sup_u L_g h_i·u + h_i, each constituent's own viability margin.
+
+    It does not depend on w, so in Φ (6.34) it shifts the value only: its w-derivatives are zero.
+    """
+    jet = state.jet
+    sup = np.sum(np.maximum(jet.Lg * state.lower, jet.Lg * state.upper), axis=1)
+    value = -1.0 + float(np.sum(np.exp(-(jet.a + sup + jet.h))))
+    c, n = jet.h.shape[0], jet.x.shape[0]
+    return ViabilityJet(value, np.zeros(c), np.zeros((c, c)), np.zeros(n), 0.0, np.zeros((c, n)), np.zeros(c))
+
+
+VIABILITY_FORMS = ("thesis", "per-constraint")
+
+
 def _diagonal(name: str, value, c: int) -> np.ndarray:
     v = np.broadcast_to(np.asarray(value, dtype=float), (c,)).copy()
     if np.any(v < 0):
@@ -119,6 +135,7 @@ class PredictorCorrector(WeightAdaptation):
         init_iterations: int = 1000,
         init_step: float = 0.1,
         settle_iterations: int = 0,
+        viability_form: str = "thesis",
     ) -> None:
         if not barrier > 0:
             raise ConfigError(f"barrier parameter s must be positive (6.34), got {barrier}")
@@ -128,6 +145,9 @@ class PredictorCorrector(WeightAdaptation):
             raise ConfigError("η_μ, η_ν must be non-negative (Assumption 6.3)")
         if not viability_floor > 0:
             raise ConfigError(f"viability_floor must be positive, got {viability_floor}")
+        if viability_form not in VIABILITY_FORMS:
+            raise ConfigError(f"viability_form must be one of {VIABILITY_FORMS}, got {viability_form!r}")
+        self.viability_form = viability_form
         if isinstance(desired_weights, str) and desired_weights != DESIRED:
             raise ConfigError(f"desired_weights must be numbers or {DESIRED!r}, got {desired_weights!r}")
         self.gain_value, self.cost_value, self.desired_value = gain, cost_weights, desired_weights
@@ -156,16 +176,21 @@ class PredictorCorrector(WeightAdaptation):
             wd, dwd_dx, dwd_dt = self.desired, np.zeros_like(jet.grad), np.zeros_like(jet.h)
         return self.Q * (state.w - wd), np.diag(self.Q), -self.Q[:, None] * dwd_dx, -self.Q * dwd_dt
 
+    def _viability(self, state: ConsolidatedState, second_order: bool = True) -> ViabilityJet:
+        if self.viability_form == "per-constraint":
+            return per_constraint_viability(state)
+        return viability(state, self.mu_f, self.nu_f, self.eta, second_order)
+
     def objective(self, state: ConsolidatedState) -> float:
         """Φ(t, w, x) of (6.34) at this step (μ^f, ν^f held), +∞ outside 𝒲."""
-        b = viability(state, self.mu_f, self.nu_f, self.eta, second_order=False).value
+        b = self._viability(state, second_order=False).value
         w = state.w
         lo, hi = w - state.w_min, state.w_max - w
-        if b >= 0 or np.any(lo <= 0) or np.any(hi <= 0):
+        if (b >= 0 and self.viability_form == "thesis") or np.any(lo <= 0) or np.any(hi <= 0):
             return float("inf")
         wd = state.jet.h if self.desired is None else self.desired
         J = 0.5 * float(np.sum(self.Q * (w - wd) ** 2))
-        return J - (float(np.sum(np.log(lo)) + np.sum(np.log(hi))) + float(np.log(-b))) / self.barrier
+        return J - (float(np.sum(np.log(lo)) + np.sum(np.log(hi))) + float(np.log(max(-b, self.floor)))) / self.barrier
 
     def barrier_derivatives(self, state: ConsolidatedState, b: ViabilityJet):
         """(Φ_w, Φ_ww, Φ_wx, Φ_wt) of (6.34) at this step."""
@@ -183,7 +208,7 @@ class PredictorCorrector(WeightAdaptation):
         return Phi_w, Phi_ww, Phi_wx, Phi_wt
 
     def rates(self, state: ConsolidatedState) -> WeightRates:
-        b = viability(state, self.mu_f, self.nu_f, self.eta)
+        b = self._viability(state)
         Phi_w, Phi_ww, Phi_wx, Phi_wt = self.barrier_derivatives(state, b)
         jet = state.jet
         rhs_mu = self.P * Phi_w + Phi_wx @ jet.f + Phi_wt
@@ -207,6 +232,8 @@ class PredictorCorrector(WeightAdaptation):
         """Correct w(0) into Int(𝒲(0)): descend b_{2c+1} in w (backtracking) until b ≤ −init_margin."""
         lo, hi = 1.01 * state.w_min, 0.99 * state.w_max
         w = np.clip(state.w, lo, hi)
+        if self.viability_form == "per-constraint":  # that b_{2c+1} does not depend on w: nothing to correct
+            return w
         make = lambda v: ConsolidatedState(state.jet, v, state.kernel, state.alpha, state.lower, state.upper,
                                            state.w_min, state.w_max, state.dt)
         b = viability(make(w), self.mu_f, self.nu_f, self.eta, second_order=False)
