@@ -17,4 +17,4 @@ controllers:
   - {label: E-CBF-4, filter: e-cbf, options: {level: 4}}
 env: {}
 quick:
-  env: {horizon: 0.2}
+  env: {horizon: 0.1}

@@ -23,13 +23,13 @@ def make_filtered(env_id: str, env_options: dict, filter_name: str, filter_optio
     return make_filter(env, filter_name, record_timing=False, **filter_options)
 
 
-def record_run(env, seed: int, abort_box: float | None = None) -> dict[str, Any]:
+def record_run(env, seed: int, abort_box: float | None = None, options: dict | None = None) -> dict[str, Any]:
     """Arrays over the steps (index 0 = the initial state for t, x, h; controls per step)."""
     from agents.registry import make_agent
 
     base = env.unwrapped
     agent = make_agent(None, env)
-    _, info = env.reset(seed=seed)
+    _, info = env.reset(seed=seed, options=options)
     names = list(info["constraints"])
     t, x, h = [base.t], [base.state], [[info["constraints"][n] for n in names]]
     u_nom, u, status, w, w_dot, H, b, goal = [], [], [], [], [], [], [], []
