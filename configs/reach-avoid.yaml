@@ -7,6 +7,11 @@ controllers:
   - {label: C-CBF, filter: c-cbf}
   # the author's code's constraint forms (obstacle gains 3/9, speed/slip ×5, linear shrink) — not the thesis's
   - {label: C-CBF (code forms), filter: c-cbf, env: {obstacle_scales: [3, 9, 9, 3, 3], limit_scale: 5.0, reach_shrink: linear}}
+  # ... plus the code's QP: α(H) = 0.9·H⁵ times a QP multiplier a ≥ 0 (target 0.9, weight 50), control weights (1, 10)
+  - label: C-CBF (code forms + QP multiplier)
+    filter: c-cbf
+    env: {obstacle_scales: [3, 9, 9, 3, 3], limit_scale: 5.0, reach_shrink: linear}
+    options: {alpha: "power5:0.9", alpha_multiplier: {target: 0.9, weight: 50.0}, control_weights: [1.0, 10.0]}
   - {label: HO-CBF-1, filter: ho-cbf, options: {level: 1}}
   - {label: HO-CBF-2, filter: ho-cbf, options: {level: 2}}
   - {label: HO-CBF-3, filter: ho-cbf, options: {level: 3}}

@@ -141,3 +141,18 @@ def test_condition_rejects_bad_weights():
         ConsolidatedCBF(StaticWeights(), w0=100.0).bind(spec)
     with pytest.raises(ConfigError):
         ConsolidatedCBF(StaticWeights(), w_min=1.0, w_max=0.5)
+
+
+def test_alpha_multiplier_moves_alpha_onto_a_decision_variable():
+    from wrappers.cbf.base import DecisionVariable
+
+    spec = _oned_spec()
+    var = DecisionVariable("alpha_multiplier", 0.0, 1e6, 50.0, 0.9)
+    cond = ConsolidatedCBF(StaticWeights(), w0=[1.0, 2.0], alpha=Power(0.9, 5), alpha_multiplier=var)
+    cond.bind(spec)
+    cond.reset(0.0, np.array([0.5]))
+    assert cond.extra_variables() == (var,)
+    rows = cond.rows(StepContext.build(spec, 0.0, np.array([0.5]), np.array([0.0]), 0.01))
+    H = rows.values[0]
+    assert rows.A_z[0, 0] == pytest.approx(0.9 * H**5)
+    assert rows.b[0] == pytest.approx(0.0)  # f = 0, static weights: no drift term left

@@ -67,7 +67,7 @@ def test_property_constraints_hold_after_feasible_steps_from_random_starts(name,
 def test_quick_study_rows_and_figures(tmp_path):
     result = reproduce("reach-avoid", out_dir=tmp_path, quick=True)
     payload = json.loads((tmp_path / "results.json").read_text())
-    assert payload["study"] == "reach-avoid" and payload["trials"] == len(payload["rows"]) == 10
+    assert payload["study"] == "reach-avoid" and payload["trials"] == len(payload["rows"]) == 11
     labels = [r["label"] for r in payload["rows"]]
     assert labels[0] == "C-CBF" and "HO-CBF-1" in labels and "E-CBF-4" in labels
     for r in payload["rows"]:

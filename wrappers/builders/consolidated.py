@@ -14,6 +14,7 @@ from typing import Any
 
 from safe_envs.config import merge_config
 from safe_envs.errors import ConfigError
+from wrappers.cbf.base import DecisionVariable
 from wrappers.cbf.class_k import ClassK, parse_class_k
 from wrappers.cbf.consolidated import ConsolidatedCBF, Power
 from wrappers.plan import FilterPlan, QPOptions, qp_option_defaults, resolve_plan_options
@@ -28,6 +29,7 @@ def ccbf_defaults() -> dict[str, Any]:
         "w_min": 0.01,  # (6.30), §6.4.1.1
         "w_max": 50.0,  # (6.31), §6.4.1.1
         "bound_margin": 0.01,  # w kept in [(1 + m)w_min, (1 − m)w_max] (docs/consolidated.md §Weight adaptation)
+        "alpha_multiplier": None,  # {"target", "weight", "max"}: the author's code's a·α(H) relaxation (not the thesis)
         "substeps": 1,  # Euler sub-steps of ẇ per env step (docs/consolidated.md §Weight adaptation)
         "weight_adaptation": "predictor-corrector",
         "adaptation": {},  # keyword options of the adaptation law's class
@@ -66,9 +68,16 @@ def plan_c_cbf(env: Any, **options: Any) -> FilterPlan:
     if not isinstance(opts["adaptation"], dict):
         raise ConfigError(f"c-cbf option 'adaptation' must be a mapping of the law's options, got {opts['adaptation']!r}")
     law = make_weight_adaptation(opts["weight_adaptation"], **opts["adaptation"])
+    multiplier = None
+    if opts["alpha_multiplier"] is not None:
+        m = merge_config({"target": 1.0, "weight": 1.0, "max": 1e6}, opts["alpha_multiplier"], where="filters.c-cbf.alpha_multiplier")
+        if not (float(m["weight"]) > 0 and float(m["max"]) > 0):
+            raise ConfigError(f"c-cbf alpha_multiplier needs a positive weight and max, got {m}")
+        multiplier = DecisionVariable("alpha_multiplier", 0.0, float(m["max"]), float(m["weight"]), float(m["target"]))
     cond = ConsolidatedCBF(
         law, w0=opts["w0"], alpha=parse_ccbf_alpha(opts["alpha"]), constraint_names=names,
         w_min=opts["w_min"], w_max=opts["w_max"], bound_margin=opts["bound_margin"], substeps=opts["substeps"],
+        alpha_multiplier=multiplier,
     )
     return FilterPlan("c-cbf", (cond,), qp=QPOptions.from_options(opts))
 

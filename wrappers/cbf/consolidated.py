@@ -38,7 +38,7 @@ from typing import Sequence
 import numpy as np
 
 from safe_envs.errors import ConfigError, MissingModelTermError
-from wrappers.cbf.base import Condition, ConditionRows, Measurement, StepContext
+from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, Measurement, StepContext
 from wrappers.cbf.class_k import ClassK, Cubic, Linear
 
 
@@ -306,6 +306,10 @@ class ConsolidatedCBF(Condition):
     w_lo = (1 + bound_margin)·w_min and w_hi = (1 − bound_margin)·w_max keep w strictly inside the
     bounds the log-barrier of (6.34) needs.
 
+    ``alpha_multiplier`` (the author's code, docs/consolidated.md §Departures): the row becomes
+    Ḣ + a·α(H) ≥ 0 with a ∈ [lower, upper] a QP variable of cost ½·weight·(a − target)² — a
+    relaxation (any row is feasible while H > 0 and a may grow), without the thesis's guarantee.
+
     ``rows(...).extra["consolidated"]`` carries w, ẇ (of the previous step), H and the law's
     diagnostics (e.g. b_{2c+1} (6.40)).
     """
@@ -325,6 +329,7 @@ class ConsolidatedCBF(Condition):
         bound_margin: float = 0.01,
         kernel: ExponentialKernel | None = None,
         substeps: int = 1,
+        alpha_multiplier: DecisionVariable | None = None,
     ) -> None:
         if not 0 < w_min < w_max:
             raise ConfigError(f"c-cbf weights need 0 < w_min < w_max, got w_min={w_min}, w_max={w_max}")
@@ -333,6 +338,8 @@ class ConsolidatedCBF(Condition):
         if int(substeps) < 1:
             raise ConfigError(f"substeps must be a positive integer, got {substeps}")
         self.substeps = int(substeps)
+        #: the author's code's relaxation: α(H) multiplied by a QP variable a ≥ 0 pulled toward a target
+        self.alpha_multiplier = alpha_multiplier
         self.adaptation = adaptation
         self.w0 = w0
         self.alpha = alpha if alpha is not None else Linear(1.0)
@@ -372,6 +379,9 @@ class ConsolidatedCBF(Condition):
         jet = ConstituentJet.evaluate(self._constraints, self._spec.model, t, x, f, g, free)
         return ConsolidatedState(jet, w, self.kernel, self.alpha, lo, hi, self.w_min, self.w_max, dt)
 
+    def extra_variables(self) -> tuple[DecisionVariable, ...]:
+        return () if self.alpha_multiplier is None else (self.alpha_multiplier,)
+
     # -- episode state -------------------------------------------------------------------------
     def reset(self, t: float, x: np.ndarray) -> None:
         model = self._spec.model
@@ -390,7 +400,10 @@ class ConsolidatedCBF(Condition):
         dHdw = st.grad_w
         A = st.control_rate + dHdw @ rates.nu
         H = st.value
-        b = -(st.drift_rate + float(dHdw @ rates.mu) + float(self.alpha(H)))
+        if self.alpha_multiplier is None:
+            b, A_z = -(st.drift_rate + float(dHdw @ rates.mu) + float(self.alpha(H))), np.zeros((1, 0))
+        else:  # Ḣ + a·α(H) ≥ 0 with the multiplier a a decision variable
+            b, A_z = -(st.drift_rate + float(dHdw @ rates.mu)), np.array([[float(self.alpha(H))]])
         self._last = (st, rates)
         extra = {
             "w": self.w.tolist(),
@@ -400,7 +413,7 @@ class ConsolidatedCBF(Condition):
             **{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in rates.diagnostics.items()},
         }
         return ConditionRows(
-            A_u=A[None, :], A_z=np.zeros((1, 0)), b=np.array([b]), labels=(f"{self.name}:H",), values=np.array([H]),
+            A_u=A[None, :], A_z=A_z, b=np.array([b]), labels=(f"{self.name}:H",), values=np.array([H]),
             extra={"consolidated": extra},
         )
 
