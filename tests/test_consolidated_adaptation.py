@@ -116,3 +116,20 @@ def test_bad_options_raise():
     law = PredictorCorrector(gain=-1.0)
     with pytest.raises(ConfigError):
         law.bind(2, 1)
+
+
+def test_per_constraint_viability_is_the_codes_function_and_leaves_w_free():
+    from wrappers.cbf.weight_adaptation import per_constraint_viability
+
+    t, x, w, _, _ = _case(7)
+    s = _state(t, x, w, Linear(1.0))
+    jet = s.jet
+    v = jet.a + np.abs(jet.Lg) @ BOUNDS.upper + jet.h
+    b = per_constraint_viability(s)
+    assert b.value == pytest.approx(-1.0 + np.sum(np.exp(-v)))
+    assert not np.any(b.grad_w) and not np.any(b.grad_wx)
+    law = PredictorCorrector(viability_form="per-constraint", cost_weights=1.0, desired_weights=2.0)
+    law.bind(len(CONS), 2)
+    assert np.allclose(law.initial_weights(s), np.clip(w, 1.01 * 0.01, 0.99 * 50))
+    with pytest.raises(ConfigError):
+        PredictorCorrector(viability_form="other")

@@ -116,7 +116,10 @@ class PredictorCorrector(WeightAdaptation):
     ``viability_floor``: −b_{2c+1} is floored at this value inside the logarithm when the
     viability constraint is violated (log(−b) is undefined there; the step's diagnostics report the
     true b_{2c+1}), ``init_margin``/``init_iterations``/``init_step``: Remark 6.2's correction of w(0)
-    (descend b_{2c+1} in w until b_{2c+1} ≤ −init_margin; Φ itself is undefined outside 𝒲).
+    (descend b_{2c+1} in w until b_{2c+1} ≤ −init_margin; Φ itself is undefined outside 𝒲), then
+    ``settle_iterations`` damped Newton steps of the correction term toward the minimizer of Φ (0: none),
+    ``viability_form``: ``"thesis"`` (6.40) or ``"per-constraint"`` (the author's 1-D code,
+    :func:`per_constraint_viability`; docs/consolidated.md §Measured).
     """
 
     name = "predictor-corrector"
