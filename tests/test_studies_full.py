@@ -18,6 +18,8 @@ pytestmark = pytest.mark.slow
         ("intersection", {"scenario", "cbf", "success", "feasible", "deadlock", "unsafe", "avg_time", "rejected_ics"}),
         ("shoot-the-gap", {"regressor", "controller", "reached_goal", "min_h", "safe", "feasible", "settled_before_bound"}),
         ("stochastic-robot", {"cbf", "theoretical_rho", "measured_rho", "measured_rho_ci95", "alpha", "beta", "gamma", "eta"}),
+        ("potential-well", {"variant", "gamma", "theta", "min_h1", "min_h2", "feasible", "tracking_rms", "max_b"}),
+        ("reach-avoid", {"label", "filter", "reached_goal", "min_h1", "min_h8", "feasible_steps", "first_infeasible_t"}),
     ],
 )
 def test_full_study(study, keys, tmp_path):
