@@ -63,9 +63,10 @@ def test_ccbf_with_the_codes_viability_keeps_both_constraints_and_avoids_the_wel
 
 
 def test_ccbf_thesis_viability_stays_nonpositive_where_its_premises_hold():
-    """Theorem 6.3: with w(0) ∈ Int 𝒲(0) and 𝒲(t) non-empty, b_{2c+1} ≤ 0 along the run (P = I variant)."""
-    env = make_filtered("safe_envs/PotentialWell-v0", {"horizon": 3.0}, "c-cbf",
-                        {"alpha": "cubic:0.1", "substeps": 5, "adaptation": {"gain": 1.0}})
+    """Theorem 6.3: with w(0) ∈ Int 𝒲(0) and 𝒲(t) non-empty — a reference of amplitude 1 never nears
+    the wells — b_{2c+1} ≤ 0 along the run and every QP is feasible (P = I: see docs/consolidated.md)."""
+    env = make_filtered("safe_envs/PotentialWell-v0", {"horizon": 3.0, "reference_amplitude": 1.0}, "c-cbf",
+                        {"adaptation": {"gain": 1.0}})
     run = record_run(env, 0, abort_box=3.0)
     assert all(s == "optimal" for s in run["status"])
     assert np.max(run["b"]) <= 0.0

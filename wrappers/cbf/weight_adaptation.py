@@ -59,7 +59,8 @@ def viability(state: ConsolidatedState, mu_f: np.ndarray, nu_f: np.ndarray, eta:
     p, jet, alpha = state.k, state.jet, state.alpha
     H = state.value
     q = state.control_rate + state.grad_w @ nu_f
-    sigma = np.where(q > 0, state.upper, state.lower)
+    # the maximizing vertex; at q_j = 0 (a kink of sup q·u) the subgradient 0 keeps symmetric problems symmetric
+    sigma = np.where(q > 0, state.upper, np.where(q < 0, state.lower, 0.0))
     k = jet.a + jet.Lg @ sigma
     m = mu_f + nu_f @ sigma
     d1 = float(alpha.derivative(H))
