@@ -117,8 +117,7 @@ class PredictorCorrector(WeightAdaptation):
     ``viability_floor``: −b_{2c+1} is floored at this value inside the logarithm when the
     viability constraint is violated (log(−b) is undefined there; the step's diagnostics report the
     true b_{2c+1}), ``init_margin``/``init_iterations``/``init_step``: Remark 6.2's correction of w(0)
-    (descend b_{2c+1} in w until b_{2c+1} ≤ −init_margin; Φ itself is undefined outside 𝒲), then
-    ``settle_iterations`` damped Newton steps of the correction term toward the minimizer of Φ (0: none),
+    (descend b_{2c+1} in w until b_{2c+1} ≤ −init_margin; Φ itself is undefined outside 𝒲),
     ``viability_form``: ``"thesis"`` (6.40) or ``"per-constraint"`` (the author's 1-D code,
     :func:`per_constraint_viability`; docs/consolidated.md §Measured).
     """
@@ -138,7 +137,6 @@ class PredictorCorrector(WeightAdaptation):
         init_margin: float = 0.1,
         init_iterations: int = 1000,
         init_step: float = 0.1,
-        settle_iterations: int = 0,
         viability_form: str = "thesis",
     ) -> None:
         if not barrier > 0:
@@ -158,7 +156,6 @@ class PredictorCorrector(WeightAdaptation):
         self.barrier, self.eta = float(barrier), float(eta_mu) + float(eta_nu)
         self.bandwidth, self.floor = float(filter_bandwidth), float(viability_floor)
         self.init_margin, self.init_iterations, self.init_step = float(init_margin), int(init_iterations), float(init_step)
-        self.settle_iterations = int(settle_iterations)
 
     def bind(self, n_constituents: int, n_controls: int) -> None:
         c = n_constituents
@@ -253,28 +250,4 @@ class PredictorCorrector(WeightAdaptation):
                 step *= 0.5
                 if step < 1e-9:
                     break
-        return self._settle(make, w, lo, hi)
-
-    def _settle(self, make, w: np.ndarray, lo: float, hi: float) -> np.ndarray:
-        """Run the correction term ẇ₀ = −Φ_ww⁻¹PΦ_w (Remark 6.2) to its rest point ŵ*(0) (6.33),
-        so the episode starts on the tracked trajectory; Newton steps damped to stay inside 𝒲."""
-        for _ in range(self.settle_iterations):
-            st = make(w)
-            b = viability(st, self.mu_f, self.nu_f, self.eta)
-            if b.value >= 0:
-                break
-            Phi_w, Phi_ww, _, _ = self.barrier_derivatives(st, b)
-            try:
-                step = -np.linalg.solve(Phi_ww, Phi_w)
-            except np.linalg.LinAlgError:
-                break
-            scale = 1.0
-            while scale > 1e-6:
-                trial = np.clip(w + scale * step, lo, hi)
-                if viability(make(trial), self.mu_f, self.nu_f, self.eta, second_order=False).value < 0:
-                    break
-                scale *= 0.5
-            w = trial
-            if np.max(np.abs(scale * step)) < 1e-9:
-                break
         return w
