@@ -5,28 +5,26 @@ The scenario's ``config["agent"]`` names its default nominal policy and options 
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
 
 from safe_envs.config import merge_config
-from safe_envs.errors import UnknownNameError
+from safe_envs.registry import Registry
 
-#: name → ("module:class", description)
-_AGENTS: dict[str, tuple[str, str]] = {
-    "zero": ("agents.base:ZeroPolicy", "u = 0 (minimum-norm CLF-CBF-QPs)"),
-    "proportional": ("agents.base:ProportionalGoalPolicy", "u = −k(p − p_goal), saturated"),
-    "bicycle-lqr": ("agents.bicycle_lqr:BicycleLQRTracker", "Appendix-A LQR goal tracking for a bicycle"),
-    "sb3": ("agents.sb3:SB3Policy", "a trained Stable-Baselines3 model (path=..., algorithm=...; the 'rl' extra)"),
-    "intersection-lqr": ("agents.intersection_lqr:IntersectionLQR", "Appendix-A LQR per vehicle on intersection routes / rover goals"),
-}
+#: agent name → its class
+AGENTS = Registry("agent")
+AGENTS.register("zero", "agents.base:ZeroPolicy", "u = 0 (minimum-norm CLF-CBF-QPs)")
+AGENTS.register("proportional", "agents.base:ProportionalGoalPolicy", "u = −k(p − p_goal), saturated")
+AGENTS.register("bicycle-lqr", "agents.bicycle_lqr:BicycleLQRTracker", "Appendix-A LQR goal tracking for a bicycle")
+AGENTS.register("sb3", "agents.sb3:SB3Policy", "a trained Stable-Baselines3 model (path=..., algorithm=...; the 'rl' extra)")
+AGENTS.register("intersection-lqr", "agents.intersection_lqr:IntersectionLQR", "Appendix-A LQR per vehicle on intersection routes / rover goals")
 
 
 def agent_names() -> tuple[str, ...]:
-    return tuple(_AGENTS)
+    return AGENTS.names()
 
 
 def describe_agents() -> dict[str, str]:
-    return {name: desc for name, (_, desc) in _AGENTS.items()}
+    return AGENTS.describe()
 
 
 def make_agent(name: str | None, env, **options: Any):
@@ -35,10 +33,7 @@ def make_agent(name: str | None, env, **options: Any):
     default_name = scenario.pop("name", "zero")
     if name is None:
         name = default_name
-    if name not in _AGENTS:
-        raise UnknownNameError(f"unknown agent {name!r}; available: {', '.join(_AGENTS)}")
+    cls = AGENTS.load(name)
     if name == default_name:
         options = merge_config(scenario, options, strict=False, where="agent")
-    module, _, attr = _AGENTS[name][0].partition(":")
-    cls = getattr(importlib.import_module(module), attr)
     return cls(**options).bind(env)

@@ -16,7 +16,7 @@ from safe_envs.constraints import EllipseExterior
 from wrappers import filter_names, make_filter
 from wrappers.cbf.base import StepContext
 from wrappers.cbf.robust_adaptive import ErrorBoxParameters
-from wrappers.estimators import ESTIMATORS
+from wrappers.registry import ESTIMATORS
 from wrappers.estimators.fixed_time import AssumptionError
 
 ENV_ID = "safe_envs/ShootTheGap-v0"
@@ -53,7 +53,7 @@ class PlainEnv(SafeControlEnv):
 def test_names_are_registered():
     assert set(CHAPTER3) <= set(filter_names())
     assert {"fxts-filter", "fxts-perfect-rate", "fxts-predictor", "racbf-smid"} <= set(ESTIMATORS)
-    assert "perfect rate" in ESTIMATORS["fxts-perfect-rate"]
+    assert "perfect rate" in ESTIMATORS.get("fxts-perfect-rate").description
 
 
 @pytest.mark.parametrize("name", CHAPTER3)

@@ -16,7 +16,8 @@ from wrappers import make_filter
 from wrappers.cbf import Cubic, Linear
 from wrappers.cbf.clf import FixedTimeRate
 from wrappers.compiled_step import CompiledFilterStep
-from wrappers.filter import find_filter
+from wrappers.filter import SafetyFilter, find_filter
+from wrappers.plan import FilterPlan, QPOptions
 
 STG = "safe_envs/ShootTheGap-v0"
 ONE_ROW = {"constraints": ["obstacle_1"], "relaxation": None, "clf": None, "nominal_theta": [-1.0, 1.0]}
@@ -256,7 +257,6 @@ def test_subclasses_that_override_the_math_are_not_inlined_with_their_parents_so
     parent's formula compiled: it is called (or the filter stays general)."""
     from safe_envs.spec import SafetySpec
     from safe_envs.constraints import EllipseExterior
-    from wrappers import SafetyFilter
     from wrappers.cbf import KnownParameters, ZeroingCBF
 
     class Inflated(EllipseExterior):  # h = 2·(parent h): same zero set, different values and gradient
@@ -285,11 +285,11 @@ def test_subclasses_that_override_the_math_are_not_inlined_with_their_parents_so
     assert spec.values(0.0, x) == {"obstacle_1": float(inflated.value(0.0, x))}
 
     theta = KnownParameters([-1.0, 1.0])
-    compiled = SafetyFilter(env_with_inflated_obstacle(), [ZeroingCBF(parameters=theta)])
-    general = SafetyFilter(env_with_inflated_obstacle(), [ZeroingCBF(parameters=theta)], compile_step=False)
+    compiled = SafetyFilter(env_with_inflated_obstacle(), FilterPlan("cbf", (ZeroingCBF(parameters=theta),)))
+    general = SafetyFilter(env_with_inflated_obstacle(), FilterPlan("cbf", (ZeroingCBF(parameters=theta),), qp=QPOptions(compile_step=False)))
     assert compiled.compiled_step is not None and "evaluate_0" in compiled.compiled_step.source
     for _ in range(100):
         x, u_nom = rng.uniform([-1.5, -4.0], [4.0, 3.0]), rng.uniform(-2.5, 2.5, 2)
         _assert_same(compiled.filter(0.0, x, u_nom), general.filter(0.0, x, u_nom))
 
-    assert SafetyFilter(gym.make(STG, disable_env_checker=True), [Doubled(parameters=theta)]).compiled_step is None
+    assert SafetyFilter(gym.make(STG, disable_env_checker=True), FilterPlan("cbf", (Doubled(parameters=theta),))).compiled_step is None

@@ -5,6 +5,7 @@ import numpy as np
 from safe_envs.scenarios.intersection_parallel import parallel_env
 from wrappers.cbf.base import Condition, ConditionRows
 from wrappers.filter import SafetyFilter
+from wrappers.plan import FilterPlan, QPOptions
 from wrappers.multi_agent import ParallelSafetyFilter
 
 
@@ -28,7 +29,7 @@ def test_every_agent_filter_observes_the_joint_step():
     env = parallel_env(horizon=0.2)
     conditions = {a: CountingCondition() for a in env.possible_agents}
     filters = {
-        a: SafetyFilter(env.agent_env(a), [conditions[a]], free_controls=env.agent_env(a).control_indices)
+        a: SafetyFilter(env.agent_env(a), FilterPlan("cbf", (conditions[a],), qp=QPOptions(free_controls=tuple(env.agent_env(a).control_indices))))
         for a in env.possible_agents
     }
     penv = ParallelSafetyFilter(env, filters)

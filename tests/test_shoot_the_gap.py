@@ -6,6 +6,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from wrappers import FilterCompositionError, SafetyFilter, make_filter
+from wrappers.plan import FilterPlan
 from wrappers.cbf import ZeroingCBF
 
 ENV_ID = "safe_envs/ShootTheGap-v0"
@@ -133,7 +134,7 @@ def test_stacking_filters_is_refused():
     with pytest.raises(FilterCompositionError):
         make_filter(env, "cbf")
     with pytest.raises(FilterCompositionError):
-        SafetyFilter(env, [ZeroingCBF(parameters=None)])
+        SafetyFilter(env, FilterPlan("cbf", (ZeroingCBF(parameters=None),)))
 
 
 def test_condition_must_say_how_to_treat_unknown_parameters():
@@ -141,7 +142,7 @@ def test_condition_must_say_how_to_treat_unknown_parameters():
     from safe_envs.errors import ConfigError
 
     with pytest.raises(ConfigError, match="unknown-parameter term"):
-        SafetyFilter(_env(), [ZeroingCBF()])
+        SafetyFilter(_env(), FilterPlan("cbf", (ZeroingCBF(),)))
 
 
 def test_composite_filter_is_one_qp():

@@ -33,10 +33,12 @@ import numpy as np
 
 from safe_envs.expressions import SourceBuilder, clipped, is_literal, linear_combination, negate, publishes, total
 from wrappers.cbf.base import LieRow, diagnostic_labels
+from wrappers.diagnostics import INTERVENTION_TOLERANCE, safety_info
 from wrappers.qp.closed_form import solve_one_row_box
 
 if TYPE_CHECKING:
-    from wrappers.filter import SafetyFilter
+    from wrappers.cbf.base import Condition
+    from wrappers.layout import QPLayout
 
 COMPILED_SOLVERS = ("auto", "closed-form", "daqp")
 """Solver names the compiled step reproduces exactly; with any other solver the filter stays general."""
@@ -45,30 +47,38 @@ _DAQP_OPTIMAL = 1
 
 
 class CompiledFilterStep:
-    """``step(t, x, u_nominal) -> (u, info["safety"]) | None`` for one SafetyFilter (module docstring)."""
+    """``step(t, x, u_nominal) -> (u, info["safety"]) | None`` for one QP layout (module docstring)."""
 
-    def __init__(self, filt: "SafetyFilter", rows: list[tuple[int, LieRow]], solver: str, solver_options: dict | None) -> None:
-        self._n, k = filt._n, len(rows)
-        self._P = filt._P
+    def __init__(self, layout: "QPLayout", rows: list[tuple[int, LieRow]], solver: str, solver_options: dict | None, record_timing: bool) -> None:
+        self._n, k = layout.n, len(rows)
+        self._P = layout.P
         # daqp's data; entries the generated code never writes (constants) are set here once
         self._q = np.zeros(self._n)
-        self._q[filt._m :] = filt._q_extra
+        self._q[layout.m :] = layout.q_extra
         self._A = np.zeros((k, self._n))
-        self._bupper = np.concatenate([filt._ub, np.full(k, np.inf)])
-        self._blower = np.concatenate([filt._lb, np.zeros(k)])
+        self._bupper = np.concatenate([layout.ub, np.full(k, np.inf)])
+        self._blower = np.concatenate([layout.lb, np.zeros(k)])
         self._daqp_settings = dict(solver_options or {})
         self._daqp_model: daqp.Model | None = None
+        self._record_timing = record_timing
         src = SourceBuilder()
-        self.source = self._generate(src, filt, rows, closed_form=k == 0 or (k == 1 and solver != "daqp"))
+        self.source = self._generate(src, layout, rows, closed_form=k == 0 or (k == 1 and solver != "daqp"))
         self.step = src.compile(self.source, "step", "<compiled safety-filter step>")
 
+    def reset(self) -> None:
+        """Drop the persistent DAQP model (its warm start), so a reset episode repeats bit for bit."""
+        self._daqp_model = None
+
     @classmethod
-    def build(cls, filt: "SafetyFilter", solver: str, solver_options: dict | None) -> "CompiledFilterStep | None":
-        """The compiled step for ``filt``, or None when a condition, treatment or the solver has no compiled form."""
+    def build(
+        cls, layout: "QPLayout", conditions: "tuple[Condition, ...]", solver: str, solver_options: dict | None, record_timing: bool
+    ) -> "CompiledFilterStep | None":
+        """The compiled step of ``conditions`` on ``layout``, or None when a condition, treatment or the
+        solver has no compiled form."""
         if solver not in COMPILED_SOLVERS:
             return None
         rows = []
-        for cond, offset in zip(filt.conditions, filt._offsets):
+        for cond, offset in zip(conditions, layout.offsets):
             lie = cond.lie_rows() if publishes(cond, "lie_rows", "rows") else None
             if lie is None:
                 return None
@@ -81,15 +91,15 @@ class CompiledFilterStep:
                 return None
         if solver == "closed-form" and len(rows) > 1:
             return None  # the general path raises ClosedFormNotApplicable, as it should
-        return cls(filt, rows, solver, solver_options)
+        return cls(layout, rows, solver, solver_options, record_timing)
 
     # ------------------------------------------------------------------ code generation
-    def _generate(self, src: SourceBuilder, filt: "SafetyFilter", rows: list[tuple[int, LieRow]], closed_form: bool) -> str:
-        spec = filt.safety_spec
+    def _generate(self, src: SourceBuilder, layout: "QPLayout", rows: list[tuple[int, LieRow]], closed_form: bool) -> str:
+        spec = layout.spec
         model = spec.model
-        nx, m_all, n = model.state_dim, model.control_dim, filt._n
-        free = list(range(m_all)) if filt._free is None else filt._free.tolist()
-        fixed = [] if filt._fixed is None else filt._fixed.tolist()
+        nx, m_all, n = model.state_dim, model.control_dim, layout.n
+        free = list(range(m_all)) if layout.free is None else layout.free.tolist()
+        fixed = [] if layout.fixed is None else layout.fixed.tolist()
         lower, upper = spec.input_bounds.lower.tolist(), spec.input_bounds.upper.tolist()
         c = src.constant
 
@@ -137,13 +147,13 @@ class CompiledFilterStep:
             b_terms.append(src.let(f"b{r}", negate(p) if row.sign > 0 else p))
             values.append(v)
 
-        x_u = [un[j] for j in free] + [c(v.target) for ex in filt._extras for v in ex]
+        x_u = [un[j] for j in free] + [c(v.target) for ex in layout.extras for v in ex]
         checked = [e for e in b_terms + [a for row in entries for a in row] + x_u if not is_literal(e)]
         if checked:
             src.add(f"if not isfinite({' + '.join(dict.fromkeys(checked))}):")
             src.add("    return None")
         src.add("start = perf_counter()")
-        self._emit_solve(src, filt, entries, b_terms, x_u, closed_form)
+        self._emit_solve(src, layout, entries, b_terms, x_u, closed_form)
         src.add("solve_time = perf_counter() - start")
         zs = [f"z{i}" for i in range(n)]
         src.add(f"{', '.join(zs)}, = z")
@@ -151,18 +161,16 @@ class CompiledFilterStep:
         u_safe = list(ub)
         for i, j in enumerate(free):
             u_safe[j] = zs[i]
-        src.add(f"scale = 1e-06 * (1.0 + max({', '.join(f'abs({u})' for u in ub)}, 0.0))")
+        src.add(f"scale = {INTERVENTION_TOLERANCE!r} * (1.0 + max({', '.join(f'abs({u})' for u in ub)}, 0.0))")
         changed = " or ".join(f"abs({zs[i]} - {ub[j]}) > scale" for i, j in enumerate(free))
         conditions = []
         for r, (label, coefficients) in enumerate(zip(diagnostic_labels(row.label for _, row in rows), entries)):
             residual = linear_combination(coefficients, zs)
             conditions.append(f"{label!r}: {{'value': {values[r]}, 'residual': {residual} - {b_terms[r]}, 'slack': None}}")
         src.add(f"u = array(({', '.join(u_safe)},))")
-        src.add(
-            f"return u, {{'u_nominal': u_nominal.copy(), 'u_safe': u.copy(), 'intervened': {changed}, "
-            f"'status': 'optimal', 'fallback': None, 'solve_time_s': {'solve_time' if filt.record_timing else 'None'}, "
-            f"'conditions': {{{', '.join(conditions)}}}}}"
-        )
+        info = src.bind("safety_info", safety_info)
+        timing = "solve_time" if self._record_timing else "None"
+        src.add(f"return u, {info}(u_nominal.copy(), u.copy(), {changed}, 'optimal', None, {timing}, {{{', '.join(conditions)}}})")
         return src.function("step(t, x, u_nominal)")
 
     @staticmethod
@@ -207,12 +215,12 @@ class CompiledFilterStep:
             src.let(f"dt{e}", dt),
         )
 
-    def _emit_solve(self, src: SourceBuilder, filt: "SafetyFilter", entries, b_terms, x_u, closed_form: bool) -> None:
+    def _emit_solve(self, src: SourceBuilder, layout: "QPLayout", entries, b_terms, x_u, closed_form: bool) -> None:
         """Code that leaves the QP's minimizer in ``z`` (a list) or returns None."""
         c = src.constant
-        lb, ub = filt._lb.tolist(), filt._ub.tolist()
+        lb, ub = layout.lb.tolist(), layout.ub.tolist()
         if closed_form and entries:
-            d, lo, hi = src.bind("D", np.diag(filt._P).tolist()), src.bind("LB", lb), src.bind("UB", ub)
+            d, lo, hi = src.bind("D", np.diag(layout.P).tolist()), src.bind("LB", lb), src.bind("UB", ub)
             solve = src.bind("solve_one_row_box", solve_one_row_box)
             src.add(f"z = {solve}({d}, [{', '.join(x_u)}], [{', '.join(entries[0])}], {b_terms[0]}, {lo}, {hi})")
             src.add("if z is None:")
@@ -223,7 +231,7 @@ class CompiledFilterStep:
             return
         n = self._n
         q, A, blower = src.bind("q", self._q), src.bind("A", self._A), src.bind("blower", self._blower)
-        for j, (w, v) in enumerate(zip(np.diag(filt._P)[: filt._m].tolist(), x_u)):
+        for j, (w, v) in enumerate(zip(np.diag(layout.P)[: layout.m].tolist(), x_u)):
             src.add(f"{q}[{j}] = {-w!r} * {v}")
         for r, (row, b) in enumerate(zip(entries, b_terms)):
             for j, a in enumerate(row):

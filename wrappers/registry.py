@@ -1,64 +1,107 @@
-"""Filter construction by name: ``make_filter(env, name, **options)``.
+"""Filter construction by name: ``make_filter(env, name, **options)``, and the name tables behind it.
 
-Option precedence (lowest first): the builder's defaults, the scenario's
-``config["filters"][name]`` (its thesis values), then ``**options``. Unknown options are errors.
-Builders are imported lazily, so listing names imports nothing heavy.
+``FILTERS`` maps a filter name to its plan function ``(env, **options) -> FilterPlan``
+(:mod:`wrappers.plan`); ``ESTIMATORS`` maps an estimator name to its class and fixed arguments.
+Both tables are what ``safe-envs list`` prints and what ``make_filter`` / ``estimator=`` accept,
+so the two cannot disagree. Adding a filter is one plan function and one ``FILTERS.register``
+line (from any package; see docs/developing.md).
 """
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
 
 import gymnasium as gym
 
-from safe_envs.errors import UnknownNameError
+from safe_envs.errors import ConfigError, UnknownNameError
+from safe_envs.registry import Registry
 from wrappers.plan import FilterPlan
 
-#: name → ("module:builder", one-line description). Builders: (env, **options) -> gym.Env.
-_FILTERS: dict[str, tuple[str, str]] = {
-    "none": ("wrappers.builders.generic:build_none", "no safety conditions: the nominal action, bounded to 𝒰"),
-    "cbf": ("wrappers.builders.generic:build_cbf", "standard CBF-QP (2.4) [relaxed rows (3.60e), FxT-CLF row (3.60d)]"),
-    "blr": ("wrappers.builders.generic:build_blr", "purely robust CBF-QP, worst case over Θ (Black et al. [189], §3.4.1)"),
-    "robust-adaptive-cbf": ("wrappers.builders.adaptive:build_robust_adaptive_cbf", "robust-adaptive CBF (3.51) with a chosen estimator (estimator=, default fxts-predictor)"),
-    "bla": ("wrappers.builders.adaptive:build_bla", "thesis Proposed Method 1: (3.51) + FxTS filtered estimator (3.18)-(3.22), Theorem 3.3"),
-    "pro": ("wrappers.builders.adaptive:build_pro", "thesis Proposed Method 2: (3.51) + FxTS law (3.35) on the perfect rate measurement (3.25)"),
-    "tay": ("wrappers.builders.adaptive:build_tay", "aCBF + aCLF (Taylor & Ames [32], §3.4.1)"),
-    "lop": ("wrappers.builders.adaptive:build_lop", "RaCBF without SMID (Lopez et al. [198], §3.4.1)"),
-    "lsm": ("wrappers.builders.adaptive:build_lsm", "RaCBF with set-membership identification (Lopez et al. [198], §3.4.1)"),
-    "zha": ("wrappers.builders.adaptive:build_zha", "adaptive robust QP, piecewise-constant disturbance estimate (Zhao et al. [87], §3.4.1)"),
-    "e-cbf": ("wrappers.builders.collision:build_e_cbf", "exponential CBF on h0 (the 0-CBF of §2.3.1) + speed CBFs"),
-    "ff-cbf": ("wrappers.builders.collision:build_ff_cbf", "future-focused CBF (2.17)-(2.20) + speed CBFs"),
-    "rff-cbf": ("wrappers.builders.collision:build_rff_cbf", "relaxed future-focused CBF (2.23) + speed CBFs"),
-    "s-cbf": ("wrappers.builders.stochastic:build_s_cbf", "stochastic CBF-QP (5.6): generator ≤ −αB + β, risk bound (5.7)"),
-    "ra-cbf": ("wrappers.builders.stochastic:build_ra_cbf", "risk-aware CBF-QP (5.12)–(5.13): risk ≤ ρ_d over [0, T] [cascaded levels, Thm 5.4]"),
-}
+FILTERS = Registry("filter")
+for _name, _target, _description in (
+    ("none", "generic:plan_none", "no safety conditions: the nominal action, bounded to 𝒰"),
+    ("cbf", "generic:plan_cbf", "standard CBF-QP (2.4) [relaxed rows (3.60e), FxT-CLF row (3.60d)]"),
+    ("blr", "generic:plan_blr", "purely robust CBF-QP, worst case over Θ (Black et al. [189], §3.4.1)"),
+    ("robust-adaptive-cbf", "adaptive:plan_robust_adaptive_cbf", "robust-adaptive CBF (3.51) with a chosen estimator (estimator=, default fxts-predictor)"),
+    ("bla", "adaptive:plan_bla", "thesis Proposed Method 1: (3.51) + FxTS filtered estimator (3.18)-(3.22), Theorem 3.3"),
+    ("pro", "adaptive:plan_pro", "thesis Proposed Method 2: (3.51) + FxTS law (3.35) on the perfect rate measurement (3.25)"),
+    ("tay", "adaptive:plan_tay", "aCBF + aCLF (Taylor & Ames [32], §3.4.1)"),
+    ("lop", "adaptive:plan_lop", "RaCBF without SMID (Lopez et al. [198], §3.4.1)"),
+    ("lsm", "adaptive:plan_lsm", "RaCBF with set-membership identification (Lopez et al. [198], §3.4.1)"),
+    ("zha", "adaptive:plan_zha", "adaptive robust QP, piecewise-constant disturbance estimate (Zhao et al. [87], §3.4.1)"),
+    ("e-cbf", "collision:plan_e_cbf", "exponential CBF on h0 (the 0-CBF of §2.3.1) + speed CBFs"),
+    ("ff-cbf", "collision:plan_ff_cbf", "future-focused CBF (2.17)-(2.20) + speed CBFs"),
+    ("rff-cbf", "collision:plan_rff_cbf", "relaxed future-focused CBF (2.23) + speed CBFs"),
+    ("s-cbf", "stochastic:plan_s_cbf", "stochastic CBF-QP (5.6): generator ≤ −αB + β, risk bound (5.7)"),
+    ("ra-cbf", "stochastic:plan_ra_cbf", "risk-aware CBF-QP (5.12)–(5.13): risk ≤ ρ_d over [0, T] [cascaded levels, Thm 5.4]"),
+):
+    FILTERS.register(_name, f"wrappers.builders.{_target}", _description)
+
+#: estimator name → class; ``fixed`` are the arguments the name fixes, ``robust_adaptive`` whether
+#: ``robust-adaptive-cbf`` may use it (an estimate θ̂ with an error box), ``used_by`` its filters
+ESTIMATORS = Registry("estimator")
+for _name, _target, _fixed, _robust, _used_by, _description in (
+    ("fxts-filter", "fixed_time:FilteredFixedTimeEstimator", {}, True, ("bla",), "FxTS law (3.22) on the filtered regression (3.18)-(3.21), Theorem 3.3 (BLA)"),
+    ("fxts-perfect-rate", "fixed_time:RegressionFixedTimeEstimator", {"scheme": "perfect-rate"}, True, ("pro",), "FxTS law (3.35) on the perfect rate measurement (3.25), Theorem 3.4 (PRO); reads the env's perfect rate sensor"),
+    ("fxts-finite-difference", "fixed_time:RegressionFixedTimeEstimator", {"scheme": "finite-difference"}, True, (), "FxTS law (3.35) on (3.25) with a finite-difference rate from state measurements"),
+    ("fxts-predictor", "fixed_time:RegressionFixedTimeEstimator", {"scheme": "predictor"}, True, (), "FxTS law (3.35) on the state predictor (3.26)-(3.32), Theorem 3.4"),
+    ("racbf-gradient", "baselines:RaCBFAdaptation", {}, True, ("lop",), "RaCBF gradient adaptation clipped to Θ (Lopez et al. [198], LOP)"),
+    ("racbf-smid", "baselines:RaCBFAdaptation", {"smid": {}}, True, ("lsm",), "RaCBF adaptation with set-membership identification of Θ (Lopez et al. [198], LSM)"),
+    ("acbf-clf-gradient", "baselines:CLFGradientAdaptation", {}, False, ("tay",), "aCLF gradient adaptation (Taylor & Ames [32], TAY)"),
+    ("l1-piecewise-constant", "baselines:PiecewiseConstantDisturbanceEstimator", {}, False, ("zha",), "piecewise-constant disturbance estimate with error bound (Zhao et al. [87], ZHA)"),
+):
+    ESTIMATORS.register(_name, f"wrappers.estimators.{_target}", _description, fixed=_fixed, robust_adaptive=_robust, used_by=_used_by)
+
+#: weight-adaptation laws of the consolidated CBF (Ch. 6), chosen by the ``c-cbf`` option ``weight_adaptation``
+WEIGHT_ADAPTATIONS = Registry("weight adaptation law")
 
 
 def filter_names() -> tuple[str, ...]:
-    return tuple(_FILTERS)
+    return FILTERS.names()
 
 
 def describe_filters() -> dict[str, str]:
-    return {name: desc for name, (_, desc) in _FILTERS.items()}
+    return FILTERS.describe()
 
 
-def _builder(name: str):
-    if name not in _FILTERS:
-        raise UnknownNameError(f"unknown filter {name!r}; available: {', '.join(_FILTERS)}")
-    module, _, attr = _FILTERS[name][0].partition(":")
-    return getattr(importlib.import_module(module), attr)
+def describe_estimators() -> dict[str, str]:
+    out = {}
+    for entry in ESTIMATORS.entries():
+        used = ", ".join(entry.extra["used_by"])
+        usable = "robust-adaptive-cbf" if entry.extra["robust_adaptive"] else ""
+        where = ", ".join(w for w in (used, usable) if w)
+        out[entry.name] = f"{entry.description} [with: {where}]"
+    return out
 
 
-def make_filter(env: Any, name: str, **options: Any) -> Any:
-    """Wrap ``env`` with the filter called ``name``.
+def make_plan(env: Any, name: Any, **options: Any) -> FilterPlan:
+    """The plan of filter ``name`` on ``env``; ``"a+b"`` is one plan (one QP) holding both parts."""
+    if not isinstance(name, str):
+        raise UnknownNameError(f"a filter name must be a string, got {name!r}; available: {', '.join(FILTERS.names())}")
+    parts = [p.strip() for p in name.split("+")]
+    if not all(parts):
+        raise UnknownNameError(f"malformed composite filter name {name!r}; write e.g. 'rff-cbf+cbf'")
+    plans = []
+    for part in parts:
+        plan = FILTERS.load(part)(env, **options)
+        if not isinstance(plan, FilterPlan):
+            raise ConfigError(f"the plan function of filter {part!r} returned {type(plan).__name__}, not a FilterPlan")
+        plans.append(plan)
+    total = plans[0]
+    for plan in plans[1:]:
+        total = total + plan
+    return total
 
-    For a Gymnasium env this returns a :class:`~wrappers.filter.SafetyFilter`; for a native vector
-    env the batched filter of :mod:`wrappers.vector_filter`; for a PettingZoo ParallelEnv one
-    decentralized filter per agent (:mod:`wrappers.multi_agent`). A name that does
-    not apply to the env raises a clear error saying why. ``"a+b"`` composes filters into ONE
-    QP holding the conditions and estimators of both (never two sequential projections); the
-    objective, solver and fallback come from the first, and ``options`` go to every part.
+
+def make_filter(env: Any, name: Any, **options: Any) -> Any:
+    """Wrap ``env`` with the filter called ``name`` (options override the scenario's facts).
+
+    A Gymnasium env gets a :class:`~wrappers.filter.SafetyFilter`; a native vector env the batched
+    filter of :mod:`wrappers.vector_filter`; a PettingZoo ParallelEnv one decentralized filter per
+    agent (:mod:`wrappers.multi_agent`). A name that does not apply to the env raises a clear error
+    saying why. ``"a+b"`` composes filters into ONE QP holding the conditions and estimators of
+    both (never two sequential projections); the QP options come from the first part, and
+    ``options`` go to every part.
     """
     if isinstance(env, gym.vector.VectorEnv):
         from wrappers.vector_filter import make_vector_filter
@@ -67,45 +110,9 @@ def make_filter(env: Any, name: str, **options: Any) -> Any:
     if not isinstance(env, gym.Env) and hasattr(env, "possible_agents"):
         from wrappers.multi_agent import make_parallel_filter
 
-        return make_parallel_filter(env, name, _builder(name) if "+" not in name else _composite_builder(name), **options)
-    if "+" in name:
-        return _composite_builder(name)(env, **options)
-    built = _builder(name)(env, **options)
-    if isinstance(built, FilterPlan):
-        from wrappers.filter import SafetyFilter
+        return make_parallel_filter(env, name, **options)
+    if not isinstance(env, gym.Env):
+        raise ConfigError(f"make_filter wraps a Gymnasium env, a native vector env or a PettingZoo ParallelEnv; got {type(env).__name__}")
+    from wrappers.filter import SafetyFilter
 
-        qp = built.qp
-        return SafetyFilter(
-            env, built.conditions, estimators=built.estimators, control_weights=qp.control_weights, solver=qp.solver,
-            solver_options=dict(qp.solver_options), fallback=qp.fallback, record_timing=qp.record_timing,
-            free_controls=qp.free_controls, compile_step=qp.compile_step, relax_weight=qp.relax_weight, name=built.name,
-        )
-    return built
-
-
-def _composite_builder(name: str):
-    parts = [p.strip() for p in name.split("+")]
-    if len(parts) < 2 or not all(parts):
-        raise UnknownNameError(f"malformed composite filter name {name!r}; write e.g. 'rff-cbf+cbf'")
-    builders = [_builder(p) for p in parts]
-
-    def build(env, **options):
-        from wrappers.filter import SafetyFilter
-
-        filters = [b(env, **options) for b in builders]
-        first = filters[0]
-        return SafetyFilter(
-            env,
-            [c for f in filters for c in f.conditions],
-            estimators=[e for f in filters for e in f.estimators],
-            control_weights=first._saved_kwargs["control_weights"],
-            solver=first._saved_kwargs["solver"],
-            solver_options=first._saved_kwargs["solver_options"],
-            fallback=first._saved_kwargs["fallback"],
-            record_timing=first.record_timing,
-            free_controls=first._saved_kwargs["free_controls"],
-            compile_step=first._saved_kwargs["compile_step"],
-            name=name,
-        )
-
-    return build
+    return SafetyFilter(env, make_plan(env, name, **options))

@@ -5,8 +5,8 @@ Each step every sub-env's QP is
     min ½(u − u_nom)ᵀW(u − u_nom)   s.t.   a·u ≥ b,   u_min ≤ u ≤ u_max        (thesis (5.8), W diagonal)
 
 which :func:`wrappers.qp.solve_one_row_box_batch` solves in closed form for the whole batch at once.
-The row comes from a batched condition: :class:`BatchedStochasticCBF` (5.6) or
-:class:`BatchedRiskAwareCBF` (5.12)–(5.13), built on the same row functions as the single-env
+The row comes from a batched condition (:mod:`wrappers.cbf.stochastic_batched`): (5.6) or
+(5.12)–(5.13), built on the same row functions as the single-env
 conditions in :mod:`wrappers.cbf.stochastic`, so a batched step equals N single-env filter steps.
 
 The vector env must expose ``state`` (N, n), ``t`` (N,), ``safety_spec``, ``dt``, ``config``,
@@ -31,100 +31,11 @@ import gymnasium as gym
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.cbf.stochastic import RiskAwareParameters, RiskAwareSpec, RiskSpecificationError, parse_barrier, racbf_row, resolve_eta, scbf_row
+from wrappers.diagnostics import EpisodeTotals, intervened, safety_info
 from wrappers.fallback import InfeasibleQPError
 from wrappers.qp import solve_one_row_box_batch
 
 BATCH_FALLBACKS = ("relax", "nominal", "zero", "raise")
-
-
-class BatchedStochasticCBF:
-    """The S-CBF row (5.6) for every sub-env (see :class:`wrappers.cbf.stochastic.StochasticCBF`)."""
-
-    name = "s-cbf"
-
-    def __init__(self, constraint_name: str | None = None, alpha: float = 0.1, beta: float = 0.01, barrier: Any = "complement") -> None:
-        self.constraint_name = constraint_name
-        self.alpha, self.beta = float(alpha), float(beta)
-        self.barrier_spec = barrier
-
-    def bind(self, spec, num_envs: int) -> None:
-        self.barrier = parse_barrier(_one_constraint(spec, self.constraint_name), self.barrier_spec)
-        self.model = spec.model
-        self.label = f"{self.name}:{self.barrier.name}"
-
-    def reset(self, mask: np.ndarray, t: np.ndarray, x: np.ndarray) -> None:
-        """Stateless."""
-
-    def row(self, t: np.ndarray, x: np.ndarray, f: np.ndarray, g: np.ndarray):
-        """(a (N, m), b (N,), diagnostic value B (N,))."""
-        return scbf_row(self.barrier, t, x, f, g, self.model.diffusion(x), self.alpha, self.beta)
-
-    def observe(self, stepped: np.ndarray, dt: float, u: np.ndarray) -> None:
-        """Stateless."""
-
-
-class BatchedRiskAwareCBF(RiskAwareParameters):
-    """The RA-CBF row (5.12)–(5.13) for every sub-env, each with its own I_L (5.11) and γ.
-
-    Same parameters as :class:`wrappers.cbf.stochastic.RiskAwareCBF`; ``eta`` as a number, a list
-    per level or ``"analytic"``.
-    """
-
-    name = "ra-cbf"
-
-    def bind(self, spec, num_envs: int) -> None:
-        self.barrier = parse_barrier(_one_constraint(spec, self.constraint_name), self.barrier_spec)
-        self.model = spec.model
-        self.label = f"{self.name}:{self.barrier.name}"
-        self.risk = RiskAwareSpec(self.rho_d, resolve_eta(self.eta_spec, self.barrier, spec.model, self.levels), self.levels, self.horizon, self.convention)
-        self._levels = np.asarray(self.levels)
-        k = len(self.levels)
-        self.drift_integral = np.zeros(num_envs)
-        self.gamma_now = np.full(num_envs, np.nan if self.gamma is None else self.gamma)
-        self.margins = np.zeros((num_envs, k))
-        if self.gamma is not None:
-            self.margins[:] = self.risk.check(self.gamma)
-        self._drift = self._lg = None
-
-    @property
-    def eta(self) -> tuple[float, ...]:
-        return self.risk.eta
-
-    def reset(self, mask: np.ndarray, t: np.ndarray, x: np.ndarray) -> None:
-        """I_L = 0 and γ = B(x₀) (unless given) for the masked sub-envs; admissibility checked per distinct γ."""
-        idx = np.flatnonzero(mask)
-        if idx.size == 0:
-            return
-        b0 = self.barrier.value(t[idx], x[idx])
-        if self.gamma is None:
-            gammas, inverse = np.unique(b0, return_inverse=True)
-            margins = np.stack([self.risk.check(float(gm)) for gm in gammas])
-            self.gamma_now[idx] = b0
-            self.margins[idx] = margins[inverse.ravel()]
-        elif np.any(b0 > self.gamma + 1e-12):
-            raise RiskSpecificationError(f"B(x₀) = {float(b0.max()):.6g} exceeds γ = {self.gamma} (5.5)")
-        self.drift_integral[idx] = 0.0
-
-    def row(self, t, x, f, g):
-        """(a (N, m), b (N,), diagnostic value h(I_L) (N,)); keeps L_f B, L_g B for :meth:`observe`."""
-        a, b, h, self._drift, self._lg = racbf_row(
-            self.barrier, t, x, f, g, self.drift_integral, self.gamma_now, self._levels, self.margins, self.alpha
-        )
-        return a, b, h
-
-    def observe(self, stepped: np.ndarray, dt: float, u: np.ndarray) -> None:
-        """I_L ← I_L + Δt·(L_f B + L_g B·u) for the sub-envs that stepped (5.11)."""
-        rate = self._drift + np.einsum("ij,ij->i", self._lg, u)
-        self.drift_integral += np.where(stepped, dt * rate, 0.0)
-
-
-def _one_constraint(spec, name):
-    if name is None:
-        if len(spec.constraints) != 1:
-            raise ConfigError(f"a batched filter has one row: name one constraint of {list(spec.names)}")
-        return spec.constraints[0]
-    return spec.constraint(name)
 
 
 class VectorSafetyFilter(gym.vector.VectorWrapper):
@@ -151,11 +62,7 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         self._d = np.broadcast_to(w, (n, m))
         self._lo, self._hi = self.spec_.input_bounds.lower, self.spec_.input_bounds.upper
         condition.bind(self.spec_, n)
-        self._totals = self._zero_totals(n)
-
-    @staticmethod
-    def _zero_totals(n):
-        return {"steps": np.zeros(n, np.int64), "interventions": np.zeros(n, np.int64), "infeasible_steps": np.zeros(n, np.int64), "cost_sum": np.zeros(n)}
+        self.totals = EpisodeTotals(n)
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
@@ -163,8 +70,7 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         if options and "reset_mask" in options:
             mask = np.asarray(options["reset_mask"], dtype=bool)
         self.condition.reset(mask, self.base.t, self.base.state)
-        for v in self._totals.values():
-            v[mask] = 0
+        self.totals.reset(mask)
         return obs, info
 
     def filter(self, t: np.ndarray, x: np.ndarray, u_nominal: np.ndarray):
@@ -205,75 +111,50 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         self.condition.observe(stepped, base.dt, u)
         if resetting.any():
             self.condition.reset(resetting, base.t, base.state)
-            for v in self._totals.values():
-                v[resetting] = 0
-        intervened = stepped & (np.max(np.abs(u - clipped), axis=1) > 1e-6 * (1.0 + np.max(np.abs(clipped), axis=1)))
+            self.totals.reset(resetting)
+        changed = stepped & intervened(u, clipped)
         infeasible = stepped & ~feasible
-        tot = self._totals
-        tot["steps"] += stepped
-        tot["interventions"] += intervened
-        tot["infeasible_steps"] += infeasible
-        tot["cost_sum"] += np.where(stepped, info["cost"], 0.0)
+        self.totals.add(changed, infeasible, info["cost"], stepped)
         residual = np.einsum("ij,ij->i", a, u) - b
-        info["safety"] = {
-            "u_nominal": u_nom,
-            "u_safe": u,
-            "intervened": intervened,
-            "status": np.where(feasible | resetting, "optimal", "infeasible"),
-            "fallback": np.where(infeasible, self.fallback, None) if infeasible.any() else np.full(base.num_envs, None, dtype=object),
-            "solve_time_s": elapsed if self.record_timing else None,
-            "conditions": {self.condition.label: {"value": values, "residual": np.where(feasible, residual, np.nan), "slack": None}},
-        }
+        info["safety"] = safety_info(
+            u_nom,
+            u,
+            changed,
+            np.where(feasible | resetting, "optimal", "infeasible"),
+            np.where(infeasible, self.fallback, None) if infeasible.any() else np.full(base.num_envs, None, dtype=object),
+            elapsed if self.record_timing else None,
+            {self.condition.label: {"value": values, "residual": np.where(feasible, residual, np.nan), "slack": None}},
+        )
         info["_safety"] = np.ones(base.num_envs, dtype=bool)
         done = terminated | truncated
         if done.any():
-            info["safety_episode"] = {k: v.copy() for k, v in tot.items()}
+            info["safety_episode"] = self.totals.snapshot()
             info["_safety_episode"] = done
         return obs, reward, terminated, truncated, info
 
 
 def make_vector_filter(env: gym.vector.VectorEnv, name: str, **options: Any) -> VectorSafetyFilter:
-    """The batched ``s-cbf`` or ``ra-cbf`` filter on a native vector env, with the options of the single-env builder.
+    """The batched filter ``name`` on a native vector env: the registry's plan, whose conditions must
+    have batched forms (the plan functions build them when handed a vector env)."""
+    from wrappers.registry import make_plan
 
-    Option precedence as :func:`wrappers.make_filter`: builder defaults → the scenario's
-    ``config["filters"][name]`` → ``options``. ``eta="empirical"`` samples nominal trials of the
-    vector env's single-env template.
-    """
-    from wrappers.builders.generic import resolve_options
-    from wrappers.builders.stochastic import racbf_defaults, racbf_parameters, require_stochastic, scbf_defaults
-
-    base = env.unwrapped
-    template = getattr(base, "template", None)
-    if template is None:
+    if getattr(env.unwrapped, "template", None) is None:
         raise ConfigError(
             f"batched filters need a safe-envs native vector env (vectorization_mode='vector_entry_point'), got "
-            f"{type(base).__name__}; to filter each sub-env of a sync/async vector env instead, pass "
+            f"{type(env.unwrapped).__name__}; to filter each sub-env of a sync/async vector env instead, pass "
             f"wrappers=[lambda env: make_filter(env, {name!r})] to gymnasium.make_vec"
         )
-    require_stochastic(template, name)
-    if name == "s-cbf":
-        opts = resolve_options(template, name, scbf_defaults(), options)
-        constraint = _batched_constraint(template, opts)
-        condition = BatchedStochasticCBF(constraint, opts["alpha"], opts["beta"], opts["barrier"])
-    elif name == "ra-cbf":
-        opts = resolve_options(template, name, racbf_defaults(), options)
-        constraint = _batched_constraint(template, opts)
-        cname = constraint or template.safety_spec.constraints[0].name
-        condition = BatchedRiskAwareCBF(constraint, **racbf_parameters(template, opts, cname))
-    else:
-        raise ConfigError(f"no batched filter named {name!r}; batched filters: 's-cbf', 'ra-cbf'")
-    unsupported = [k for k in ("solver_options", "free_controls") if opts[k]]
-    if unsupported or opts["solver"] not in ("auto", "closed-form"):
+    plan = make_plan(env, name, **options)
+    if len(plan.conditions) != 1 or not hasattr(plan.conditions[0], "row"):
+        raise ConfigError(
+            f"filter {name!r} has no batched form (a batched filter is one batched row per sub-env: s-cbf, ra-cbf); "
+            f"to filter each sub-env of a sync/async vector env instead, pass "
+            f"wrappers=[lambda env: make_filter(env, {name!r})] to gymnasium.make_vec"
+        )
+    qp = plan.qp
+    unsupported = [k for k in ("solver_options", "free_controls") if getattr(qp, k)]
+    if unsupported or qp.solver not in ("auto", "closed-form"):
         raise ConfigError(
             f"the batched filter always solves its one-row QP in closed form over the batch; drop {unsupported or ['solver']}"
         )
-    return VectorSafetyFilter(env, condition, control_weights=opts["control_weights"], fallback=opts["fallback"], record_timing=opts["record_timing"], name=name)
-
-
-def _batched_constraint(template, opts) -> str | None:
-    names = opts["constraints"]
-    if names is None:
-        return None
-    if len(names) != 1:
-        raise ConfigError(f"a batched filter has one row: give exactly one constraint, got {list(names)}")
-    return names[0]
+    return VectorSafetyFilter(env, plan.conditions[0], control_weights=qp.control_weights, fallback=qp.fallback, record_timing=qp.record_timing, name=plan.name)

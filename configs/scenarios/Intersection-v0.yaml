@@ -3,16 +3,13 @@ dt: 0.01
 horizon: 20.0
 integrator: euler
 normalize_actions: false
-filter_facts: {}
-filters:
-  cbf:
-    exponential:
-      l0: 10.0
-      l1: 7.745966692414834
+filter_facts:
+  exponential:
+    l0: 10.0
+    l1: 7.745966692414834
+  class_k:
     alpha: linear:10
-  e-cbf: {}
-  ff-cbf: {}
-  rff-cbf: {}
+filters: {}
 agent:
   name: intersection-lqr
   cruise_speed: 7.5

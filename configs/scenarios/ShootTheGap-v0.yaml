@@ -3,77 +3,17 @@ dt: 0.0001
 horizon: 4.0
 integrator: euler
 normalize_actions: false
-filter_facts: {}
-filters:
-  cbf:
+filter_facts:
+  relaxed_rows:
     relaxation:
       delta_min: 1.0
       weight: 10.0
+  clf:
     clf:
       settling_time: 4.0
       mu: 5.0
       weight: 100.0
-  blr:
-    relaxation:
-      delta_min: 1.0
-      weight: 10.0
-    clf:
-      settling_time: 4.0
-      mu: 5.0
-      weight: 100.0
-  robust-adaptive-cbf:
-    relaxation:
-      delta_min: 1.0
-      weight: 10.0
-    clf:
-      settling_time: 4.0
-      mu: 5.0
-      weight: 100.0
-  bla:
-    relaxation:
-      delta_min: 1.0
-      weight: 10.0
-    clf:
-      settling_time: 4.0
-      mu: 5.0
-      weight: 100.0
-  pro:
-    relaxation:
-      delta_min: 1.0
-      weight: 10.0
-    clf:
-      settling_time: 4.0
-      mu: 5.0
-      weight: 100.0
-  lop:
-    relaxation:
-      delta_min: 1.0
-      weight: 10.0
-    clf:
-      settling_time: 4.0
-      mu: 5.0
-      weight: 100.0
-  lsm:
-    relaxation:
-      delta_min: 1.0
-      weight: 10.0
-    clf:
-      settling_time: 4.0
-      mu: 5.0
-      weight: 100.0
-  zha:
-    relaxation:
-      delta_min: 1.0
-      weight: 10.0
-    clf:
-      settling_time: 4.0
-      mu: 5.0
-      weight: 100.0
-  tay:
-    clf:
-      settling_time: 4.0
-      mu: 5.0
-      weight: 100.0
+filters: {}
 agent:
   name: zero
 regressor: full_rank

@@ -3,14 +3,14 @@ dt: 0.001
 horizon: 1.0
 integrator: euler
 normalize_actions: false
-filter_facts: {}
-filters:
-  s-cbf:
+filter_facts:
+  stochastic:
     alpha: 0.1
     beta: 0.01
-  ra-cbf:
+  risk_aware:
     rho_d: 0.01
     gamma: 0.5
+filters: {}
 agent:
   name: proportional
   gain: 2.0

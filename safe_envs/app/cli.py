@@ -14,8 +14,7 @@ def _cmd_list(args) -> int:
     import safe_envs
     from agents.registry import describe_agents
     from safe_envs.app.studies.base import STUDIES
-    from wrappers.estimators import describe_estimators
-    from wrappers.registry import describe_filters
+    from wrappers.registry import describe_estimators, describe_filters
 
     print("Environments (gymnasium.make):")
     for env_id in safe_envs.env_ids():
@@ -24,14 +23,12 @@ def _cmd_list(args) -> int:
         print("Multi-agent environments (pettingzoo.make('parallel', ...)):")
         for env_id in safe_envs.parallel_env_ids():
             print(f"  {env_id}")
-    for title, table in (("Filters", describe_filters()), ("Estimators", describe_estimators()), ("Agents", describe_agents())):
+    tables = (("Filters", describe_filters()), ("Estimators", describe_estimators()), ("Agents", describe_agents()), ("Studies (safe-envs reproduce)", STUDIES.describe()))
+    for title, table in tables:
         print(f"{title}:")
         width = max((len(k) for k in table), default=0)
         for name, desc in table.items():
             print(f"  {name.ljust(width)}  {desc}")
-    print("Studies (safe-envs reproduce):")
-    for name in STUDIES:
-        print(f"  {name}")
     return 0
 
 

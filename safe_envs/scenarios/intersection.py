@@ -52,8 +52,6 @@ from safe_envs.constraints.speed import NoReverse, SpeedEnvelope, SpeedLimit
 
 SCENARIOS = ("straight", "left_turn")
 SPEED_CONSTRAINTS = ("product", "linear")
-#: filters whose centralized QP decides only the accelerations (2.26)–(2.28)
-CENTRALIZED_FILTERS = ("cbf", "e-cbf", "ff-cbf", "rff-cbf")
 
 
 def predicted_min_distance_sq(xi: np.ndarray, nu: np.ndarray, horizon: float) -> np.ndarray:
@@ -103,12 +101,12 @@ class IntersectionEnv(SafeControlEnv):
                 "goals": None,  # free layout: per-vehicle goal (x, y)
                 "initial_states": None,  # free layout: per-vehicle [x, y, ψ, β, v]
                 "goal_tolerance": 0.1,
-                "filters": {
-                    # the "0-CBF" of Tables 2.1–2.2: exponential CBF on h0, l0 = 10, l1 = √60 (§11 #5)
-                    "cbf": {"exponential": {"l0": 10.0, "l1": math.sqrt(60.0)}, "alpha": "linear:10"},
-                    "e-cbf": {},
-                    "ff-cbf": {},
-                    "rff-cbf": {},
+                "filter_facts": {
+                    # the "0-CBF" of Tables 2.1–2.2: exponential CBF rows on the relative-degree-2 h0,
+                    # ḧ0 + l1 ḣ0 + l0 h0 ≥ 0 with l0 = 10, l1 = √60 (§11 #5)
+                    "exponential": {"l0": 10.0, "l1": math.sqrt(60.0)},
+                    # α(h) = 10h of the FF/RFF rows and of the speed rows (§2.3.1)
+                    "class_k": {"alpha": "linear:10"},
                 },
                 # the Appendix-A LQR nominal (agents/intersection_lqr.py documents each option)
                 "agent": {
@@ -166,15 +164,18 @@ class IntersectionEnv(SafeControlEnv):
         self.bodies = tuple(bodies)
         self._fast_values = self._constraint_value_plan(constraints)
         limits = np.tile([float(c["omega_max"]), float(c["accel_max"])], n)
-        for name in CENTRALIZED_FILTERS:
-            # the centralized controller (2.26)–(2.28): ω = bounded nominal, the QP decides the a_i
-            c["filters"].setdefault(name, {}).setdefault("free_controls", accel_indices(n))
         return SafetySpec(
             model=model,
             constraints=tuple(constraints),
             input_bounds=InputBounds.symmetric(limits),
             metadata={"n_agents": n, "pairs": self.pairs, "agent_state_dim": AGENT_STATE_DIM},
         )
+
+    def _filter_facts(self) -> dict:
+        """The centralized controller (2.26)–(2.28): ω = bounded nominal, the QP decides the a_i."""
+        facts = super()._filter_facts()
+        facts["qp"] = {"free_controls": accel_indices(self.n_vehicles), **facts.get("qp", {})}
+        return facts
 
     @staticmethod
     def _constraint_value_plan(constraints) -> list[tuple]:

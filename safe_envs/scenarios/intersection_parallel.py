@@ -25,7 +25,7 @@ from pettingzoo import ParallelEnv
 
 from safe_envs.dynamics.multi_bicycle import control_slice
 from safe_envs.errors import InvalidActionError
-from safe_envs.scenarios.intersection import CENTRALIZED_FILTERS, IntersectionEnv
+from safe_envs.scenarios.intersection import IntersectionEnv
 from safe_envs.spec import SafetySpec
 
 
@@ -33,7 +33,7 @@ class AgentView(gym.Env):
     """Vehicle i's decentralized view of the scene: what its own safety filter is built on.
 
     It never steps (the parallel env does); it exposes the live state and time, the ego's spec,
-    and a config whose filter entries decide only the ego's controls (2.7).
+    and filter facts whose QP decides only the ego's controls (2.7).
     """
 
     def __init__(self, scene: IntersectionEnv, index: int) -> None:
@@ -50,8 +50,8 @@ class AgentView(gym.Env):
             metadata={**spec.metadata, "agent": self.index, "controls": self.control_indices},
         )
         self.config = copy.deepcopy(scene.config)
-        for name in CENTRALIZED_FILTERS:
-            self.config["filters"].setdefault(name, {})["free_controls"] = list(self.control_indices)
+        #: the decentralized QP (2.7) decides only the ego's controls
+        self.filter_facts = {**copy.deepcopy(scene.filter_facts), "qp": {**scene.filter_facts.get("qp", {}), "free_controls": list(self.control_indices)}}
         self.dt = scene.dt
         self.action_space = scene.action_space
         self.observation_space = scene.observation_space
@@ -63,6 +63,10 @@ class AgentView(gym.Env):
     @property
     def t(self) -> float:
         return self.scene.t
+
+    @property
+    def state_derivative(self):
+        return self.scene.state_derivative
 
     def check_action(self, action):
         return self.scene.check_action(action)

@@ -137,27 +137,11 @@ class ShootTheGapEnv(SafeControlEnv):
                 "goal_tolerance": 0.1,
                 "initial_state": [2.0, -2.0],
                 "initial_state_noise": 0.0,  # half-width of a uniform perturbation of z₀ (robustness sweeps)
-                "filters": {
-                    # CLF-CBF-QP (3.60): δ_i ≥ 1 with p_i = 10, δ₀ with q₀ = 100, Q = I, FxT-CLF T = 4, μ = 5
-                    "cbf": {
-                        "relaxation": {"delta_min": 1.0, "weight": 10.0},
-                        "clf": {"settling_time": 4.0, "mu": 5.0, "weight": 100.0},
-                    },
-                    "blr": {
-                        "relaxation": {"delta_min": 1.0, "weight": 10.0},
-                        "clf": {"settling_time": 4.0, "mu": 5.0, "weight": 100.0},
-                    },
-                    # the Chapter 3 controllers share the QP (3.60); their own gains are the
-                    # builders' defaults (wrappers/builders_adaptive.py, SCENARIOS.md §3.3–3.6)
-                    **{
-                        name: {
-                            "relaxation": {"delta_min": 1.0, "weight": 10.0},
-                            "clf": {"settling_time": 4.0, "mu": 5.0, "weight": 100.0},
-                        }
-                        for name in ("robust-adaptive-cbf", "bla", "pro", "lop", "lsm", "zha")
-                    },
-                    # TAY's aCBF row has no class-K term to relax (SCENARIOS.md §3.6)
-                    "tay": {"clf": {"settling_time": 4.0, "mu": 5.0, "weight": 100.0}},
+                "filter_facts": {
+                    # the CLF-CBF-QP (3.60) every controller of §3.4.1 shares: relaxed rows δ_i ≥ 1 with
+                    # p_i = 10 (3.60e), the FxT-CLF row with T = 4, μ = 5 and weight q₀ = 100 (3.60d)
+                    "relaxed_rows": {"relaxation": {"delta_min": 1.0, "weight": 10.0}},
+                    "clf": {"clf": {"settling_time": 4.0, "mu": 5.0, "weight": 100.0}},
                 },
                 # the thesis's controllers are minimum-norm CLF-CBF-QPs: the nominal input is zero
                 "agent": {"name": "zero"},

@@ -151,10 +151,11 @@ class StochasticRobotEnv(SafeControlEnv):
                 "sigma": None,  # explicit [σ_x, σ_y] instead of noise_fraction·v_max·Δt
                 "noise_convention": "per_step",  # SCENARIOS.md §0.2; or "euler_maruyama"
                 "model_diffusion": "stated",  # σ the filters see: "stated" (5.9) or "effective"
-                "filters": {
-                    # Table 5.1 row 1 and Table 5.2 row 1; the study runs every row
-                    "s-cbf": {"alpha": 0.1, "beta": 0.01},
-                    "ra-cbf": {"rho_d": 0.01, "gamma": 0.5},
+                "filter_facts": {
+                    # Table 5.1 row 1 (α, β of (5.6)) and Table 5.2 row 1 (ρ_d of (5.13), γ of (5.5));
+                    # the study runs every row
+                    "stochastic": {"alpha": 0.1, "beta": 0.01},
+                    "risk_aware": {"rho_d": 0.01, "gamma": 0.5},
                 },
                 "agent": {"name": "proportional", "gain": 2.0},  # u₀ = −k(z − s_g), k = 2
             }

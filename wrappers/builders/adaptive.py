@@ -1,10 +1,10 @@
-"""Builders for the Chapter 3 filters: ``robust-adaptive-cbf``, ``bla``, ``pro`` and the literature
+"""Plans of the Chapter 3 filters: ``robust-adaptive-cbf``, ``bla``, ``pro`` and the literature
 baselines ``tay``, ``lop``, ``lsm``, ``zha`` (``blr`` lives in :mod:`wrappers.builders.generic`).
 
-Every builder follows :func:`wrappers.builders.resolve_options`: its defaults, then the scenario's
-``config["filters"][name]`` (e.g. the relaxed rows and FxT-CLF of the shoot-the-gap QP (3.60)),
-then the caller's options. Each applies to any env whose model has a parametric regressor Δ(x)
-and publishes the admissible box Θ; otherwise it raises :class:`ConfigError` saying why.
+Every plan resolves its options with :func:`wrappers.plan.resolve_plan_options`: its defaults, the
+scenario's QP facts (e.g. the relaxed rows and FxT-CLF block of the shoot-the-gap QP (3.60)), the
+user's config, the caller's options. Each applies to any env whose model has a parametric
+regressor Δ(x) and publishes the admissible box Θ; otherwise it raises :class:`ConfigError` saying why.
 """
 
 from __future__ import annotations
@@ -14,35 +14,19 @@ from typing import Any
 
 import gymnasium as gym
 
-from safe_envs.config import merge_config
-from safe_envs.errors import ConfigError, UnknownNameError
-from wrappers.builders.generic import build_safety_filter, filter_defaults, resolve_options
-from wrappers.cbf import FixedTimeCLF, WorstCaseParameters, parse_class_k
+from safe_envs.errors import ConfigError
+from wrappers.builders.generic import CBF_FACT_GROUPS, fixed_time_clf, qp_plan, required_block
+from wrappers.cbf import WorstCaseParameters, parse_class_k
 from wrappers.cbf.baselines import AdaptiveBarrierCBF, DisturbanceRobustCBF, DisturbanceRobustCLF, SoftenedInputBounds
 from wrappers.cbf.robust_adaptive import ErrorBoxParameters, EstimatedParameters, RobustAdaptiveCBF
-from wrappers.estimators.baselines import CLFGradientAdaptation, PiecewiseConstantDisturbanceEstimator, RaCBFAdaptation
-from wrappers.estimators.fixed_time import FilteredFixedTimeEstimator, RegressionFixedTimeEstimator
-from wrappers.filter import SafetyFilter
-
-#: estimator names usable with ``robust-adaptive-cbf`` → (class, fixed keyword arguments)
-ROBUST_ADAPTIVE_ESTIMATORS = {
-    "fxts-filter": (FilteredFixedTimeEstimator, {}),
-    "fxts-perfect-rate": (RegressionFixedTimeEstimator, {"scheme": "perfect-rate"}),
-    "fxts-finite-difference": (RegressionFixedTimeEstimator, {"scheme": "finite-difference"}),
-    "fxts-predictor": (RegressionFixedTimeEstimator, {"scheme": "predictor"}),
-    "racbf-gradient": (RaCBFAdaptation, {}),
-    "racbf-smid": (RaCBFAdaptation, {"smid": {}}),
-}
-
-_CLF_DEFAULTS = {"settling_time": 4.0, "mu": 5.0, "weight": 100.0}
-_RELAX_DEFAULTS = {"delta_min": 1.0, "weight": 10.0}
-
+from wrappers.plan import FilterPlan, qp_option_defaults, resolve_plan_options
+from wrappers.registry import ESTIMATORS
 
 def _common() -> dict[str, Any]:
     return {
         "constraints": None,  # subset of constraint names (default: all)
         "clf": None,  # {"settling_time", "mu", "weight"}: FxT-CLF row (3.60d)
-        **filter_defaults(),
+        **qp_option_defaults(),
     }
 
 
@@ -55,8 +39,11 @@ def _require_parametric(env: gym.Env, name: str):
     return spec
 
 
-def make_estimator(cls, spec, fixed: dict, options: dict, where: str):
-    """``cls(spec, **fixed, **options)`` with unknown options reported as a :class:`ConfigError`."""
+def make_estimator(estimator_name: str, spec, options: dict, where: str, **fixed_values):
+    """The registered estimator ``estimator_name`` on ``spec`` with its fixed arguments (their values
+    replaced by ``fixed_values``) and the user's ``options``; unknown options are a :class:`ConfigError`."""
+    entry = ESTIMATORS.get(estimator_name)
+    cls, fixed = entry.load(), {**entry.extra["fixed"], **fixed_values}
     params = inspect.signature(cls.__init__).parameters
     unknown = sorted(set(options) - set(params) | (set(options) & set(fixed)))
     if unknown:
@@ -66,17 +53,14 @@ def make_estimator(cls, spec, fixed: dict, options: dict, where: str):
 
 
 def _clf(opts, treatment):
-    if opts["clf"] is None:
-        return []
-    clf = merge_config(_CLF_DEFAULTS, opts["clf"], where="clf")
-    return [FixedTimeCLF(clf["settling_time"], clf["mu"], clf["weight"], parameters=treatment)]
+    return [] if opts["clf"] is None else [fixed_time_clf(opts["clf"], treatment)]
 
 
 def _relaxation(opts):
-    return None if opts["relaxation"] is None else merge_config(_RELAX_DEFAULTS, opts["relaxation"], where="relaxation")
+    return None if opts["relaxation"] is None else required_block(opts["relaxation"], ("delta_min", "weight"), "relaxation")
 
 
-def _robust_adaptive(env, name: str, estimator_name: str | None, options: dict) -> SafetyFilter:
+def _robust_adaptive(env, name: str, estimator_name: str | None, options: dict) -> FilterPlan:
     spec = _require_parametric(env, name)
     defaults = {
         **_common(),
@@ -87,12 +71,15 @@ def _robust_adaptive(env, name: str, estimator_name: str | None, options: dict) 
     }
     if estimator_name is None:
         defaults["estimator"] = "fxts-predictor"
-    opts = resolve_options(env, name, defaults, options)
+    opts = resolve_plan_options(env, name, defaults, options, groups=CBF_FACT_GROUPS)
     est_name = estimator_name if estimator_name is not None else opts["estimator"]
-    if est_name not in ROBUST_ADAPTIVE_ESTIMATORS:
-        raise UnknownNameError(f"unknown estimator {est_name!r} for {name!r}; available: {', '.join(ROBUST_ADAPTIVE_ESTIMATORS)}")
-    cls, fixed = ROBUST_ADAPTIVE_ESTIMATORS[est_name]
-    estimator = make_estimator(cls, spec, fixed, opts["estimator_options"], f"{name}.estimator_options")
+    if not ESTIMATORS.get(est_name).extra["robust_adaptive"]:
+        usable = [e.name for e in ESTIMATORS.entries() if e.extra["robust_adaptive"]]
+        raise ConfigError(
+            f"estimator {est_name!r} is the law of {', '.join(ESTIMATORS.get(est_name).extra['used_by'])}; "
+            f"{name!r} needs an estimate with an error box (3.53): {', '.join(usable)}"
+        )
+    estimator = make_estimator(est_name, spec, opts["estimator_options"], f"{name}.estimator_options")
     treatment = ErrorBoxParameters(estimator)  # (3.53); the CLF takes the worst case too (author's code)
     cbf = RobustAdaptiveCBF(
         estimator,
@@ -102,41 +89,48 @@ def _robust_adaptive(env, name: str, estimator_name: str | None, options: dict) 
         high_order=opts["high_order"],
         parameters=treatment,
     )
-    return build_safety_filter(env, [cbf, *_clf(opts, treatment)], opts, name, estimators=(estimator,))
+    return qp_plan(name, [cbf, *_clf(opts, treatment)], opts, estimators=(estimator,))
 
 
-def build_robust_adaptive_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
+def plan_robust_adaptive_cbf(env: gym.Env, **options: Any) -> FilterPlan:
     """Robust-adaptive CBF (3.51) with a chosen estimator (``estimator=``, default ``fxts-predictor``)."""
     return _robust_adaptive(env, "robust-adaptive-cbf", None, options)
 
 
-def build_bla(env: gym.Env, **options: Any) -> SafetyFilter:
+def plan_bla(env: gym.Env, **options: Any) -> FilterPlan:
     """Thesis Proposed Method 1: (3.51) with the Theorem 3.3 filtered estimator (3.18)–(3.22)."""
     return _robust_adaptive(env, "bla", "fxts-filter", options)
 
 
-def build_pro(env: gym.Env, **options: Any) -> SafetyFilter:
+def plan_pro(env: gym.Env, **options: Any) -> FilterPlan:
     """Thesis Proposed Method 2: (3.51) with the Theorem 3.4 law (3.35) on the perfect rate measurement (3.25)."""
     return _robust_adaptive(env, "pro", "fxts-perfect-rate", options)
 
 
-def build_tay(env: gym.Env, **options: Any) -> SafetyFilter:
+def plan_tay(env: gym.Env, **options: Any) -> FilterPlan:
     """TAY (Taylor & Ames [32]): aCBF rows on h_a (worst case over Θ) and an aCLF with θ̂̇ = Γ(∂V/∂x·Δ)ᵀ.
 
     Two options reproduce the author's TAY code (SCENARIOS.md §3.6); the defaults are [32] with the
     thesis's QP (3.60):
 
-    * ``input_relaxation`` (default None: 𝒰 hard, (3.60b)) = ``{"delta_min", "weight"}`` (defaults 1
-      and 10, the δ slots the code reuses) puts the rows on a virtual input allowed outside 𝒰 at a
+    * ``input_relaxation`` (default None: 𝒰 hard, (3.60b)) = ``{"delta_min", "weight"}`` (unset
+      entries: the scenario's relaxation block, the δ slots the code reuses) puts the rows on a virtual input allowed outside 𝒰 at a
       price (:class:`~wrappers.cbf.baselines.SoftenedInputBounds`); the applied input is its
       saturation to 𝒰, for which the rows then need not hold.
     * ``clf_parameters``: ``"estimate"`` (default, the aCLF of [32]: θ̂) or ``"worst_case"`` (the
       code's CLF drift, max over Θ; θ̂ is still adapted but no row uses it).
     """
     spec = _require_parametric(env, "tay")
-    defaults = {**_common(), "alpha_a": 1.3, "estimator_options": {}, "input_relaxation": None, "clf_parameters": "estimate"}
-    opts = resolve_options(env, "tay", defaults, options)
-    estimator = make_estimator(CLFGradientAdaptation, spec, {}, opts["estimator_options"], "tay.estimator_options")
+    defaults = {
+        **_common(),
+        "alpha_a": 1.3,
+        "estimator_options": {},
+        "input_relaxation": None,
+        "clf_parameters": "estimate",
+        "relaxation": None,  # not a row option of TAY's aCBF (no class-K term to relax): the δ slots of input_relaxation
+    }
+    opts = resolve_plan_options(env, "tay", defaults, options, groups=CBF_FACT_GROUPS)
+    estimator = make_estimator("acbf-clf-gradient", spec, opts["estimator_options"], "tay.estimator_options")
     bounds = spec.parameter_bounds
     worst_case = WorstCaseParameters(bounds.lower, bounds.upper)
     cbf = AdaptiveBarrierCBF(worst_case, opts["constraints"], opts["alpha_a"])
@@ -150,14 +144,16 @@ def build_tay(env: gym.Env, **options: Any) -> SafetyFilter:
     if opts["input_relaxation"] is not None:
         if not isinstance(opts["input_relaxation"], dict):
             raise ConfigError(f"tay.input_relaxation must be None or a mapping {{delta_min, weight}}, got {opts['input_relaxation']!r}")
-        soft = merge_config(_RELAX_DEFAULTS, opts["input_relaxation"], where="tay.input_relaxation")
+        # unset entries take the scenario's δ slots (its relaxation block), which the author's TAY code reuses
+        slots = {**(opts["relaxation"] or {}), **opts["input_relaxation"]}
+        soft = required_block(slots, ("delta_min", "weight"), "tay.input_relaxation")
         conditions = [
             SoftenedInputBounds(conditions, soft["delta_min"], soft["weight"], opts["control_weights"], opts["free_controls"])
         ]
-    return build_safety_filter(env, conditions, opts, "tay", estimators=(estimator,))
+    return qp_plan("tay", conditions, opts, estimators=(estimator,))
 
 
-def _lopez(env, name: str, smid: bool, options: dict) -> SafetyFilter:
+def _lopez(env, name: str, smid: bool, options: dict) -> FilterPlan:
     spec = _require_parametric(env, name)
     defaults = {
         **_common(),
@@ -168,9 +164,9 @@ def _lopez(env, name: str, smid: bool, options: dict) -> SafetyFilter:
     }
     if smid:
         defaults["smid"] = {}
-    opts = resolve_options(env, name, defaults, options)
-    fixed = {"smid": dict(opts["smid"])} if smid else {}
-    estimator = make_estimator(RaCBFAdaptation, spec, fixed, opts["estimator_options"], f"{name}.estimator_options")
+    opts = resolve_plan_options(env, name, defaults, options, groups=CBF_FACT_GROUPS)
+    smid_values = {"smid": dict(opts["smid"])} if smid else {}
+    estimator = make_estimator("racbf-smid" if smid else "racbf-gradient", spec, opts["estimator_options"], f"{name}.estimator_options", **smid_values)
     if opts["parameters"] == "worst_case":
         treatment = ErrorBoxParameters(estimator)
     elif opts["parameters"] == "estimate":
@@ -178,30 +174,30 @@ def _lopez(env, name: str, smid: bool, options: dict) -> SafetyFilter:
     else:
         raise ConfigError(f"{name}.parameters must be 'worst_case' or 'estimate', got {opts['parameters']!r}")
     cbf = RobustAdaptiveCBF(estimator, opts["constraints"], alpha=parse_class_k(opts["alpha"]), relaxation=_relaxation(opts), parameters=treatment)
-    return build_safety_filter(env, [cbf, *_clf(opts, treatment)], opts, name, estimators=(estimator,))
+    return qp_plan(name, [cbf, *_clf(opts, treatment)], opts, estimators=(estimator,))
 
 
-def build_lop(env: gym.Env, **options: Any) -> SafetyFilter:
+def plan_lop(env: gym.Env, **options: Any) -> FilterPlan:
     """LOP (Lopez et al. [198] RaCBF, no SMID): h_r = h − ½ϑᵀΓ⁻¹ϑ with ϑ = width of Θ."""
     return _lopez(env, "lop", False, options)
 
 
-def build_lsm(env: gym.Env, **options: Any) -> SafetyFilter:
+def plan_lsm(env: gym.Env, **options: Any) -> FilterPlan:
     """LSM (Lopez et al. [198] RaCBF with set-membership identification shrinking Θ and ϑ)."""
     return _lopez(env, "lsm", True, options)
 
 
-def build_zha(env: gym.Env, **options: Any) -> SafetyFilter:
+def plan_zha(env: gym.Env, **options: Any) -> FilterPlan:
     """ZHA (Zhao et al. [87] adaptive robust QP): piecewise-constant d̂ with bound γ(t) in CBF and CLF rows."""
     spec = _require_parametric(env, "zha")
-    defaults = {**_common(), "relaxation": dict(_RELAX_DEFAULTS), "clf_sign": "robust", "estimator_options": {}}
-    opts = resolve_options(env, "zha", defaults, options)
+    defaults = {**_common(), "relaxation": None, "clf_sign": "robust", "estimator_options": {}}
+    opts = resolve_plan_options(env, "zha", defaults, options, groups=CBF_FACT_GROUPS)
     if opts["relaxation"] is None:
-        raise ConfigError("zha's barrier rows are the relaxed −δ_i·h rows of [87]; relaxation cannot be None")
-    estimator = make_estimator(PiecewiseConstantDisturbanceEstimator, spec, {}, opts["estimator_options"], "zha.estimator_options")
+        raise ConfigError("zha's barrier rows are the relaxed −δ_i·h rows of [87]: give relaxation={delta_min, weight} (the scenario publishes none)")
+    estimator = make_estimator("l1-piecewise-constant", spec, opts["estimator_options"], "zha.estimator_options")
     relax = _relaxation(opts)
     conditions = [DisturbanceRobustCBF(estimator, opts["constraints"], relax["delta_min"], relax["weight"])]
     if opts["clf"] is not None:
-        clf = merge_config(_CLF_DEFAULTS, opts["clf"], where="clf")
+        clf = required_block(opts["clf"], ("settling_time", "mu", "weight"), "clf")
         conditions.append(DisturbanceRobustCLF(estimator, clf["settling_time"], clf["mu"], clf["weight"], opts["clf_sign"]))
-    return build_safety_filter(env, conditions, opts, "zha", estimators=(estimator,))
+    return qp_plan("zha", conditions, opts, estimators=(estimator,))

@@ -1,6 +1,6 @@
-"""Builders of the multi-agent collision filters ``e-cbf``, ``ff-cbf`` and ``rff-cbf`` (thesis Ch. 2).
+"""Plans of the multi-agent collision filters ``e-cbf``, ``ff-cbf`` and ``rff-cbf`` (thesis Ch. 2).
 
-Each builds one SafetyFilter with
+Each plans one QP with
 
 * the agent constraints (speed limit / no reversing, (2.28c)): zeroing CBF rows (2.4) with
   α_i = ``speed_alpha`` (10h, the author's speed-CBF gain), optionally the author's slack on the
@@ -11,8 +11,8 @@ Each builds one SafetyFilter with
   k0 = 0.1·max(τ̂ − 1, 10⁻³); τ̄ = 5 s, k = 1000, ε = 10⁻³ (§2.3.1, SCENARIOS.md §0.3);
   ``prediction: turning`` uses the turning-agent prediction of §2.2.2 (wrappers/cbf/turning.py).
 
-Which controls the QP decides is ``free_controls`` (the scenario sets the centralized
-accelerations-only QP (2.26)–(2.28); the decentralized agent views set the ego's controls (2.7)).
+Which controls the QP decides is ``free_controls``, a QP fact the scenario publishes (the centralized
+accelerations-only QP (2.26)–(2.28); the decentralized agent views publish the ego's controls (2.7)).
 """
 
 from __future__ import annotations
@@ -25,13 +25,13 @@ from safe_envs.constraints.collision import PairDistance
 from safe_envs.errors import ConfigError
 from safe_envs.constraints.speed import SpeedLimit
 from safe_envs.config import merge_config
-from wrappers.builders.generic import build_safety_filter, filter_defaults, resolve_options
+from wrappers.builders.generic import qp_plan
 from wrappers.cbf import ZeroingCBF, parse_class_k
 from wrappers.cbf.exponential import ExponentialCBF
 from wrappers.cbf.future_focused import CollisionCBF
 from safe_envs.constraints.future_focused import Horizon, Relaxation
 from wrappers.cbf.slacked import SlackedCBF
-from wrappers.filter import SafetyFilter
+from wrappers.plan import FilterPlan, qp_option_defaults, resolve_plan_options
 
 
 def collision_defaults() -> dict[str, Any]:
@@ -46,13 +46,13 @@ def collision_defaults() -> dict[str, Any]:
         # zero-control prediction: "constant_velocity" (§2.2.1, the thesis's studies) | "turning" (§2.2.2, (2.16))
         "prediction": "constant_velocity",
         "turning_samples": 50,  # samples of [0, τ̄] bracketing the minimizers of D² (turning prediction)
-        "l0": 10.0,  # e-cbf: ḧ0 + l1 ḣ0 + l0 h0 ≥ 0 (§11 #5)
-        "l1": 60.0**0.5,
+        "l0": None,  # e-cbf: ḧ0 + l1 ḣ0 + l0 h0 ≥ 0; the scenario publishes them (group "exponential")
+        "l1": None,
         "speed_alpha": "linear:10",  # α_i of the speed rows (2.28c)
         "speed_slack": None,  # {"max": 1.0, "weight": 1.0}: the author's slack on v_max − v rows
         "collision_constraints": None,  # default: every PairDistance constraint of the spec
         "speed_constraints": None,  # default: every other constraint
-        **filter_defaults(),
+        **qp_option_defaults(),
     }
 
 
@@ -86,12 +86,14 @@ def _speed_conditions(spec, speed: list[str], opts: dict) -> list:
     return conditions
 
 
-def _build(env: gym.Env, name: str, options: dict) -> SafetyFilter:
-    opts = resolve_options(env, name, collision_defaults(), options)
+def _plan(env: gym.Env, name: str, options: dict) -> FilterPlan:
+    opts = resolve_plan_options(env, name, collision_defaults(), options, groups=("class_k", "exponential"))
     spec, collision, speed = _split_constraints(env, opts, name)
     if name == "e-cbf":
         if opts["prediction"] != "constant_velocity":
             raise ConfigError("'prediction' is an option of the future-focused filters (ff-cbf, rff-cbf); the e-cbf predicts nothing")
+        if opts["l0"] is None or opts["l1"] is None:
+            raise ConfigError("e-cbf needs the exponential CBF gains l0, l1 (the scenario publishes none)")
         pair_condition = ExponentialCBF(collision, opts["l0"], opts["l1"])
     else:
         relax = merge_config(collision_defaults()["relaxation"], opts["relaxation"], where="relaxation")
@@ -106,19 +108,19 @@ def _build(env: gym.Env, name: str, options: dict) -> SafetyFilter:
             prediction=opts["prediction"],
             turning_samples=int(opts["turning_samples"]),
         )
-    return build_safety_filter(env, _speed_conditions(spec, speed, opts) + [pair_condition], opts, name)
+    return qp_plan(name, _speed_conditions(spec, speed, opts) + [pair_condition], opts)
 
 
-def build_e_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
+def plan_e_cbf(env: gym.Env, **options: Any) -> FilterPlan:
     """Exponential CBF on every h0_ij (the thesis's 0-CBF) and the speed rows."""
-    return _build(env, "e-cbf", options)
+    return _plan(env, "e-cbf", options)
 
 
-def build_ff_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
+def plan_ff_cbf(env: gym.Env, **options: Any) -> FilterPlan:
     """FF-CBF (2.17) on every h0_ij and the speed rows."""
-    return _build(env, "ff-cbf", options)
+    return _plan(env, "ff-cbf", options)
 
 
-def build_rff_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
+def plan_rff_cbf(env: gym.Env, **options: Any) -> FilterPlan:
     """RFF-CBF (2.23) on every h0_ij and the speed rows."""
-    return _build(env, "rff-cbf", options)
+    return _plan(env, "rff-cbf", options)

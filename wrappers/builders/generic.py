@@ -1,8 +1,8 @@
-"""Builders for the generic filters ``none``, ``cbf`` and ``blr``.
+"""Plans of the generic filters ``none``, ``cbf`` and ``blr`` (any control-affine scenario).
 
-A builder reads its defaults, the scenario's ``config["filters"][name]`` and the caller's
-options (in that order of precedence), builds condition objects from the env's SafetySpec, and
-returns a :class:`~wrappers.filter.SafetyFilter`.
+Each plan reads its defaults, the scenario's facts (group ``"qp"``: a shared ``relaxation`` or
+``clf`` block, ``free_controls``), the user's ``config["filters"][name]`` and the caller's options
+(:func:`wrappers.plan.resolve_plan_options`), and builds condition objects from the env's SafetySpec.
 """
 
 from __future__ import annotations
@@ -12,60 +12,29 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from safe_envs.config import merge_config
 from safe_envs.errors import ConfigError
-from wrappers.cbf.exponential import ExponentialCBF
 from wrappers.cbf import FixedTimeCLF, KnownParameters, RelaxedCBF, WorstCaseParameters, ZeroingCBF, parse_class_k
-from wrappers.filter import SafetyFilter
+from wrappers.cbf.exponential import ExponentialCBF
+from wrappers.plan import FilterPlan, QPOptions, qp_option_defaults, resolve_plan_options
 
 
-def filter_defaults() -> dict[str, Any]:
-    """Options every filter takes: the QP objective, the solver, and what to do when it fails."""
-    return {
-        "control_weights": None,  # W of the objective (default: identity)
-        "solver": "auto",
-        "solver_options": {},
-        "fallback": "relax",
-        "record_timing": True,
-        "free_controls": None,  # indices of the controls the QP decides (others: bounded nominal)
-        "compile_step": True,  # fuse rows + QP into one generated function when possible (wrappers/compiled_step.py)
-    }
-
-
-def build_safety_filter(env: gym.Env, conditions, opts: dict, name: str, estimators=()) -> SafetyFilter:
-    """The SafetyFilter of resolved options ``opts`` (which hold every :func:`filter_defaults` key)."""
-    return SafetyFilter(
-        env,
-        conditions,
-        estimators=estimators,
-        control_weights=opts["control_weights"],
-        solver=opts["solver"],
-        solver_options=opts["solver_options"],
-        fallback=opts["fallback"],
-        record_timing=opts["record_timing"],
-        free_controls=opts["free_controls"],
-        compile_step=opts["compile_step"],
-        name=name,
-    )
+#: the scenario fact groups the zeroing-CBF plans read: relaxed rows (3.60e), the FxT-CLF block (3.60d),
+#: class-K gains, exponential-CBF gains
+CBF_FACT_GROUPS = ("relaxed_rows", "clf", "class_k", "exponential")
 
 
 def cbf_defaults() -> dict[str, Any]:
     return {
         "alpha": "linear:1.0",  # class-K α of (2.4); ignored when `relaxation` is set
-        "relaxation": None,  # {"delta_min": 1.0, "weight": 10.0}: relaxed rows (3.60e) instead of (2.4)
-        "clf": None,  # {"settling_time": 4.0, "mu": 5.0, "weight": 100.0}: FxT-CLF row (3.60d)
-        "exponential": None,  # {"l0": 10.0, "l1": √60}: relative-degree-2 constraints get the exponential CBF row
+        "relaxation": None,  # {"delta_min", "weight"}: relaxed rows (3.60e) instead of (2.4)
+        "clf": None,  # {"settling_time", "mu", "weight"}: FxT-CLF row (3.60d)
+        "l0": None,  # exponential CBF gains (ḧ + l1 ḣ + l0 h ≥ 0) for relative-degree-2 constraints
+        "l1": None,
         "parameters": "nominal",  # models with Δ(x)θ: "nominal" (θ̂ = nominal_theta) | "worst_case" (over Θ)
         "nominal_theta": None,  # default θ̂ = 0
         "constraints": None,  # subset of constraint names (default: all)
-        **filter_defaults(),
+        **qp_option_defaults(),
     }
-
-
-def resolve_options(env: gym.Env, name: str, defaults: dict, options: dict) -> dict:
-    scenario = env.unwrapped.config.get("filters", {}).get(name, {}) if hasattr(env.unwrapped, "config") else {}
-    merged = merge_config(defaults, scenario, where=f"filters.{name} (scenario config)")
-    return merge_config(merged, options, where=f"filters.{name}")
 
 
 def parameter_treatment(env: gym.Env, mode: str, nominal_theta):
@@ -82,44 +51,67 @@ def parameter_treatment(env: gym.Env, mode: str, nominal_theta):
     raise ConfigError(f"parameters must be 'nominal' or 'worst_case', got {mode!r}")
 
 
+def required_block(block: Any, keys: tuple[str, ...], where: str) -> dict[str, Any]:
+    """A gains block with exactly ``keys`` (its numbers live with the scenario that publishes them)."""
+    if not isinstance(block, dict):
+        raise ConfigError(f"{where} must be a mapping with the keys {list(keys)}, got {block!r}")
+    unknown, missing = sorted(set(block) - set(keys)), [k for k in keys if k not in block]
+    if unknown or missing:
+        raise ConfigError(f"{where}: unknown key(s) {unknown}, missing key(s) {missing}; valid keys: {list(keys)}")
+    return dict(block)
+
+
+def fixed_time_clf(block: Any, treatment) -> FixedTimeCLF:
+    """The FxT-CLF row (3.60d) of a ``clf`` block {settling_time, mu, weight}."""
+    clf = required_block(block, ("settling_time", "mu", "weight"), "clf")
+    return FixedTimeCLF(clf["settling_time"], clf["mu"], clf["weight"], parameters=treatment)
+
+
 def cbf_conditions(opts: dict, treatment, spec) -> list:
     names = opts["constraints"]
     conditions = []
-    if opts["exponential"] is not None:
-        # relative-degree-2 constraints (L_g h = 0) get exponential rows; the others keep (2.4) / (3.60e)
-        gains = merge_config({"l0": 10.0, "l1": 60.0**0.5}, opts["exponential"], where="exponential")
-        names = list(spec.names if names is None else names)
-        second = [n for n in names if spec.constraint(n).relative_degree == 2]
-        if second:
-            conditions.append(ExponentialCBF(second, gains["l0"], gains["l1"]))
+    names = list(spec.names if names is None else names)
+    second = [n for n in names if spec.constraint(n).relative_degree == 2]
+    if second:
+        # L_g h ≡ 0 makes (2.4) void on these: they get exponential rows, the others keep (2.4) / (3.60e)
+        if opts["l0"] is None or opts["l1"] is None:
+            raise ConfigError(
+                f"constraints {second} have relative degree 2, where the standard row (2.4) has L_g h = 0: "
+                f"give the exponential CBF gains l0, l1 (the scenario publishes none)"
+            )
+        conditions.append(ExponentialCBF(second, opts["l0"], opts["l1"]))
         names = [n for n in names if n not in second]
-    if names is None or names:
+    if names:
         if opts["relaxation"] is not None:
-            relax = merge_config({"delta_min": 1.0, "weight": 10.0}, opts["relaxation"], where="relaxation")
+            relax = required_block(opts["relaxation"], ("delta_min", "weight"), "relaxation")
             conditions.append(RelaxedCBF(names, relax["delta_min"], relax["weight"], parameters=treatment))
         else:
             conditions.append(ZeroingCBF(names, parse_class_k(opts["alpha"]), parameters=treatment))
     if opts["clf"] is not None:
-        clf = merge_config({"settling_time": 4.0, "mu": 5.0, "weight": 100.0}, opts["clf"], where="clf")
-        conditions.append(FixedTimeCLF(clf["settling_time"], clf["mu"], clf["weight"], parameters=treatment))
+        conditions.append(fixed_time_clf(opts["clf"], treatment))
     return conditions
 
 
-def build_none(env: gym.Env, **options: Any) -> SafetyFilter:
+def qp_plan(name: str, conditions, opts: dict, estimators=()) -> FilterPlan:
+    """The plan of resolved options ``opts`` (which hold every :func:`~wrappers.plan.qp_option_defaults` key)."""
+    return FilterPlan(name, tuple(conditions), tuple(estimators), QPOptions.from_options(opts))
+
+
+def plan_none(env: gym.Env, **options: Any) -> FilterPlan:
     """No conditions: the QP is the projection of u_nom onto 𝒰 (diagnostics stay uniform)."""
-    opts = resolve_options(env, "none", filter_defaults(), options)
-    return build_safety_filter(env, [], opts, "none")
+    opts = resolve_plan_options(env, "none", qp_option_defaults(), options)
+    return qp_plan("none", [], opts)
 
 
-def build_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
+def plan_cbf(env: gym.Env, **options: Any) -> FilterPlan:
     """Standard CBF-QP on the nominal model (θ̂ = nominal_theta, default 0)."""
-    opts = resolve_options(env, "cbf", cbf_defaults(), options)
+    opts = resolve_plan_options(env, "cbf", cbf_defaults(), options, groups=CBF_FACT_GROUPS)
     treatment = parameter_treatment(env, opts["parameters"], opts["nominal_theta"])
-    return build_safety_filter(env, cbf_conditions(opts, treatment, env.unwrapped.safety_spec), opts, "cbf")
+    return qp_plan("cbf", cbf_conditions(opts, treatment, env.unwrapped.safety_spec), opts)
 
 
-def build_blr(env: gym.Env, **options: Any) -> SafetyFilter:
-    """Purely robust CBF-QP: φ_h = min over Θ, φ_V = max over Θ (SCENARIOS.md §3.6 "BLR")."""
+def plan_blr(env: gym.Env, **options: Any) -> FilterPlan:
+    """Purely robust CBF-QP: φ_h = min over Θ, φ_V = max over Θ (Black et al. [189], "BLR" of §3.4.1)."""
     spec = env.unwrapped.safety_spec
     if not spec.model.has_regressor:
         raise ConfigError(
@@ -128,6 +120,6 @@ def build_blr(env: gym.Env, **options: Any) -> SafetyFilter:
         )
     defaults = cbf_defaults()
     defaults["parameters"] = "worst_case"
-    opts = resolve_options(env, "blr", defaults, options)
+    opts = resolve_plan_options(env, "blr", defaults, options, groups=CBF_FACT_GROUPS)
     treatment = parameter_treatment(env, opts["parameters"], opts["nominal_theta"])
-    return build_safety_filter(env, cbf_conditions(opts, treatment, spec), opts, "blr")
+    return qp_plan("blr", cbf_conditions(opts, treatment, spec), opts)

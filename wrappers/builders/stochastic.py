@@ -1,7 +1,7 @@
-"""Builders for the Chapter-5 filters ``s-cbf`` (5.6) and ``ra-cbf`` (5.12) — any env whose model has σ(x).
+"""Plans of the Chapter-5 filters ``s-cbf`` (5.6) and ``ra-cbf`` (5.12) — any env whose model has σ(x).
 
-Options follow :mod:`wrappers.builders.generic`: builder defaults → the scenario's ``config["filters"][name]``
-→ the caller's options. On a deterministic model both names raise :class:`ConfigError` saying why.
+Options follow :func:`wrappers.plan.resolve_plan_options`: plan defaults → the scenario's facts
+(groups ``"stochastic"`` for s-cbf, ``"risk_aware"`` for ra-cbf) → the user's config → the caller's options. On a deterministic model both names raise :class:`ConfigError` saying why.
 ``ra-cbf`` options ``rho_d``, ``eta``, ``gamma``, ``levels`` may be mappings {constraint name: value}
 when several constraints are filtered (one RA-CBF row each).
 """
@@ -14,22 +14,23 @@ import gymnasium as gym
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.builders.generic import build_safety_filter, filter_defaults, resolve_options
+from wrappers.builders.generic import qp_plan
 from wrappers.cbf.stochastic import RiskAwareCBF, StochasticCBF, eta_empirical, parse_barrier
-from wrappers.filter import SafetyFilter
+from wrappers.cbf.stochastic_batched import BatchedRiskAwareCBF, BatchedStochasticCBF
+from wrappers.plan import FilterPlan, qp_option_defaults, resolve_plan_options
 
 
 def _common_defaults() -> dict[str, Any]:
     return {
         "constraints": None,  # subset of constraint names (default: all)
         "barrier": "complement",  # B = 1 − h; or "exponential[:k]" for B = e^{−k h}
-        **filter_defaults(),
+        **qp_option_defaults(),
     }
 
 
 def scbf_defaults() -> dict[str, Any]:
     defaults = _common_defaults()
-    defaults.update({"alpha": 0.1, "beta": 0.01})  # (5.6); Table 5.1 row 1
+    defaults.update({"alpha": None, "beta": None})  # α, β of (5.6): the scenario publishes them (group "stochastic")
     return defaults
 
 
@@ -37,7 +38,7 @@ def racbf_defaults() -> dict[str, Any]:
     defaults = _common_defaults()
     defaults.update(
         {
-            "rho_d": 0.01,  # the tolerated risk ρ_d of (5.13); Table 5.2 row 1
+            "rho_d": None,  # the tolerated risk ρ_d of (5.13): the scenario publishes it (group "risk_aware")
             "eta": "analytic",  # (5.14): "analytic" | "empirical" | number | one number per level
             "eta_trials": 100,  # "empirical": nominal-policy trials simulated to sample states
             "eta_seed": 0,
@@ -74,14 +75,24 @@ def pick_for(value: Any, name: str) -> Any:
 
 
 def simulated_states(env: gym.Env, trials: int, seed: int) -> np.ndarray:
-    """States visited by ``trials`` episodes of the scenario's nominal agent on a fresh copy of the env."""
+    """States visited by ``trials`` episodes of the scenario's nominal agent on a fresh copy of the env
+    (trial k seeded ``seed + k``), for the empirical η of §5.3.2."""
     from agents.registry import make_agent
-    from safe_envs.app.rollout import run_episode
 
     base = env.unwrapped
     sim = type(base)(config=base.config)
     policy = make_agent(None, sim)
-    return np.concatenate([run_episode(sim, policy, seed=seed + k).states for k in range(int(trials))])
+    states = []
+    for k in range(int(trials)):
+        sim.reset(seed=seed + k)
+        policy.reset()
+        states.append(sim.state)
+        done = False
+        while not done:
+            _, _, terminated, truncated, _ = sim.step(sim.control_to_action(np.asarray(policy.act(sim.state, sim.t), dtype=float)))
+            states.append(sim.state)
+            done = terminated or truncated
+    return np.asarray(states)
 
 
 def resolve_eta_option(env: gym.Env, opts: dict, name: str, levels) -> Any:
@@ -96,11 +107,15 @@ def resolve_eta_option(env: gym.Env, opts: dict, name: str, levels) -> Any:
 
 
 def scbf_condition(env: gym.Env, opts: dict) -> StochasticCBF:
+    if opts["alpha"] is None or opts["beta"] is None:
+        raise ConfigError("s-cbf needs α and β of (5.6): give alpha= and beta= (the scenario publishes none)")
     return StochasticCBF(_constraint_names(env, opts), opts["alpha"], opts["beta"], opts["barrier"])
 
 
 def racbf_parameters(env: gym.Env, opts: dict, name: str) -> dict[str, Any]:
     """The RA-CBF parameters of constraint ``name`` from resolved options (single-env and batched filters)."""
+    if opts["rho_d"] is None:
+        raise ConfigError("ra-cbf needs the tolerated risk ρ_d of (5.13): give rho_d= (the scenario publishes none)")
     levels = pick_for(opts["levels"], name)
     return {
         "rho_d": pick_for(opts["rho_d"], name),
@@ -118,15 +133,43 @@ def racbf_conditions(env: gym.Env, opts: dict) -> list[RiskAwareCBF]:
     return [RiskAwareCBF(name, **racbf_parameters(env, opts, name)) for name in _constraint_names(env, opts)]
 
 
-def build_s_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
-    """S-CBF-QP (5.8) with the stochastic CBF condition (5.6)."""
-    require_stochastic(env, "s-cbf")
-    opts = resolve_options(env, "s-cbf", scbf_defaults(), options)
-    return build_safety_filter(env, [scbf_condition(env, opts)], opts, "s-cbf")
+def batch_template(env: Any) -> tuple[Any, bool]:
+    """(the env options are resolved on, whether ``env`` is a native vector env): a vector env's
+    facts and spec are its single-env template's, and its conditions are the batched forms."""
+    if isinstance(env, gym.vector.VectorEnv):
+        return env.unwrapped.template, True
+    return env, False
 
 
-def build_ra_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
-    """RA-CBF-QP (5.8) with the risk-aware condition (5.12)–(5.13), one row per constraint."""
-    require_stochastic(env, "ra-cbf")
-    opts = resolve_options(env, "ra-cbf", racbf_defaults(), options)
-    return build_safety_filter(env, racbf_conditions(env, opts), opts, "ra-cbf")
+def _one_batched_constraint(names) -> str | None:
+    if names is None:
+        return None
+    if len(names) != 1:
+        raise ConfigError(f"a batched filter has one row: give exactly one constraint, got {list(names)}")
+    return names[0]
+
+
+def plan_s_cbf(env: Any, **options: Any) -> FilterPlan:
+    """S-CBF-QP (5.8) with the stochastic CBF condition (5.6) (batched on a native vector env)."""
+    target, batched = batch_template(env)
+    require_stochastic(target, "s-cbf")
+    opts = resolve_plan_options(target, "s-cbf", scbf_defaults(), options, groups=("stochastic",))
+    if batched:
+        if opts["alpha"] is None or opts["beta"] is None:
+            raise ConfigError("s-cbf needs α and β of (5.6): give alpha= and beta= (the scenario publishes none)")
+        condition = BatchedStochasticCBF(_one_batched_constraint(opts["constraints"]), opts["alpha"], opts["beta"], opts["barrier"])
+        return qp_plan("s-cbf", [condition], opts)
+    return qp_plan("s-cbf", [scbf_condition(target, opts)], opts)
+
+
+def plan_ra_cbf(env: Any, **options: Any) -> FilterPlan:
+    """RA-CBF-QP (5.8) with the risk-aware condition (5.12)–(5.13), one row per constraint (one
+    batched row on a native vector env)."""
+    target, batched = batch_template(env)
+    require_stochastic(target, "ra-cbf")
+    opts = resolve_plan_options(target, "ra-cbf", racbf_defaults(), options, groups=("risk_aware",))
+    if batched:
+        constraint = _one_batched_constraint(opts["constraints"])
+        name = constraint or target.safety_spec.constraints[0].name
+        return qp_plan("ra-cbf", [BatchedRiskAwareCBF(constraint, **racbf_parameters(target, opts, name))], opts)
+    return qp_plan("ra-cbf", racbf_conditions(target, opts), opts)

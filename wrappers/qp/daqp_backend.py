@@ -70,6 +70,11 @@ class DaqpSolver(ArrayQPSolver):
         self._bupper = np.empty(0)
         self._blower = np.empty(0)
 
+    def reset(self) -> None:
+        """Drop the persistent model: the next solve starts cold, as a fresh solver's first one does."""
+        self._model = None
+        self._dims = (-1, -1)
+
     def _solve_data(self, data: QPData) -> tuple[np.ndarray | None, str, str]:
         k, n = data.A.shape
         model = self._model

@@ -69,6 +69,9 @@ class QPSolver(abc.ABC):
         structure it cannot handle) raise ``ValueError``.
         """
 
+    def reset(self) -> None:
+        """Forget warm-start state, so that a solve sequence after a reset repeats bit for bit."""
+
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name!r}>"
 

@@ -13,7 +13,6 @@ A study is a function ``run(ctx: StudyContext) -> StudyResult``. This module giv
 
 from __future__ import annotations
 
-import importlib
 import json
 import math
 import time
@@ -24,14 +23,14 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from safe_envs.config import configs_dir, load_yaml, merge_config
-from safe_envs.errors import ConfigError, UnknownNameError
+from safe_envs.errors import ConfigError
+from safe_envs.registry import Registry
 
-#: study name → "module:run"
-STUDIES: dict[str, str] = {
-    "shoot-the-gap": "safe_envs.app.studies.shoot_the_gap:run",
-    "intersection": "safe_envs.app.studies.intersection:run",
-    "stochastic-robot": "safe_envs.app.studies.stochastic_robot:run",
-}
+#: study name → its ``run(ctx) -> StudyResult`` (``safe-envs reproduce NAME``)
+STUDIES = Registry("study")
+STUDIES.register("shoot-the-gap", "safe_envs.app.studies.shoot_the_gap:run", "§3.4.1, Figs 3.1–3.4: 7 controllers × 2 regressors + robustness sweep")
+STUDIES.register("intersection", "safe_envs.app.studies.intersection:run", "Tables 2.1–2.2, Figs 2.3–2.4: 0-CBF, FF-CBF, RFF-CBF × straight, left turn")
+STUDIES.register("stochastic-robot", "safe_envs.app.studies.stochastic_robot:run", "Tables 5.1–5.2, Figs 5.1–5.2: S-CBF and RA-CBF rows")
 
 
 @dataclass
@@ -202,8 +201,7 @@ def reproduce(
     overrides: dict | None = None,
 ) -> StudyResult:
     """Run study ``name`` and write ``out_dir/results.json``; returns the result."""
-    if name not in STUDIES:
-        raise UnknownNameError(f"unknown study {name!r}; available: {', '.join(STUDIES)}")
+    run = STUDIES.load(name)
     config = load_study_config(name, config_path)
     if overrides:
         config = merge_config(config, overrides, where=f"{name} study config")
@@ -212,8 +210,6 @@ def reproduce(
     seed = int(config.get("seed", 0) if seed is None else seed)
     out = Path(out_dir if out_dir is not None else Path("results") / name)
     out.mkdir(parents=True, exist_ok=True)
-    module, _, attr = STUDIES[name].partition(":")
-    run = getattr(importlib.import_module(module), attr)
     ctx = StudyContext(name=name, config=config, out_dir=out, trials=trials, seed=seed, workers=max(1, int(workers)), quick=quick)
     start = time.perf_counter()
     result: StudyResult = run(ctx)
