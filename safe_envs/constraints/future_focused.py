@@ -24,7 +24,6 @@ The CBF rows over these barriers are :class:`wrappers.cbf.future_focused.Collisi
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,48 +70,74 @@ def smooth_step(s: np.ndarray, delta: float, k: float) -> tuple[np.ndarray, np.n
     return 0.5 + 0.5 * th, 0.5 * k * (1.0 - th * th)
 
 
-def _tau_core(xi: np.ndarray, nu: np.ndarray, horizon: Horizon):
-    """τ̂ (2.18)–(2.19), ∂τ̂/∂ξ, ∂τ̂/∂ν and ξ·ν, ν·ν on component-first arrays ξ, ν of shape (2, ...)."""
-    a = xi[0] * nu[0] + xi[1] * nu[1]
-    b = nu[0] * nu[0] + nu[1] * nu[1]
+def ff_components(x0, x1, n0, n1, d2, horizon: Horizon, tanh=np.tanh) -> tuple:
+    """(h_τ̂, ∂h/∂ξ, ∂h/∂ν, h0, τ̂, ∂τ̂/∂ξ, ∂τ̂/∂ν) of the FF-CBF (2.17)–(2.20), component by component.
+
+    The one reference form of the barrier: ξ = (x0, x1), ν = (n0, n1) and d2 = (2R)² are floats (with
+    ``tanh=math.tanh``, the single-state hot path) or arrays of one batch shape (``np.tanh``); the
+    gradients come back as (component 0, component 1) pairs.
+    """
+    a = x0 * n0 + x1 * n1  # ξ·ν
+    b = n0 * n0 + n1 * n1  # ν·ν
     den = b + horizon.eps
     ts = -a / den  # τ̂* (2.19)
-    k0, dk0 = smooth_step(ts, 0.0, horizon.k)
-    tb = horizon.tau_bar - ts
-    kb, dkb = smooth_step(ts, horizon.tau_bar, horizon.k)
+    k, tau_bar = horizon.k, horizon.tau_bar
+    th0 = tanh(k * ts)  # K_0, K_τ̄ of (2.18): K_δ(s) = ½ + ½ tanh(k(s − δ))
+    thb = tanh(k * (ts - tau_bar))
+    k0, dk0 = 0.5 + 0.5 * th0, 0.5 * k * (1.0 - th0 * th0)
+    kb, dkb = 0.5 + 0.5 * thb, 0.5 * k * (1.0 - thb * thb)
+    tb = tau_bar - ts
     tau = ts * k0 + tb * kb
     dtau_dts = k0 - kb + ts * dk0 + tb * dkb
     # ∂τ̂*/∂ξ = −ν/den, ∂τ̂*/∂ν = −ξ/den + 2(ξ·ν)ν/den²
     c1 = -dtau_dts / den
-    dt_xi = c1 * nu
-    dt_nu = c1 * xi + (2.0 * a * dtau_dts / (den * den)) * nu
-    return tau, dt_xi, dt_nu, a, b
-
-
-def _ff_core(xi: np.ndarray, nu: np.ndarray, distance, horizon: Horizon):
-    """(h_τ̂, ∂h/∂ξ, ∂h/∂ν, h0, τ̂, ∂τ̂/∂ξ, ∂τ̂/∂ν) of (2.17) on component-first arrays (2, ...)."""
-    tau, dt_xi, dt_nu, a, b = _tau_core(xi, nu, horizon)
-    h0 = xi[0] * xi[0] + xi[1] * xi[1] - distance**2
+    c2 = 2.0 * a * dtau_dts / (den * den)
+    dxi = (c1 * n0, c1 * n1)
+    dnu = (c1 * x0 + c2 * n0, c1 * x1 + c2 * n1)
+    h0 = x0 * x0 + x1 * x1 - d2
     h = h0 + 2.0 * tau * a + tau * tau * b
     w = 2.0 * a + 2.0 * tau * b  # ∂h/∂τ̂ = 2(ξ + ντ̂)·ν
     t2 = 2.0 * tau
-    h_xi = 2.0 * xi + t2 * nu + w * dt_xi
-    h_nu = t2 * xi + (t2 * tau) * nu + w * dt_nu
-    return h, h_xi, h_nu, h0, tau, dt_xi, dt_nu
+    t22 = t2 * tau
+    h_xi = (2.0 * x0 + t2 * n0 + w * dxi[0], 2.0 * x1 + t2 * n1 + w * dxi[1])
+    h_nu = (t2 * x0 + t22 * n0 + w * dnu[0], t2 * x1 + t22 * n1 + w * dnu[1])
+    return h, h_xi, h_nu, h0, tau, dxi, dnu
+
+
+def rff_components(x0, x1, n0, n1, d2, horizon: Horizon, relaxation: Relaxation, tanh=np.tanh, maximum=np.maximum) -> tuple:
+    """(H, ∂H/∂ξ, ∂H/∂ν, h0, τ̂) of the RFF-CBF H = h_τ̂ + k0(τ̂)·h0 (2.23), as :func:`ff_components`
+    (floats with ``math.tanh``, ``max``; arrays with the numpy defaults).
+
+    k0 = c·max(τ̂ − 1, ε0) (§2.3.1); its gradient is that of τ̂ where the max does not saturate and
+    zero where it does (exact off the kink). ``mode="constant"``: k0 = c (the rover experiment).
+    """
+    h, h_xi, h_nu, h0, tau, dxi, dnu = ff_components(x0, x1, n0, n1, d2, horizon, tanh)
+    gain = relaxation.gain
+    if relaxation.mode == "constant":
+        g2 = 2.0 * gain
+        return h + gain * h0, (h_xi[0] + g2 * x0, h_xi[1] + g2 * x1), h_nu, h0, tau
+    over = tau - relaxation.offset
+    k0 = gain * maximum(over, relaxation.floor)
+    dkh = gain * (over > relaxation.floor) * h0  # ∂k0/∂τ̂·h0
+    k2 = 2.0 * k0
+    H_xi = (h_xi[0] + k2 * x0 + dkh * dxi[0], h_xi[1] + k2 * x1 + dkh * dxi[1])
+    H_nu = (h_nu[0] + dkh * dnu[0], h_nu[1] + dkh * dnu[1])
+    return h + k0 * h0, H_xi, H_nu, h0, tau
+
+
+def _pairs(*components) -> tuple:
+    """Component pairs (c0, c1) of arrays → component-first arrays (2, ...)."""
+    return tuple(np.stack(c) if isinstance(c, tuple) else c for c in components)
+
+
+def _ff_core(xi: np.ndarray, nu: np.ndarray, distance, horizon: Horizon):
+    """:func:`ff_components` on component-first arrays ξ, ν of shape (2, ...)."""
+    return _pairs(*ff_components(xi[0], xi[1], nu[0], nu[1], np.asarray(distance, dtype=float) ** 2, horizon))
 
 
 def _rff_core(xi: np.ndarray, nu: np.ndarray, distance, horizon: Horizon, relaxation: Relaxation):
-    """(H, ∂H/∂ξ, ∂H/∂ν, h0, τ̂) of H = h_τ̂ + k0(τ̂)·h0 (2.23) on component-first arrays (2, ...)."""
-    h, h_xi, h_nu, h0, tau, dt_xi, dt_nu = _ff_core(xi, nu, distance, horizon)
-    if relaxation.mode == "constant":
-        return h + relaxation.gain * h0, h_xi + (2.0 * relaxation.gain) * xi, h_nu, h0, tau
-    over = tau - relaxation.offset
-    k0 = relaxation.gain * np.maximum(over, relaxation.floor)  # 0.1·max(τ̂ − 1, ε) (§2.3.1)
-    dkh = relaxation.gain * (over > relaxation.floor) * h0  # ∂k0/∂τ̂·h0 (zero where the max saturates)
-    H = h + k0 * h0
-    H_xi = h_xi + (2.0 * k0) * xi + dkh * dt_xi
-    H_nu = h_nu + dkh * dt_nu
-    return H, H_xi, H_nu, h0, tau
+    """:func:`rff_components` on component-first arrays ξ, ν of shape (2, ...)."""
+    return _pairs(*rff_components(xi[0], xi[1], nu[0], nu[1], np.asarray(distance, dtype=float) ** 2, horizon, relaxation))
 
 
 def _first(v: np.ndarray) -> np.ndarray:
@@ -126,7 +151,7 @@ def _last(v: np.ndarray) -> np.ndarray:
 
 def tau_hat_terms(xi: np.ndarray, nu: np.ndarray, horizon: Horizon):
     """τ̂ (2.18) and its gradients ∂τ̂/∂ξ, ∂τ̂/∂ν; inputs (..., 2)."""
-    tau, dt_xi, dt_nu, _, _ = _tau_core(_first(xi), _first(nu), horizon)
+    _, _, _, _, tau, dt_xi, dt_nu = _ff_core(_first(xi), _first(nu), 0.0, horizon)
     return tau, _last(dt_xi), _last(dt_nu)
 
 
@@ -143,52 +168,6 @@ def relaxed_terms(xi: np.ndarray, nu: np.ndarray, distance, horizon: Horizon, re
     """(H, ∂H/∂ξ, ∂H/∂ν, h0, τ̂) of the RFF-CBF H = h_τ̂ + k0(τ̂)·h0 (2.23)."""
     H, H_xi, H_nu, h0, tau = _rff_core(_first(xi), _first(nu), distance, horizon, relaxation)
     return H, _last(H_xi), _last(H_nu), h0, tau
-
-
-def _ff_scalar(x0: float, x1: float, n0: float, n1: float, d2: float, horizon: Horizon) -> tuple:
-    """One pair's (h_τ̂, ∂h/∂ξ, ∂h/∂ν, h0, τ̂, ∂τ̂/∂ξ, ∂τ̂/∂ν) of (2.17)–(2.19) on floats (as :func:`_ff_core`)."""
-    a = x0 * n0 + x1 * n1
-    b = n0 * n0 + n1 * n1
-    den = b + horizon.eps
-    ts = -a / den  # τ̂* (2.19)
-    k, tau_bar = horizon.k, horizon.tau_bar
-    th0 = math.tanh(k * ts)  # K_0, K_τ̄ of (2.18)
-    thb = math.tanh(k * (ts - tau_bar))
-    k0, dk0 = 0.5 + 0.5 * th0, 0.5 * k * (1.0 - th0 * th0)
-    kb, dkb = 0.5 + 0.5 * thb, 0.5 * k * (1.0 - thb * thb)
-    tb = tau_bar - ts
-    tau = ts * k0 + tb * kb
-    dtau_dts = k0 - kb + ts * dk0 + tb * dkb
-    c1 = -dtau_dts / den
-    c2 = 2.0 * a * dtau_dts / (den * den)
-    dxi = (c1 * n0, c1 * n1)
-    dnu = (c1 * x0 + c2 * n0, c1 * x1 + c2 * n1)
-    h0 = x0 * x0 + x1 * x1 - d2
-    h = h0 + 2.0 * tau * a + tau * tau * b
-    w = 2.0 * a + 2.0 * tau * b
-    t2 = 2.0 * tau
-    t22 = t2 * tau
-    h_xi = (2.0 * x0 + t2 * n0 + w * dxi[0], 2.0 * x1 + t2 * n1 + w * dxi[1])
-    h_nu = (t2 * x0 + t22 * n0 + w * dnu[0], t2 * x1 + t22 * n1 + w * dnu[1])
-    return h, h_xi, h_nu, h0, tau, dxi, dnu
-
-
-def _rff_scalar(x0: float, x1: float, n0: float, n1: float, d2: float, horizon: Horizon, relaxation: Relaxation) -> tuple:
-    """One pair's (H, ∂H/∂ξ, ∂H/∂ν, h0, τ̂) of (2.23) on floats (as :func:`_rff_core`)."""
-    h, h_xi, h_nu, h0, tau, dxi, dnu = _ff_scalar(x0, x1, n0, n1, d2, horizon)
-    gain = relaxation.gain
-    if relaxation.mode == "constant":
-        g2 = 2.0 * gain
-        return h + gain * h0, (h_xi[0] + g2 * x0, h_xi[1] + g2 * x1), h_nu, h0, tau
-    over = tau - relaxation.offset
-    if over > relaxation.floor:
-        k0, dkh = gain * over, gain * h0
-    else:
-        k0, dkh = gain * relaxation.floor, 0.0
-    k2 = 2.0 * k0
-    H_xi = (h_xi[0] + k2 * x0 + dkh * dxi[0], h_xi[1] + k2 * x1 + dkh * dxi[1])
-    H_nu = (h_nu[0] + dkh * dnu[0], h_nu[1] + dkh * dnu[1])
-    return h + k0 * h0, H_xi, H_nu, h0, tau
 
 
 def _state_gradient(base: PairDistance, x: np.ndarray, g_xi: np.ndarray, g_nu: np.ndarray) -> np.ndarray:

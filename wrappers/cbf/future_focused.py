@@ -9,6 +9,7 @@ barrier objects).
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -19,9 +20,9 @@ from safe_envs.constraints.future_focused import (
     Relaxation,
     RelaxedFutureFocusedBarrier,
     _ff_core,
-    _ff_scalar,
     _rff_core,
-    _rff_scalar,
+    ff_components,
+    rff_components,
 )
 from safe_envs.constraints.collision import PairDistance
 from safe_envs.constraints.turning import TurningFutureFocusedBarrier
@@ -109,14 +110,14 @@ class CollisionCBF(Condition):
         return self._rows_vectorized(ctx)
 
     def _rows_floats(self, ctx: StepContext) -> ConditionRows:
-        """The rows of a few pairs on Python floats (the same formulas as :meth:`_rows_vectorized`)."""
+        """The rows of a few pairs on Python floats (the same reference form as :meth:`_rows_vectorized`)."""
         hz, rl, ff = self.horizon, self.relaxation, self.barrier == "ff"
         hs, h0s, lfs, lgs = [], [], [], []
         for (x0, x1, n0, n1, af0, af1, agx, agy), d2 in zip(self._geometry.evaluate_floats(ctx), self._geometry.distance_sq):
             if ff:
-                h, h_xi, h_nu, h0 = _ff_scalar(x0, x1, n0, n1, d2, hz)[:4]
+                h, h_xi, h_nu, h0 = ff_components(x0, x1, n0, n1, d2, hz, math.tanh)[:4]
             else:
-                h, h_xi, h_nu, h0, _ = _rff_scalar(x0, x1, n0, n1, d2, hz, rl)
+                h, h_xi, h_nu, h0, _ = rff_components(x0, x1, n0, n1, d2, hz, rl, math.tanh, max)
             hs.append(h)
             h0s.append(h0)
             lfs.append(h_xi[0] * n0 + h_xi[1] * n1 + h_nu[0] * af0 + h_nu[1] * af1)  # (2.20)
