@@ -50,14 +50,18 @@ class EpisodeTotals:
 
     def __init__(self, num_envs: int | None = None) -> None:
         self.num_envs = num_envs
-        self.reset()
+        self.totals: dict[str, Any] = self._zeros()
+
+    def _zeros(self) -> dict[str, Any]:
+        if self.num_envs is None:
+            return {"steps": 0, "interventions": 0, "infeasible_steps": 0, "cost_sum": 0.0}
+        n = self.num_envs
+        return {"steps": np.zeros(n, np.int64), "interventions": np.zeros(n, np.int64), "infeasible_steps": np.zeros(n, np.int64), "cost_sum": np.zeros(n)}
 
     def reset(self, mask: np.ndarray | None = None) -> None:
-        if self.num_envs is None:
-            self.totals: dict[str, Any] = {"steps": 0, "interventions": 0, "infeasible_steps": 0, "cost_sum": 0.0}
-        elif mask is None or not hasattr(self, "totals"):
-            n = self.num_envs
-            self.totals = {"steps": np.zeros(n, np.int64), "interventions": np.zeros(n, np.int64), "infeasible_steps": np.zeros(n, np.int64), "cost_sum": np.zeros(n)}
+        """Zero the totals (for a batch: of the sub-envs in ``mask``; all when None)."""
+        if self.num_envs is None or mask is None:
+            self.totals = self._zeros()
         else:
             for v in self.totals.values():
                 v[mask] = 0
