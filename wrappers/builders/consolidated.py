@@ -3,7 +3,7 @@
 Options (thesis symbols): ``alpha`` — α of the C-CBF condition (6.14) (``"linear:1"``, ``"cubic:0.1"``
 for γH³ of §6.4.1.1, ``"power5:0.9"`` for the author's reach-avoid 0.9·H⁵); ``w0`` — initial weights
 (a number or one per constraint); ``w_min``/``w_max`` — the weight bounds of (6.30)–(6.31);
-``weight_adaptation`` — a name in :data:`wrappers.registry.WEIGHT_ADAPTATIONS` (default
+``weight_adaptation`` — a name in the registry :data:`wrappers.registry.WEIGHT_ADAPTATIONS` (default
 ``"predictor-corrector"``, (6.35)); ``adaptation`` — keyword options of that law's class.
 A scenario publishes its thesis values in ``filter_facts["consolidated"]``.
 """
@@ -50,7 +50,7 @@ def parse_ccbf_alpha(spec: Any) -> ClassK:
 
 def plan_c_cbf(env: Any, **options: Any) -> FilterPlan:
     """The C-CBF-QP (6.46) with ẇ from the named weight-adaptation law."""
-    from wrappers.registry import make_weight_adaptation
+    from wrappers.registry import WEIGHT_ADAPTATIONS
 
     # the law's options are checked by its constructor, so the caller may add keys the facts lack
     options = dict(options)
@@ -67,7 +67,11 @@ def plan_c_cbf(env: Any, **options: Any) -> FilterPlan:
         spec.constraint(n)
     if not isinstance(opts["adaptation"], dict):
         raise ConfigError(f"c-cbf option 'adaptation' must be a mapping of the law's options, got {opts['adaptation']!r}")
-    law = make_weight_adaptation(opts["weight_adaptation"], **opts["adaptation"])
+    law_class = WEIGHT_ADAPTATIONS.load(opts["weight_adaptation"])
+    try:
+        law = law_class(**opts["adaptation"])
+    except TypeError as exc:
+        raise ConfigError(f"c-cbf weight adaptation {opts['weight_adaptation']!r}: {exc}") from None
     multiplier = None
     if opts["alpha_multiplier"] is not None:
         m = merge_config({"target": 1.0, "weight": 1.0, "max": 1e6}, opts["alpha_multiplier"], where="filters.c-cbf.alpha_multiplier")
