@@ -67,7 +67,7 @@ def fixed_time_clf(block: Any, treatment) -> FixedTimeCLF:
     return FixedTimeCLF(clf["settling_time"], clf["mu"], clf["weight"], parameters=treatment)
 
 
-def cbf_conditions(opts: dict, treatment, spec) -> list:
+def cbf_conditions(opts: dict, treatment, spec, name: str = "cbf") -> list:
     names = opts["constraints"]
     conditions = []
     names = list(spec.names if names is None else names)
@@ -76,7 +76,7 @@ def cbf_conditions(opts: dict, treatment, spec) -> list:
         # L_g h ≡ 0 makes (2.4) void on these: they get exponential rows, the others keep (2.4) / (3.60e)
         if opts["l0"] is None or opts["l1"] is None:
             raise ConfigError(
-                f"constraints {second} have relative degree 2, where the standard row (2.4) has L_g h = 0: "
+                f"'{name}': constraints {second} have relative degree 2, where the standard row (2.4) has L_g h = 0: "
                 f"give the exponential CBF gains l0, l1 (the scenario publishes none)"
             )
         conditions.append(ExponentialCBF(second, opts["l0"], opts["l1"]))
@@ -122,4 +122,4 @@ def plan_blr(env: gym.Env, **options: Any) -> FilterPlan:
     defaults["parameters"] = "worst_case"
     opts = resolve_plan_options(env, "blr", defaults, options, groups=CBF_FACT_GROUPS)
     treatment = parameter_treatment(env, opts["parameters"], opts["nominal_theta"])
-    return qp_plan("blr", cbf_conditions(opts, treatment, spec), opts)
+    return qp_plan("blr", cbf_conditions(opts, treatment, spec, "blr"), opts)
