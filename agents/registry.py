@@ -18,6 +18,7 @@ _AGENTS: dict[str, tuple[str, str]] = {
     "bicycle-lqr": ("agents.bicycle_lqr:BicycleLQRTracker", "Appendix-A LQR goal tracking for a bicycle"),
     "sb3": ("agents.sb3:SB3Policy", "a trained Stable-Baselines3 model (path=..., algorithm=...; the 'rl' extra)"),
     "intersection-lqr": ("agents.intersection_lqr:IntersectionLQR", "Appendix-A LQR per vehicle on intersection routes / rover goals"),
+    "merge-lqr": ("agents.merge_lqr:MergeLQR", "Appendix-A LQR to a target lane at a desired speed (highway merge, §5.3.2)"),
 }
 
 

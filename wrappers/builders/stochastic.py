@@ -17,6 +17,7 @@ from safe_envs.errors import ConfigError
 from wrappers.builders.generic import build_safety_filter, filter_defaults, resolve_options
 from wrappers.cbf.stochastic import RiskAwareCBF, StochasticCBF, eta_empirical, parse_barrier
 from wrappers.filter import SafetyFilter
+from wrappers.plan import resolve_plan_options
 
 
 def _common_defaults() -> dict[str, Any]:
@@ -128,5 +129,5 @@ def build_s_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
 def build_ra_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
     """RA-CBF-QP (5.8) with the risk-aware condition (5.12)–(5.13), one row per constraint."""
     require_stochastic(env, "ra-cbf")
-    opts = resolve_options(env, "ra-cbf", racbf_defaults(), options)
+    opts = resolve_plan_options(env, "ra-cbf", racbf_defaults(), options, groups=("risk_aware",))
     return build_safety_filter(env, racbf_conditions(env, opts), opts, "ra-cbf")

@@ -1,0 +1,90 @@
+"""The road barrier of the highway merge (thesis §5.3.2): stay inside the lane band you are on.
+
+A straight band of the plane is described vertically: its centre line y = y_l + x·tanθ and its
+vertical half-extent a = w/(2cosθ) for a band of width w at the angle θ (:class:`LaneBand`).
+With the predicted lateral position ŷ(τ) = y + ẏ(z)·τ (ẏ the bicycle's (5.24) ẏ, x not predicted,
+as the thesis writes it) the barrier is
+
+    h_{r,0}(z, τ) = a² − (ŷ(τ) − y_l − x·tanθ)²,        h_r(z) = h_{r,0}(z, 0) + h_{r,0}(z, 1),
+
+positive exactly when ŷ(τ) lies inside the band. The thesis prints h_{r,0} = −(x tanθ + w/(2cosθ) −
+(ŷ − y_l))², which is ≤ 0 everywhere (so B_r = e^{−h_r} ≥ 1 would never be safe); the form above
+moves the half-width out of the square, the band the printed expression's terms describe (the
+author's prototype used the equivalent product (upper − y)(y − lower); docs/highway_merge.md §Road).
+
+:class:`RoadBarrier` switches band by the ego's y: the highway band (both lanes) on or above the
+highway's lower edge, the on-ramp's band below it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from safe_envs.constraints.base import Constraint
+
+X, Y, PSI, BETA, V = range(5)
+
+
+@dataclass(frozen=True)
+class LaneBand:
+    """|y − y_l − x·tanθ| ≤ a: ``offset`` y_l, ``slope`` tanθ, ``half_height`` a = w/(2cosθ)."""
+
+    offset: float
+    slope: float
+    half_height: float
+
+    def lateral(self, x, y):
+        """y − y_l − x·tanθ: the vertical offset from the band's centre line."""
+        return np.asarray(y) - self.offset - np.asarray(x) * self.slope
+
+
+def lateral_velocity(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ẏ = v(sinψ + cosψ tanβ) of (5.24) and its gradient over z = [x y ψ β v], shape (..., 5)."""
+    psi, beta, v = z[..., PSI], z[..., BETA], z[..., V]
+    c, s, tb = np.cos(psi), np.sin(psi), np.tan(beta)
+    ydot = v * (s + c * tb)
+    grad = np.zeros(z.shape)
+    grad[..., PSI] = v * (c - s * tb)
+    grad[..., BETA] = v * c / np.cos(beta) ** 2
+    grad[..., V] = s + c * tb
+    return ydot, grad
+
+
+class RoadBarrier(Constraint):
+    """h_r(z) = Σ_τ h_{r,0}(z, τ) over the band the ego is on (thesis §5.3.2, see the module docstring)."""
+
+    def __init__(self, name: str, highway: LaneBand, ramp: LaneBand, switch_y: float, taus: Sequence[float] = (0.0, 1.0)) -> None:
+        self.name = name
+        self.highway, self.ramp = highway, ramp
+        self.switch_y = float(switch_y)
+        self.taus = tuple(float(t) for t in taus)
+
+    def _bands(self, z: np.ndarray):
+        """Per state: (y_l, tanθ, a) of the band the ego is on."""
+        on_hw = z[..., Y] >= self.switch_y
+        pick = lambda a, b: np.where(on_hw, a, b)  # noqa: E731
+        return pick(self.highway.offset, self.ramp.offset), pick(self.highway.slope, self.ramp.slope), pick(self.highway.half_height, self.ramp.half_height)
+
+    def _terms(self, z):
+        z = np.asarray(z, dtype=float)
+        offset, slope, a = self._bands(z)
+        ydot, dydot = lateral_velocity(z)
+        value = np.zeros(z.shape[:-1])
+        grad = np.zeros(z.shape)
+        for tau in self.taus:
+            d = z[..., Y] + ydot * tau - offset - z[..., X] * slope
+            value = value + a * a - d * d
+            dd = tau * dydot
+            dd[..., X] -= slope
+            dd[..., Y] += 1.0
+            grad = grad - 2.0 * d[..., None] * dd
+        return value, grad
+
+    def value(self, t, x):
+        return self._terms(x)[0]
+
+    def grad(self, t, x):
+        return self._terms(x)[1]
