@@ -54,49 +54,62 @@ def planar_velocity(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return vel, J
 
 
+class TrafficBarrierTerms:
+    """The rff-CBF terms against every vehicle at once, for the last (t, z) asked (one batched
+    :func:`relaxed_terms` call serves the value, gradient and ∂/∂t of all N barriers of a step)."""
+
+    def __init__(self, traffic: TrafficView, distance: float, horizon: Horizon, relaxation: Relaxation) -> None:
+        self.traffic = traffic
+        self.distance = float(distance)
+        self.horizon = horizon
+        self.relaxation = relaxation
+        self._key = None
+        self._terms = None
+
+    def vehicles_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(p_j(t), ṗ_j(t), p̈_j), arrays (N, 2), of the constant-acceleration prediction."""
+        tr = self.traffic
+        s = float(t) - tr.t
+        a = tr.accelerations
+        return tr.positions + tr.velocities * s + 0.5 * a * s * s, tr.velocities + a * s, a
+
+    def terms(self, t, z):
+        """(H, ∂H/∂ξ, ∂H/∂ν, h0, ∂ṗ_e/∂z, ṗ_j(t), p̈_j) with a vehicle axis before the last: H (..., N), ∂H/∂ξ (..., N, 2)."""
+        z = np.asarray(z, dtype=float)
+        key = (float(t), self.traffic.t, z.shape, z.tobytes(), self.traffic.positions.tobytes())
+        if key != self._key:
+            p, vj, a = self.vehicles_at(t)
+            vel, J = planar_velocity(z)
+            H, H_xi, H_nu, h0, _ = relaxed_terms(z[..., None, :2] - p, vel[..., None, :] - vj, self.distance, self.horizon, self.relaxation)
+            self._terms, self._key = (H, H_xi, H_nu, h0, J, vj, a), key
+        return self._terms
+
+
 class VehicleCollisionBarrier(Constraint):
     """h_ej(t, z): the rff-CBF between the ego and traffic vehicle ``index`` (module docstring)."""
 
     time_varying = True
 
-    def __init__(
-        self, name: str, traffic: TrafficView, index: int, distance: float, horizon: Horizon = Horizon(), relaxation: Relaxation = Relaxation(0.1, mode="constant")
-    ) -> None:
+    def __init__(self, name: str, bank: TrafficBarrierTerms, index: int) -> None:
         self.name = name
-        self.traffic = traffic
+        self.bank = bank
         self.index = int(index)
-        self.distance = float(distance)
-        self.horizon = horizon
-        self.relaxation = relaxation
-
-    def vehicle_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(p_j(t), ṗ_j(t), p̈_j) of the constant-acceleration prediction."""
-        tr, j = self.traffic, self.index
-        s = float(t) - tr.t
-        a = tr.accelerations[j]
-        return tr.positions[j] + tr.velocities[j] * s + 0.5 * a * s * s, tr.velocities[j] + a * s, a
-
-    def terms(self, t, z):
-        """(H, ∂H/∂ξ, ∂H/∂ν, h0, ∂ṗ_e/∂z, ṗ_j(t), p̈_j)."""
-        z = np.asarray(z, dtype=float)
-        p, vj, a = self.vehicle_at(t)
-        vel, J = planar_velocity(z)
-        H, H_xi, H_nu, h0, _ = relaxed_terms(z[..., :2] - p, vel - vj, self.distance, self.horizon, self.relaxation)
-        return H, H_xi, H_nu, h0, J, vj, a
 
     def value(self, t, x):
-        return self.terms(t, x)[0]
+        return self.bank.terms(t, x)[0][..., self.index]
 
     def separation(self, t, x):
         """h0 = ‖p_e − p_j‖² − d² (2.13): the physical collision constraint."""
-        return self.terms(t, x)[3]
+        return self.bank.terms(t, x)[3][..., self.index]
 
     def grad(self, t, x):
-        _, H_xi, H_nu, _, J, _, _ = self.terms(t, x)
-        out = np.einsum("...k,...kn->...n", H_nu, J)
-        out[..., :2] += H_xi
+        _, H_xi, H_nu, _, J, _, _ = self.bank.terms(t, x)
+        j = self.index
+        out = np.einsum("...k,...kn->...n", H_nu[..., j, :], J)
+        out[..., :2] += H_xi[..., j, :]
         return out
 
     def time_derivative(self, t, x):
-        _, H_xi, H_nu, _, _, vj, a = self.terms(t, x)
-        return -(H_xi @ vj) - H_nu @ a
+        _, H_xi, H_nu, _, _, vj, a = self.bank.terms(t, x)
+        j = self.index
+        return -(H_xi[..., j, :] @ vj[j]) - H_nu[..., j, :] @ a[j]

@@ -36,7 +36,7 @@ import numpy as np
 from gymnasium import spaces
 
 from safe_envs.constraints.future_focused import Horizon, Relaxation
-from safe_envs.constraints.moving_vehicle import VehicleCollisionBarrier
+from safe_envs.constraints.moving_vehicle import TrafficBarrierTerms, VehicleCollisionBarrier
 from safe_envs.constraints.road_band import RoadBarrier
 from safe_envs.dynamics.stochastic_bicycle import StochasticBicycle
 from safe_envs.env import SafeControlEnv
@@ -125,9 +125,8 @@ class HighwayMergeEnv(SafeControlEnv):
         horizon = Horizon(tau_bar=float(c["tau_bar"]))
         relaxation = Relaxation(float(c["relaxation_gain"]), mode="constant")
         road = RoadBarrier("road", self.road.highway_band, self.road.ramp_band, self.road.highway_lower_edge, c["road_taus"])
-        collisions = tuple(
-            VehicleCollisionBarrier(f"collision_{j + 1}", self.snapshot, j, float(c["collision_distance"]), horizon, relaxation) for j in range(n)
-        )
+        bank = TrafficBarrierTerms(self.snapshot, float(c["collision_distance"]), horizon, relaxation)
+        collisions = tuple(VehicleCollisionBarrier(f"collision_{j + 1}", bank, j) for j in range(n))
         return SafetySpec(
             model=StochasticBicycle(sigma_omega, sigma_a, float(c["lr"])),
             constraints=(road, *collisions),
