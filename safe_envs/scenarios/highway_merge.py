@@ -101,7 +101,8 @@ class HighwayMergeEnv(SafeControlEnv):
                     "road": {"rho_d": [0.001, 0.1, 0.25, 0.5, 0.6], "eta": list(ETA_ROAD)},
                     "collision": {"rho_d": [0.05, 0.15, 0.4, 0.5, 0.6], "eta": list(ETA_COLLISION)},
                 },
-                "filter_facts": {"risk_aware": {"barrier": "exponential", "levels": [0.2, 0.4, 0.6, 0.8, 1.0]}},  # B = e^{−h}, μ_i = i/5
+                # B = e^{−h}, μ_i = i/5; the 11 rows computed as one vectorized condition
+                "filter_facts": {"risk_aware": {"barrier": "exponential", "levels": [0.2, 0.4, 0.6, 0.8, 1.0], "stacked": True}},
                 "agent": {"name": "merge-lqr", "speed": 30.0, "target_lane": 0.0, "q": 100.0, "r": 1.0},
             }
         )

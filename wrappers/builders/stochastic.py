@@ -15,6 +15,7 @@ import numpy as np
 
 from safe_envs.errors import ConfigError
 from wrappers.builders.generic import build_safety_filter, filter_defaults, resolve_options
+from wrappers.cbf.cascaded_risk import StackedRiskAwareCBF
 from wrappers.cbf.stochastic import RiskAwareCBF, StochasticCBF, eta_empirical, parse_barrier
 from wrappers.filter import SafetyFilter
 from wrappers.plan import resolve_plan_options
@@ -47,6 +48,7 @@ def racbf_defaults() -> dict[str, Any]:
             "alpha": "linear:1.0",  # class-𝒦∞ α of (5.12) (not given by the thesis for §5.3.1)
             "levels": None,  # μ_1 < … < μ_k = 1: cascaded sub-level sets (Theorem 5.4)
             "convention": "thesis",  # level-crossing scale √2ηT ("thesis") or √(2T)η ("brownian")
+            "stacked": False,  # all rows in one vectorized condition (wrappers/cbf/cascaded_risk.py)
         }
     )
     return defaults
@@ -130,4 +132,7 @@ def build_ra_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
     """RA-CBF-QP (5.8) with the risk-aware condition (5.12)–(5.13), one row per constraint."""
     require_stochastic(env, "ra-cbf")
     opts = resolve_plan_options(env, "ra-cbf", racbf_defaults(), options, groups=("risk_aware",))
-    return build_safety_filter(env, racbf_conditions(env, opts), opts, "ra-cbf")
+    conditions = racbf_conditions(env, opts)
+    if opts["stacked"]:
+        conditions = [StackedRiskAwareCBF(conditions)]
+    return build_safety_filter(env, conditions, opts, "ra-cbf")

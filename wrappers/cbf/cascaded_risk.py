@@ -1,0 +1,88 @@
+"""Many RA-CBF rows (5.12)–(5.13) over cascaded sub-level sets (Theorem 5.4) as one condition.
+
+:class:`StackedRiskAwareCBF` holds one :class:`~wrappers.cbf.stochastic.RiskAwareCBF` per
+constraint — which keep their meaning: barrier B_i = φ(h_i), levels μ_1 < … < μ_k = 1, ρ_{d,i} and
+η_i per level, γ_i = B_i(x₀), the checks of Theorem 5.2 / (5.23) — and computes all their rows
+together as arrays: for every barrier i, with j the level its state occupies (the smallest
+μ_j > B_i(x)),
+
+    −L_g B_i·u ≥ ∂B_i/∂t + L_f B_i − α(h_i),   h_i = μ_j − γ_i − (√2η_{ij}T)·erf⁻¹(1 − ρ_{d,ij}) − I_{L,i}   (5.12), (5.13),
+
+and the integrator states I_{L,i} of (5.11) by the same left Riemann sum. The rows equal the
+members' (tests/test_highway_filter.py); the highway merge's 11 rows cost one pass instead of 11.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from safe_envs.errors import ConfigError
+from wrappers.cbf.base import Condition, ConditionRows, Measurement, StepContext
+from wrappers.cbf.stochastic import RiskAwareCBF
+
+
+class StackedRiskAwareCBF(Condition):
+    """The rows of several :class:`RiskAwareCBF` conditions (same levels and α), computed at once."""
+
+    name = "ra-cbf"
+
+    def __init__(self, members: Sequence[RiskAwareCBF]) -> None:
+        if not members:
+            raise ConfigError("StackedRiskAwareCBF needs at least one RA-CBF")
+        self.members = tuple(members)
+        if len({m.levels for m in self.members}) != 1:
+            raise ConfigError("stacked RA-CBF rows need the same sub-level sets μ_1 < … < μ_k for every barrier")
+        if len({(type(m.alpha), getattr(m.alpha, "gain", None)) for m in self.members}) != 1:
+            raise ConfigError("stacked RA-CBF rows need one class-K α for every barrier")
+        self.alpha = self.members[0].alpha
+        self._levels = np.asarray(self.members[0].levels, dtype=float)
+        self.drift_integral = np.zeros(len(self.members))
+
+    def bind(self, spec) -> None:
+        for m in self.members:
+            m.bind(spec)
+        self._model = spec.model
+        self._constraints = tuple(m.barrier.constraint for m in self.members)
+        kinds = [m.barrier.kind for m in self.members]
+        self._exponential = np.array([k == "exponential" for k in kinds])
+        self._gain = np.array([m.barrier.gain for m in self.members])
+        self._labels = tuple(f"{self.name}:{m.barrier.name}" for m in self.members)
+
+    def reset(self, t: float, x: np.ndarray) -> None:
+        """Each member's γ and margins (and their checks); I_L = 0."""
+        for m in self.members:
+            m.reset(t, x)
+        self._gamma = np.array([m._gamma_now for m in self.members], dtype=float)
+        self._margins = np.stack([np.asarray(m._margins, dtype=float) for m in self.members])
+        self.drift_integral = np.zeros(len(self.members))
+
+    def _barrier_terms(self, t: float, x: np.ndarray, f: np.ndarray, g: np.ndarray):
+        """(B, ∂B/∂t + L_f B, L_g B) of every barrier: B = 1 − h or e^{−kh} (chain rule as StochasticBarrier)."""
+        h = np.array([float(c.value(t, x)) for c in self._constraints])
+        grad = np.stack([c.grad(t, x) for c in self._constraints])
+        dh_dt = np.array([float(c.time_derivative(t, x)) if c.time_varying else 0.0 for c in self._constraints])
+        expo = np.exp(-self._gain * h)
+        B = np.where(self._exponential, expo, 1.0 - h)
+        d1 = np.where(self._exponential, -self._gain * expo, -1.0)  # φ'(h)
+        return B, d1 * (grad @ f + dh_dt), d1[:, None] * (grad @ g)
+
+    def observe(self, m: Measurement) -> None:
+        """I_{L,i} += Δt·(∂B_i/∂t + L_f B_i + L_g B_i·u) at the step's start (5.11)."""
+        _, drift, lg = self._barrier_terms(m.t, m.x, self._model.f(m.x), self._model.g(m.x))
+        self.drift_integral = self.drift_integral + m.dt * (drift + lg @ m.u)
+
+    def rows(self, ctx: StepContext) -> ConditionRows:
+        B, drift, lg = self._barrier_terms(ctx.t, ctx.x, ctx.f, ctx.g)
+        k = len(self._levels)
+        level = np.minimum(np.searchsorted(self._levels, B, side="right"), k - 1)
+        h = self._levels[level] - self._gamma - self._margins[np.arange(len(B)), level] - self.drift_integral
+        return ConditionRows(
+            A_u=-lg,
+            A_z=np.zeros((len(B), 0)),
+            b=drift - self.alpha(h),
+            labels=self._labels,
+            values=h,
+            extra={"drift_integral": self.drift_integral.tolist(), "gamma": self._gamma.tolist()},
+        )
