@@ -107,17 +107,16 @@ class BatchedIDMTraffic:
         on_lane[np.arange(n), np.arange(n)] = False
         ahead = on_lane & (s_all >= s_self[:, None])
         accel = P.COMFORT_ACC_MAX * (1 - np.power(np.maximum(self.speed, 0) / np.abs(_not_zero(self.target_speed)), P.DELTA))
-        for i in range(n):  # the nearest vehicle ahead; among equal s the last in Road.vehicles order (``s_v <= s_front``)
-            cand = np.flatnonzero(ahead[i])
-            if cand.size == 0:
-                continue
-            s_c = s_all[i, cand]
-            j = cand[np.flatnonzero(s_c == s_c.min())[-1]]
-            d = s_all[i, j] - s_self[i]
-            direction = np.array([np.cos(self.heading[i]), np.sin(self.heading[i])])
-            dv = np.dot(velocity[i] - velocity[j], direction)
-            gap = P.DISTANCE_WANTED + self.speed[i] * self.time_gap[i] + self.speed[i] * dv / (2 * np.sqrt(-P.COMFORT_ACC_MAX * P.COMFORT_ACC_MIN))
-            accel[i] -= P.COMFORT_ACC_MAX * np.power(gap / _not_zero(np.array(d)), 2)
+        # the nearest vehicle ahead; among equal s the last in Road.vehicles order (``s_v <= s_front``)
+        s_ahead = np.where(ahead, s_all, np.inf)
+        front = s_ahead.shape[1] - 1 - np.argmin(s_ahead[:, ::-1], axis=1)
+        has_front = np.isfinite(s_ahead[np.arange(n), front])
+        d = s_all[np.arange(n), front] - s_self
+        direction = np.stack([np.cos(self.heading), np.sin(self.heading)], -1)
+        rel = velocity[:n] - velocity[front]
+        dv = rel[:, 0] * direction[:, 0] + rel[:, 1] * direction[:, 1]
+        gap = P.DISTANCE_WANTED + self.speed * self.time_gap + self.speed * dv / (2 * np.sqrt(-P.COMFORT_ACC_MAX * P.COMFORT_ACC_MIN))
+        accel = accel - np.where(has_front, P.COMFORT_ACC_MAX * np.power(gap / _not_zero(np.where(has_front, d, 1.0)), 2), 0.0)
         return np.clip(accel, -P.ACC_MAX, P.ACC_MAX)
 
     def step(self, dt: float) -> None:
