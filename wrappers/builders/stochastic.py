@@ -13,7 +13,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from safe_envs.errors import ConfigError
+from safe_envs.errors import ConfigError, MissingModelTermError
 from wrappers.builders.generic import build_safety_filter, filter_defaults, resolve_options
 from wrappers.cbf.cascaded_risk import StackedRiskAwareCBF
 from wrappers.cbf.stochastic import RiskAwareCBF, StochasticCBF, eta_empirical, parse_barrier
@@ -61,6 +61,20 @@ def require_stochastic(env: gym.Env, name: str) -> None:
             f"'{name}' bounds the risk of a stochastic system dx = (f + g u)dt + σ(x)dw (thesis (5.1)); "
             f"{type(env.unwrapped).__name__}'s model {type(model).__name__} is deterministic (no diffusion σ(x))"
         )
+
+
+def require_hessians(env: gym.Env, names, name: str) -> None:
+    """The generator (5.3) needs ∂²h/∂x²: a constraint without it makes ``name`` not apply (ConfigError)."""
+    spec = env.unwrapped.safety_spec
+    missing = []
+    for n in names:
+        try:
+            with np.errstate(all="ignore"):
+                spec.constraint(n).hessian(0.0, np.zeros(spec.model.state_dim))
+        except MissingModelTermError:
+            missing.append(n)
+    if missing:
+        raise ConfigError(f"'{name}' needs ∂²h/∂x² for the generator (5.3); constraints {missing} do not provide it")
 
 
 def _constraint_names(env: gym.Env, opts: dict) -> tuple[str, ...]:
@@ -125,6 +139,7 @@ def build_s_cbf(env: gym.Env, **options: Any) -> SafetyFilter:
     """S-CBF-QP (5.8) with the stochastic CBF condition (5.6)."""
     require_stochastic(env, "s-cbf")
     opts = resolve_options(env, "s-cbf", scbf_defaults(), options)
+    require_hessians(env, _constraint_names(env, opts), "s-cbf")
     return build_safety_filter(env, [scbf_condition(env, opts)], opts, "s-cbf")
 
 
