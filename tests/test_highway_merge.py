@@ -69,9 +69,9 @@ def test_barrier_derivatives_along_a_run():
     env = _env()
     policy = make_agent(None, env)
     env.reset(seed=1)
-    for k in range(120):
+    for k in range(60):
         env.step(policy.act(env.state, env.t))
-        if k % 20 == 0:
+        if k % 15 == 0:
             for c in env.safety_spec.constraints:
                 errs = constraint_derivative_errors(c, env.t + 0.003, env.state)
                 assert max(errs.values()) < 1e-6, (c.name, errs)

@@ -45,9 +45,9 @@ from safe_envs.spec import InputBounds, SafetySpec
 from safe_envs.traffic.highway_traffic import HighwayTraffic, TrafficSnapshot
 from safe_envs.traffic.merge_road import MergeRoad
 
-#: η_i of Table 5.3 as measured by ``python -m safe_envs.app.studies.highway_eta`` (docs §η)
-ETA_ROAD = [1e-3, 1e-3, 1e-3, 1e-3, 1e-3]
-ETA_COLLISION = [1e-3, 1e-3, 1e-3, 1e-3, 1e-3]
+#: η_i of Table 5.3 as measured by ``python -m safe_envs.app.studies.highway_eta --trials 200`` (configs/highway-merge-eta.yaml; docs §η)
+ETA_ROAD = [0.0053991, 0.0118668, 0.0194641, 0.0261118, 0.0342093]
+ETA_COLLISION = [0.00445509, 0.00742285, 0.0100507, 0.0124424, 0.0148712]
 NOISE_CONVENTIONS = ("euler_maruyama", "per_step")
 
 
