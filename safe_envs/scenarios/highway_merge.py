@@ -25,6 +25,9 @@ vehicles right behind / ahead of the ego, None if none), ``collided`` (some h0 <
 disc of diameter d overlaps a vehicle's), ``off_road`` (the ego's centre off the road).
 
 Observation: z (5) then every vehicle's position and velocity (10 × 4), 45 numbers.
+
+``self.traffic`` is the traffic backend (highway-env's, :class:`~safe_envs.traffic.highway_traffic.HighwayTraffic`);
+the study may substitute :class:`~safe_envs.traffic.batched_idm.BatchedIDMTraffic`, tested equal to it.
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ from highway_env.road.road import Road
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
-from safe_envs.traffic.merge_road import HIGHWAY, MergeRoad
+from safe_envs.traffic.merge_road import MergeRoad
 
 EGO_COLOR = (50, 120, 255)  # the ego drawn blue, highway vehicles red (as Fig. 5.3)
 TRAFFIC_COLOR = (220, 60, 60)
@@ -118,6 +118,3 @@ class HighwayTraffic:
         direction = np.array([v.direction for v in self.vehicles])
         speed = np.array([v.speed for v in self.vehicles])
         snap.update(t, pos, speed[:, None] * direction, self.accelerations()[:, None] * direction)
-
-    def on_highway(self, vehicle) -> bool:
-        return vehicle.lane_index[:2] == HIGHWAY
