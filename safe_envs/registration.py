@@ -17,6 +17,7 @@ GYM_ENVS: tuple[tuple[str, str, str | None], ...] = (
     ("StochasticRobot-v0", "safe_envs.scenarios.stochastic_robot:StochasticRobotEnv", "safe_envs.vector.stochastic_robot:StochasticRobotVectorEnv"),
     ("PotentialWell-v0", "safe_envs.scenarios.potential_well:PotentialWellEnv", None),
     ("BicycleReachAvoid-v0", "safe_envs.scenarios.bicycle_reach_avoid:BicycleReachAvoidEnv", None),
+    ("HighwayMerge-v0", "safe_envs.scenarios.highway_merge:HighwayMergeEnv", None),
 )
 
 #: (name, PettingZoo ParallelEnv factory) — multi-agent scenarios, registered when pettingzoo is installed

@@ -15,6 +15,7 @@ import numpy as np
 
 from safe_envs.errors import ConfigError
 from wrappers.builders.generic import qp_plan
+from wrappers.cbf.cascaded_risk import StackedRiskAwareCBF
 from wrappers.cbf.stochastic import RiskAwareCBF, StochasticCBF, eta_empirical, parse_barrier
 from wrappers.cbf.stochastic_batched import BatchedRiskAwareCBF, BatchedStochasticCBF
 from wrappers.plan import FilterPlan, qp_option_defaults, resolve_plan_options
@@ -47,6 +48,7 @@ def racbf_defaults() -> dict[str, Any]:
             "alpha": "linear:1.0",  # class-𝒦∞ α of (5.12) (not given by the thesis for §5.3.1)
             "levels": None,  # μ_1 < … < μ_k = 1: cascaded sub-level sets (Theorem 5.4)
             "convention": "thesis",  # level-crossing scale √2ηT ("thesis") or √(2T)η ("brownian")
+            "stacked": False,  # single env: all rows in one vectorized condition (wrappers/cbf/cascaded_risk.py)
         }
     )
     return defaults
@@ -169,7 +171,12 @@ def plan_ra_cbf(env: Any, **options: Any) -> FilterPlan:
     require_stochastic(target, "ra-cbf")
     opts = resolve_plan_options(target, "ra-cbf", racbf_defaults(), options, groups=("risk_aware",))
     if batched:
+        if opts["stacked"]:
+            raise ConfigError("ra-cbf's stacked option applies to the single-env filter; a batched filter has one row")
         constraint = _one_batched_constraint(opts["constraints"])
         name = constraint or target.safety_spec.constraints[0].name
         return qp_plan("ra-cbf", [BatchedRiskAwareCBF(constraint, **racbf_parameters(target, opts, name))], opts)
-    return qp_plan("ra-cbf", racbf_conditions(target, opts), opts)
+    conditions = racbf_conditions(target, opts)
+    if opts["stacked"]:
+        conditions = [StackedRiskAwareCBF(conditions)]
+    return qp_plan("ra-cbf", conditions, opts)

@@ -33,6 +33,7 @@ STUDIES.register("intersection", "safe_envs.app.studies.intersection:run", "Tabl
 STUDIES.register("stochastic-robot", "safe_envs.app.studies.stochastic_robot:run", "Tables 5.1–5.2, Figs 5.1–5.2: S-CBF and RA-CBF rows")
 STUDIES.register("potential-well", "safe_envs.app.studies.potential_well:run", "§6.4.1.1, Figs 6.3–6.4: C-CBF, γ ∈ {0.01, 0.1, 1} × θ ∈ {0, π}")
 STUDIES.register("reach-avoid", "safe_envs.app.studies.reach_avoid:run", "§6.4.1.2, Figs 6.5–6.8: C-CBF vs HO-CBF-1…4 vs E-CBF-1…4")
+STUDIES.register("highway-merge", "safe_envs.app.studies.highway_merge:run", "Tables 5.3–5.5, Figs 5.3–5.5: cascaded RA-CBF highway merge, ρ ≤ 0.01 and ρ ≤ 0.12")
 
 
 @dataclass
