@@ -1,0 +1,261 @@
+"""The 12-D quadrotor rigid-body model of thesis (3.61) with the aerodynamic-drag regressor.
+
+State χ = [x, y, z, u, v, w, φ, θ, ψ, p, q, r] (inertial position, body velocity v_q, ZYX Euler
+angles, body rates ω), input u = [F, τφ, τθ, τψ]:
+
+    ṗ = R(φ, θ, ψ)·v_q,                 R rows [cθcψ, sφsθcψ − cφsψ, cφsθcψ + sφsψ],
+                                            [cθsψ, sφsθsψ + cφcψ, cφsθsψ − sφcψ],
+                                            [sθ,   −sφcθ,          −cφcθ]
+    v̇_q = v_q × ω + g·[−sθ, cθsφ, cθcφ] + [0, 0, −F/M] + Δ_a(χ)·C_d
+    [φ̇, θ̇, ψ̇] = T(φ, θ)·ω,            T = [[1, sφtθ, cφtθ], [0, cφ, −sφ], [0, sφ/cθ, cφ/cθ]]
+    ω̇ = [(J_y − J_z)qr/J_x, (J_z − J_x)pr/J_y, (J_x − J_y)pq/J_z] + [τφ/J_x, τθ/J_y, τψ/J_z]   (3.61)
+
+(v_q × ω = [rv − qw, pw − ru, qu − pv] as printed.) The matrix R maps body to inertial
+coordinates; its third row is the printed [sθ, −sφcθ, −cφcθ] (z is altitude, up, while the body
+w axis points down), so R is orthogonal with det R = −1. The relative wind in body axes is
+v_r = Rᵀv_w − v_q (the thesis's "R v_w" with its R the inertial-to-body map, i.e. our Rᵀ), and
+
+    Δ(χ) = [0₃ₓ₃; Δ_a(χ); 0₆ₓ₃],   Δ_a = K_Δ‖v_r‖/M·diag(v_r)                               (3.61)
+
+g(χ) is constant: F enters ẇ with −1/M and the torques enter ω̇ with 1/J. All array methods are
+batched over a leading axis; the single-state path runs on floats (the plant is stepped 150 000
+times per run).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from safe_envs.dynamics.model import ControlAffineModel
+from safe_envs.expressions import SourceContext
+
+STATE_NAMES = ("x", "y", "z", "u", "v", "w", "phi", "theta", "psi", "p", "q", "r")
+CONTROL_NAMES = ("F", "tau_phi", "tau_theta", "tau_psi")
+
+
+def rotation_matrix(phi, theta, psi) -> np.ndarray:
+    """R(φ, θ, ψ) of (3.61) (body → inertial, printed third row), shape ``(..., 3, 3)``."""
+    sf, cf, st, ct, sp, cp = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta), np.sin(psi), np.cos(psi)
+    rows = [
+        [ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp],
+        [ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp],
+        [st, -sf * ct, -cf * ct],
+    ]
+    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def rotation_partials(phi, theta, psi) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(∂R/∂φ, ∂R/∂θ, ∂R/∂ψ), each ``(..., 3, 3)``."""
+    sf, cf, st, ct, sp, cp = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta), np.sin(psi), np.cos(psi)
+    z = np.zeros_like(sf * st * sp)
+    d_phi = [
+        [z, cf * st * cp + sf * sp, -sf * st * cp + cf * sp],
+        [z, cf * st * sp - sf * cp, -sf * st * sp - cf * cp],
+        [z, -cf * ct, sf * ct],
+    ]
+    d_theta = [
+        [-st * cp, sf * ct * cp, cf * ct * cp],
+        [-st * sp, sf * ct * sp, cf * ct * sp],
+        [ct, sf * st, cf * st],
+    ]
+    d_psi = [
+        [-ct * sp, -sf * st * sp - cf * cp, -cf * st * sp + sf * cp],
+        [ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp],
+        [z, z, z],
+    ]
+    return tuple(np.stack([np.stack(r, axis=-1) for r in m], axis=-2) for m in (d_phi, d_theta, d_psi))
+
+
+class QuadrotorModel(ControlAffineModel):
+    """Known model of (3.61): f, g, exact ∂f/∂x, and the drag regressor Δ(χ) for the constant wind v_w.
+
+    ``mass`` M, ``inertia`` (J_x, J_y, J_z), ``gravity`` g, ``k_delta`` K_Δ, ``wind`` v_w (inertial).
+    """
+
+    state_dim = 12
+    control_dim = 4
+    param_dim = 3
+
+    def __init__(self, mass: float, inertia, gravity: float, k_delta: float, wind) -> None:
+        self.mass = float(mass)
+        self.jx, self.jy, self.jz = (float(j) for j in inertia)
+        self.gravity = float(gravity)
+        self.k_delta = float(k_delta)
+        self.wind = np.asarray(wind, dtype=float)
+        self._g = np.zeros((12, 4))
+        self._g[5, 0] = -1.0 / self.mass
+        self._g[9, 1], self._g[10, 2], self._g[11, 3] = 1.0 / self.jx, 1.0 / self.jy, 1.0 / self.jz
+
+    # ----------------------------------------------------------------------------- floats
+    def drift_floats(self, x) -> list[float]:
+        """f(χ) at one state, on Python floats."""
+        _, _, _, u, v, w, phi, th, psi, p, q, r = (float(s) for s in x)
+        sf, cf, st, ct, sp, cp = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi), math.cos(psi)
+        g = self.gravity
+        tt = st / ct
+        return [
+            ct * cp * u + (sf * st * cp - cf * sp) * v + (cf * st * cp + sf * sp) * w,
+            ct * sp * u + (sf * st * sp + cf * cp) * v + (cf * st * sp - sf * cp) * w,
+            st * u - sf * ct * v - cf * ct * w,
+            r * v - q * w - g * st,
+            p * w - r * u + g * ct * sf,
+            q * u - p * v + g * ct * cf,
+            p + sf * tt * q + cf * tt * r,
+            cf * q - sf * r,
+            (sf * q + cf * r) / ct,
+            (self.jy - self.jz) / self.jx * q * r,
+            (self.jz - self.jx) / self.jy * p * r,
+            (self.jx - self.jy) / self.jz * p * q,
+        ]
+
+    def relative_wind_floats(self, x, wind) -> list[float]:
+        """v_r = Rᵀv_w − v_q at one state for an inertial wind ``wind`` (3 floats)."""
+        _, _, _, u, v, w, phi, th, psi = (float(s) for s in x[:9])
+        sf, cf, st, ct, sp, cp = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi), math.cos(psi)
+        a, b, c = (float(s) for s in wind)
+        return [
+            ct * cp * a + ct * sp * b + st * c - u,
+            (sf * st * cp - cf * sp) * a + (sf * st * sp + cf * cp) * b - sf * ct * c - v,
+            (cf * st * cp + sf * sp) * a + (cf * st * sp - sf * cp) * b - cf * ct * c - w,
+        ]
+
+    def drag_floats(self, x, wind) -> list[float]:
+        """Diagonal of Δ_a(χ) = K_Δ‖v_r‖/M·diag(v_r) at one state for inertial wind ``wind``."""
+        vr = self.relative_wind_floats(x, wind)
+        k = self.k_delta * math.sqrt(vr[0] * vr[0] + vr[1] * vr[1] + vr[2] * vr[2]) / self.mass
+        return [k * vr[0], k * vr[1], k * vr[2]]
+
+    # ----------------------------------------------------------------------------- arrays
+    def f(self, x):
+        x = np.asarray(x, dtype=float)
+        if x.ndim == 1:
+            return np.array(self.drift_floats(x))
+        vq, angles, omega = x[..., 3:6], x[..., 6:9], x[..., 9:12]
+        phi, th, psi = angles[..., 0], angles[..., 1], angles[..., 2]
+        p, q, r = omega[..., 0], omega[..., 1], omega[..., 2]
+        R = rotation_matrix(phi, th, psi)
+        out = np.empty(x.shape)
+        out[..., 0:3] = np.einsum("...ij,...j->...i", R, vq)
+        grav = self.gravity * np.stack([-np.sin(th), np.cos(th) * np.sin(phi), np.cos(th) * np.cos(phi)], axis=-1)
+        out[..., 3:6] = np.cross(vq, omega) + grav
+        sf, cf, tt, ct = np.sin(phi), np.cos(phi), np.tan(th), np.cos(th)
+        out[..., 6] = p + sf * tt * q + cf * tt * r
+        out[..., 7] = cf * q - sf * r
+        out[..., 8] = (sf * q + cf * r) / ct
+        out[..., 9] = (self.jy - self.jz) / self.jx * q * r
+        out[..., 10] = (self.jz - self.jx) / self.jy * p * r
+        out[..., 11] = (self.jx - self.jy) / self.jz * p * q
+        return out
+
+    def g(self, x):
+        shape = np.shape(x)[:-1]
+        return self._g.copy() if not shape else np.broadcast_to(self._g, shape + (12, 4)).copy()
+
+    def g_jacobian(self, x):
+        return np.zeros(np.shape(x)[:-1] + (12, 4, 12))
+
+    def f_jacobian(self, x):
+        """Exact ∂f/∂χ of (3.61), shape ``(..., 12, 12)``."""
+        x = np.asarray(x, dtype=float)
+        vq, omega = x[..., 3:6], x[..., 9:12]
+        phi, th, psi = x[..., 6], x[..., 7], x[..., 8]
+        u, v, w = vq[..., 0], vq[..., 1], vq[..., 2]
+        p, q, r = omega[..., 0], omega[..., 1], omega[..., 2]
+        J = np.zeros(x.shape[:-1] + (12, 12))
+        R = rotation_matrix(phi, th, psi)
+        dR = rotation_partials(phi, th, psi)
+        J[..., 0:3, 3:6] = R
+        for k in range(3):
+            J[..., 0:3, 6 + k] = np.einsum("...ij,...j->...i", dR[k], vq)
+        # v̇ = v × ω + gravity: ∂/∂v = −[ω]×, ∂/∂ω = [v]×
+        J[..., 3, 4], J[..., 3, 5] = r, -q
+        J[..., 4, 3], J[..., 4, 5] = -r, p
+        J[..., 5, 3], J[..., 5, 4] = q, -p
+        J[..., 3, 10], J[..., 3, 11] = -w, v
+        J[..., 4, 9], J[..., 4, 11] = w, -u
+        J[..., 5, 9], J[..., 5, 10] = -v, u
+        g = self.gravity
+        sf, cf, st, ct = np.sin(phi), np.cos(phi), np.sin(th), np.cos(th)
+        J[..., 3, 7] = -g * ct
+        J[..., 4, 6], J[..., 4, 7] = g * ct * cf, -g * st * sf
+        J[..., 5, 6], J[..., 5, 7] = -g * ct * sf, -g * st * cf
+        # Euler-angle rates
+        tt, sec2 = st / ct, 1.0 / (ct * ct)
+        J[..., 6, 6] = cf * tt * q - sf * tt * r
+        J[..., 6, 7] = (sf * q + cf * r) * sec2
+        J[..., 6, 9], J[..., 6, 10], J[..., 6, 11] = 1.0, sf * tt, cf * tt
+        J[..., 7, 6] = -sf * q - cf * r
+        J[..., 7, 10], J[..., 7, 11] = cf, -sf
+        J[..., 8, 6] = (cf * q - sf * r) / ct
+        J[..., 8, 7] = (sf * q + cf * r) * st * sec2
+        J[..., 8, 10], J[..., 8, 11] = sf / ct, cf / ct
+        # gyroscopic terms
+        a, b, c = (self.jy - self.jz) / self.jx, (self.jz - self.jx) / self.jy, (self.jx - self.jy) / self.jz
+        J[..., 9, 10], J[..., 9, 11] = a * r, a * q
+        J[..., 10, 9], J[..., 10, 11] = b * r, b * p
+        J[..., 11, 9], J[..., 11, 10] = c * q, c * p
+        return J
+
+    def relative_wind(self, x, wind=None) -> np.ndarray:
+        """v_r = Rᵀv_w − v_q, shape ``(..., 3)``; ``wind`` (``(..., 3)`` inertial) defaults to v_w."""
+        x = np.asarray(x, dtype=float)
+        wind = self.wind if wind is None else np.asarray(wind, dtype=float)
+        R = rotation_matrix(x[..., 6], x[..., 7], x[..., 8])
+        return np.einsum("...ji,...j->...i", R, np.broadcast_to(wind, x.shape[:-1] + (3,))) - x[..., 3:6]
+
+    def drag_regressor(self, x, wind=None) -> np.ndarray:
+        """Δ(χ) of (3.61) for inertial wind ``wind`` (default v_w), shape ``(..., 12, 3)``."""
+        vr = self.relative_wind(x, wind)
+        k = self.k_delta * np.linalg.norm(vr, axis=-1, keepdims=True) / self.mass
+        out = np.zeros(np.shape(x)[:-1] + (12, 3))
+        for i in range(3):
+            out[..., 3 + i, i] = k[..., 0] * vr[..., i]
+        return out
+
+    def regressor(self, x):
+        x = np.asarray(x, dtype=float)
+        if x.ndim == 1:
+            out = np.zeros((12, 3))
+            d = self.drag_floats(x, self.wind)
+            out[3, 0], out[4, 1], out[5, 2] = d
+            return out
+        return self.drag_regressor(x)
+
+    # ----------------------------------------------------------------------------- source
+    def expressions(self, x: list[str], code: SourceContext):
+        """f, g of (3.61) as source (the compiled filter step inlines them)."""
+        _, _, _, u, v, w, phi, th, psi, p, q, r = x
+        sf, cf = code.once(("qr_sf", phi), f"math.sin({phi})"), code.once(("qr_cf", phi), f"math.cos({phi})")
+        st, ct = code.once(("qr_st", th), f"math.sin({th})"), code.once(("qr_ct", th), f"math.cos({th})")
+        sp, cp = code.once(("qr_sp", psi), f"math.sin({psi})"), code.once(("qr_cp", psi), f"math.cos({psi})")
+        g = code.constant(self.gravity)
+        k = [code.constant(c) for c in ((self.jy - self.jz) / self.jx, (self.jz - self.jx) / self.jy, (self.jx - self.jy) / self.jz)]
+        f = [
+            f"{ct} * {cp} * {u} + ({sf} * {st} * {cp} - {cf} * {sp}) * {v} + ({cf} * {st} * {cp} + {sf} * {sp}) * {w}",
+            f"{ct} * {sp} * {u} + ({sf} * {st} * {sp} + {cf} * {cp}) * {v} + ({cf} * {st} * {sp} - {sf} * {cp}) * {w}",
+            f"{st} * {u} - {sf} * {ct} * {v} - {cf} * {ct} * {w}",
+            f"{r} * {v} - {q} * {w} - {g} * {st}",
+            f"{p} * {w} - {r} * {u} + {g} * {ct} * {sf}",
+            f"{q} * {u} - {p} * {v} + {g} * {ct} * {cf}",
+            f"{p} + {sf} * ({st} / {ct}) * {q} + {cf} * ({st} / {ct}) * {r}",
+            f"{cf} * {q} - {sf} * {r}",
+            f"({sf} * {q} + {cf} * {r}) / {ct}",
+            f"{k[0]} * {q} * {r}",
+            f"{k[1]} * {p} * {r}",
+            f"{k[2]} * {p} * {q}",
+        ]
+        G = [[code.constant(float(e)) if e != 0.0 else "0.0" for e in row] for row in self._g]
+        return f, G
+
+    def regressor_expressions(self, x: list[str], code: SourceContext):
+        """Δ(χ) as source: one call computing the drag diagonal once per step."""
+        d = code.once(("qr_drag", tuple(x)), f"{code.bind('quad_drag', self._drag_default)}([{', '.join(x[:9])}])")
+        out = [["0.0"] * 3 for _ in range(12)]
+        for i in range(3):
+            out[3 + i][i] = f"{d}[{i}]"
+        return out
+
+    def _drag_default(self, x) -> list[float]:
+        return self.drag_floats(x, self.wind)
