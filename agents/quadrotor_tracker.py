@@ -23,6 +23,7 @@ import math
 import numpy as np
 
 from agents.base import Policy
+from wrappers.estimators.base import Estimator
 from safe_envs.errors import ConfigError
 
 
@@ -66,7 +67,7 @@ class QuadrotorTracker(Policy):
         layer = env
         while layer is not None:
             for est in getattr(layer, "estimators", ()) or ():
-                if self.estimator is None and hasattr(est, "theta_hat"):
+                if self.estimator is None and isinstance(est, Estimator):
                     self.estimator = est
             layer = getattr(layer, "env", None)
         return self

@@ -223,6 +223,15 @@ class QuadrotorModel(ControlAffineModel):
             return out
         return self.drag_regressor(x)
 
+    def evaluate(self, x):
+        """(f, g) at one state as lists of floats (the filter's and estimators' per-step path)."""
+        return self.drift_floats(x), self._g.tolist()
+
+    def evaluate_regressor(self, x):
+        out = [[0.0, 0.0, 0.0] for _ in range(12)]
+        out[3][0], out[4][1], out[5][2] = self.drag_floats(x, self.wind)
+        return out
+
     # ----------------------------------------------------------------------------- source
     def expressions(self, x: list[str], code: SourceContext):
         """f, g of (3.61) as source (the compiled filter step inlines them)."""

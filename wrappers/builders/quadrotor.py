@@ -1,0 +1,93 @@
+"""Plans of the quadrotor study's controllers (thesis §3.4.2.2, §4.4.1): ``sp-cbf`` and ``robust-cbf``.
+
+``sp-cbf`` — the controller (3.62) with the state-predictor FxT estimator "SP"
+(:class:`~wrappers.estimators.state_predictor.StatePredictorEstimator`):
+
+* ``structure="thesis"`` (default): one QP over [u, δ₁, δ₂] with the relaxed rows (3.62c–d) as
+  printed (:class:`~wrappers.cbf.relaxed_first_order.RelaxedFirstOrderCBF`), r(t, Ĉ_d) from (3.53);
+  ``relaxation`` = {delta_min δ̲, weight 2p_i}.
+* ``structure="cascaded-hocbf"``: the structure of the author's code — second-order (HO) barrier
+  rows on the shrunk h_r (Remark 3.7, :class:`~wrappers.cbf.robust_adaptive.RobustAdaptiveCBF`
+  with ``high_order`` = {k1, k0}); the code solved a thrust QP for h₁ and then a torque QP for
+  h₂. Here both rows sit in one QP: h₁'s row involves only F and h₂'s only τ, so with the
+  separable cost ½‖u − u_nom‖² the one QP is the cascade (minus the code's extra |τ| ≤ 0.17F rows).
+* ``adaptation="sp"`` (default) or ``"none"`` — the thesis's 0-CW: Ĉ_d ≡ 0 and η ≡ width of Θ
+  (:class:`~wrappers.estimators.state_predictor.FrozenEstimate`), the same rows otherwise.
+
+``robust-cbf`` — the robust CBF (4.30) without adaptation: the unknown drag Δ(χ)C_d is bounded by its
+worst case over Θ in HO rows (h has relative degree 2, so a first-order row (4.30) would not see u);
+no shrink. The gust part of d (4.54) is not bounded by this filter (docs/quadrotor.md §Controllers).
+
+Both apply to any env with a parametric regressor Δ(x) and a box Θ; otherwise a ConfigError says why.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from safe_envs.config import merge_config
+from safe_envs.errors import ConfigError
+from wrappers.builders.adaptive import make_estimator
+from wrappers.cbf.relaxed_first_order import RelaxedFirstOrderCBF
+from wrappers.cbf.robust_adaptive import ErrorBoxParameters, RobustAdaptiveCBF
+from wrappers.cbf.uncertainty import WorstCaseParameters
+from wrappers.estimators.state_predictor import FrozenEstimate, StatePredictorEstimator
+from wrappers.plan import FilterPlan, QPOptions, qp_option_defaults, resolve_plan_options
+
+STRUCTURES = ("thesis", "cascaded-hocbf")
+ADAPTATIONS = ("sp", "none")
+_RELAXATION = {"delta_min": 1.0, "weight": 10.0}
+#: the author's attitude HO gains (K1 = α1 + α0 = 2, K0 = α1α0 = 1): a double root at 1 (docs/quadrotor.md §Controllers)
+_HIGH_ORDER = {"k1": 2.0, "k0": 1.0}
+
+
+def _spec_with_uncertainty(env: Any, name: str):
+    spec = env.unwrapped.safety_spec
+    if not spec.model.has_regressor or spec.parameter_bounds is None:
+        raise ConfigError(
+            f"{name!r} adapts to (or bounds) parametric uncertainty Δ(x)θ over a box Θ; "
+            f"{type(env.unwrapped).__name__} publishes no regressor or no Θ"
+        )
+    return spec
+
+
+def plan_sp_cbf(env: Any, **options: Any) -> FilterPlan:
+    """(3.62) with the SP estimator (module docstring); options ``structure``, ``adaptation``,
+    ``estimator_options``, ``relaxation``, ``high_order``, ``constraints`` and the QP options."""
+    defaults = {
+        **qp_option_defaults(),
+        "structure": "thesis",
+        "adaptation": "sp",
+        "estimator_options": {},
+        "relaxation": dict(_RELAXATION),
+        "high_order": dict(_HIGH_ORDER),
+        "constraints": None,
+    }
+    opts = resolve_plan_options(env, "sp-cbf", defaults, options)
+    spec = _spec_with_uncertainty(env, "sp-cbf")
+    if opts["structure"] not in STRUCTURES:
+        raise ConfigError(f"sp-cbf.structure must be one of {STRUCTURES}, got {opts['structure']!r}")
+    if opts["adaptation"] not in ADAPTATIONS:
+        raise ConfigError(f"sp-cbf.adaptation must be one of {ADAPTATIONS}, got {opts['adaptation']!r}")
+    cls = StatePredictorEstimator if opts["adaptation"] == "sp" else FrozenEstimate
+    estimator = make_estimator(cls, spec, {}, opts["estimator_options"], "sp-cbf.estimator_options")
+    treatment = ErrorBoxParameters(estimator)
+    if opts["structure"] == "thesis":
+        relax = merge_config(_RELAXATION, opts["relaxation"], where="sp-cbf.relaxation")
+        cond = RelaxedFirstOrderCBF(estimator, opts["constraints"], relax["delta_min"], relax["weight"], treatment)
+    else:
+        gains = merge_config(_HIGH_ORDER, opts["high_order"], where="sp-cbf.high_order")
+        cond = RobustAdaptiveCBF(estimator, opts["constraints"], high_order=gains, parameters=treatment)
+    return FilterPlan("sp-cbf", (cond,), estimators=(estimator,), qp=QPOptions.from_options(opts))
+
+
+def plan_robust_cbf(env: Any, **options: Any) -> FilterPlan:
+    """Robust CBF (4.30) in HO form: worst case of the drag over Θ, no adaptation, no shrink."""
+    defaults = {**qp_option_defaults(), "high_order": dict(_HIGH_ORDER), "constraints": None}
+    opts = resolve_plan_options(env, "robust-cbf", defaults, options)
+    spec = _spec_with_uncertainty(env, "robust-cbf")
+    gains = merge_config(_HIGH_ORDER, opts["high_order"], where="robust-cbf.high_order")
+    frozen = FrozenEstimate(spec, gamma=1.0, error_bound="none")
+    bounds = spec.parameter_bounds
+    cond = RobustAdaptiveCBF(frozen, opts["constraints"], high_order=gains, parameters=WorstCaseParameters(bounds.lower, bounds.upper))
+    return FilterPlan("robust-cbf", (cond,), estimators=(frozen,), qp=QPOptions.from_options(opts))
