@@ -12,7 +12,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from safe_envs.errors import UnknownNameError
+from safe_envs.errors import ConfigError, UnknownNameError
 from wrappers.plan import FilterPlan
 
 #: name → ("module:builder", one-line description). Builders: (env, **options) -> gym.Env.
@@ -72,17 +72,22 @@ def make_filter(env: Any, name: str, **options: Any) -> Any:
         return make_parallel_filter(env, name, _builder(name) if "+" not in name else _composite_builder(name), **options)
     if "+" in name:
         return _composite_builder(name)(env, **options)
-    built = _builder(name)(env, **options)
-    if isinstance(built, FilterPlan):
-        from wrappers.filter import SafetyFilter
+    try:
+        built = _builder(name)(env, **options)
+        if isinstance(built, FilterPlan):
+            from wrappers.filter import SafetyFilter
 
-        qp = built.qp
-        return SafetyFilter(
-            env, built.conditions, estimators=built.estimators, control_weights=qp.control_weights, solver=qp.solver,
-            solver_options=dict(qp.solver_options), fallback=qp.fallback, record_timing=qp.record_timing,
-            free_controls=qp.free_controls, compile_step=qp.compile_step, relax_weight=qp.relax_weight, name=built.name,
-        )
-    return built
+            qp = built.qp
+            return SafetyFilter(
+                env, built.conditions, estimators=built.estimators, control_weights=qp.control_weights, solver=qp.solver,
+                solver_options=dict(qp.solver_options), fallback=qp.fallback, record_timing=qp.record_timing,
+                free_controls=qp.free_controls, compile_step=qp.compile_step, relax_weight=qp.relax_weight, name=built.name,
+            )
+        return built
+    except ConfigError as exc:  # a condition's bind() knows why, not which filter asked: name it
+        if name in str(exc):
+            raise
+        raise type(exc)(f"filter {name!r} does not apply: {exc}") from exc
 
 
 def _composite_builder(name: str):

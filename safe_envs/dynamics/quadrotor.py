@@ -29,7 +29,6 @@ import math
 import numpy as np
 
 from safe_envs.dynamics.model import ControlAffineModel
-from safe_envs.expressions import SourceContext
 
 STATE_NAMES = ("x", "y", "z", "u", "v", "w", "phi", "theta", "psi", "p", "q", "r")
 CONTROL_NAMES = ("F", "tau_phi", "tau_theta", "tau_psi")
@@ -224,47 +223,11 @@ class QuadrotorModel(ControlAffineModel):
         return self.drag_regressor(x)
 
     def evaluate(self, x):
-        """(f, g) at one state as lists of floats (the filter's and estimators' per-step path)."""
+        """(f, g) at one state as lists of floats: the compiled filter step and the estimators call
+        this (one call on floats; the model publishes no source expressions)."""
         return self.drift_floats(x), self._g.tolist()
 
     def evaluate_regressor(self, x):
         out = [[0.0, 0.0, 0.0] for _ in range(12)]
         out[3][0], out[4][1], out[5][2] = self.drag_floats(x, self.wind)
         return out
-
-    # ----------------------------------------------------------------------------- source
-    def expressions(self, x: list[str], code: SourceContext):
-        """f, g of (3.61) as source (the compiled filter step inlines them)."""
-        _, _, _, u, v, w, phi, th, psi, p, q, r = x
-        sf, cf = code.once(("qr_sf", phi), f"math.sin({phi})"), code.once(("qr_cf", phi), f"math.cos({phi})")
-        st, ct = code.once(("qr_st", th), f"math.sin({th})"), code.once(("qr_ct", th), f"math.cos({th})")
-        sp, cp = code.once(("qr_sp", psi), f"math.sin({psi})"), code.once(("qr_cp", psi), f"math.cos({psi})")
-        g = code.constant(self.gravity)
-        k = [code.constant(c) for c in ((self.jy - self.jz) / self.jx, (self.jz - self.jx) / self.jy, (self.jx - self.jy) / self.jz)]
-        f = [
-            f"{ct} * {cp} * {u} + ({sf} * {st} * {cp} - {cf} * {sp}) * {v} + ({cf} * {st} * {cp} + {sf} * {sp}) * {w}",
-            f"{ct} * {sp} * {u} + ({sf} * {st} * {sp} + {cf} * {cp}) * {v} + ({cf} * {st} * {sp} - {sf} * {cp}) * {w}",
-            f"{st} * {u} - {sf} * {ct} * {v} - {cf} * {ct} * {w}",
-            f"{r} * {v} - {q} * {w} - {g} * {st}",
-            f"{p} * {w} - {r} * {u} + {g} * {ct} * {sf}",
-            f"{q} * {u} - {p} * {v} + {g} * {ct} * {cf}",
-            f"{p} + {sf} * ({st} / {ct}) * {q} + {cf} * ({st} / {ct}) * {r}",
-            f"{cf} * {q} - {sf} * {r}",
-            f"({sf} * {q} + {cf} * {r}) / {ct}",
-            f"{k[0]} * {q} * {r}",
-            f"{k[1]} * {p} * {r}",
-            f"{k[2]} * {p} * {q}",
-        ]
-        G = [[code.constant(float(e)) if e != 0.0 else "0.0" for e in row] for row in self._g]
-        return f, G
-
-    def regressor_expressions(self, x: list[str], code: SourceContext):
-        """Δ(χ) as source: one call computing the drag diagonal once per step."""
-        d = code.once(("qr_drag", tuple(x)), f"{code.bind('quad_drag', self._drag_default)}([{', '.join(x[:9])}])")
-        out = [["0.0"] * 3 for _ in range(12)]
-        for i in range(3):
-            out[3 + i][i] = f"{d}[{i}]"
-        return out
-
-    def _drag_default(self, x) -> list[float]:
-        return self.drag_floats(x, self.wind)

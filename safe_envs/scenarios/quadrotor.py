@@ -17,7 +17,9 @@ Both have relative degree 2 (u enters their second derivative only).
 
 Task: the reference of the author's nominal tracker (docs/quadrotor.md §Tracker): climb to z = 2,
 then, from the first time z > 1, the Gerono lemniscate x = A sin(2πf t'), y = A sin(2πf t')cos(2πf t').
-Reward −dt·‖p − p_ref‖; ``info["tracking_error"]`` is the horizontal error after the switch (NaN before).
+Reward −dt·‖p − p_ref‖; ``info["tracking_error"]`` is the horizontal error ‖p_xy − p_ref,xy‖ (0 before
+the switch, when the horizontal reference is the current position); ``info["tracking"]`` says
+whether the lemniscate has started.
 
 Numbers (AscTec Hummingbird, wind, C_d, Θ, Δt, horizon, actuation limits): docs/quadrotor.md §Parameters.
 """
@@ -153,7 +155,7 @@ class QuadrotorLemniscateEnv(SafeControlEnv):
     Observation: χ (12-D). Action: [F, τφ, τθ, τψ] (physical, or [-1, 1]⁴ with
     ``normalize_actions``). Never terminated early; truncated at ``horizon``.
     ``info``: ``constraints`` (h₁ "altitude", h₂ "attitude"), ``cost``, ``reference`` (p_ref),
-    ``tracking_error`` (horizontal, NaN before the lemniscate starts), ``wind`` (the gust
+    ``tracking_error`` (horizontal), ``tracking`` (lemniscate started), ``wind`` (the gust
     velocity v_G at the quadrotor, zeros for constant wind).
     """
 
@@ -266,8 +268,7 @@ class QuadrotorLemniscateEnv(SafeControlEnv):
     def _tracking(self) -> tuple[list[float], float]:
         x = self._state
         p_ref, _, _ = self.reference.target(self.t, self._t_switch, x)
-        err = math.hypot(x[0] - p_ref[0], x[1] - p_ref[1]) if self._t_switch is not None else math.nan
-        return p_ref, err
+        return p_ref, math.hypot(x[0] - p_ref[0], x[1] - p_ref[1])
 
     def _reward(self, x, u, x_next):
         p_ref, _, _ = self.reference.target(self.t + self.dt, self._t_switch, x_next)
@@ -275,7 +276,12 @@ class QuadrotorLemniscateEnv(SafeControlEnv):
 
     def _extra_info(self):
         p_ref, err = self._tracking()
-        return {"reference": p_ref, "tracking_error": err, "wind": self.gust_velocity(self.t, self._state)}
+        return {
+            "reference": p_ref,
+            "tracking_error": err,
+            "tracking": self._t_switch is not None,
+            "wind": self.gust_velocity(self.t, self._state),
+        }
 
     def _draw(self, ax):
         traj = np.asarray(self._trajectory)
