@@ -15,6 +15,8 @@ ESTIMATORS: dict[str, str] = {
     "racbf-gradient": "RaCBF gradient adaptation clipped to Θ (Lopez et al. [198], LOP)",
     "racbf-smid": "RaCBF adaptation with set-membership identification of Θ (Lopez et al. [198], LSM)",
     "l1-piecewise-constant": "piecewise-constant disturbance estimate with error bound (Zhao et al. [87], ZHA)",
+    "sp": "state-predictor FxT law (3.26)-(3.35) with the quadrotor gains (§3.4.2.2), bound (3.33) + T_w and Theorem 4.1 (sp-cbf)",
+    "frozen": "no adaptation: θ̂ held at θ̂(0), η held at the width of Θ (0-CW) or at 0 (robust-cbf)",
 }
 
 
