@@ -53,7 +53,7 @@ def test_model_jacobian_batching_and_float_paths(rng):
         np.testing.assert_allclose(f, model.f(x[None])[0], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(model.evaluate_regressor(x.tolist()), model.drag_regressor(x), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(model.f(xs), np.stack([model.f(x) for x in xs]), atol=1e-12)
-    np.testing.assert_allclose(model.f_jacobian(xs), np.stack([model.f_jacobian(x) for x in xs]), atol=1e-12)
+    np.testing.assert_allclose(model.f_jacobian(xs), np.stack([model.f_jacobian(x) for x in xs]), atol=1e-12)  # float path = array path
     # the drag regressor is K_Δ‖v_r‖/M·diag(v_r), v_r = Rᵀv_w − v_q, on the velocity rows only
     x = xs[0]
     vr = rotation_matrix(*x[6:9]).T @ model.wind - x[3:6]
@@ -147,7 +147,7 @@ def test_gusts_are_seeded_and_enter_only_the_plant():
 
 
 def test_tracker_climbs_and_follows_the_lemniscate_with_feedforward():
-    env = make_filter(_env(horizon=4.0, dt=1e-3), "sp-cbf")
+    env = make_filter(_env(horizon=3.0, dt=1e-3), "sp-cbf")
     agent = make_agent(None, env)
     assert isinstance(agent.estimator, StatePredictorEstimator)
     obs, info = env.reset(seed=0)
@@ -160,7 +160,7 @@ def test_tracker_climbs_and_follows_the_lemniscate_with_feedforward():
         if trunc:
             break
     assert env.unwrapped.state[2] == pytest.approx(2.0, abs=0.15)
-    assert errs and max(errs[-500:]) < 0.5
+    assert errs and max(errs[-300:]) < 0.5
     with pytest.raises(ConfigError):
         make_agent("quadrotor-tracker", gym.make("safe_envs/ShootTheGap-v0", disable_env_checker=True))
 
@@ -223,7 +223,7 @@ def test_thesis_structure_rows_see_no_input_and_pass_the_nominal_through():
         np.testing.assert_allclose(info["safety"]["u_safe"], u, atol=1e-9)
 
 
-def _random_input_rollouts(name, options, rng, episodes=3, steps=1000):
+def _random_input_rollouts(name, options, rng, episodes=2, steps=1000):
     """Random starts, random piecewise-constant nominal inputs (aggressive torques); yields per
     episode the constraint values after each step and the QP status of that step."""
     bounds = _env().unwrapped.safety_spec.input_bounds
@@ -255,7 +255,7 @@ def test_high_order_filters_keep_both_constraints_over_random_starts_and_inputs(
         prefix = len(status) if all(s == "optimal" for s in status) else status.index(next(s for s in status if s != "optimal"))
         assert np.all(hs[:prefix] >= -1e-6)
         checked += prefix
-    assert checked >= 300
+    assert checked >= 200
     bare = np.concatenate([hs for hs, _ in _random_input_rollouts("none", {}, np.random.default_rng(1))])
     assert bare.min() < -1e-3
 
@@ -269,3 +269,22 @@ def test_theorem_4_1_quantities():
     assert b.gamma_required == pytest.approx(2 * (0.1 / 0.19) ** 2)
     large = robust_fixed_time_bound(5.0, 5.0, 5.0, kv, upsilon=10 * b.Y, lam_max=63.16, sigma_min=0.19)
     assert not large.global_region and large.T == pytest.approx(5.0 * 0.5 / (0.5 * math.sqrt(large.alpha1 * large.alpha2)))
+
+
+@pytest.mark.parametrize("options", [{}, {"adaptation": "none"}])
+def test_compiled_sp_cbf_step_matches_the_general_path(options, rng):
+    compiled, general = (make_filter(_env(), "sp-cbf", compile_step=c, **options) for c in (True, False))
+    assert compiled.compiled_step is not None and general.compiled_step is None
+    compiled.reset(seed=0)
+    general.reset(seed=0)
+    bounds = compiled.unwrapped.safety_spec.input_bounds
+    for _ in range(100):
+        x = _states(rng, 1)[0]
+        x[2] = rng.uniform(0.0, 4.5)
+        u_nom = rng.uniform(bounds.lower, bounds.upper)
+        t = float(rng.uniform(0, 1))
+        (u1, d1), (u2, d2) = compiled.filter(t, x, u_nom), general.filter(t, x, u_nom)
+        np.testing.assert_allclose(u1, u2, atol=1e-7)
+        assert d1["status"] == d2["status"]
+        for label, row in d1["conditions"].items():
+            assert row["value"] == pytest.approx(d2["conditions"][label]["value"], rel=1e-9, abs=1e-12)

@@ -158,6 +158,8 @@ class QuadrotorModel(ControlAffineModel):
     def f_jacobian(self, x):
         """Exact ∂f/∂χ of (3.61), shape ``(..., 12, 12)``."""
         x = np.asarray(x, dtype=float)
+        if x.ndim == 1:
+            return np.array(self._jacobian_floats(x.tolist()))
         vq, omega = x[..., 3:6], x[..., 9:12]
         phi, th, psi = x[..., 6], x[..., 7], x[..., 8]
         u, v, w = vq[..., 0], vq[..., 1], vq[..., 2]
@@ -195,6 +197,39 @@ class QuadrotorModel(ControlAffineModel):
         J[..., 9, 10], J[..., 9, 11] = a * r, a * q
         J[..., 10, 9], J[..., 10, 11] = b * r, b * p
         J[..., 11, 9], J[..., 11, 10] = c * q, c * p
+        return J
+
+    def _jacobian_floats(self, x: list[float]) -> list[list[float]]:
+        """∂f/∂χ at one state on floats: the same entries as the array path (the HO rows call it every step)."""
+        _, _, _, u, v, w, phi, th, psi, p, q, r = x
+        sf, cf, st, ct, sp, cp = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi), math.cos(psi)
+        J = [[0.0] * 12 for _ in range(12)]
+        R = (
+            (ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp),
+            (ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp),
+            (st, -sf * ct, -cf * ct),
+        )
+        d_phi = ((0.0, cf * st * cp + sf * sp, -sf * st * cp + cf * sp), (0.0, cf * st * sp - sf * cp, -sf * st * sp - cf * cp), (0.0, -cf * ct, sf * ct))
+        d_th = ((-st * cp, sf * ct * cp, cf * ct * cp), (-st * sp, sf * ct * sp, cf * ct * sp), (ct, sf * st, cf * st))
+        d_psi = ((-ct * sp, -sf * st * sp - cf * cp, -cf * st * sp + sf * cp), (ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp), (0.0, 0.0, 0.0))
+        for i in range(3):
+            J[i][3], J[i][4], J[i][5] = R[i]
+            for k, dR in enumerate((d_phi, d_th, d_psi)):
+                J[i][6 + k] = dR[i][0] * u + dR[i][1] * v + dR[i][2] * w
+        J[3][4], J[3][5], J[4][3], J[4][5], J[5][3], J[5][4] = r, -q, -r, p, q, -p
+        J[3][10], J[3][11], J[4][9], J[4][11], J[5][9], J[5][10] = -w, v, w, -u, -v, u
+        g = self.gravity
+        J[3][7] = -g * ct
+        J[4][6], J[4][7] = g * ct * cf, -g * st * sf
+        J[5][6], J[5][7] = -g * ct * sf, -g * st * cf
+        tt, sec2 = st / ct, 1.0 / (ct * ct)
+        J[6][6], J[6][7] = cf * tt * q - sf * tt * r, (sf * q + cf * r) * sec2
+        J[6][9], J[6][10], J[6][11] = 1.0, sf * tt, cf * tt
+        J[7][6], J[7][10], J[7][11] = -sf * q - cf * r, cf, -sf
+        J[8][6], J[8][7] = (cf * q - sf * r) / ct, (sf * q + cf * r) * st * sec2
+        J[8][10], J[8][11] = sf / ct, cf / ct
+        a, b, c = (self.jy - self.jz) / self.jx, (self.jz - self.jx) / self.jy, (self.jx - self.jy) / self.jz
+        J[9][10], J[9][11], J[10][9], J[10][11], J[11][9], J[11][10] = a * r, a * q, b * r, b * p, c * q, c * p
         return J
 
     def relative_wind(self, x, wind=None) -> np.ndarray:
