@@ -31,7 +31,7 @@ from wrappers.builders.adaptive import make_estimator
 from wrappers.cbf.relaxed_first_order import RelaxedFirstOrderCBF
 from wrappers.cbf.robust_adaptive import ErrorBoxParameters, RobustAdaptiveCBF
 from wrappers.cbf.uncertainty import WorstCaseParameters
-from wrappers.estimators.state_predictor import FrozenEstimate, StatePredictorEstimator
+from wrappers.estimators.state_predictor import FrozenEstimate
 from wrappers.plan import FilterPlan, QPOptions, qp_option_defaults, resolve_plan_options
 
 STRUCTURES = ("thesis", "cascaded-hocbf")
@@ -69,8 +69,8 @@ def plan_sp_cbf(env: Any, **options: Any) -> FilterPlan:
         raise ConfigError(f"sp-cbf.structure must be one of {STRUCTURES}, got {opts['structure']!r}")
     if opts["adaptation"] not in ADAPTATIONS:
         raise ConfigError(f"sp-cbf.adaptation must be one of {ADAPTATIONS}, got {opts['adaptation']!r}")
-    cls = StatePredictorEstimator if opts["adaptation"] == "sp" else FrozenEstimate
-    estimator = make_estimator(cls, spec, {}, opts["estimator_options"], "sp-cbf.estimator_options")
+    estimator_name = "sp" if opts["adaptation"] == "sp" else "frozen"
+    estimator = make_estimator(estimator_name, spec, opts["estimator_options"], "sp-cbf.estimator_options")
     treatment = ErrorBoxParameters(estimator)
     if opts["structure"] == "thesis":
         relax = merge_config(_RELAXATION, opts["relaxation"], where="sp-cbf.relaxation")
