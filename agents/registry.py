@@ -19,6 +19,7 @@ AGENTS.register("sb3", "agents.sb3:SB3Policy", "a trained Stable-Baselines3 mode
 AGENTS.register("intersection-lqr", "agents.intersection_lqr:IntersectionLQR", "Appendix-A LQR per vehicle on intersection routes / rover goals")
 AGENTS.register("sinusoid-tracker", "agents.sinusoid_tracker:SinusoidTracker", "proportional tracking of the potential-well reference x*(t) (§6.4.1.1)")
 AGENTS.register("merge-lqr", "agents.merge_lqr:MergeLQR", "Appendix-A LQR to a target lane at a desired speed (highway merge, §5.3.2)")
+AGENTS.register("quadrotor-tracker", "agents.quadrotor_tracker:QuadrotorTracker", "PD position + attitude + rate cascade on the Gerono lemniscate, adaptive drag feed-forward (§3.4.2.2)")
 
 
 def agent_names() -> tuple[str, ...]:

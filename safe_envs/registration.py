@@ -18,6 +18,7 @@ GYM_ENVS: tuple[tuple[str, str, str | None], ...] = (
     ("PotentialWell-v0", "safe_envs.scenarios.potential_well:PotentialWellEnv", None),
     ("BicycleReachAvoid-v0", "safe_envs.scenarios.bicycle_reach_avoid:BicycleReachAvoidEnv", None),
     ("HighwayMerge-v0", "safe_envs.scenarios.highway_merge:HighwayMergeEnv", None),
+    ("QuadrotorLemniscate-v0", "safe_envs.scenarios.quadrotor:QuadrotorLemniscateEnv", None),
 )
 
 #: (name, PettingZoo ParallelEnv factory) — multi-agent scenarios, registered when pettingzoo is installed

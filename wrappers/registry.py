@@ -38,6 +38,8 @@ for _name, _target, _description in (
     ("c-cbf", "consolidated:plan_c_cbf", "consolidated CBF-QP (6.46), H = 1 − Σe^{−w_i h_i} (6.18), weights by a named law (default predictor–corrector (6.35))"),
 ):
     FILTERS.register(_name, f"wrappers.builders.{_target}", _description)
+FILTERS.register("sp-cbf", "wrappers.builders.quadrotor:plan_sp_cbf", "quadrotor controller (3.62) with the state-predictor FxT estimator (3.26)-(3.35) [structure: thesis | cascaded-hocbf; adaptation: sp | none = 0-CW]")
+FILTERS.register("robust-cbf", "wrappers.builders.quadrotor:plan_robust_cbf", "robust CBF (4.30) in high-order form: drag worst case over Θ, no adaptation")
 
 #: estimator name → class; ``fixed`` are the arguments the name fixes, ``robust_adaptive`` whether
 #: ``robust-adaptive-cbf`` may use it (an estimate θ̂ with an error box), ``used_by`` its filters
@@ -53,6 +55,8 @@ for _name, _target, _fixed, _robust, _used_by, _description in (
     ("l1-piecewise-constant", "baselines:PiecewiseConstantDisturbanceEstimator", {}, False, ("zha",), "piecewise-constant disturbance estimate with error bound (Zhao et al. [87], ZHA)"),
 ):
     ESTIMATORS.register(_name, f"wrappers.estimators.{_target}", _description, fixed=_fixed, robust_adaptive=_robust, used_by=_used_by)
+ESTIMATORS.register("sp", "wrappers.estimators.state_predictor:StatePredictorEstimator", "state-predictor FxT law (3.26)-(3.35) with the quadrotor gains (§3.4.2.2), bound (3.33) + T_w and Theorem 4.1", fixed={}, robust_adaptive=True, used_by=("sp-cbf",))
+ESTIMATORS.register("frozen", "wrappers.estimators.state_predictor:FrozenEstimate", "no adaptation: θ̂ held at θ̂(0), η held at the width of Θ (0-CW) or at 0 (robust-cbf)", fixed={}, robust_adaptive=False, used_by=("sp-cbf", "robust-cbf"))
 
 #: weight-adaptation laws of the consolidated CBF (Ch. 6), chosen by the ``c-cbf`` option ``weight_adaptation``
 WEIGHT_ADAPTATIONS = Registry("weight adaptation law")
@@ -119,4 +123,9 @@ def make_filter(env: Any, name: Any, **options: Any) -> Any:
         raise ConfigError(f"make_filter wraps a Gymnasium env, a native vector env or a PettingZoo ParallelEnv; got {type(env).__name__}")
     from wrappers.filter import SafetyFilter
 
-    return SafetyFilter(env, make_plan(env, name, **options))
+    try:
+        return SafetyFilter(env, make_plan(env, name, **options))
+    except ConfigError as exc:  # a condition's bind() knows why, not which filter asked: name it
+        if str(name) in str(exc):
+            raise
+        raise type(exc)(f"filter {name!r} does not apply: {exc}") from exc

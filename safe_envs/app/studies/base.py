@@ -34,6 +34,7 @@ STUDIES.register("stochastic-robot", "safe_envs.app.studies.stochastic_robot:run
 STUDIES.register("potential-well", "safe_envs.app.studies.potential_well:run", "§6.4.1.1, Figs 6.3–6.4: C-CBF, γ ∈ {0.01, 0.1, 1} × θ ∈ {0, π}")
 STUDIES.register("reach-avoid", "safe_envs.app.studies.reach_avoid:run", "§6.4.1.2, Figs 6.5–6.8: C-CBF vs HO-CBF-1…4 vs E-CBF-1…4")
 STUDIES.register("highway-merge", "safe_envs.app.studies.highway_merge:run", "Tables 5.3–5.5, Figs 5.3–5.5: cascaded RA-CBF highway merge, ρ ≤ 0.01 and ρ ≤ 0.12")
+STUDIES.register("quadrotor", "safe_envs.app.studies.quadrotor:run", "§3.4.2, §4.4.1, Figs 3.5–3.8: SP-CW, 0-CW, SP-WG and the robust baseline")
 
 
 @dataclass
