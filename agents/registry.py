@@ -18,6 +18,7 @@ _AGENTS: dict[str, tuple[str, str]] = {
     "bicycle-lqr": ("agents.bicycle_lqr:BicycleLQRTracker", "Appendix-A LQR goal tracking for a bicycle"),
     "sb3": ("agents.sb3:SB3Policy", "a trained Stable-Baselines3 model (path=..., algorithm=...; the 'rl' extra)"),
     "intersection-lqr": ("agents.intersection_lqr:IntersectionLQR", "Appendix-A LQR per vehicle on intersection routes / rover goals"),
+    "warehouse-lqr": ("agents.warehouse_agents:WarehouseRobotsLQR", "Appendix-A LQR goal seeking for each warehouse robot (§6.4.2.1)"),
 }
 
 

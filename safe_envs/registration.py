@@ -15,11 +15,13 @@ GYM_ENVS: tuple[tuple[str, str, str | None], ...] = (
     ("ShootTheGap-v0", "safe_envs.scenarios.shoot_the_gap:ShootTheGapEnv", None),
     ("Intersection-v0", "safe_envs.scenarios.intersection:IntersectionEnv", None),
     ("StochasticRobot-v0", "safe_envs.scenarios.stochastic_robot:StochasticRobotEnv", "safe_envs.vector.stochastic_robot:StochasticRobotVectorEnv"),
+    ("Warehouse-v0", "safe_envs.scenarios.warehouse:WarehouseEnv", None),
 )
 
 #: (name, PettingZoo ParallelEnv factory) — multi-agent scenarios, registered when pettingzoo is installed
 PARALLEL_ENVS: tuple[tuple[str, str], ...] = (
     ("Intersection-v0", "safe_envs.scenarios.intersection_parallel:parallel_env"),
+    ("Warehouse-v0", "safe_envs.scenarios.warehouse_parallel:parallel_env"),
 )
 
 
