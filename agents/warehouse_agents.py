@@ -17,6 +17,7 @@ from agents.base import Policy
 from agents.bicycle_lqr import BicycleLQRTracker
 from safe_envs.dynamics.multi_bicycle import agent_slice, control_slice
 from safe_envs.errors import ConfigError
+from safe_envs.scenarios.warehouse_traffic import double_integrator_gain
 
 
 class _GoalHoldingTracker(BicycleLQRTracker):
@@ -24,7 +25,16 @@ class _GoalHoldingTracker(BicycleLQRTracker):
 
     def __init__(self, complete_radius: float, **kwargs) -> None:
         super().__init__(**kwargs)
+        if not np.allclose(self.R, self.R[0, 0] * np.eye(2)):
+            raise ConfigError("warehouse-lqr takes a scalar r (R = r·I₂)")
         self.complete_radius = float(complete_radius)
+
+    def desired_acceleration(self, z, t):
+        """μ = −K(ζ − q*) with the closed-form gain of Q = qI₄, R = rI₂ (same K as the CARE, faster)."""
+        q_star, Q = self.reference(z, t)
+        kp, kv = double_integrator_gain(float(Q[0, 0]), float(self.R[0, 0]))
+        e = np.concatenate([z[:2], self.model.velocity(z)]) - q_star
+        return -(kp * e[:2] + kv * e[2:])
 
     def reference(self, z, t):
         q_star, Q = super().reference(z, t)

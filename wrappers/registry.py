@@ -32,6 +32,12 @@ _FILTERS: dict[str, tuple[str, str]] = {
     "rff-cbf": ("wrappers.builders.collision:build_rff_cbf", "relaxed future-focused CBF (2.23) + speed CBFs"),
     "s-cbf": ("wrappers.builders.stochastic:build_s_cbf", "stochastic CBF-QP (5.6): generator ≤ −αB + β, risk bound (5.7)"),
     "ra-cbf": ("wrappers.builders.stochastic:build_ra_cbf", "risk-aware CBF-QP (5.12)–(5.13): risk ≤ ρ_d over [0, T] [cascaded levels, Thm 5.4]"),
+    "nc-c-cbf": ("wrappers.builders.warehouse:build_nc_c_cbf", "non-communicating C-CBF-QP (6.46) per agent, others' inputs worst case, weight law (6.25) (§6.4.2.1)"),
+}
+
+#: weight-adaptation law name → "module:Class" (a wrappers.cbf.consolidated.WeightAdaptation)
+WEIGHT_ADAPTATIONS: dict[str, str] = {
+    "qp": "wrappers.cbf.qp_weight_adaptation:QPWeightAdaptation",
 }
 
 

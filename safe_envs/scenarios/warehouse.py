@@ -23,7 +23,7 @@ Safety spec, per robot i (its 10 constituents, ``metadata["robot_constraints"][i
   funnel/corridor (:class:`~safe_envs.constraints.corridor.FunnelCorridorBarrier`);
 * collision (6.58) h_r = D(t + τ̂)² + εD(t)² − (1 + ε)(2R)² with every other agent (ε = 1e-3,
   2R = 1 m, τ̄ = 2 s), which is the relaxed FF-CBF h_τ̂ + ε·h0 of (2.17), (2.23) with a constant
-  relaxation (:class:`~safe_envs.constraints.future_focused.RelaxedFutureFocusedBarrier`).
+  relaxation (:class:`~safe_envs.constraints.pair_rff.BicyclePairRFF`).
 
 Robot–robot pairs are one constraint each (h_r is symmetric) that belongs to both robots.
 
@@ -49,7 +49,8 @@ import numpy as np
 from safe_envs.constraints.base import FunctionConstraint
 from safe_envs.constraints.collision import BicycleBody, PairDistance
 from safe_envs.constraints.corridor import CorridorBarrier, FunnelCorridorBarrier
-from safe_envs.constraints.future_focused import Horizon, Relaxation, RelaxedFutureFocusedBarrier
+from safe_envs.constraints.future_focused import Horizon, Relaxation
+from safe_envs.constraints.pair_rff import BicyclePairRFF
 from safe_envs.constraints.speed import SpeedLimit
 from safe_envs.dynamics.bicycle import PSI, V
 from safe_envs.dynamics.model import ControlAffineModel
@@ -142,6 +143,7 @@ class WarehouseEnv(SafeControlEnv):
                         "alpha_w": 10.0,  # α_w(s) = 10s of (6.21b)
                         "weight_rate_gain": 0.1,  # v₀ = −0.1(w − 1), the author's nominal weight dynamics
                         "nominal_weight": 1.0,
+                        "w_max": 50.0,  # upper bound of (6.21c) (docs/warehouse.md §Filter)
                         "controllability_epsilon": 1e-8,  # ε of h_p (6.26)
                         "alpha_p": 1.0,  # α_p(h_p) = h_p of (6.21d)
                         "worst_case_others": True,  # non-communicating: others' inputs at their worst case
@@ -186,7 +188,7 @@ class WarehouseEnv(SafeControlEnv):
         self.pairs = [(i, j) for i in range(self.n_robots) for j in range(i + 1, n)]
         for i, j in self.pairs:
             base = PairDistance(f"h0_{names[i]}_{names[j]}", bodies[i], bodies[j], 2.0 * float(c["safe_radius"]), agents.state_dim)
-            h = RelaxedFutureFocusedBarrier(base, horizon, relaxation, name=f"rff_{names[i]}_{names[j]}")
+            h = BicyclePairRFF(base, horizon, relaxation, name=f"rff_{names[i]}_{names[j]}")
             constraints.append(h)
             own[i].append(h.name)
             if j < self.n_robots:
