@@ -127,7 +127,7 @@ def test_bad_law_options_and_inapplicable_envs_raise():
     with pytest.raises(ConfigError):
         QPWeightAdaptation(alpha_w=0.0)
     with pytest.raises(UnknownNameError):
-        _gym().unwrapped and make_filter(gym.make("safe_envs/Warehouse-v0", disable_env_checker=True), "nc-c-cbf", weight_adaptation="nope")
+        make_filter(gym.make("safe_envs/Warehouse-v0", disable_env_checker=True), "nc-c-cbf", weight_adaptation="nope")
     with pytest.raises(ConfigError, match="nc-c-cbf"):
         make_filter(gym.make("safe_envs/ShootTheGap-v0", disable_env_checker=True), "nc-c-cbf")
 

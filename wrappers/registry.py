@@ -32,12 +32,8 @@ _FILTERS: dict[str, tuple[str, str]] = {
     "rff-cbf": ("wrappers.builders.collision:build_rff_cbf", "relaxed future-focused CBF (2.23) + speed CBFs"),
     "s-cbf": ("wrappers.builders.stochastic:build_s_cbf", "stochastic CBF-QP (5.6): generator ≤ −αB + β, risk bound (5.7)"),
     "ra-cbf": ("wrappers.builders.stochastic:build_ra_cbf", "risk-aware CBF-QP (5.12)–(5.13): risk ≤ ρ_d over [0, T] [cascaded levels, Thm 5.4]"),
-    "nc-c-cbf": ("wrappers.builders.warehouse:build_nc_c_cbf", "non-communicating C-CBF-QP (6.46) per agent, others' inputs worst case, weight law (6.25) (§6.4.2.1)"),
-}
-
-#: weight-adaptation law name → "module:Class" (a wrappers.cbf.consolidated.WeightAdaptation)
-WEIGHT_ADAPTATIONS: dict[str, str] = {
-    "qp": "wrappers.cbf.qp_weight_adaptation:QPWeightAdaptation",
+    "c-cbf": ("wrappers.builders.consolidated:plan_c_cbf", "consolidated CBF-QP (6.46), H = 1 − Σe^{−w_i h_i} (6.18), weights by a named law (default predictor–corrector (6.35))"),
+    "nc-c-cbf": ("wrappers.builders.warehouse:build_nc_c_cbf", "non-communicating C-CBF-QP (6.46) per agent, others' inputs worst case, weights by a named law (§6.4.2.1)"),
 }
 
 
@@ -115,3 +111,25 @@ def _composite_builder(name: str):
         )
 
     return build
+
+
+#: C-CBF weight-adaptation laws (``c-cbf`` option ``weight_adaptation``): name → "module:Class".
+WEIGHT_ADAPTATIONS: dict[str, str] = {
+    "predictor-corrector": "wrappers.cbf.weight_adaptation:PredictorCorrector",  # (6.35)–(6.37), §6.2.3
+    "static": "wrappers.cbf.consolidated:StaticWeights",  # ẇ ≡ 0 (fixed weights)
+    "qp": "wrappers.cbf.qp_weight_adaptation:QPWeightAdaptation",  # (6.21)/(6.25), Theorem 6.2
+}
+
+
+def make_weight_adaptation(name: str, **options: Any):
+    """An instance of the weight-adaptation law called ``name`` built with ``options``."""
+    from safe_envs.errors import ConfigError
+
+    if name not in WEIGHT_ADAPTATIONS:
+        raise UnknownNameError(f"unknown weight adaptation {name!r}; available: {', '.join(WEIGHT_ADAPTATIONS)}")
+    module, _, attr = WEIGHT_ADAPTATIONS[name].partition(":")
+    cls = getattr(importlib.import_module(module), attr)
+    try:
+        return cls(**options)
+    except TypeError as exc:
+        raise ConfigError(f"weight adaptation {name!r}: {exc}") from None

@@ -8,12 +8,14 @@ filter_facts:
     weight_adaptation: qp
     w0: 1.0
     w_min: 0.1
-    alpha_w: 10.0
-    weight_rate_gain: 0.1
-    nominal_weight: 1.0
     w_max: 50.0
-    controllability_epsilon: 1.0e-08
-    alpha_p: 1.0
+    alpha: linear:1.0
+    adaptation:
+      alpha_w: 10.0
+      weight_rate_gain: 0.1
+      nominal_weight: 1.0
+      controllability_epsilon: 1.0e-08
+      alpha_p: 1.0
     worst_case_others: true
 filters: {}
 agent:

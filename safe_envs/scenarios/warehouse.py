@@ -136,17 +136,21 @@ class WarehouseEnv(SafeControlEnv):
                 "timing_jitter": 2.0,
                 "resume_jitter": 3.0,
                 "filter_facts": {
+                    # read by c-cbf and nc-c-cbf (docs/warehouse.md §Filter; the thesis gives no numbers but w(0))
                     "consolidated": {
                         "weight_adaptation": "qp",  # the QP weight law (6.21)/(6.25)
                         "w0": 1.0,  # w(0) = 1₁₀ (§6.4.2.1)
-                        "w_min": 0.1,  # docs/warehouse.md §Filter (the thesis gives no number)
-                        "alpha_w": 10.0,  # α_w(s) = 10s of (6.21b)
-                        "weight_rate_gain": 0.1,  # v₀ = −0.1(w − 1), the author's nominal weight dynamics
-                        "nominal_weight": 1.0,
-                        "w_max": 50.0,  # upper bound of (6.21c) (docs/warehouse.md §Filter)
-                        "controllability_epsilon": 1e-8,  # ε of h_p (6.26)
-                        "alpha_p": 1.0,  # α_p(h_p) = h_p of (6.21d)
-                        "worst_case_others": True,  # non-communicating: others' inputs at their worst case
+                        "w_min": 0.1,
+                        "w_max": 50.0,  # upper bound of (6.21c)
+                        "alpha": "linear:1.0",  # α(H) = H in (6.46)
+                        "adaptation": {
+                            "alpha_w": 10.0,  # α_w(s) = 10s of (6.21b)-(6.21c)
+                            "weight_rate_gain": 0.1,  # v₀ = −0.1(w − 1), the author's nominal weight dynamics
+                            "nominal_weight": 1.0,
+                            "controllability_epsilon": 1e-8,  # ε of h_p (6.26)
+                            "alpha_p": 1.0,  # α_p(h_p) = h_p of (6.21d)
+                        },
+                        "worst_case_others": True,  # non-communicating: the others' inputs at their worst case
                     },
                 },
                 "agent": {"name": "warehouse-lqr"},

@@ -324,11 +324,15 @@ class ConsolidatedCBF(Condition):
         w_max: float = 50.0,
         bound_margin: float = 0.01,
         kernel: ExponentialKernel | None = None,
+        substeps: int = 1,
     ) -> None:
         if not 0 < w_min < w_max:
             raise ConfigError(f"C-CBF weights need 0 < w_min < w_max, got w_min={w_min}, w_max={w_max}")
         if not 0 <= bound_margin < 0.5:
             raise ConfigError(f"bound_margin must be in [0, 0.5), got {bound_margin}")
+        if int(substeps) < 1:
+            raise ConfigError(f"substeps must be a positive integer, got {substeps}")
+        self.substeps = int(substeps)
         self.adaptation = adaptation
         self.w0 = w0
         self.alpha = alpha if alpha is not None else Linear(1.0)
@@ -405,7 +409,18 @@ class ConsolidatedCBF(Condition):
         if st.jet.g_columns is not None:
             u = u[st.jet.g_columns]
         dt = measurement.dt
-        w_next = np.clip(self.w + dt * (rates.mu + rates.nu @ u), self.w_lo, self.w_hi)
+        h = dt / self.substeps
+        x0, dx = np.asarray(measurement.x, float), np.asarray(measurement.x_next, float) - np.asarray(measurement.x, float)
+        w_next, sub_rates = self.w, rates
+        for k in range(self.substeps):
+            if k:  # the law re-evaluated along the step: x, t interpolated linearly, u held
+                tau = k / self.substeps
+                x = x0 + tau * dx
+                model = self._spec.model
+                g = model.g(x) if st.jet.g_columns is None else model.g(x)[:, st.jet.g_columns]
+                sub = self.state(measurement.t + tau * dt, x, model.f(x), g, dt, w_next, st.jet.g_columns)
+                sub_rates = self.adaptation.rates(sub)
+            w_next = np.clip(w_next + h * (sub_rates.mu + sub_rates.nu @ u), self.w_lo, self.w_hi)
         self.adaptation.observe(st, rates, u, dt)
         self.w_dot = (w_next - self.w) / dt
         self.w = w_next
