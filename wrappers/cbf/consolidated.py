@@ -327,7 +327,7 @@ class ConsolidatedCBF(Condition):
         substeps: int = 1,
     ) -> None:
         if not 0 < w_min < w_max:
-            raise ConfigError(f"C-CBF weights need 0 < w_min < w_max, got w_min={w_min}, w_max={w_max}")
+            raise ConfigError(f"c-cbf weights need 0 < w_min < w_max, got w_min={w_min}, w_max={w_max}")
         if not 0 <= bound_margin < 0.5:
             raise ConfigError(f"bound_margin must be in [0, 0.5), got {bound_margin}")
         if int(substeps) < 1:
@@ -349,14 +349,17 @@ class ConsolidatedCBF(Condition):
         names = spec.names if self.constraint_names is None else tuple(self.constraint_names)
         self._constraints = tuple(spec.constraint(n) for n in names)
         if not self._constraints:
-            raise ConfigError("ConsolidatedCBF needs at least one constraint")
-        if spec.model.has_regressor:
-            raise ConfigError("ConsolidatedCBF is stated for the known model ẋ = f + g·u (6.4); this model has Δ(x)θ")
+            raise ConfigError("c-cbf (ConsolidatedCBF) needs at least one constraint")
+        if spec.model.has_regressor or spec.model.is_stochastic:
+            raise ConfigError(
+                "c-cbf (ConsolidatedCBF) is stated for the deterministic known model ẋ = f + g·u (6.4); "
+                f"{type(spec.model).__name__} has an unknown-parameter term Δ(x)θ or a diffusion σ(x)"
+            )
         self._spec = spec
         c = len(self._constraints)
         w0 = np.broadcast_to(np.asarray(self.w0, dtype=float), (c,)).copy()
         if np.any(w0 <= self.w_min) or np.any(w0 >= self.w_max):
-            raise ConfigError(f"initial weights {w0} must lie inside (w_min, w_max) = ({self.w_min}, {self.w_max})")
+            raise ConfigError(f"c-cbf initial weights {w0} must lie inside (w_min, w_max) = ({self.w_min}, {self.w_max})")
         self._w0 = w0
         self.labels = tuple(c.name for c in self._constraints)
         self.adaptation.bind(c, spec.input_bounds.lower.shape[0])
