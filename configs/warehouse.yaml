@@ -8,7 +8,10 @@ seed: 0
 trials: 20                 # Monte Carlo scenes (N), besides the one nominal scene
 filter: nc-c-cbf           # each robot's decentralized C-CBF-QP (6.46), QP weight law (6.25)
 env: {}                    # overrides of WarehouseEnv.default_config() (e.g. {nonresponsive_law: code})
-filter_options: {}         # overrides of the filter's options (e.g. {worst_case_others: false})
+# every scene runs under each variant (filter-option overrides); the figures use the first
+variants:
+  - {label: worst case, filter_options: {worst_case_others: true}}   # non-communicating (§6.4.2.1)
+  - {label: zero, filter_options: {worst_case_others: false}}        # others' inputs predicted zero
 quick:
   trials: 1
   env: {horizon: 3.0}

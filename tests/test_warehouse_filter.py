@@ -171,15 +171,15 @@ def test_centralized_and_pettingzoo_filters_agree_for_the_same_seed():
     np.testing.assert_allclose(scene.state, central.unwrapped.state, atol=1e-7)
 
 
-def _check_run(records, w_min):
+def _check_run(records, w_min, start_safe):
     """Safety property and weight bounds along one run (see the tests below)."""
     checked = 0
-    prev_ok = False
     for info, reports, weights in records:
-        if prev_ok:  # the step after a feasible QP: every constituent of every robot is safe
-            assert min(info["constraints"].values()) >= -1e-6, {k: v for k, v in info["constraints"].items() if v < 0}
+        lowest = min(info["constraints"].values())
+        if start_safe and info["safety"]["status"] == "optimal":  # a feasible QP from a safe state keeps every constituent safe
+            assert lowest >= -1e-6, {k: v for k, v in info["constraints"].items() if v < 0}
             checked += 1
-        prev_ok = info["safety"]["status"] == "optimal"
+        start_safe = lowest >= 0.0
         for rep, w in zip(reports, weights):
             assert np.all(w >= w_min)  # (6.21b): w stays above its lower bound
             if rep["weight_qp_status"] == "optimal":
@@ -189,11 +189,11 @@ def _check_run(records, w_min):
 
 def test_safety_and_weight_bounds_along_a_random_scene():
     records = _run_gym(_gym(randomize=True, horizon=15.0), 300, seed=11)
-    assert _check_run(records, w_min=0.1) > 250
+    assert _check_run(records, w_min=0.1, start_safe=True) > 250
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", range(6))
 def test_safety_and_weight_bounds_over_random_scenes(seed):
     records = _run_gym(_gym(randomize=True), 800, seed=100 + seed)
-    assert _check_run(records, w_min=0.1) > 500
+    assert _check_run(records, w_min=0.1, start_safe=True) > 500

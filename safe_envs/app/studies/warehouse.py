@@ -11,7 +11,12 @@ Per trial: success (every robot within the goal tolerance by t_f), each robot's 
 minimum over the run of each constituent kind (speed (6.56), corridor (6.57), robot–robot and
 robot–agent (6.58)) and of the physical clearance ‖p_i − p_j‖² − (2R)², whether any pair of a robot
 and another agent came closer than 2R (collision), the fraction of steps whose control QP was
-feasible, and of weight QPs that were optimal, the smallest weight and the smallest ‖∂H/∂x·g‖.
+feasible, and of weight QPs that were optimal, the smallest weight and the smallest ‖∂H/∂x·g‖,
+and the largest violation of any constituent on a step that started from a safe state with a
+feasible QP (the C-CBF guarantee is for continuous time; the plant is Euler-stepped at Δt = 0.05).
+
+Each scene runs under every configured variant (filter options), by default the others' inputs at
+their worst case (the thesis's non-communicating robots) and predicted zero (a baseline).
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from safe_envs.errors import ConfigError
 from safe_envs.app.plotting import new_figure, save_figure
 from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, format_table, proportion_ci95, run_trials
 
@@ -67,6 +73,8 @@ def simulate(key: dict, filter_name: str, env_overrides: dict, filter_options: d
     clearance = np.inf
     d2 = (2.0 * float(base.config["safe_radius"])) ** 2
     steps = feasible = weight_ok = weight_total = 0
+    worst_after_feasible = 0.0  # largest violation on a step that started safe with a feasible QP
+    start_safe = min(info["constraints"].values()) >= 0.0
     w_min, control_min = np.inf, np.inf
     series = {"t": [], "states": [base.state], "u": [], "w": [], "H": [], "h": []}
     done = False
@@ -74,9 +82,14 @@ def simulate(key: dict, filter_name: str, env_overrides: dict, filter_options: d
         _, _, term, trunc, info = env.step(policy.act(base.state, base.t))
         done = term or trunc
         steps += 1
-        feasible += info["safety"]["status"] == "optimal"
+        ok = info["safety"]["status"] == "optimal"
+        feasible += ok
         for n, v in info["constraints"].items():
             mins[kinds[n]] = min(mins[kinds[n]], v)
+        lowest = min(info["constraints"].values())
+        if ok and start_safe:
+            worst_after_feasible = max(worst_after_feasible, -lowest)
+        start_safe = lowest >= 0.0
         z = base.state.reshape(-1, 5)
         for i, j in base.pairs:
             clearance = min(clearance, float(np.sum((z[i, :2] - z[j, :2]) ** 2)) - d2)
@@ -99,6 +112,7 @@ def simulate(key: dict, filter_name: str, env_overrides: dict, filter_options: d
         "collision": bool(info["collision"]),
         **{f"min_{k}": float(v) for k, v in mins.items()},
         "min_clearance": float(clearance),
+        "violation_after_feasible": float(worst_after_feasible),
         "feasible_fraction": feasible / steps,
         "weight_qp_optimal_fraction": weight_ok / weight_total,
         "min_weight": float(w_min),
@@ -114,9 +128,9 @@ def simulate(key: dict, filter_name: str, env_overrides: dict, filter_options: d
     return result
 
 
-def run_one(key: dict, filter_name: str, env_overrides: dict, filter_options: dict) -> dict:
+def run_one(key: dict, filter_name: str, env_overrides: dict, variant_options: dict) -> dict:
     """The per-trial record (module-level, so joblib can send it to worker processes)."""
-    return simulate(key, filter_name, env_overrides, filter_options)
+    return simulate(key, filter_name, env_overrides, variant_options[key["variant"]])
 
 
 def summarize(label: str, records: list[dict]) -> dict:
@@ -136,6 +150,7 @@ def summarize(label: str, records: list[dict]) -> dict:
         "min_weight": min(r["min_weight"] for r in records),
         "min_controllability": min(r["min_controllability"] for r in records),
         "min_clearance": min(r["min_clearance"] for r in records),
+        "violation_after_feasible": max(r["violation_after_feasible"] for r in records),
     }
     for k in KINDS:
         row[f"min_{k}"] = min(r[f"min_{k}"] for r in records)
@@ -145,16 +160,25 @@ def summarize(label: str, records: list[dict]) -> dict:
 def run(ctx: StudyContext) -> StudyResult:
     cfg = ctx.config
     n = ctx.n_trials(cfg["trials"])
-    keys = [{"scene": "nominal", "trial": 0, "seed": int(ctx.seed)}]
-    keys += [{"scene": "random", "trial": k, "seed": s} for k, s in enumerate(trial_seeds(ctx.seed, n))]
-    options = dict(filter_name=cfg["filter"], env_overrides=cfg.get("env", {}), filter_options=cfg.get("filter_options", {}))
+    variants = cfg["variants"]
+    if not variants or len({v["label"] for v in variants}) != len(variants):
+        raise ConfigError("warehouse: variants must be a non-empty list with distinct labels")
+    scenes = [{"scene": "nominal", "trial": 0, "seed": int(ctx.seed)}]
+    scenes += [{"scene": "random", "trial": k, "seed": s} for k, s in enumerate(trial_seeds(ctx.seed, n))]
+    keys = [dict(scene, variant=v["label"]) for v in variants for scene in scenes]
+    options = dict(filter_name=cfg["filter"], env_overrides=cfg.get("env", {}),
+                   variant_options={v["label"]: v.get("filter_options", {}) for v in variants})
     records = run_trials(keys, functools.partial(run_one, **options), TrialStore(ctx.out_dir / "trials.jsonl"), workers=ctx.workers, desc="warehouse")
-    rows = [summarize("nominal (thesis)", records[:1])]
-    if n:
-        rows.append(summarize("Monte Carlo", records[1:]))
+    rows = []
+    for v in variants:
+        sub = [r for r in records if r["key"]["variant"] == v["label"]]
+        rows.append(dict(summarize("nominal (thesis)", sub[:1]), variant=v["label"]))
+        if n:
+            rows.append(dict(summarize("Monte Carlo", sub[1:]), variant=v["label"]))
     table = format_table(
         [dict(r, ci=f"[{r['success_ci95'][0]:.2f}, {r['success_ci95'][1]:.2f}]") for r in rows],
         [
+            ("variant", "Others' inputs", "s"),
             ("scene", "Scene", "s"),
             ("trials", "N", "d"),
             ("success", "Success", ".3f"),
@@ -167,11 +191,13 @@ def run(ctx: StudyContext) -> StudyResult:
             ("min_rff_robot", "min h_r (robots)", ".3g"),
             ("min_rff_agent", "min h_r (agents)", ".3g"),
             ("min_clearance", "min D²−(2R)²", ".3g"),
+            ("violation_after_feasible", "max viol. (feasible, safe start)", ".3g"),
             ("min_weight", "min w", ".3g"),
         ],
         title=f"Warehouse (§6.4.2.1), filter {cfg['filter']}",
     )
-    figures = make_figures(ctx.out_dir, keys[0], options)
+    figures = make_figures(ctx.out_dir, keys[0], dict(filter_name=cfg["filter"], env_overrides=cfg.get("env", {}),
+                                                      filter_options=options["variant_options"][variants[0]["label"]]))
     return StudyResult(rows=rows, table=table, trials=len(records), figures=figures)
 
 
