@@ -8,10 +8,11 @@ seed: 0
 trials: 20                 # Monte Carlo scenes (N), besides the one nominal scene
 filter: nc-c-cbf           # each robot's decentralized C-CBF-QP (6.46), QP weight law (6.25)
 env: {}                    # overrides of WarehouseEnv.default_config() (e.g. {nonresponsive_law: code})
-# every scene runs under each variant (filter-option overrides); the figures use the first
+# every scene runs under each variant (env and filter-option overrides); the figures use the first
 variants:
   - {label: worst case, filter_options: {worst_case_others: true}}   # non-communicating (§6.4.2.1)
   - {label: zero, filter_options: {worst_case_others: false}}        # others' inputs predicted zero
+  - {label: worst case + slip, env: {slip_limit: 1.0471975511965976}, filter_options: {worst_case_others: true}}  # + h_β, B = π/3 (§6.4.1.2)
 quick:
   trials: 1
   env: {horizon: 3.0}

@@ -174,3 +174,14 @@ def test_render_draws_the_scene():
     blue = np.sum((frame[..., 2] > 150) & (frame[..., 0] < 80))
     red = np.sum((frame[..., 0] > 180) & (frame[..., 1] < 80) & (frame[..., 2] < 80))
     assert blue > 0 and red > 0  # robots blue, non-responsive agents red
+
+
+def test_optional_slip_constraint(rng):
+    env = WarehouseEnv(slip_limit=math.pi / 3)
+    assert [len(c) for c in env.robot_constraints] == [11, 11, 11]
+    h = env.safety_spec.constraint("slip_robot_1")
+    z = _random_state(rng, 9)
+    assert h.value(0.0, z) == pytest.approx((math.pi / 3) ** 2 - z[5 + 3] ** 2)
+    assert max(constraint_derivative_errors(h, 0.0, z).values()) < 1e-8
+    with pytest.raises(ConfigError):
+        WarehouseEnv(slip_limit=2.0)

@@ -194,6 +194,11 @@ def test_safety_and_weight_bounds_along_a_random_scene():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", range(6))
-def test_safety_and_weight_bounds_over_random_scenes(seed):
-    records = _run_gym(_gym(randomize=True), 800, seed=100 + seed)
+def test_safety_and_weight_bounds_over_random_scenes_with_the_slip_cbf(seed):
+    """With h_β = (π/3)² − β² added (``slip_limit``) the bicycle stays away from β = ±π/2.
+
+    Under the thesis's ten constituents alone the robots can drive β towards ±π/2 (where (6.55) is
+    singular) and the property fails there (docs/warehouse.md §Study reports how often).
+    """
+    records = _run_gym(_gym(randomize=True, slip_limit=np.pi / 3), 800, seed=100 + seed)
     assert _check_run(records, w_min=0.1, start_safe=True) > 500

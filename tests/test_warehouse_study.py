@@ -11,7 +11,8 @@ FIGURES = {"fig6_9_paths.png", "fig6_10_weights.png", "fig6_11_controls.png", "f
 def test_quick_study_rows_and_figures(tmp_path):
     result = reproduce("warehouse", out_dir=tmp_path, quick=True)
     payload = json.loads((tmp_path / "results.json").read_text())
-    assert [(r["variant"], r["scene"]) for r in payload["rows"]] == [(v, s) for v in ("worst case", "zero") for s in ("nominal (thesis)", "Monte Carlo")]
+    variants = ("worst case", "zero", "worst case + slip")
+    assert [(r["variant"], r["scene"]) for r in payload["rows"]] == [(v, s) for v in variants for s in ("nominal (thesis)", "Monte Carlo")]
     for row in payload["rows"]:
         assert row["feasible_fraction"] == 1.0 and row["collisions"] == 0 and row["violation_after_feasible"] <= 1e-6
         assert min(row[k] for k in ("min_speed", "min_corridor", "min_rff_robot", "min_rff_agent")) >= 0.0

@@ -58,6 +58,7 @@ resume_time: 25.0
 nonresponsive_law: lqr
 speed_limit: 1.0
 speed_constraint: linear
+slip_limit: null
 corridor: lines
 corridor_walls:
 - 0.0

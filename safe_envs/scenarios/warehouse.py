@@ -25,6 +25,9 @@ Safety spec, per robot i (its 10 constituents, ``metadata["robot_constraints"][i
   2R = 1 m, τ̄ = 2 s), which is the relaxed FF-CBF h_τ̂ + ε·h0 of (2.17), (2.23) with a constant
   relaxation (:class:`~safe_envs.constraints.pair_rff.BicyclePairRFF`).
 
+``slip_limit=B`` (not in the thesis's warehouse) adds h_β = B² − β_i² per robot, the slip CBF of
+the reach-avoid study §6.4.1.2, keeping |β| < π/2 where (6.55) is regular (docs/warehouse.md §Study).
+
 Robot–robot pairs are one constraint each (h_r is symmetric) that belongs to both robots.
 
 Scene (docs/warehouse.md §Parameters): robots start at (−2, −9), (0, −13), (2, −10) at rest, heading
@@ -52,7 +55,7 @@ from safe_envs.constraints.corridor import CorridorBarrier, FunnelCorridorBarrie
 from safe_envs.constraints.future_focused import Horizon, Relaxation
 from safe_envs.constraints.pair_rff import BicyclePairRFF
 from safe_envs.constraints.speed import SpeedLimit
-from safe_envs.dynamics.bicycle import PSI, V
+from safe_envs.dynamics.bicycle import BETA, PSI, V
 from safe_envs.dynamics.model import ControlAffineModel
 from safe_envs.dynamics.multi_bicycle import AGENT_CONTROL_DIM, AGENT_STATE_DIM, MultiBicycle, control_slice
 from safe_envs.env import SafeControlEnv
@@ -123,6 +126,7 @@ class WarehouseEnv(SafeControlEnv):
                 "nonresponsive_law": "lqr",  # thesis "a similar LQR" | "code": constant speed / brake-and-resume
                 "speed_limit": 1.0,  # s_M of (6.56)
                 "speed_constraint": "linear",  # (6.56) s_M − v | "code": 10(1 − v)(1 + v)
+                "slip_limit": None,  # B: adds h_β = B² − β² per robot (the reach-avoid slip CBF of §6.4.1.2); thesis: none
                 "corridor": "lines",  # (6.57) between two walls | "funnel": the author's switched funnel/corridor
                 "corridor_walls": [0.0, -3.0, 0.0, 3.0],  # m_L, b_L, m_R, b_R: walls x = m y + b
                 "corridor_lookahead": 1.0,  # τ of the predicted point (x + τẋ, y + τẏ) in (6.57)
@@ -184,7 +188,7 @@ class WarehouseEnv(SafeControlEnv):
         limits = np.array([float(c["omega_max"]), float(c["accel_max"])])
         constraints, own = [], [[] for _ in range(self.n_robots)]
         for i in range(self.n_robots):
-            for h in (self._speed(i), self._corridor(i, bodies[i], agents.state_dim)):
+            for h in (self._speed(i), self._corridor(i, bodies[i], agents.state_dim), *self._slip(i)):
                 constraints.append(h)
                 own[i].append(h.name)
         horizon = Horizon(tau_bar=float(c["rff_horizon"]))
@@ -199,7 +203,10 @@ class WarehouseEnv(SafeControlEnv):
                 own[j].append(h.name)
         self.robot_constraints = own
         self.bodies = bodies
-        self.traffic = self._traffic_law(traffic, stopping)
+        self._traffic_starts, self._stopping = traffic, stopping
+        self.traffic = NonResponsiveTraffic(
+            c["nonresponsive_law"], self._schedules(float(c["resume_time"])), lr, float(c["omega_max"]), float(c["accel_max"])
+        )
         return SafetySpec(
             model=model,
             constraints=tuple(constraints),
@@ -231,6 +238,27 @@ class WarehouseEnv(SafeControlEnv):
 
         return FunctionConstraint(f"speed_robot_{i}", value, grad)
 
+    def _slip(self, i: int) -> list:
+        """[h_β = B² − β_i²] if ``slip_limit`` B is set (keeps |β| < π/2, where (6.55) is regular), else []."""
+        limit = self.config["slip_limit"]
+        if limit is None:
+            return []
+        B = float(limit)
+        if not 0 < B < math.pi / 2:
+            raise ConfigError(f"slip_limit must be in (0, π/2), got {limit}")
+        idx = AGENT_STATE_DIM * i + BETA
+
+        def value(t, x):
+            beta = np.asarray(x)[..., idx]
+            return B * B - beta * beta
+
+        def grad(t, x):
+            out = np.zeros(np.shape(x))
+            out[..., idx] = -2.0 * np.asarray(x)[..., idx]
+            return out
+
+        return [FunctionConstraint(f"slip_robot_{i}", value, grad)]
+
     def _corridor(self, i: int, body: BicycleBody, state_dim: int):
         c = self.config
         name, tau = f"corridor_robot_{i}", float(c["corridor_lookahead"])
@@ -242,16 +270,10 @@ class WarehouseEnv(SafeControlEnv):
         # walls x = m y + b: (6.57) with x and y exchanged, signed positive between the walls
         return CorridorBarrier(name, body, state_dim, *walls, axis="y", sign=-1.0, lookahead=tau)
 
-    def _traffic_law(self, traffic: list[float], stopping: list[int]) -> NonResponsiveTraffic:
-        c = self.config
-        self._schedule_base = (traffic, stopping)
-        return NonResponsiveTraffic(
-            c["nonresponsive_law"], self._schedules(float(c["resume_time"])), float(c["lr"]), float(c["omega_max"]), float(c["accel_max"])
-        )
-
     def _schedules(self, resume: float) -> list[Crossing]:
+        """Each non-responsive agent's crossing schedule, the stopping pair resuming at ``resume``."""
         c = self.config
-        traffic, stopping = self._schedule_base
+        traffic, stopping = self._traffic_starts, self._stopping
         speed = float(c["traffic_speed"])
         out = []
         for k in range(len(traffic)):

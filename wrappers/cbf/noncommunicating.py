@@ -43,6 +43,9 @@ class NonCommunicatingConsolidatedCBF(ConsolidatedCBF):
         self.ego = int(ego)
         self.worst_case, self.drift_margin = bool(worst_case), float(drift_margin)
         self.label = label if label is not None else f"ccbf:agent_{self.ego}"
+        #: the last row's report (w, ẇ, H, constituents, the law's diagnostics); per condition, so
+        #: three robots in one filter keep three reports
+        self.last_report: dict = {}
 
     def bind(self, spec) -> None:
         super().bind(spec)

@@ -15,8 +15,9 @@ feasible, and of weight QPs that were optimal, the smallest weight and the small
 and the largest violation of any constituent on a step that started from a safe state with a
 feasible QP (the C-CBF guarantee is for continuous time; the plant is Euler-stepped at Δt = 0.05).
 
-Each scene runs under every configured variant (filter options), by default the others' inputs at
-their worst case (the thesis's non-communicating robots) and predicted zero (a baseline).
+Each scene runs under every configured variant (env and filter-option overrides), by default the
+others' inputs at their worst case (the thesis's non-communicating robots), predicted zero (a
+baseline), and the worst case with the slip CBF h_β = (π/3)² − β² added (``slip_limit``).
 """
 
 from __future__ import annotations
@@ -130,7 +131,8 @@ def simulate(key: dict, filter_name: str, env_overrides: dict, filter_options: d
 
 def run_one(key: dict, filter_name: str, env_overrides: dict, variant_options: dict) -> dict:
     """The per-trial record (module-level, so joblib can send it to worker processes)."""
-    return simulate(key, filter_name, env_overrides, variant_options[key["variant"]])
+    variant = variant_options[key["variant"]]
+    return simulate(key, filter_name, {**env_overrides, **variant["env"]}, variant["filter_options"])
 
 
 def summarize(label: str, records: list[dict]) -> dict:
@@ -167,7 +169,7 @@ def run(ctx: StudyContext) -> StudyResult:
     scenes += [{"scene": "random", "trial": k, "seed": s} for k, s in enumerate(trial_seeds(ctx.seed, n))]
     keys = [dict(scene, variant=v["label"]) for v in variants for scene in scenes]
     options = dict(filter_name=cfg["filter"], env_overrides=cfg.get("env", {}),
-                   variant_options={v["label"]: v.get("filter_options", {}) for v in variants})
+                   variant_options={v["label"]: {"env": v.get("env", {}), "filter_options": v.get("filter_options", {})} for v in variants})
     records = run_trials(keys, functools.partial(run_one, **options), TrialStore(ctx.out_dir / "trials.jsonl"), workers=ctx.workers, desc="warehouse")
     rows = []
     for v in variants:
@@ -196,8 +198,9 @@ def run(ctx: StudyContext) -> StudyResult:
         ],
         title=f"Warehouse (§6.4.2.1), filter {cfg['filter']}",
     )
-    figures = make_figures(ctx.out_dir, keys[0], dict(filter_name=cfg["filter"], env_overrides=cfg.get("env", {}),
-                                                      filter_options=options["variant_options"][variants[0]["label"]]))
+    first = options["variant_options"][variants[0]["label"]]
+    figures = make_figures(ctx.out_dir, keys[0], dict(filter_name=cfg["filter"], env_overrides={**cfg.get("env", {}), **first["env"]},
+                                                      filter_options=first["filter_options"]))
     return StudyResult(rows=rows, table=table, trials=len(records), figures=figures)
 
 
