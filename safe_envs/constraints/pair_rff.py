@@ -2,8 +2,8 @@
 
 :class:`BicyclePairRFF` is :class:`~safe_envs.constraints.future_focused.RelaxedFutureFocusedBarrier`
 for a pair of :class:`~safe_envs.constraints.collision.BicycleBody` blocks: the same function and
-derivatives, but a single (unbatched) state is evaluated on Python floats (the pair kernel of
-:mod:`safe_envs.constraints.future_focused` plus the bicycle velocity (6.55a-b) and its Jacobian),
+derivatives, but a single (unbatched) state is evaluated on Python floats (the pair kernel
+:func:`~safe_envs.constraints.future_focused.rff_components` plus the bicycle velocity (6.55a-b) and its Jacobian),
 which is ~30× faster than the batched numpy path for the warehouse's 27 pairs per step. Batched
 inputs take the parent's path; tests/test_warehouse_env.py checks both agree.
 """
@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from safe_envs.constraints.collision import BicycleBody, PairDistance
-from safe_envs.constraints.future_focused import Horizon, Relaxation, RelaxedFutureFocusedBarrier, _rff_scalar
+from safe_envs.constraints.future_focused import Horizon, Relaxation, RelaxedFutureFocusedBarrier, rff_components
 from safe_envs.errors import ConfigError
 
 
@@ -43,7 +43,7 @@ class BicyclePairRFF(RelaxedFutureFocusedBarrier):
         oi, oj = self._oi, self._oj
         vxi, vyi, dxi, dyi = _velocity(z, oi)
         vxj, vyj, dxj, dyj = _velocity(z, oj)
-        out = _rff_scalar(z[oi] - z[oj], z[oi + 1] - z[oj + 1], vxi - vxj, vyi - vyj, self._d2, self.horizon, self.relaxation)
+        out = rff_components(z[oi] - z[oj], z[oi + 1] - z[oj + 1], vxi - vxj, vyi - vyj, self._d2, self.horizon, self.relaxation, math.tanh, max)
         return out, (dxi, dyi, dxj, dyj)
 
     def value(self, t, x):

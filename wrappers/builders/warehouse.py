@@ -22,7 +22,6 @@ from safe_envs.config import merge_config
 from safe_envs.errors import ConfigError
 from wrappers.builders.consolidated import parse_ccbf_alpha
 from wrappers.cbf.noncommunicating import NonCommunicatingConsolidatedCBF
-from wrappers.filter import SafetyFilter
 from wrappers.plan import FilterPlan, QPOptions, qp_option_defaults, resolve_plan_options
 
 NAME = "nc-c-cbf"
@@ -46,7 +45,7 @@ def nc_c_cbf_defaults() -> dict[str, Any]:
 
 def plan_nc_c_cbf(env, **options: Any) -> FilterPlan:
     """The plan of the module docstring; ConfigError if the env publishes no multi-agent spec."""
-    from wrappers.registry import make_weight_adaptation
+    from wrappers.registry import WEIGHT_ADAPTATIONS
 
     options = dict(options)
     law_options = options.pop("adaptation", {})
@@ -64,9 +63,17 @@ def plan_nc_c_cbf(env, **options: Any) -> FilterPlan:
     if float(opts["drift_margin"]) < 0:
         raise ConfigError(f"{NAME}: drift_margin must be ≥ 0, got {opts['drift_margin']}")
     egos = [int(meta["agent"])] if "agent" in meta else [int(i) for i in meta["robots"]]
+    law_class = WEIGHT_ADAPTATIONS.load(opts["weight_adaptation"])
+
+    def law():
+        try:
+            return law_class(**law_options)
+        except TypeError as exc:
+            raise ConfigError(f"{NAME}: weight adaptation {opts['weight_adaptation']!r}: {exc}") from None
+
     conditions = tuple(
         NonCommunicatingConsolidatedCBF(
-            make_weight_adaptation(opts["weight_adaptation"], **law_options),
+            law(),
             ego,
             meta["robot_constraints"][ego],
             worst_case=opts["worst_case_others"],
@@ -81,14 +88,3 @@ def plan_nc_c_cbf(env, **options: Any) -> FilterPlan:
         for ego in egos
     )
     return FilterPlan(NAME, conditions, qp=QPOptions.from_options(opts))
-
-
-def build_nc_c_cbf(env, **options: Any) -> SafetyFilter:
-    """``make_filter`` entry: the SafetyFilter of :func:`plan_nc_c_cbf` (the per-agent filter on PettingZoo)."""
-    plan = plan_nc_c_cbf(env, **options)
-    qp = plan.qp
-    return SafetyFilter(
-        env, plan.conditions, estimators=plan.estimators, control_weights=qp.control_weights, solver=qp.solver,
-        solver_options=dict(qp.solver_options), fallback=qp.fallback, record_timing=qp.record_timing,
-        free_controls=qp.free_controls, compile_step=qp.compile_step, relax_weight=qp.relax_weight, name=plan.name,
-    )
