@@ -20,6 +20,7 @@ AGENTS.register("intersection-lqr", "agents.intersection_lqr:IntersectionLQR", "
 AGENTS.register("sinusoid-tracker", "agents.sinusoid_tracker:SinusoidTracker", "proportional tracking of the potential-well reference x*(t) (§6.4.1.1)")
 AGENTS.register("merge-lqr", "agents.merge_lqr:MergeLQR", "Appendix-A LQR to a target lane at a desired speed (highway merge, §5.3.2)")
 AGENTS.register("quadrotor-tracker", "agents.quadrotor_tracker:QuadrotorTracker", "PD position + attitude + rate cascade on the Gerono lemniscate, adaptive drag feed-forward (§3.4.2.2)")
+AGENTS.register("warehouse-lqr", "agents.warehouse_agents:WarehouseRobotsLQR", "Appendix-A LQR goal seeking for each warehouse robot (§6.4.2.1)")
 
 
 def agent_names() -> tuple[str, ...]:

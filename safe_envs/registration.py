@@ -19,11 +19,13 @@ GYM_ENVS: tuple[tuple[str, str, str | None], ...] = (
     ("BicycleReachAvoid-v0", "safe_envs.scenarios.bicycle_reach_avoid:BicycleReachAvoidEnv", None),
     ("HighwayMerge-v0", "safe_envs.scenarios.highway_merge:HighwayMergeEnv", None),
     ("QuadrotorLemniscate-v0", "safe_envs.scenarios.quadrotor:QuadrotorLemniscateEnv", None),
+    ("Warehouse-v0", "safe_envs.scenarios.warehouse:WarehouseEnv", None),
 )
 
 #: (name, PettingZoo ParallelEnv factory) — multi-agent scenarios, registered when pettingzoo is installed
 PARALLEL_ENVS: tuple[tuple[str, str], ...] = (
     ("Intersection-v0", "safe_envs.scenarios.intersection_parallel:parallel_env"),
+    ("Warehouse-v0", "safe_envs.scenarios.warehouse_parallel:parallel_env"),
 )
 
 

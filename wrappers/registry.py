@@ -40,6 +40,7 @@ for _name, _target, _description in (
     FILTERS.register(_name, f"wrappers.builders.{_target}", _description)
 FILTERS.register("sp-cbf", "wrappers.builders.quadrotor:plan_sp_cbf", "quadrotor controller (3.62) with the state-predictor FxT estimator (3.26)-(3.35) [structure: thesis | cascaded-hocbf; adaptation: sp | none = 0-CW]")
 FILTERS.register("robust-cbf", "wrappers.builders.quadrotor:plan_robust_cbf", "robust CBF (4.30) in high-order form: drag worst case over Θ, no adaptation")
+FILTERS.register("nc-c-cbf", "wrappers.builders.warehouse:plan_nc_c_cbf", "non-communicating C-CBF-QP (6.46) per agent, others' inputs worst case, weights by a named law (§6.4.2.1)")
 
 #: estimator name → class; ``fixed`` are the arguments the name fixes, ``robust_adaptive`` whether
 #: ``robust-adaptive-cbf`` may use it (an estimate θ̂ with an error box), ``used_by`` its filters
@@ -62,6 +63,7 @@ ESTIMATORS.register("frozen", "wrappers.estimators.state_predictor:FrozenEstimat
 WEIGHT_ADAPTATIONS = Registry("weight adaptation law")
 WEIGHT_ADAPTATIONS.register("predictor-corrector", "wrappers.cbf.weight_adaptation:PredictorCorrector", "predictor–corrector interior-point law (6.35)–(6.37) with the viability constraint (6.40), §6.2.3")
 WEIGHT_ADAPTATIONS.register("static", "wrappers.cbf.consolidated:StaticWeights", "ẇ ≡ 0 (fixed weights)")
+WEIGHT_ADAPTATIONS.register("qp", "wrappers.cbf.qp_weight_adaptation:QPWeightAdaptation", "the QP law (6.21)/(6.25) of Theorem 6.2")
 
 
 def filter_names() -> tuple[str, ...]:

@@ -35,6 +35,7 @@ STUDIES.register("potential-well", "safe_envs.app.studies.potential_well:run", "
 STUDIES.register("reach-avoid", "safe_envs.app.studies.reach_avoid:run", "§6.4.1.2, Figs 6.5–6.8: C-CBF vs HO-CBF-1…4 vs E-CBF-1…4")
 STUDIES.register("highway-merge", "safe_envs.app.studies.highway_merge:run", "Tables 5.3–5.5, Figs 5.3–5.5: cascaded RA-CBF highway merge, ρ ≤ 0.01 and ρ ≤ 0.12")
 STUDIES.register("quadrotor", "safe_envs.app.studies.quadrotor:run", "§3.4.2, §4.4.1, Figs 3.5–3.8: SP-CW, 0-CW, SP-WG and the robust baseline")
+STUDIES.register("warehouse", "safe_envs.app.studies.warehouse:run", "§6.4.2.1, Figs 6.9–6.13: nominal scene + Monte Carlo, non-communicating C-CBF")
 
 
 @dataclass
