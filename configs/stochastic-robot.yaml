@@ -11,10 +11,10 @@ scbf_cases: table                # (5.7) case conditions: "table" (Table 5.1, Re
 scbf_rows:                       # Table 5.1
   - {alpha: 0.1, beta: 0.01}
   - {alpha: 10.0, beta: 4.0}
-racbf_rows:                      # Table 5.2: the specified risk ρ_d
-  - {rho_d: 0.010}
-  - {rho_d: 0.505}
-env: {}                          # overrides of StochasticRobotEnv.default_config(), e.g. {noise_convention: euler_maruyama}
+racbf_rows:                      # Table 5.2: the specified risk ρ_d; alpha: the gain of α(h) = αh in (5.12), unpublished:
+  - {rho_d: 0.010, alpha: 10.0}  #   10 from the author's Monte Carlo output name (docs/stochastic.md §Class-K gain)
+  - {rho_d: 0.505, alpha: 10.0}
+env: {}                          # overrides of StochasticRobotEnv.default_config(), e.g. {noise_convention: per_step}
 filters:                         # options for every row of that filter (see docs/stochastic.md)
   s-cbf: {}
   ra-cbf: {}

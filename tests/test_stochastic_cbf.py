@@ -219,3 +219,35 @@ def test_racbf_keeps_h_nonnegative_and_integrates_drift(options):
     info = ep.infos[-1]
     assert set(info["safety"]) >= {"u_nominal", "u_safe", "intervened", "status", "fallback", "solve_time_s", "conditions"}
     assert "safety_episode" in info
+
+
+def _max_barrier_overshoot(second_order_integral: bool) -> tuple[float, float]:
+    """σ = 0 (so η = 0 and the margin of (5.13) vanishes), α(h) = 1000h (αΔt = 1): (max B − 1, max Δt²‖u‖²/R_c²)."""
+    env = make_filter(_env(sigma=[0.0, 0.0]), "ra-cbf", alpha="linear:1000", second_order_integral=second_order_integral)
+    policy = make_agent(None, env)
+    ep = run_episode(env, policy, seed=0, keep_infos=True)
+    assert all(s == "optimal" for s in ep.status)
+    barrier = np.einsum("ij,ij->i", ep.states, ep.states)
+    per_step_curvature = 0.001**2 * np.einsum("ij,ij->i", ep.u_applied, ep.u_applied)
+    return float(barrier.max() - 1.0), float(per_step_curvature.max())
+
+
+def test_racbf_second_order_integral_keeps_barrier_at_its_level():
+    """With ½ΔxᵀΔ∇²BΔx in I_L, B(x_k) = γ + I_L exactly (quadratic B, σ = 0): B exceeds 1 − margin by at most one step's term."""
+    overshoot_on, curvature = _max_barrier_overshoot(True)
+    assert overshoot_on <= curvature + 1e-12
+    # the first-order sum (5.11) drifts: the neglected terms accumulate far beyond one step's
+    overshoot_off, _ = _max_barrier_overshoot(False)
+    assert overshoot_off > 50 * curvature
+
+
+def test_racbf_second_order_integral_increment():
+    env = make_filter(_env(), "ra-cbf", second_order_integral=True)
+    cond = env.conditions[0]
+    policy = make_agent(None, env)
+    ep = run_episode(env, policy, seed=3)
+    # f = 0, ∇B = 2z, ∇²B = 2I (R_c = 1): ΔI_L = Δt·2z·u + ½·Δt²·2‖u‖²
+    expected = np.sum(0.001 * np.einsum("ij,ij->i", 2.0 * ep.states[:-1], ep.u_applied) + 0.001**2 * np.einsum("ij,ij->i", ep.u_applied, ep.u_applied))
+    assert cond.drift_integral == pytest.approx(float(expected), rel=1e-9)
+    with pytest.raises(ConfigError, match="second_order_integral"):
+        make_filter(_env(), "ra-cbf", second_order_integral="yes")

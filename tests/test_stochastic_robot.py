@@ -30,7 +30,11 @@ def test_example_5_1_numbers():
     assert base.barrier(base.reset(seed=0)[0]) == pytest.approx(0.5)
     np.testing.assert_allclose(spec.model.diffusion(np.zeros(2)), np.diag([0.003, 0.003]))
     np.testing.assert_allclose(spec.input_bounds.upper, [10.0, 10.0])
-    assert _env(model_diffusion="effective").unwrapped.safety_spec.model.sigma[0] == pytest.approx(0.003 / math.sqrt(0.001))
+    # default: the faithful Euler–Maruyama simulation of (5.9), so the stated σ is the effective one
+    assert base.config["noise_convention"] == "euler_maruyama"
+    assert _env(model_diffusion="effective").unwrapped.safety_spec.model.sigma[0] == pytest.approx(0.003)
+    per_step = _env(noise_convention="per_step", model_diffusion="effective").unwrapped
+    assert per_step.safety_spec.model.sigma[0] == pytest.approx(0.003 / math.sqrt(0.001))
 
 
 @pytest.mark.parametrize("convention,std", [("per_step", 0.003), ("euler_maruyama", 0.003 * math.sqrt(0.001))])
@@ -108,6 +112,7 @@ def test_vector_env_api(rng):
         ("ra-cbf", {}),
         ("ra-cbf", {"rho_d": 0.505, "model_diffusion": "effective"}),
         ("ra-cbf", {"levels": [0.7, 1.0], "rho_d": [0.2, 0.5], "gamma": None}),
+        ("ra-cbf", {"second_order_integral": True, "alpha": "linear:1000"}),
     ],
 )
 def test_batched_filter_matches_single_filter(name, options):

@@ -26,7 +26,8 @@ def test_quick_study_rows_and_figures(tmp_path):
     s1, s2, r1, r2 = payload["rows"]
     assert round(s1["theoretical_rho"], 3) == 0.505 and round(s2["theoretical_rho"], 2) == 0.99
     assert r1["eta"] == pytest.approx(0.006) and r1["theoretical_rho"] == 0.01
-    # S-CBF (Theorem 5.1 needs no noise scale): measured risk within its bound
+    assert r1["alpha"] == 10.0 and r2["alpha"] == 10.0
+    # S-CBF (Theorem 5.1): measured risk within its bound
     for row in (s1, s2):
         assert row["measured_rho"] <= row["theoretical_rho"] + _sampling_margin(row)
     assert all(p.exists() for p in result.figures) and {p.name for p in result.figures} == {"fig5_1_setup.png", "fig5_2_max_barrier.png"}
@@ -37,9 +38,21 @@ def test_quick_study_rows_and_figures(tmp_path):
 
 
 def test_quick_study_risk_aware_bound_holds_when_the_model_matches_the_plant(tmp_path):
-    """With the diffusion the simulated increments really have (``model_diffusion: effective``), RA-CBF's ρ ≤ ρ_d."""
-    overrides = {"env": {"model_diffusion": "effective"}, "scbf_rows": []}
+    """Under the ``per_step`` reading told the diffusion the increments really have (``effective``), RA-CBF's ρ ≤ ρ_d."""
+    overrides = {"env": {"noise_convention": "per_step", "model_diffusion": "effective"}, "scbf_rows": []}
     payload = reproduce("stochastic-robot", out_dir=tmp_path, quick=True, overrides=overrides)
     for row in payload.rows:
         assert row["cbf"] == "ra-cbf"
+        assert row["measured_rho"] <= row["theoretical_rho"] + _sampling_margin(row)
+
+
+def test_quick_study_risk_aware_bound_holds_with_the_second_order_integral(tmp_path):
+    """Default SDE (Euler–Maruyama, the filter told the plant's σ) and I_L with ½ΔxᵀΔ∇²BΔx: every RA-CBF row ρ ≤ ρ_d.
+
+    (With the first-order sum (5.11) the ρ_d = 0.505 row exceeds its bound: docs/stochastic.md §Measured.)
+    """
+    overrides = {"scbf_rows": [], "filters": {"ra-cbf": {"second_order_integral": True}}}
+    payload = reproduce("stochastic-robot", out_dir=tmp_path, quick=True, overrides=overrides)
+    assert [row["cbf"] for row in payload.rows] == ["ra-cbf", "ra-cbf"]
+    for row in payload.rows:
         assert row["measured_rho"] <= row["theoretical_rho"] + _sampling_margin(row)

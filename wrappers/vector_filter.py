@@ -31,7 +31,16 @@ import gymnasium as gym
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.cbf.stochastic import RiskAwareParameters, RiskAwareSpec, RiskSpecificationError, parse_barrier, racbf_row, resolve_eta, scbf_row
+from wrappers.cbf.stochastic import (
+    RiskAwareParameters,
+    RiskAwareSpec,
+    RiskSpecificationError,
+    drift_integral_increment,
+    parse_barrier,
+    racbf_row,
+    resolve_eta,
+    scbf_row,
+)
 from wrappers.fallback import InfeasibleQPError
 from wrappers.qp import solve_one_row_box_batch
 
@@ -85,7 +94,7 @@ class BatchedRiskAwareCBF(RiskAwareParameters):
         self.margins = np.zeros((num_envs, k))
         if self.gamma is not None:
             self.margins[:] = self.risk.check(self.gamma)
-        self._drift = self._lg = None
+        self._drift = self._lg = self._at = None
 
     @property
     def eta(self) -> tuple[float, ...]:
@@ -107,16 +116,18 @@ class BatchedRiskAwareCBF(RiskAwareParameters):
         self.drift_integral[idx] = 0.0
 
     def row(self, t, x, f, g):
-        """(a (N, m), b (N,), diagnostic value h(I_L) (N,)); keeps L_f B, L_g B for :meth:`observe`."""
+        """(a (N, m), b (N,), diagnostic value h(I_L) (N,)); keeps L_f B, L_g B and (t, x, f, g) for :meth:`observe`."""
         a, b, h, self._drift, self._lg = racbf_row(
             self.barrier, t, x, f, g, self.drift_integral, self.gamma_now, self._levels, self.margins, self.alpha
         )
+        self._at = (t, x, f, g)
         return a, b, h
 
     def observe(self, stepped: np.ndarray, dt: float, u: np.ndarray) -> None:
-        """I_L ← I_L + Δt·(L_f B + L_g B·u) for the sub-envs that stepped (5.11)."""
-        rate = self._drift + np.einsum("ij,ij->i", self._lg, u)
-        self.drift_integral += np.where(stepped, dt * rate, 0.0)
+        """I_L ← I_L + Δt·(L_f B + L_g B·u) [+ ½ΔxᵀΔ∇²BΔx] for the sub-envs that stepped (5.11)."""
+        t, x, f, g = self._at
+        increment = drift_integral_increment(self.barrier, t, x, f, g, u, dt, self._drift, self._lg, self.second_order_integral)
+        self.drift_integral += np.where(stepped, increment, 0.0)
 
 
 def _one_constraint(spec, name):

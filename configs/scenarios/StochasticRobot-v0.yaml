@@ -25,5 +25,5 @@ initial_state:
 - 0.0
 noise_fraction: 0.3
 sigma: null
-noise_convention: per_step
+noise_convention: euler_maruyama
 model_diffusion: stated

@@ -10,14 +10,16 @@ Dynamics (5.9):  dz = u dt + diag(σ_x, σ_y) dw,  z = [x, y],  u = [v_x, v_y], 
 * noise σ_x = σ_y = 0.3·v_max·Δt ("30 % of the maximum control input");
 * nominal input u₀ = −k(z − s_g), k = 2 (the ``proportional`` agent).
 
-Noise convention (SCENARIOS.md §0.2, ``noise_convention``):
+Noise convention (``noise_convention``, docs/stochastic.md §Noise):
 
-* ``"per_step"`` (default, the thesis's): σ is the per-step standard deviation of the increment,
-  z ← z + Δt·u + σ·ξ, ξ ~ N(0, I);
-* ``"euler_maruyama"``: σ is the diffusion of the SDE (5.9), z ← z + Δt·u + σ·√Δt·ξ.
+* ``"euler_maruyama"`` (default): σ is the diffusion of the Itô SDE (5.9), simulated faithfully,
+  z ← z + Δt·u + σ·√Δt·ξ, ξ ~ N(0, I); the filters are told this σ, so Chapter 5's theorems apply;
+* ``"per_step"``: σ is the per-step standard deviation of the increment, z ← z + Δt·u + σ·ξ — an
+  inference from the author's bicycle code (the robot's code was never published). The plant's
+  diffusion is then σ/√Δt ≈ 32× the σ the filters are told, so no guarantee of Chapter 5 applies.
 
 What the filters are told (``model_diffusion``): ``"stated"`` (default) publishes σ as written in
-(5.9), which gives the thesis's η = 2σ/R_c = 0.006 (SCENARIOS.md §11 #19); ``"effective"`` publishes
+(5.9), which gives the thesis's η = 2σ/R_c = 0.006 (docs/stochastic.md §η); ``"effective"`` publishes
 the diffusion the simulated increments really have (σ/√Δt under ``per_step``, σ under
 ``euler_maruyama``), so that the SDE theory of Chapter 5 describes the simulated plant.
 """
@@ -149,7 +151,7 @@ class StochasticRobotEnv(SafeControlEnv):
                 "initial_state": [1.0 / math.sqrt(2.0), 0.0],  # B(z₀) = 0.5 = γ
                 "noise_fraction": 0.3,  # σ_x = σ_y = 0.3·v_max·Δt
                 "sigma": None,  # explicit [σ_x, σ_y] instead of noise_fraction·v_max·Δt
-                "noise_convention": "per_step",  # SCENARIOS.md §0.2; or "euler_maruyama"
+                "noise_convention": "euler_maruyama",  # (5.9) is an Itô SDE; "per_step": docs/stochastic.md §Noise
                 "model_diffusion": "stated",  # σ the filters see: "stated" (5.9) or "effective"
                 "filters": {
                     # Table 5.1 row 1 and Table 5.2 row 1; the study runs every row

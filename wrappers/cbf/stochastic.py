@@ -308,6 +308,21 @@ def racbf_row(barrier: StochasticBarrier, t, x, f, g, drift_integral, gamma, lev
     return -lg, drift - alpha(h), h, drift, lg
 
 
+def drift_integral_increment(barrier: StochasticBarrier, t, x, f, g, u, dt: float, drift, lg, second_order: bool):
+    """The step's increment of I_L (5.11): Δt·(∂B/∂t + L_f B + L_g B·u), the left Riemann sum of (5.11),
+
+    plus, with ``second_order``, the Euler step's second-order term ½ΔxᵀΔ(∂²B/∂x²)Δx with Δx = Δt·(f + g u)
+    — the part of B(x + Δx) − B(x) that the first-order sum omits (for a quadratic B and σ = 0 the sum
+    is then exact: B(x_k) = B(x₀) + I_L). ``drift``, ``lg`` are the row's ∂B/∂t + L_f B and L_g B at
+    (t, x); batched over x.
+    """
+    increment = dt * (drift + np.einsum("...j,...j->...", lg, u))
+    if not second_order:
+        return increment
+    dx = dt * (f + np.einsum("...ij,...j->...i", g, u))
+    return increment + 0.5 * np.einsum("...i,...ij,...j->...", dx, barrier.hessian(t, x), dx)
+
+
 # ------------------------------------------------------------------------------ risk-aware setup
 @dataclass(frozen=True)
 class RiskAwareSpec:
@@ -419,7 +434,8 @@ class RiskAwareParameters:
     ``rho_d``, ``eta``: one number (or one per level); ``horizon``: T; ``gamma``: the bound of (5.5)
     (None: B(x₀) at each reset); ``alpha``: the class-𝒦∞ α of (5.12) (default α(h) = h); ``levels``:
     μ_1 < … < μ_k = 1 (Theorem 5.4; None: the single set S); ``barrier``, ``convention``: see the
-    module docstring.
+    module docstring; ``second_order_integral``: add the Euler step's ½ΔxᵀΔ∇²BΔx to I_L (see
+    :func:`drift_integral_increment`; default False, the first-order sum of (5.11)).
     """
 
     def __init__(
@@ -433,7 +449,11 @@ class RiskAwareParameters:
         levels: Sequence[float] | None = None,
         barrier: Any = "complement",
         convention: str = "thesis",
+        second_order_integral: bool = False,
     ) -> None:
+        if not isinstance(second_order_integral, bool):
+            raise ConfigError(f"second_order_integral must be true or false, got {second_order_integral!r}")
+        self.second_order_integral = second_order_integral
         self.constraint_name = constraint_name
         self.levels, self.rho_d = per_level(levels, rho_d)
         self.eta_spec = eta
@@ -491,9 +511,10 @@ class RiskAwareCBF(RiskAwareParameters, Condition):
         self.drift_integral = 0.0
 
     def observe(self, m: Measurement) -> None:
-        """I_L ← I_L + Δt·(∂B/∂t + L_f B + L_g B·u) at the step's start (left Riemann sum of (5.11))."""
-        drift, lg, _, _ = generator_terms(self.barrier, m.t, m.x, self._model.f(m.x), self._model.g(m.x), None)
-        self.drift_integral += m.dt * float(drift + lg @ m.u)
+        """I_L ← I_L + Δt·(∂B/∂t + L_f B + L_g B·u) at the step's start (left Riemann sum of (5.11)) [+ ½ΔxᵀΔ∇²BΔx]."""
+        f, g = self._model.f(m.x), self._model.g(m.x)
+        drift, lg, _, _ = generator_terms(self.barrier, m.t, m.x, f, g, None)
+        self.drift_integral += float(drift_integral_increment(self.barrier, m.t, m.x, f, g, m.u, m.dt, drift, lg, self.second_order_integral))
 
     def rows(self, ctx: StepContext) -> ConditionRows:
         if self._margins is None:

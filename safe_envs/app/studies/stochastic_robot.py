@@ -64,7 +64,8 @@ def _rows(cfg: dict) -> list[tuple[str, int, dict]]:
     for i, r in enumerate(cfg["scbf_rows"]):
         rows.append(("s-cbf", i, {**cfg["filters"].get("s-cbf", {}), "alpha": r["alpha"], "beta": r["beta"]}))
     for i, r in enumerate(cfg["racbf_rows"]):
-        rows.append(("ra-cbf", i, {**cfg["filters"].get("ra-cbf", {}), "rho_d": r["rho_d"], "gamma": cfg["gamma"]}))
+        gain = {"alpha": f"linear:{float(r['alpha'])}"} if "alpha" in r else {}
+        rows.append(("ra-cbf", i, {**cfg["filters"].get("ra-cbf", {}), "rho_d": r["rho_d"], "gamma": cfg["gamma"], **gain}))
     return rows
 
 
@@ -95,7 +96,8 @@ def run(ctx: StudyContext) -> StudyResult:
             theory = scbf_risk_bound(options["alpha"], options["beta"], cfg["gamma"], horizon, cfg["scbf_cases"])
             alpha, beta, eta = options["alpha"], options["beta"], None
         else:
-            theory, alpha, beta, eta = float(options["rho_d"]), None, None, records[0]["eta"]
+            theory, beta, eta = float(options["rho_d"]), None, records[0]["eta"]
+            alpha = cfg["racbf_rows"][index].get("alpha")  # the linear class-K gain of (5.12), when the row sets it
         rows.append(
             {
                 "cbf": cbf,
@@ -145,7 +147,7 @@ def _tables(rows: list[dict], n: int) -> str:
     t2 = format_table(
         racbf,
         [("theoretical_rho", "Predicted ρ", ".3f"), ("measured_rho", "Measured ρ", ".5f"), ("ci", "95% CI", "s"),
-         ("gamma", "γ", ".2f"), ("eta", "η", ".4f")],
+         ("gamma", "γ", ".2f"), ("eta", "η", ".4f"), ("alpha", "α (α(h) = αh)", "g")],
         title=f"Table 5.2: Risk-Aware CBF Trials N = {n:,}",
     )
     return t1 + "\n\n" + t2
