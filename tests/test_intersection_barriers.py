@@ -22,6 +22,7 @@ from safe_envs.constraints.future_focused import (
     RelaxedFutureFocusedBarrier,
     future_focused_terms,
     relaxed_terms,
+    _rff_scalar,
     tau_hat_terms,
 )
 
@@ -398,3 +399,30 @@ def test_turning_option_through_the_builder_runs_safely():
         make_filter(gym.make("safe_envs/Intersection-v0", disable_env_checker=True), "e-cbf", prediction="turning")
     with pytest.raises(ConfigError):
         CollisionCBF(prediction="circles")
+
+
+def test_rff_saturated_rate_kept_adds_the_tau_term_only_where_the_max_saturates(rng):
+    """``saturated_rate="kept"`` (the author's row): ∂H gains gain·h0·∂τ̂ where τ̂ − 1 ≤ ε, nothing elsewhere."""
+    kept = Relaxation(saturated_rate="kept")
+    saturated = unsaturated = 0
+    for _ in range(200):
+        xi, nu = rng.normal(size=2) * 4, rng.normal(size=2) * 3
+        H, H_xi, H_nu, h0, tau = relaxed_terms(xi, nu, 2.0, Horizon(), Relaxation())
+        Hk, Hk_xi, Hk_nu, _, _ = relaxed_terms(xi, nu, 2.0, Horizon(), kept)
+        _, dt_xi, dt_nu = tau_hat_terms(xi, nu, Horizon())
+        assert Hk == pytest.approx(H)  # the value is (2.23) either way
+        if tau - 1.0 > 1e-3:
+            unsaturated += 1
+            np.testing.assert_allclose(Hk_xi, H_xi, rtol=1e-12)
+        else:
+            saturated += 1
+            np.testing.assert_allclose(Hk_xi, H_xi + 0.1 * h0 * dt_xi, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(Hk_nu, H_nu + 0.1 * h0 * dt_nu, rtol=1e-9, atol=1e-12)
+        # the scalar kernel of small scenes gives the same numbers
+        Hs, Hs_xi, Hs_nu, _, _ = _rff_scalar(xi[0], xi[1], nu[0], nu[1], 4.0, Horizon(), kept)
+        np.testing.assert_allclose([Hs, *Hs_xi, *Hs_nu], [Hk, *Hk_xi, *Hk_nu], rtol=1e-9, atol=1e-12)
+    assert saturated > 20 and unsaturated > 20
+    with pytest.raises(ConfigError, match="saturated_rate"):
+        Relaxation(saturated_rate="sometimes")
+    with pytest.raises(ConfigError, match="turning"):
+        CollisionCBF(barrier="rff", relaxation=kept, prediction="turning")

@@ -13,7 +13,7 @@ obstacle). Under the zero-control prediction (2.12) with zero slip, ξ(t + τ) =
 Derivatives are exact (∂/∂ξ, ∂/∂ν incl. the τ̂ terms of (2.20)); the chain rule through
 ṗ(z) and the model's drift gives ḣ = L_f h + L_g h·u, whose drift part holds the relative
 acceleration α of (2.20). The gradient of k0 is that of τ̂ where τ̂ − 1 > ε0 and zero where the
-max saturates (exact off the kink). ``relaxation="constant"`` gives the rover experiment's
+max saturates (exact off the kink; ``Relaxation.saturated_rate="kept"`` keeps it, the author's code). ``relaxation="constant"`` gives the rover experiment's
 constant relaxation H = h_τ̂ + c·h0 (SCENARIOS.md §2.7).
 
 * :func:`future_focused_terms` / :func:`relaxed_terms` — batched (ξ, ν) kernels.
@@ -34,6 +34,8 @@ from safe_envs.constraints.collision import PairDistance
 from safe_envs.errors import ConfigError
 
 RELAXATIONS = ("tau_scaled", "constant")
+#: where k0 = gain·max(τ̂ − offset, floor) saturates: its rate term is "zero" (the exact gradient) or "kept"
+SATURATED_RATES = ("zero", "kept")
 
 
 @dataclass(frozen=True)
@@ -51,16 +53,24 @@ class Horizon:
 
 @dataclass(frozen=True)
 class Relaxation:
-    """α0 of (2.23): k0 = gain·max(τ̂ − offset, floor) ("tau_scaled", §2.3.1) or k0 = gain ("constant")."""
+    """α0 of (2.23): k0 = gain·max(τ̂ − offset, floor) ("tau_scaled", §2.3.1) or k0 = gain ("constant").
+
+    ``saturated_rate``: the term (∂k0/∂τ̂)·h0·∂τ̂ of ∂H where the max saturates (τ̂ − offset ≤ floor):
+    ``"zero"`` (default, the exact gradient of (2.23)) or ``"kept"`` (gain·h0·∂τ̂ everywhere, as the
+    author's table code computed it, docs/intersection.md §Author-code profile).
+    """
 
     gain: float = 0.1
     offset: float = 1.0
     floor: float = 1e-3
     mode: str = "tau_scaled"
+    saturated_rate: str = "zero"
 
     def __post_init__(self) -> None:
         if self.mode not in RELAXATIONS:
             raise ConfigError(f"relaxation mode must be one of {RELAXATIONS}, got {self.mode!r}")
+        if self.saturated_rate not in SATURATED_RATES:
+            raise ConfigError(f"relaxation saturated_rate must be one of {SATURATED_RATES}, got {self.saturated_rate!r}")
         if not (self.gain > 0 and self.floor > 0):
             raise ConfigError(f"relaxation needs gain > 0 and floor > 0; got {self}")
 
@@ -108,7 +118,9 @@ def _rff_core(xi: np.ndarray, nu: np.ndarray, distance, horizon: Horizon, relaxa
         return h + relaxation.gain * h0, h_xi + (2.0 * relaxation.gain) * xi, h_nu, h0, tau
     over = tau - relaxation.offset
     k0 = relaxation.gain * np.maximum(over, relaxation.floor)  # 0.1·max(τ̂ − 1, ε) (§2.3.1)
-    dkh = relaxation.gain * (over > relaxation.floor) * h0  # ∂k0/∂τ̂·h0 (zero where the max saturates)
+    # ∂k0/∂τ̂·h0: zero where the max saturates, unless the author's kept rate term is asked for
+    active = (over > relaxation.floor) | (relaxation.saturated_rate == "kept")
+    dkh = relaxation.gain * active * h0
     H = h + k0 * h0
     H_xi = h_xi + (2.0 * k0) * xi + dkh * dt_xi
     H_nu = h_nu + dkh * dt_nu
@@ -184,7 +196,7 @@ def _rff_scalar(x0: float, x1: float, n0: float, n1: float, d2: float, horizon: 
     if over > relaxation.floor:
         k0, dkh = gain * over, gain * h0
     else:
-        k0, dkh = gain * relaxation.floor, 0.0
+        k0, dkh = gain * relaxation.floor, (gain * h0 if relaxation.saturated_rate == "kept" else 0.0)
     k2 = 2.0 * k0
     H_xi = (h_xi[0] + k2 * x0 + dkh * dxi[0], h_xi[1] + k2 * x1 + dkh * dxi[1])
     H_nu = (h_nu[0] + dkh * dnu[0], h_nu[1] + dkh * dnu[1])

@@ -42,7 +42,8 @@ def collision_defaults() -> dict[str, Any]:
         "alpha": "linear:10",  # α_ij(h) = 10h (§2.3.1)
         "alpha_mode": "linear",  # | "h0_scaled": α(h) = h0·h, the CDC-era code (§11 #6)
         # α0 of (2.23): k0 = gain·max(τ̂ − offset, floor) ("tau_scaled") | gain ("constant", rovers)
-        "relaxation": {"mode": "tau_scaled", "gain": 0.1, "offset": 1.0, "floor": 1e-3},
+        # saturated_rate: "zero" (exact ∂H) | "kept": the τ̇ term where the max saturates (author's code)
+        "relaxation": {"mode": "tau_scaled", "gain": 0.1, "offset": 1.0, "floor": 1e-3, "saturated_rate": "zero"},
         # zero-control prediction: "constant_velocity" (§2.2.1, the thesis's studies) | "turning" (§2.2.2, (2.16))
         "prediction": "constant_velocity",
         "turning_samples": 50,  # samples of [0, τ̄] bracketing the minimizers of D² (turning prediction)
@@ -99,7 +100,7 @@ def _build(env: gym.Env, name: str, options: dict) -> SafetyFilter:
             collision,
             barrier="ff" if name == "ff-cbf" else "rff",
             horizon=Horizon(float(opts["tau_bar"]), float(opts["k"]), float(opts["eps"])),
-            relaxation=Relaxation(float(relax["gain"]), float(relax["offset"]), float(relax["floor"]), relax["mode"]),
+            relaxation=Relaxation(float(relax["gain"]), float(relax["offset"]), float(relax["floor"]), relax["mode"], relax["saturated_rate"]),
             alpha=parse_class_k(opts["alpha"]),
             alpha_mode=opts["alpha_mode"],
             name=name,

@@ -69,6 +69,8 @@ class CollisionCBF(Condition):
             raise ConfigError(f"barrier must be 'ff' (2.17) or 'rff' (2.23), got {barrier!r}")
         if alpha_mode not in ALPHA_MODES:
             raise ConfigError(f"alpha_mode must be one of {ALPHA_MODES}, got {alpha_mode!r}")
+        if prediction == "turning" and relaxation.saturated_rate != "zero":
+            raise ConfigError("relaxation saturated_rate='kept' is the author's straight-line RFF row; the turning prediction uses exact gradients")
         self.constraint_names = constraint_names
         self.barrier, self.horizon, self.relaxation = barrier, horizon, relaxation
         self.alpha = alpha if alpha is not None else Linear(10.0)
