@@ -12,7 +12,12 @@
   average approach speed, SCENARIOS.md §2.2) on straight segments and ``turn_speed`` on the
   turning arc (2 m/s on the 1.5 m radius), approached with a constant deceleration
   ``turn_decel``; Q = diag(10, 10, 1, 1), R = I. The thesis gives no reference speeds or weights;
-  these are our documented choices (the turning vehicle's lateral error stays below ~0.7 m).
+  these are our documented choices. ``curvature_feedforward`` (default on) adds the reference's
+  acceleration to the LQR input, μ = μ_ff − K(ζ − q*) with μ_ff = κ·(ṗ·t)²·n: the centripetal
+  acceleration of a point moving along the route (curvature κ, unit tangent t, left normal n) at the
+  vehicle's own tangential speed. It holds the 1.5 m arc at whatever speed the QP imposes; without it
+  the LQR alone swings up to ~1.5 m wide of the arc when the QP speeds the turner up
+  (docs/intersection.md §Nominal).
 * :class:`IntersectionLQR` — the joint policy: one tracker per vehicle (route trackers on the
   lanes, goal-seeking trackers in the free layout), u = [ω_1, a_1, …].
 """
@@ -44,7 +49,17 @@ def diagonal_double_integrator_gain(q: np.ndarray, r: np.ndarray) -> np.ndarray:
 
 
 class FastBicycleLQR(BicycleLQRTracker):
-    """Appendix-A tracking with the closed-form gain, on floats (see the module docstring)."""
+    """Appendix-A tracking with the closed-form gain, on floats (see the module docstring).
+
+    ``accel_limit``: saturate the nominal a at ±accel_limit inside the env's bound (None: the env's
+    bound ā). The author's code saturated its nominal at 9.81 while its QP allowed ±1000.
+    """
+
+    def __init__(self, *args, accel_limit: float | None = None, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        if accel_limit is not None and not float(accel_limit) > 0:
+            raise ConfigError(f"accel_limit must be positive (or None), got {accel_limit}")
+        self.accel_limit = None if accel_limit is None else float(accel_limit)
 
     def desired_acceleration(self, z, t):
         q_star, Q = self.reference(z, t)
@@ -71,8 +86,9 @@ class FastBicycleLQR(BicycleLQRTracker):
         c, s, tb = math.cos(psi), math.sin(psi), math.tan(beta)
         vx, vy = v * (c - s * tb), v * (s + c * tb)
         e = (px - qs[0], py - qs[1], vx - qs[2], vy - qs[3])
-        mux = -(K[0][0] * e[0] + K[0][2] * e[2])
-        muy = -(K[1][1] * e[1] + K[1][3] * e[3])
+        fx, fy = self._feedforward_floats(zl, vx, vy)
+        mux = fx - (K[0][0] * e[0] + K[0][2] * e[2])
+        muy = fy - (K[1][1] * e[1] + K[1][3] * e[3])
         if abs(v) < self.eps:
             mag = math.hypot(mux, muy)
             if self.signed_low_speed and mux * c + muy * s < 0.0:
@@ -90,9 +106,16 @@ class FastBicycleLQR(BicycleLQRTracker):
         lo, hi = self._bounds
         return min(max(omega, lo[0]), hi[0]), min(max(accel, lo[1]), hi[1])
 
+    def _feedforward_floats(self, zl: list[float], vx: float, vy: float) -> tuple[float, float]:
+        """The reference's acceleration added to the LQR input (none for a goal-seeking reference)."""
+        return 0.0, 0.0
+
     def bind(self, env):
         super().bind(env)
         self._bounds = (self._u_lo.tolist(), self._u_hi.tolist())
+        if self.accel_limit is not None:
+            lo, hi = self._bounds
+            lo[1], hi[1] = max(lo[1], -self.accel_limit), min(hi[1], self.accel_limit)
         return self
 
 
@@ -107,9 +130,11 @@ class RouteLQRTracker(FastBicycleLQR):
         turn_decel: float = 3.0,
         q_position: float = 10.0,
         q_velocity: float = 1.0,
+        curvature_feedforward: bool = True,
         **kwargs,
     ) -> None:
         super().__init__(goal=(0.0, 0.0), **kwargs)
+        self.curvature_feedforward = bool(curvature_feedforward)
         if not (cruise_speed > 0 and turn_speed > 0 and turn_decel > 0 and q_position > 0 and q_velocity >= 0):
             raise ConfigError("route tracking needs positive speeds, deceleration and position weight")
         self.route = route
@@ -135,6 +160,17 @@ class RouteLQRTracker(FastBicycleLQR):
     def reference(self, z, t):
         return np.array(self._reference_floats(z)), self.Q
 
+    def _feedforward_floats(self, zl, vx, vy):
+        """κ·(ṗ·t)²·n at the closest route point (the projection of the same position is cached)."""
+        if not self.curvature_feedforward:
+            return 0.0, 0.0
+        proj = self.route.project(float(zl[0]), float(zl[1]))
+        if proj.curvature == 0.0:
+            return 0.0, 0.0
+        vt = vx * proj.tx + vy * proj.ty
+        c = proj.curvature * vt * vt
+        return -c * proj.ty, c * proj.tx
+
     def reference_and_gain(self, z, t):
         return self._reference_floats(z), self._K
 
@@ -159,10 +195,15 @@ class IntersectionLQR(Policy):
         slow_down_distance: float = 4.0,
         q_gain: float = 4.0,
         q_max: float = 40.0,
+        curvature_feedforward: bool = True,
+        accel_limit: float | None = None,
     ) -> None:
-        self.route_options = dict(cruise_speed=cruise_speed, turn_speed=turn_speed, turn_decel=turn_decel, q_position=q_position, q_velocity=q_velocity)
+        self.route_options = dict(
+            cruise_speed=cruise_speed, turn_speed=turn_speed, turn_decel=turn_decel, q_position=q_position, q_velocity=q_velocity,
+            curvature_feedforward=curvature_feedforward,
+        )
         self.goal_options = dict(speed=goal_speed, slow_down_distance=slow_down_distance, q_gain=q_gain, q_max=q_max)
-        self.common = dict(r=r, low_speed_eps=low_speed_eps, signed_low_speed=signed_low_speed)
+        self.common = dict(r=r, low_speed_eps=low_speed_eps, signed_low_speed=signed_low_speed, accel_limit=accel_limit)
 
     def bind(self, env):
         super().bind(env)

@@ -27,6 +27,8 @@ agent:
   slow_down_distance: 4.0
   q_gain: 4.0
   q_max: 40.0
+  curvature_feedforward: true
+  accel_limit: null
 scenario: straight
 n_vehicles: 4
 approaches: null
@@ -49,6 +51,7 @@ max_resamples: 10000
 speed_constraint: product
 stop_window: 3.0
 stop_distance: 0.1
+terminate_on_deadlock: true
 terminate_on_collision: true
 goals: null
 initial_states: null

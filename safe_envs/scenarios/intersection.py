@@ -28,7 +28,8 @@ author's code clipped at 4π, §11 #3) and |a| ≤ ā = 9.81 (the code did not b
 
 Episode end: terminated when every vehicle has exited (success), when every vehicle that has not
 exited moved less than ``stop_distance`` over the last ``stop_window`` seconds (deadlock, "stopped
-and remained stopped for 3 s", §2.3.1), or on a collision (h0 < 0; the author's code stopped the
+and remained stopped for 3 s", §2.3.1; ``terminate_on_deadlock: false`` runs on to the horizon,
+as the author's code did), or on a collision (h0 < 0; the author's code stopped the
 trial there, ``terminate_on_collision``); truncated at the horizon. Reward: the vehicles' summed
 progress along their routes (m) over the step. ``info``: ``exited``, ``exit_times``, ``success``,
 ``deadlock``, ``collision``, ``rejected_ics``.
@@ -99,6 +100,7 @@ class IntersectionEnv(SafeControlEnv):
                 "speed_constraint": "product",  # (2.9) | "linear": author's two linear CBFs (§11 #8)
                 "stop_window": 3.0,  # s, deadlock: all stopped for 3 s (§2.3.1)
                 "stop_distance": 0.1,  # m moved within the window that counts as stopped (author's test)
+                "terminate_on_deadlock": True,  # end on the 3 s stop; False: run on to the horizon (author's code)
                 "terminate_on_collision": True,
                 "goals": None,  # free layout: per-vehicle goal (x, y)
                 "initial_states": None,  # free layout: per-vehicle [x, y, ψ, β, v]
@@ -125,6 +127,8 @@ class IntersectionEnv(SafeControlEnv):
                     "slow_down_distance": 4.0,
                     "q_gain": 4.0,
                     "q_max": 40.0,
+                    "curvature_feedforward": True,  # hold the arc at any speed (docs/intersection.md §Nominal)
+                    "accel_limit": None,  # the nominal's own |a| bound (None: ā); the author's code: 9.81
                 },
             }
         )
@@ -356,7 +360,7 @@ class IntersectionEnv(SafeControlEnv):
         if self.collision and self.config["terminate_on_collision"]:
             return True
         window = int(round(float(self.config["stop_window"]) / self.dt))
-        if len(self._trajectory) > window:
+        if self.config["terminate_on_deadlock"] and len(self._trajectory) > window:
             past = self._trajectory[-window - 1]
             moved = np.hypot(x[0::AGENT_STATE_DIM] - past[0::AGENT_STATE_DIM], x[1::AGENT_STATE_DIM] - past[1::AGENT_STATE_DIM]).tolist()
             stop = float(self.config["stop_distance"])

@@ -3,7 +3,16 @@
 For each scenario (``straight``, ``left_turn``) and centralized controller (``cbf`` = 0-CBF,
 ``ff-cbf``, ``rff-cbf``) it runs N trials of ``Intersection-v0`` with the Appendix-A LQR nominal
 and the filter's centralized QP (2.26)–(2.28). Trial k of a scenario uses the same random initial
-condition under every controller (a paired comparison). Metrics, exactly as §2.3.1:
+condition under every controller (a paired comparison).
+
+Two profiles (docs/intersection.md): ``configs/intersection.yaml`` is the thesis as written;
+``configs/intersection-author.yaml`` (also ``safe-envs reproduce intersection-author``) the thesis as
+the author's table code computed it, every difference a key of its own: ``agent`` (the nominal),
+``redraw_on_first_qp_failure``, ``stop_on_infeasible``, ``deadlock_rule``,
+``qp_zero_target_vehicles`` and ``non_communicating_vehicles`` (see
+:mod:`safe_envs.app.studies.intersection_qp_roles`), plus env and filter options.
+
+Metrics, exactly as §2.3.1:
 
 * Success — all vehicles exit at their desired location (over all trials);
 * Feas.   — the QP was feasible at every step;
@@ -12,7 +21,8 @@ condition under every controller (a paired comparison). Metrics, exactly as §2.
 * Unsafe  — h0_ij < 0 for some pair at some step;
 * Avg. Time — the time at which the final vehicle reached its exit, averaged over successful trials;
 
-plus the number of initial conditions rejected for violating Assumption 2.1 (summed over the row).
+plus the number of initial conditions rejected for violating Assumption 2.1, or redrawn because the
+first QP failed (summed over the row).
 """
 
 from __future__ import annotations
@@ -30,36 +40,73 @@ from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, fo
 
 ENV_ID = "safe_envs/Intersection-v0"
 DEADLOCK_RULES = ("stopped", "timeout")
-CBF_LABELS = {"cbf": "h_ij = h0_ij (0-CBF)", "ff-cbf": "h_ij = h_tau,ij (FF-CBF)", "rff-cbf": "h_ij = H_ij (RFF-CBF)"}
+CBF_LABELS = {
+    "cbf": "h_ij = h0_ij (0-CBF)",
+    "e-cbf": "h_ij = h0_ij (0-CBF, e-cbf)",
+    "ff-cbf": "h_ij = h_tau,ij (FF-CBF)",
+    "rff-cbf": "h_ij = H_ij (RFF-CBF)",
+}
 
 def trial_seed(seed: int, trial: int) -> int:
     """Seed of trial ``trial``: the same initial condition for every controller of a scenario."""
     return int(np.random.SeedSequence([int(seed), int(trial)]).generate_state(1)[0])
 
 
-def _setup(scenario: str, controller: str, env_overrides: dict, filter_options: dict):
-    """The (filtered env, nominal policy) of a row; built once per process, trials reuse it via reset(seed)."""
-    return _cached_setup(json.dumps([scenario, controller, env_overrides, filter_options], sort_keys=True))
+def _setup(scenario: str, controller: str, env_overrides: dict, filter_options: dict, agent: dict | None, roles: dict):
+    """The (filtered env, nominal policy, QP roles) of a row; built once per process, trials reuse it via reset(seed)."""
+    return _cached_setup(json.dumps([scenario, controller, env_overrides, filter_options, agent, roles], sort_keys=True))
 
 
 @functools.lru_cache(maxsize=16)
 def _cached_setup(key: str):
     import safe_envs  # noqa: F401  (registers the ids in worker processes)
     from agents.registry import make_agent
+    from safe_envs.app.studies.intersection_qp_roles import CentralizedQPRoles
     from wrappers.registry import make_filter
 
-    scenario, controller, env_overrides, filter_options = json.loads(key)
+    scenario, controller, env_overrides, filter_options, agent, roles = json.loads(key)
     env = gym.make(ENV_ID, disable_env_checker=True, scenario=scenario, **env_overrides)
     env = make_filter(env, controller, record_timing=False, **filter_options.get(controller, {}))
-    return env, make_agent(None, env)
+    agent = dict(agent or {})
+    policy = make_agent(agent.pop("name", None), env, **agent)
+    return env, policy, CentralizedQPRoles(env, roles.get("zero_target", ()), roles.get("non_communicating", ()))
 
 
-def simulate(key: dict, env_overrides: dict, filter_options: dict, stop_on_infeasible: bool, record: bool = False) -> dict:
-    """One trial; with ``record`` also the time series for the figures."""
-    env, policy = _setup(key["scenario"], key["cbf"], env_overrides, filter_options)
+def _first_qp_optimal(env, policy, qp_roles) -> bool:
+    """Whether the QP(s) of the first step solve at the current initial state (the step is not taken)."""
+    base = env.unwrapped
+    u0 = policy.act(base.state, base.t)
+    _, diag = qp_roles.control(base.t, base.state, u0) if qp_roles.active else env.filter(base.t, base.state, u0)
+    policy.reset()  # the check must leave a stateful nominal (the author's reference) as it found it
+    return diag["status"] == "optimal"
+
+
+def simulate(
+    key: dict,
+    env_overrides: dict,
+    filter_options: dict,
+    stop_on_infeasible: bool,
+    record: bool = False,
+    agent: dict | None = None,
+    roles: dict | None = None,
+    redraw_on_first_qp_failure: bool = False,
+) -> dict:
+    """One trial; with ``record`` also the time series for the figures.
+
+    ``redraw_on_first_qp_failure``: the author's IC rule — while the first step's QP fails, draw a new
+    initial condition (the env's generator continues, so redraws are reproducible from the seed).
+    """
+    env, policy, qp_roles = _setup(key["scenario"], key["cbf"], env_overrides, filter_options, agent, roles or {})
     base = env.unwrapped
     _, info = env.reset(seed=key["seed"])
     policy.reset()
+    redrawn = 0
+    while redraw_on_first_qp_failure and not _first_qp_optimal(env, policy, qp_roles):
+        redrawn += 1
+        if redrawn > int(base.config["max_resamples"]):
+            raise ConfigError(f"no initial condition with a feasible first QP in {base.config['max_resamples']} draws")
+        _, info = env.reset()
+    step = qp_roles.step if qp_roles.active else env.step
     pairs = [n for n in base.safety_spec.names if n.startswith("h0_")]
     min_h0 = min(info["constraints"][n] for n in pairs)
     feasible, infeasible_steps = True, 0
@@ -67,7 +114,7 @@ def simulate(key: dict, env_overrides: dict, filter_options: dict, stop_on_infea
     done = False
     while not done:
         u = policy.act(base.state, base.t)
-        _, _, term, trunc, info = env.step(u)
+        _, _, term, trunc, info = step(u)
         done = term or trunc
         h0 = [info["constraints"][n] for n in pairs]
         min_h0 = min(min_h0, min(h0))
@@ -97,6 +144,7 @@ def simulate(key: dict, env_overrides: dict, filter_options: dict, stop_on_infea
         "final_exit_time": float(max(exit_times)) if success else None,
         "infeasible_steps": infeasible_steps,
         "rejected_ics": int(info["rejected_ics"]),
+        "redrawn_ics": redrawn,
     }
     if record:
         result["series"] = {k: np.asarray(v, dtype=float) for k, v in series.items()}
@@ -104,9 +152,9 @@ def simulate(key: dict, env_overrides: dict, filter_options: dict, stop_on_infea
     return result
 
 
-def run_one(key: dict, env_overrides: dict, filter_options: dict, stop_on_infeasible: bool) -> dict:
+def run_one(key: dict, **options) -> dict:
     """The per-trial record (module-level, so joblib can send it to worker processes)."""
-    return simulate(key, env_overrides, filter_options, stop_on_infeasible)
+    return simulate(key, **options)
 
 
 def summarize(records: list[dict], deadlock_rule: str) -> dict:
@@ -120,7 +168,7 @@ def summarize(records: list[dict], deadlock_rule: str) -> dict:
         "deadlock": sum(r[dl_key] for r in records) / n,
         "unsafe": sum(r["unsafe"] for r in records) / n,
         "avg_time": float(np.mean(times)) if times else None,
-        "rejected_ics": int(sum(r["rejected_ics"] for r in records)),
+        "rejected_ics": int(sum(r["rejected_ics"] + r.get("redrawn_ics", 0) for r in records)),
     }
 
 
@@ -135,7 +183,14 @@ def run(ctx: StudyContext) -> StudyResult:
         for c in cfg["controllers"]
         for k in range(n)
     ]
-    options = dict(env_overrides=cfg.get("env", {}), filter_options=cfg.get("filters", {}), stop_on_infeasible=bool(cfg["stop_on_infeasible"]))
+    options = dict(
+        env_overrides=cfg.get("env", {}),
+        filter_options=cfg.get("filters", {}),
+        stop_on_infeasible=bool(cfg["stop_on_infeasible"]),
+        agent=cfg.get("agent"),
+        roles={"zero_target": list(cfg.get("qp_zero_target_vehicles", [])), "non_communicating": list(cfg.get("non_communicating_vehicles", []))},
+        redraw_on_first_qp_failure=bool(cfg.get("redraw_on_first_qp_failure", False)),
+    )
     fn = functools.partial(run_one, **options)
     records = run_trials(keys, fn, TrialStore(ctx.out_dir / "trials.jsonl"), workers=ctx.workers, desc="intersection")
     rows, tables = [], []
@@ -160,7 +215,7 @@ def run(ctx: StudyContext) -> StudyResult:
                 title=title,
             )
         )
-    figures = make_figures(ctx.out_dir, records, options)
+    figures = make_figures(ctx.out_dir, records, options, list(cfg["controllers"]))
     return StudyResult(rows=rows, table="\n\n".join(tables), trials=len(records), figures=figures)
 
 
@@ -197,12 +252,13 @@ def _empty(ax, text):
     ax.set_yticks([])
 
 
-def make_figures(out_dir: Path, records: list[dict], options: dict) -> list[Path]:
+def make_figures(out_dir: Path, records: list[dict], options: dict, controllers: list[str]) -> list[Path]:
     """Fig 2.3 (a 0-CBF deadlock, an FF-CBF infeasibility) and Fig 2.4 (a successful RFF trial)."""
     order = ("left_turn", "straight")
     rerun = functools.partial(simulate, record=True, **options)
     fig, axes = new_figure(1, 2, size=(10, 5))
-    deadlock = _pick(records, order, "cbf", lambda r: r["stopped_deadlock"] or r["timeout"])
+    zero_cbf = next((c for c in controllers if c in ("cbf", "e-cbf")), "cbf")
+    deadlock = _pick(records, order, zero_cbf, lambda r: r["stopped_deadlock"] or r["timeout"])
     infeasible = _pick(records, order, "ff-cbf", lambda r: not r["feasible"])
     for ax, key, what in ((axes[0][0], deadlock, "(a) 0-CBF deadlock"), (axes[0][1], infeasible, "(b) FF-CBF infeasibility")):
         if key is None:
