@@ -210,3 +210,18 @@ def test_profiles_default_to_the_thesis_text_and_the_author_file_switches_each_s
     assert author["filters"]["ff-cbf"]["alpha_mode"] == "h0_scaled"
     assert author["filters"]["rff-cbf"]["relaxation"]["saturated_rate"] == "kept"
     assert all(author["filters"][c]["speed_slack"]["max"] == 1.0 for c in author["controllers"])
+
+
+def test_ablation_switches_one_setting_per_row(tmp_path):
+    from safe_envs.app.studies.base import reproduce
+    from safe_envs.app.studies.intersection_ablation import SETTINGS
+
+    result = reproduce("intersection-ablation", out_dir=tmp_path, quick=True)
+    assert [(r["setting"], r["cbf"]) for r in result.rows] == [(s, c) for s in ("baseline", "vehicle4_cost") for c in ("cbf", "ff-cbf", "rff-cbf")]
+    assert (tmp_path / "baseline" / "trials.jsonl").exists() and (tmp_path / "vehicle4_cost" / "trials.jsonl").exists()
+    assert "Ablation, straight" in result.table
+    author = load_study_config("intersection-author")
+    # every author-code setting of the profile file is one ablation row
+    assert SETTINGS["vehicle4_cost"]["qp_zero_target_vehicles"] == author["qp_zero_target_vehicles"]
+    assert SETTINGS["ff_alpha_h0"]["filters"]["ff-cbf"]["alpha_mode"] == author["filters"]["ff-cbf"]["alpha_mode"]
+    assert SETTINGS["qp_accel_bound"]["env"]["accel_max"] == author["env"]["accel_max"]

@@ -32,6 +32,7 @@ STUDIES: dict[str, str] = {
     "intersection": "safe_envs.app.studies.intersection:run",
     "stochastic-robot": "safe_envs.app.studies.stochastic_robot:run",
     "intersection-author": "safe_envs.app.studies.intersection:run",
+    "intersection-ablation": "safe_envs.app.studies.intersection_ablation:run",
 }
 
 

@@ -215,7 +215,7 @@ def run(ctx: StudyContext) -> StudyResult:
                 title=title,
             )
         )
-    figures = make_figures(ctx.out_dir, records, options, list(cfg["controllers"]))
+    figures = make_figures(ctx.out_dir, records, options, list(cfg["controllers"])) if cfg.get("figures", True) else []
     return StudyResult(rows=rows, table="\n\n".join(tables), trials=len(records), figures=figures)
 
 
