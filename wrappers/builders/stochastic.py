@@ -43,7 +43,7 @@ def racbf_defaults() -> dict[str, Any]:
             "eta_seed": 0,
             "gamma": None,  # bound on B(x₀) (5.5); None: B(x₀) at each reset
             "horizon": None,  # T of Theorem 5.2; None: the env's horizon
-            "alpha": "linear:10.0",  # class-𝒦∞ α of (5.12): unpublished; α = 10 per the author's output name (docs/stochastic.md §Gain)
+            "alpha": "linear:10.0",  # class-𝒦∞ α of (5.12): unpublished; α = 10 per the author's output name (docs/stochastic.md §Class-K gain)
             "levels": None,  # μ_1 < … < μ_k = 1: cascaded sub-level sets (Theorem 5.4)
             "convention": "thesis",  # level-crossing scale √2ηT ("thesis") or √(2T)η ("brownian")
             "second_order_integral": False,  # add ½ΔxᵀΔ∇²BΔx to I_L (5.11) each step

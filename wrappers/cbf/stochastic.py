@@ -470,7 +470,8 @@ class RiskAwareCBF(RiskAwareParameters, Condition):
     ``rho_d``, ``eta``: one number (or one per level); ``eta="analytic"`` computes (5.14) from the
     spec. ``gamma``: the bound of (5.5) (None: B(x₀) at each reset). ``levels``: μ_1 < … < μ_k = 1
     for cascaded sub-level sets (Theorem 5.4; None: the single set S). ``alpha``: the class-𝒦∞ α of
-    (5.12) (the thesis does not give one for §5.3.1; default α(h) = h). ρ_d outside its admissible
+    (5.12) (the thesis does not give one for §5.3.1; this class's default is α(h) = h, the ``ra-cbf``
+    filter's α(h) = 10h, docs/stochastic.md §Class-K gain). ρ_d outside its admissible
     interval raises :class:`RiskSpecificationError` (at bind when γ is given, else at reset).
     Diagnostic value: h(I_L) of (5.13).
     """
