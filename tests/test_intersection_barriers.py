@@ -22,7 +22,7 @@ from safe_envs.constraints.future_focused import (
     RelaxedFutureFocusedBarrier,
     future_focused_terms,
     relaxed_terms,
-    _rff_scalar,
+    rff_components,
     tau_hat_terms,
 )
 
@@ -419,7 +419,7 @@ def test_rff_saturated_rate_kept_adds_the_tau_term_only_where_the_max_saturates(
             np.testing.assert_allclose(Hk_xi, H_xi + 0.1 * h0 * dt_xi, rtol=1e-9, atol=1e-12)
             np.testing.assert_allclose(Hk_nu, H_nu + 0.1 * h0 * dt_nu, rtol=1e-9, atol=1e-12)
         # the scalar kernel of small scenes gives the same numbers
-        Hs, Hs_xi, Hs_nu, _, _ = _rff_scalar(xi[0], xi[1], nu[0], nu[1], 4.0, Horizon(), kept)
+        Hs, Hs_xi, Hs_nu, _, _ = rff_components(float(xi[0]), float(xi[1]), float(nu[0]), float(nu[1]), 4.0, Horizon(), kept, math.tanh, max)
         np.testing.assert_allclose([Hs, *Hs_xi, *Hs_nu], [Hk, *Hk_xi, *Hk_nu], rtol=1e-9, atol=1e-12)
     assert saturated > 20 and unsaturated > 20
     with pytest.raises(ConfigError, match="saturated_rate"):
