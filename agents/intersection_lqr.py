@@ -15,8 +15,8 @@
   these are our documented choices. ``curvature_feedforward`` (default on) adds the reference's
   acceleration to the LQR input, μ = μ_ff − K(ζ − q*) with μ_ff = κ·(ṗ·t)²·n: the centripetal
   acceleration of a point moving along the route (curvature κ, unit tangent t, left normal n) at the
-  vehicle's own tangential speed. It holds the 1.5 m arc at whatever speed the QP imposes; without it
-  the LQR alone swings up to ~1.5 m wide of the arc when the QP speeds the turner up
+  vehicle's own tangential speed. It holds the 1.5 m arc at the speed the QP imposes; without it a
+  turner taking the arc at 6 m/s strays up to 2.0 m from its route, with it 0.49 m
   (docs/intersection.md §Nominal).
 * :class:`IntersectionLQR` — the joint policy: one tracker per vehicle (route trackers on the
   lanes, goal-seeking trackers in the free layout), u = [ω_1, a_1, …].
