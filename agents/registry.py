@@ -21,6 +21,7 @@ AGENTS.register("sinusoid-tracker", "agents.sinusoid_tracker:SinusoidTracker", "
 AGENTS.register("merge-lqr", "agents.merge_lqr:MergeLQR", "Appendix-A LQR to a target lane at a desired speed (highway merge, §5.3.2)")
 AGENTS.register("quadrotor-tracker", "agents.quadrotor_tracker:QuadrotorTracker", "PD position + attitude + rate cascade on the Gerono lemniscate, adaptive drag feed-forward (§3.4.2.2)")
 AGENTS.register("warehouse-lqr", "agents.warehouse_agents:WarehouseRobotsLQR", "Appendix-A LQR goal seeking for each warehouse robot (§6.4.2.1)")
+AGENTS.register("ailon-fxts", "agents.ailon_tracker:AilonFxTSTracker", "the author's FxTS kinematic-bicycle tracker (Ailon 2020) on the time-scheduled waypoint reference")
 
 
 def agent_names() -> tuple[str, ...]:

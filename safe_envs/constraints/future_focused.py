@@ -13,8 +13,8 @@ obstacle). Under the zero-control prediction (2.12) with zero slip, ξ(t + τ) =
 Derivatives are exact (∂/∂ξ, ∂/∂ν incl. the τ̂ terms of (2.20)); the chain rule through
 ṗ(z) and the model's drift gives ḣ = L_f h + L_g h·u, whose drift part holds the relative
 acceleration α of (2.20). The gradient of k0 is that of τ̂ where τ̂ − 1 > ε0 and zero where the
-max saturates (exact off the kink). ``relaxation="constant"`` gives the rover experiment's
-constant relaxation H = h_τ̂ + c·h0 (SCENARIOS.md §2.7).
+max saturates (exact off the kink; ``Relaxation.saturated_rate="kept"`` keeps it, the author's
+code). ``relaxation="constant"`` gives the rover experiment's constant relaxation H = h_τ̂ + c·h0 (SCENARIOS.md §2.7).
 
 * :func:`future_focused_terms` / :func:`relaxed_terms` — batched (ξ, ν) kernels.
 * :class:`FutureFocusedBarrier`, :class:`RelaxedFutureFocusedBarrier` — the barriers as
@@ -33,6 +33,8 @@ from safe_envs.constraints.collision import PairDistance
 from safe_envs.errors import ConfigError
 
 RELAXATIONS = ("tau_scaled", "constant")
+#: where k0 = gain·max(τ̂ − offset, floor) saturates: its rate term is "zero" (the exact gradient) or "kept"
+SATURATED_RATES = ("zero", "kept")
 
 
 @dataclass(frozen=True)
@@ -50,16 +52,24 @@ class Horizon:
 
 @dataclass(frozen=True)
 class Relaxation:
-    """α0 of (2.23): k0 = gain·max(τ̂ − offset, floor) ("tau_scaled", §2.3.1) or k0 = gain ("constant")."""
+    """α0 of (2.23): k0 = gain·max(τ̂ − offset, floor) ("tau_scaled", §2.3.1) or k0 = gain ("constant").
+
+    ``saturated_rate``: the term (∂k0/∂τ̂)·h0·∂τ̂ of ∂H where the max saturates (τ̂ − offset ≤ floor):
+    ``"zero"`` (default, the exact gradient of (2.23)) or ``"kept"`` (gain·h0·∂τ̂ everywhere, as the
+    author's table code computed it, docs/intersection.md §Author-code profile).
+    """
 
     gain: float = 0.1
     offset: float = 1.0
     floor: float = 1e-3
     mode: str = "tau_scaled"
+    saturated_rate: str = "zero"
 
     def __post_init__(self) -> None:
         if self.mode not in RELAXATIONS:
             raise ConfigError(f"relaxation mode must be one of {RELAXATIONS}, got {self.mode!r}")
+        if self.saturated_rate not in SATURATED_RATES:
+            raise ConfigError(f"relaxation saturated_rate must be one of {SATURATED_RATES}, got {self.saturated_rate!r}")
         if not (self.gain > 0 and self.floor > 0):
             raise ConfigError(f"relaxation needs gain > 0 and floor > 0; got {self}")
 
@@ -109,7 +119,8 @@ def rff_components(x0, x1, n0, n1, d2, horizon: Horizon, relaxation: Relaxation,
     (floats with ``math.tanh``, ``max``; arrays with the numpy defaults).
 
     k0 = c·max(τ̂ − 1, ε0) (§2.3.1); its gradient is that of τ̂ where the max does not saturate and
-    zero where it does (exact off the kink). ``mode="constant"``: k0 = c (the rover experiment).
+    zero where it does (exact off the kink; ``saturated_rate="kept"`` keeps it there, the author's
+    code). ``mode="constant"``: k0 = c (the rover experiment).
     """
     h, h_xi, h_nu, h0, tau, dxi, dnu = ff_components(x0, x1, n0, n1, d2, horizon, tanh)
     gain = relaxation.gain
@@ -118,7 +129,9 @@ def rff_components(x0, x1, n0, n1, d2, horizon: Horizon, relaxation: Relaxation,
         return h + gain * h0, (h_xi[0] + g2 * x0, h_xi[1] + g2 * x1), h_nu, h0, tau
     over = tau - relaxation.offset
     k0 = gain * maximum(over, relaxation.floor)
-    dkh = gain * (over > relaxation.floor) * h0  # ∂k0/∂τ̂·h0
+    # ∂k0/∂τ̂·h0: zero where the max saturates, unless the author's kept rate term is asked for
+    active = (over > relaxation.floor) | (relaxation.saturated_rate == "kept")
+    dkh = gain * active * h0
     k2 = 2.0 * k0
     H_xi = (h_xi[0] + k2 * x0 + dkh * dxi[0], h_xi[1] + k2 * x1 + dkh * dxi[1])
     H_nu = (h_nu[0] + dkh * dnu[0], h_nu[1] + dkh * dnu[1])
