@@ -159,7 +159,9 @@ def test_error_bound_is_monotone_bounds_the_error_and_vanishes(rng, kind):
             est = FilteredFixedTimeEstimator(_spec(), gamma=[5.0, 8.0], theta0=theta0)
             steps = 3500
         else:
-            est = RegressionFixedTimeEstimator(_spec(kind.endswith("deficient")), gamma=20.0, sigma_min=0.5 if kind == "pro" else 1.25, theta0=theta0)
+            est = RegressionFixedTimeEstimator(
+                _spec(kind.endswith("deficient")), gamma=20.0, sigma_min=0.5 if kind == "pro" else 1.25, theta0=theta0, error_bound="continuous"
+            )
             steps = 800
         ts, th, deltas, eta = _run(est, theta_star, steps)
         assert np.all(np.diff(eta) <= 1e-12)

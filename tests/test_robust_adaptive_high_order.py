@@ -157,7 +157,7 @@ class VelocityRegressorEnv(SafeControlEnv):
 
 
 def _estimator(spec, x0):
-    est = RegressionFixedTimeEstimator(spec, scheme="perfect-rate")
+    est = RegressionFixedTimeEstimator(spec, scheme="perfect-rate", error_bound="continuous")
     est.reset(0.0, x0)
     return est
 

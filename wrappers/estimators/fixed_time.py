@@ -222,6 +222,58 @@ class FixedTimeErrorBound:
         )
 
 
+class SampledErrorBound:
+    """A bound on V = ½θ̃ᵀΓ⁻¹θ̃ that is valid for the *sampled* loop (discrete analogue of Corollary 3.2).
+
+    Why: (3.44)/(3.48) bound the continuous-time error. The filter runs the law (3.35) as an Euler
+    step of length Δt, and with a large Γ (the automatic Γ of a start near the boundary) the
+    continuous settling time T of (3.33) can be shorter than one step: the Euler step then
+    overshoots (θ̂ jumps across Θ each step) while (3.44) has already reached 0, and the
+    robust-adaptive condition (3.51) trusts a wrong θ̂ (docs/reliability.md §Error bound).
+
+    The sampled loop of every regression scheme is, when its premise v = Mθ̃ holds at the samples
+    (Assumption 3.5 sampled; see :class:`RegressionFixedTimeEstimator`),
+
+        θ̃_{k+1} = P_Θ-step of (I − Δt·s_k·Γ·M_kᵀM_k)·θ̃_k,   s_k = a‖v_k‖^{2/μ} + b/‖v_k‖^{2/μ}   (3.35)
+
+    With y = Γ^{-1/2}θ̃ (V = ½‖y‖²) the linear part is y ↦ (I − Δt·s_k·K_k)y, K_k = Γ^{1/2}M_kᵀM_kΓ^{1/2}, so
+
+        V_{k+1} ≤ ρ_k²·V_k,   ρ_k = max_i |1 − Δt·s_k·λ_i(K_k)|
+
+    (clipping θ̂ onto the box Θ ∋ θ* never increases any |θ̃_i|, so the projection keeps it). The
+    measurement gives a second, a-posteriori bound: ‖y_k‖ ≤ ‖v_k‖/σ_min(M_kΓ^{1/2}) when M_k has full
+    column rank. The recursion keeps V̄_{k+1} = ρ_k²·min(V̄_k, ½‖v_k‖²/σ_min²), V̄_0 = ½η(0)ᵀΓ⁻¹η(0),
+    and η = √(2λ_max(Γ)·V̄) (the form of (3.44)), capped by ϑ as :class:`FixedTimeErrorBound`.
+    When a step overshoots (ρ_k > 1) the bound grows with it, up to the cap ϑ, where (3.53) is the
+    purely robust worst case over Θ. η is piecewise constant, so η̇ = η̈ = 0 in (3.51): dropping the
+    −ηᵀΓ⁻¹η̇ ≥ 0 term only tightens the condition.
+    """
+
+    def __init__(self, gamma_diag: np.ndarray, width: np.ndarray, cap: bool = True) -> None:
+        self.gamma_diag = np.asarray(gamma_diag, dtype=float)
+        self.lam_max = float(np.max(self.gamma_diag))
+        self.theta_range = float(np.max(width))
+        self.cap = bool(cap)
+        #: the current bound V̄ on ½θ̃ᵀΓ⁻¹θ̃
+        self.v_bar = 0.5 * float(np.sum(self.theta_range**2 / self.gamma_diag))
+
+    def advance(self, M: np.ndarray, step_gain: float, v: np.ndarray) -> None:
+        """Account for one Euler step θ̂ ← θ̂ + Δt·s·Γ·Mᵀv of the law, with ``step_gain`` = Δt·s."""
+        root = np.sqrt(self.gamma_diag)
+        MG = M * root  # M Γ^{1/2}
+        lam = np.linalg.eigvalsh(MG.T @ MG)
+        rho = float(np.max(np.abs(1.0 - step_gain * lam)))
+        v_now = self.v_bar
+        s = np.linalg.svd(MG, compute_uv=False)
+        if M.shape[0] >= M.shape[1] and s.size and s[-1] > 0:
+            v_now = min(v_now, 0.5 * float(v @ v) / float(s[-1]) ** 2)
+        self.v_bar = rho * rho * v_now
+
+    def eta(self) -> float:
+        val = math.sqrt(2.0 * self.lam_max * self.v_bar)
+        return min(val, self.theta_range) if self.cap else val
+
+
 # ---------------------------------------------------------------------------------------------
 # estimators
 
@@ -459,6 +511,7 @@ class FilteredFixedTimeEstimator(_FixedTimeEstimator):
 
 
 RATE_SCHEMES = ("perfect-rate", "finite-difference", "predictor")
+ERROR_BOUNDS = ("sampled", "continuous")
 
 
 class RegressionFixedTimeEstimator(_FixedTimeEstimator):
@@ -477,6 +530,15 @@ class RegressionFixedTimeEstimator(_FixedTimeEstimator):
     (the author's code uses λ_min too); they agree for the scalar Γ of every thesis study.
     ``sigma_min`` is the known lower bound s of Corollary 3.2 (iii) (the author's code assumes 1);
     while t ≤ T a step with σ̲(M) < s is logged in ``violations["sigma_min"]``.
+
+    ``error_bound`` chooses η: ``"sampled"`` (default) is :class:`SampledErrorBound`, valid for the
+    Euler-stepped law the filter actually runs; ``"continuous"`` is the thesis's (3.48)
+    (:class:`FixedTimeErrorBound`), which is a bound of the sampled loop only while T of (3.33)
+    spans many steps. The sampled bound's premise is v_k = M_kθ̃_k at every sample: exact for
+    ``"perfect-rate"`` (ẋ is the true rate), for ``"finite-difference"`` when the plant is stepped
+    by forward Euler (x_{k+1} = x_k + Δt·ẋ_k), and for ``"predictor"`` with the same plant because the
+    predictor is discretized so that e_k = W_kθ̃_k holds exactly (see :meth:`update`). With a
+    rank-deficient M no step contracts the null-space error, so the sampled η stays at ϑ (robust).
     """
 
     name = "fxts-regression"
@@ -496,7 +558,12 @@ class RegressionFixedTimeEstimator(_FixedTimeEstimator):
         project: bool = True,
         cap_error_bound: bool = True,
         warmup: float | None = None,
+        error_bound: str = "sampled",
     ) -> None:
+        if error_bound not in ERROR_BOUNDS:
+            raise ConfigError(f"error_bound must be one of {ERROR_BOUNDS}, got {error_bound!r}")
+        self.error_bound_kind = error_bound
+        self._sampled: SampledErrorBound | None = None
         if scheme not in RATE_SCHEMES:
             raise ConfigError(f"scheme must be one of {RATE_SCHEMES}, got {scheme!r}")
         # the predictor needs σ̲(W) to build up (Remark 3.5); 0.1 s is the thesis's quadrotor T_w
@@ -533,14 +600,40 @@ class RegressionFixedTimeEstimator(_FixedTimeEstimator):
         n = self.spec.model.state_dim
         self.z = np.array(x, dtype=float)
         self.W = np.zeros((n, self.p))
+        self._sampled = SampledErrorBound(self.gamma_diag, self.upper - self.lower, self.cap_error_bound)
 
-    def law(self, M: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """θ̂̇ of (3.35)."""
+    def _sampled_bound(self) -> SampledErrorBound:
+        if self._sampled is None:
+            raise RuntimeError(f"{self.name}: call reset() before asking for the error bound")
+        return self._sampled
+
+    def error_bound(self, t: float) -> np.ndarray:
+        if self.error_bound_kind == "continuous":
+            return super().error_bound(t)
+        return np.full(self.p, self._sampled_bound().eta())
+
+    def error_bound_rate(self, t: float) -> np.ndarray:
+        """η̇·1: (3.52) for the continuous bound; 0 for the piecewise-constant sampled one."""
+        if self.error_bound_kind == "continuous":
+            return super().error_bound_rate(t)
+        return np.zeros(self.p)
+
+    def error_bound_accel(self, t: float) -> np.ndarray:
+        if self.error_bound_kind == "continuous":
+            return super().error_bound_accel(t)
+        return np.zeros(self.p)
+
+    def law_gain(self, v: np.ndarray) -> float:
+        """The scalar s = a‖v‖^{2/μ} + b/‖v‖^{2/μ} of (3.35) (0 at v = 0, where θ̂̇ = 0)."""
         nv = float(np.linalg.norm(v))
         if nv == 0.0:
-            return np.zeros(self.p)
+            return 0.0
         e = 2.0 / self.mu
-        return (self.gamma @ (M.T @ v)) * (self.a * nv**e + self.b / nv**e)
+        return self.a * nv**e + self.b / nv**e
+
+    def law(self, M: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """θ̂̇ of (3.35): Γ Mᵀv·s."""
+        return (self.gamma @ (M.T @ v)) * self.law_gain(v)
 
     def regression(self, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
         """(M, v) of Assumption 3.5 for this step's data."""
@@ -561,10 +654,18 @@ class RegressionFixedTimeEstimator(_FixedTimeEstimator):
         M, v = self.regression(m)
         if self.t0 + self.warmup <= m.t <= self.settling_time_bound and smallest_nonzero_singular_value(M) < self.sigma_min:
             self._violate("sigma_min", m.t)
-        theta_dot = self.law(M, v)
+        s = self.law_gain(v)
+        theta_dot = (self.gamma @ (M.T @ v)) * s
+        if self._sampled is not None:
+            self._sampled.advance(M, m.dt * s, v)
+        theta_before = self._theta
+        self._advance(theta_dot, m.dt)
         if self.scheme == "predictor":
+            # (3.26)–(3.27) by Euler, with W stepped first and z fed the increment θ̂ actually
+            # made (after projection): then e_{k+1} = W_{k+1}θ̃_{k+1} exactly whenever e_k = W_kθ̃_k
+            # and the plant is Euler-stepped — the sampled premise of SampledErrorBound.
             Delta = model.regressor(m.x)
             e = m.x - self.z
-            self.z = self.z + m.dt * (model.f(m.x) + model.g(m.x) @ m.u + Delta @ self._theta + self.k_e * e + self.W @ theta_dot)
             self.W = self.W + m.dt * (-self.k_e * self.W + Delta)
-        self._advance(theta_dot, m.dt)
+            drift = model.f(m.x) + model.g(m.x) @ m.u + Delta @ theta_before + self.k_e * e
+            self.z = self.z + m.dt * drift + self.W @ (self._theta - theta_before)
