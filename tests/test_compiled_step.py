@@ -36,7 +36,8 @@ CASES = [
     # (3.51) on the shrunk barrier h_r = h − ½ηᵀΓ⁻¹η with the estimators' error box / estimate
     (STG, {}, "bla", {}),
     (STG, {"regressor": "rank_deficient"}, "pro", {}),
-    (STG, {}, "robust-adaptive-cbf", {"relaxation": None, "alpha": "linear:3"}),
+    # the time-varying (3.48) bound, so that random times t give feasible hard rows without updates
+    (STG, {}, "robust-adaptive-cbf", {"relaxation": None, "alpha": "linear:3", "estimator_options": {"error_bound": "continuous"}}),
     (STG, {}, "lop", {"parameters": "estimate"}),
     (STG, {}, "lsm", {}),
 ]

@@ -70,6 +70,21 @@ class DaqpSolver(ArrayQPSolver):
         self._bupper = np.empty(0)
         self._blower = np.empty(0)
 
+    def reset(self) -> None:
+        """Drop the native model: the next solve sets up a fresh one (no warm start from before)."""
+        self._model = None
+        self._dims = (-1, -1)
+        self._infinite_bounds = b""
+        self._bupper = np.empty(0)
+        self._blower = np.empty(0)
+
+    def __getstate__(self) -> dict:
+        # a native daqp.Model cannot be pickled; a copy rebuilds one on its first solve, which
+        # cold-starts it — equal to this solver's next result after reset()
+        state = self.__dict__.copy()
+        state.update(_model=None, _dims=(-1, -1), _infinite_bounds=b"", _bupper=np.empty(0), _blower=np.empty(0))
+        return state
+
     def _solve_data(self, data: QPData) -> tuple[np.ndarray | None, str, str]:
         k, n = data.A.shape
         model = self._model
@@ -104,7 +119,10 @@ class DaqpSolver(ArrayQPSolver):
         if flag < 0:
             # A failed setup/update leaves a model whose solve() can report success with NaN x.
             self._model = None
-            return None, ERROR, f"daqp setup/update failed: {_describe(flag)}"
+            # setup/update return -1 when a row is infeasible on its own (a zero row a = 0 with b > 0):
+            # that is a certified infeasibility, not a solver error
+            status = INFEASIBLE if flag == _EXIT_INFEASIBLE else ERROR
+            return None, status, f"daqp setup/update: {_describe(flag)}"
         self._model = model
 
         x, fval, exitflag, _ = model.solve()

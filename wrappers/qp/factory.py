@@ -32,6 +32,9 @@ class AutoSolver(QPSolver):
         self.closed_form = ClosedFormSolver()
         self.daqp = DaqpSolver(**daqp_settings)
 
+    def reset(self) -> None:
+        self.daqp.reset()
+
     def solve(self, P, q, A, b, lb, ub) -> QPSolution:
         if A is None or len(A) <= 1:
             try:

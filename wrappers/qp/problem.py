@@ -69,6 +69,13 @@ class QPSolver(abc.ABC):
         structure it cannot handle) raise ``ValueError``.
         """
 
+    def reset(self) -> None:
+        """Forget every warm-start state, so the next solve is the same as a fresh solver's.
+
+        Stateless backends (closed form, clarabel, qpsolvers) have nothing to forget; a filter's
+        reset calls this so that the same seed gives the same trajectory bit for bit.
+        """
+
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name!r}>"
 
@@ -174,14 +181,38 @@ def check_box(lb: np.ndarray, ub: np.ndarray) -> None:
         raise ProblemRejected(INFEASIBLE, f"empty box: lb[{i}] = {lb[i]} > ub[{i}] = {ub[i]}")
 
 
+LINEAR_TERM_RATIO_LIMIT = 1e12
+"""Iterative backends refuse a q with max|q_i| above this multiple of max|P_ii| (see :func:`check_scale`)."""
+
+
+def check_scale(data: QPData) -> None:
+    """Raise :class:`ProblemRejected` (``"error"``) when q dwarfs P beyond what double precision resolves.
+
+    The unconstrained minimizer −P⁻¹q then lies ~max|q|/max|P_ii| away, and an iterative solver
+    forms the constrained answer from differences of numbers that large: above
+    ``LINEAR_TERM_RATIO_LIMIT`` fewer than four of the sixteen digits survive, and daqp reports
+    feasible problems "infeasible" from 1e15 on (a nominal action of 1e20 did). Such a problem is
+    refused with a message saying so instead of a wrong status.
+    """
+    q_max = max(map(abs, data.q.tolist()))
+    p_max = max(abs(float(v)) for v in data.P.diagonal().tolist())
+    if q_max > LINEAR_TERM_RATIO_LIMIT * max(p_max, 1e-300):
+        raise ProblemRejected(
+            ERROR,
+            f"max|q| = {q_max:.3g} exceeds {LINEAR_TERM_RATIO_LIMIT:.0e}·max|P_ii| = {LINEAR_TERM_RATIO_LIMIT * p_max:.3g}: "
+            "beyond what a double-precision solve resolves (is the nominal input absurdly large?)",
+        )
+
+
 class ArrayQPSolver(QPSolver):
-    """Base for backends that work on validated numpy data: handles coercion, value checks and timing."""
+    """Base for backends that work on validated numpy data: handles coercion, value and scale checks, and timing."""
 
     def solve(self, P, q, A, b, lb, ub) -> QPSolution:
         start = perf_counter()
         data = as_arrays(P, q, A, b, lb, ub)
         try:
             check_values(data)
+            check_scale(data)
         except ProblemRejected as rejected:
             return QPSolution(None, rejected.status, self.name, perf_counter() - start, rejected.message)
         x, status, message = self._solve_data(data)
