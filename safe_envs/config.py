@@ -20,9 +20,11 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     """Load a YAML mapping with ``yaml.safe_load``; malformed files raise :class:`ConfigError`."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"cannot read config file {path}: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config file {path} is not UTF-8 text (a binary file?): {exc}") from exc
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

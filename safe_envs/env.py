@@ -29,19 +29,29 @@ import numpy as np
 from gymnasium import spaces
 
 from safe_envs.config import resolve_config
+from safe_envs.config_schema import Rule, check_value, choice, positive, validate_config
 from safe_envs.dynamics.integrators import euler_step, rk4_step
-from safe_envs.errors import ConfigError, InvalidActionError
+from safe_envs.errors import ConfigError, EpisodeOverError, InvalidActionError
 from safe_envs.spec import SafetySpec
 
 _INTEGRATORS = {"euler": euler_step, "rk4": rk4_step}
 
 
 def validate_action(action: Any, shape: tuple[int, ...], what: str = "action") -> np.ndarray:
-    """``action`` as a float array of ``shape`` with finite entries, else :class:`InvalidActionError`."""
-    try:
-        a = np.asarray(action, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InvalidActionError(f"{what} must be numeric, got {action!r}") from exc
+    """``action`` as a float array of ``shape`` with finite real entries, else :class:`InvalidActionError`.
+
+    Integers are real numbers and accepted; complex (whose imaginary part a float cast would drop),
+    bool, string and object entries are not.
+    """
+    if type(action) is not np.ndarray or action.dtype.kind != "f":
+        try:
+            raw = np.asarray(action)
+        except (TypeError, ValueError) as exc:
+            raise InvalidActionError(f"{what} must be numeric, got {action!r}") from exc
+        if raw.dtype.kind not in "iuf":
+            raise InvalidActionError(f"{what} must be real numbers (int or float), got {action!r} of dtype {raw.dtype}")
+        action = raw
+    a = np.asarray(action, dtype=float)
     if a.shape != shape:
         raise InvalidActionError(f"{what} must have shape {shape}, got {a.shape}")
     # a finite sum proves every entry finite; only an overflowing or non-finite sum needs the full test
@@ -56,7 +66,9 @@ class SafeControlEnv(gym.Env, abc.ABC):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
 
     def __init__(self, render_mode: str | None = None, config: dict | str | None = None, **kwargs: Any) -> None:
-        self.config = resolve_config(self.default_config(), config, kwargs)
+        defaults = self.default_config()
+        self.config = resolve_config(defaults, config, kwargs)
+        validate_config(self.config, defaults, self.config_rules())
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
@@ -81,6 +93,7 @@ class SafeControlEnv(gym.Env, abc.ABC):
             self.action_space = spaces.Box(self._u_lo, self._u_hi, dtype=np.float64)
         self.observation_space = self._build_observation_space()
         self._state: np.ndarray | None = None
+        self._episode_over = False
         self.t = 0.0
         self.steps = 0
         #: the true ẋ at the start of the last step (a "perfect rate sensor"; only estimators that say so by name read it)
@@ -99,6 +112,19 @@ class SafeControlEnv(gym.Env, abc.ABC):
             "filter_facts": {},  # QP-level facts by condition-type group, read by filter plans (wrappers/plan.py)
             "filters": {},  # the user's per-filter options (by filter name); the env carries them, never reads them
             "agent": {},  # default nominal agent: {"name": ..., **options}
+        }
+
+    @classmethod
+    def config_rules(cls) -> dict[str, Any]:
+        """Rules refining the ones ``default_config()`` implies (safe_envs/config_schema.py); subclasses
+        extend this dict with their ranges, choices and exact shapes."""
+        return {
+            "dt": positive(),
+            "horizon": positive(),
+            "integrator": choice(*_INTEGRATORS),
+            "filter_facts": Rule("mapping"),
+            "filters": Rule("mapping"),
+            "agent": Rule("mapping"),
         }
 
     # ------------------------------------------------------------------ scenario hooks
@@ -186,7 +212,12 @@ class SafeControlEnv(gym.Env, abc.ABC):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        if options is not None and not isinstance(options, dict):
+            raise ConfigError(f"reset options must be a dict, got {type(options).__name__}")
+        if options and "initial_state" in options:
+            check_value(Rule("array", shape=(self.safety_spec.model.state_dim,)), options["initial_state"], "options.initial_state")
         self._state = np.asarray(self._initial_state(options), dtype=float).copy()
+        self._episode_over = False
         self.t = 0.0
         self.steps = 0
         self.state_derivative = None
@@ -196,6 +227,12 @@ class SafeControlEnv(gym.Env, abc.ABC):
     def step(self, action):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
+        if self._episode_over:
+            # Gymnasium leaves stepping past the end undefined; here it is an error, not a silent
+            # run past the horizon (whose infos would repeat the episode's summary)
+            raise EpisodeOverError(
+                f"{type(self).__name__}: the episode ended at t = {self.t:.6g} (terminated or truncated); call reset() before step()"
+            )
         u = np.minimum(np.maximum(self.action_to_control(self.check_action(action)), self._u_lo), self._u_hi)
         x = self._state
         self.state_derivative = self.plant_derivative(x, u)
@@ -207,6 +244,7 @@ class SafeControlEnv(gym.Env, abc.ABC):
         self._trajectory.append(x_next.copy())
         terminated = bool(self._terminated(x_next))
         truncated = self.steps >= self.max_steps and not terminated
+        self._episode_over = terminated or truncated
         return self._observation(), reward, terminated, truncated, self._info()
 
     # ------------------------------------------------------------------ rendering

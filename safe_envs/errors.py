@@ -16,6 +16,10 @@ class InvalidActionError(SafeEnvsError, ValueError):
     """An action had the wrong shape, dtype, or non-finite entries."""
 
 
+class EpisodeOverError(SafeEnvsError, RuntimeError):
+    """``step()`` was called after the episode terminated or was truncated, without ``reset()``."""
+
+
 class ConfigError(SafeEnvsError, ValueError):
     """A configuration (kwargs or YAML) was malformed: unknown key, wrong type, bad value."""
 

@@ -106,7 +106,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
         m_all = self.safety_spec.model.control_dim
         w_all = np.ones(m_all) if control_weights is None else np.asarray(control_weights, dtype=float)
-        if w_all.shape != (m_all,) or np.any(w_all <= 0):
+        if w_all.shape != (m_all,) or not np.all((w_all > 0) & np.isfinite(w_all)):
             raise ConfigError(f"control_weights must be {m_all} positive numbers, got {control_weights}")
         if free_controls is None:
             self._free = self._fixed = None

@@ -44,6 +44,7 @@ import numpy as np
 from safe_envs.constraints.collision import BicycleBody, PairDistance
 from safe_envs.dynamics.bicycle import BETA, PSI, V
 from safe_envs.dynamics.multi_bicycle import AGENT_STATE_DIM, MultiBicycle, accel_indices
+from safe_envs.config_schema import Rule, nonnegative, positive
 from safe_envs.env import SafeControlEnv
 from safe_envs.errors import ConfigError
 from safe_envs.scenarios.intersection_layout import APPROACHES, make_route, start_pose
@@ -131,6 +132,26 @@ class IntersectionEnv(SafeControlEnv):
         return config
 
     # ------------------------------------------------------------------ construction
+    @classmethod
+    def config_rules(cls):
+        """Ranges and shapes of §2.3.1's numbers (the rest follows from the defaults' types)."""
+        return {
+            **super().config_rules(),
+            "n_vehicles": Rule("integer", minimum=1),
+            "turning_vehicle": Rule("integer", minimum=0),
+            "max_resamples": Rule("integer", minimum=0),
+            **{
+                key: positive()
+                for key in ("lane_width", "route_far", "speed_limit", "safe_radius", "lr", "omega_max", "accel_max",
+                            "d0", "s0", "assumption_horizon", "stop_window", "goal_tolerance")
+            },
+            "delta_d": nonnegative(),
+            "delta_s": nonnegative(),
+            "stop_distance": nonnegative(),
+            "goals": Rule("array", shape=(None, 2), optional=True),
+            "initial_states": Rule("array", shape=(None, 5), optional=True),
+        }
+
     def _build_spec(self) -> SafetySpec:
         c = self.config
         if c["scenario"] not in SCENARIOS:

@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from safe_envs.dynamics.model import ControlAffineModel
+from safe_envs.config_schema import Rule, choice, nonnegative, positive
 from safe_envs.env import SafeControlEnv
 from safe_envs.errors import ConfigError
 from safe_envs.spec import InputBounds, SafetySpec
@@ -164,6 +165,27 @@ class ShootTheGapEnv(SafeControlEnv):
             }
         )
         return config
+
+    @classmethod
+    def config_rules(cls):
+        """Ranges and shapes of §3.4.1's numbers (the rest follows from the defaults' types)."""
+        return {
+            **super().config_rules(),
+            "regressor": choice(*REGRESSORS),
+            "u_max": positive(),
+            "k_delta": positive(),
+            "a": positive(),
+            "rank_deficient_gain": positive(),
+            "theta_true": Rule("array", shape=(2,)),
+            "theta_bounds": Rule("array", shape=(2, 2)),
+            "ellipse_centers": Rule("array", shape=(None, 2)),
+            "ellipse_axes": positive("array", shape=(2,)),
+            "clf_gain": positive(),
+            "goal": Rule("array", shape=(2,)),
+            "goal_tolerance": positive(),
+            "initial_state": Rule("array", shape=(2,)),
+            "initial_state_noise": nonnegative(),
+        }
 
     def _build_spec(self) -> SafetySpec:
         c = self.config

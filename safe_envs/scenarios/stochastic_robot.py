@@ -29,6 +29,7 @@ import math
 import numpy as np
 
 from safe_envs.dynamics.model import ControlAffineModel
+from safe_envs.config_schema import Rule, choice, nonnegative, positive
 from safe_envs.env import SafeControlEnv
 from safe_envs.errors import ConfigError
 from safe_envs.spec import InputBounds, SafetySpec
@@ -160,6 +161,22 @@ class StochasticRobotEnv(SafeControlEnv):
             }
         )
         return config
+
+    @classmethod
+    def config_rules(cls):
+        """Ranges and shapes of Example 5.1's numbers (the rest follows from the defaults' types)."""
+        return {
+            **super().config_rules(),
+            "v_max": positive(),
+            "safe_radius": positive(),
+            "goal": Rule("array", shape=(2,)),
+            "goal_radius": positive(),
+            "initial_state": Rule("array", shape=(2,)),
+            "noise_fraction": nonnegative(),
+            "sigma": nonnegative("array", shape=(2,), optional=True),
+            "noise_convention": choice(*NOISE_CONVENTIONS),
+            "model_diffusion": choice(*MODEL_DIFFUSIONS),
+        }
 
     def _build_spec(self) -> SafetySpec:
         c = self.config

@@ -74,6 +74,8 @@ def parameter_treatment(env: gym.Env, mode: str, nominal_theta):
         return None
     if mode == "nominal":
         theta = np.zeros(spec.model.param_dim) if nominal_theta is None else np.asarray(nominal_theta, float)
+        if theta.shape != (spec.model.param_dim,) or not np.all(np.isfinite(theta)):
+            raise ConfigError(f"nominal_theta must be {spec.model.param_dim} finite numbers, got {nominal_theta!r}")
         return KnownParameters(theta)
     if mode == "worst_case":
         if spec.parameter_bounds is None:

@@ -11,11 +11,13 @@ Rows are in "greater-equal" form ``A_u u + A_z z ≥ b``, as CBF conditions are 
 from __future__ import annotations
 
 import abc
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
+from safe_envs.errors import ConfigError
 from safe_envs.spec import SafetySpec
 from safe_envs.constraints import ScalarFunction
 
@@ -33,6 +35,21 @@ class DecisionVariable:
     upper: float = np.inf
     weight: float = 1.0
     target: float = 0.0
+
+
+def relaxation_gains(delta_min, weight) -> tuple[float, float]:
+    """(δ_min, p) of a relaxed row ḣ ≥ −δ·h, δ ≥ δ_min with cost ½p(δ − 0)² (thesis (3.60e)), checked:
+    δ_min a finite number ≥ 0 (a negative floor lets δ < 0 demand ḣ > 0 — not the thesis's row — and
+    NaN silently removes the bound), p a finite number > 0."""
+    try:
+        d, w = float(delta_min), float(weight)
+    except (TypeError, ValueError):
+        raise ConfigError(f"relaxation delta_min and weight must be numbers, got {delta_min!r}, {weight!r}") from None
+    if not (math.isfinite(d) and d >= 0):
+        raise ConfigError(f"relaxation delta_min must be a finite number ≥ 0, got {delta_min!r}")
+    if not (math.isfinite(w) and w > 0):
+        raise ConfigError(f"relaxation weight must be a finite positive number, got {weight!r}")
+    return d, w
 
 
 @dataclass

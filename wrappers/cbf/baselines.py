@@ -24,7 +24,7 @@ from typing import Sequence
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, StepContext
+from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, StepContext, relaxation_gains
 from wrappers.cbf.uncertainty import ParameterTreatment
 
 
@@ -81,11 +81,9 @@ class DisturbanceRobustCBF(Condition):
     name = "arcbf"
 
     def __init__(self, estimator, constraint_names: Sequence[str] | None = None, delta_min: float = 1.0, weight: float = 10.0) -> None:
-        if not weight > 0:
-            raise ConfigError(f"relaxation weight must be positive, got {weight}")
         self.estimator = estimator
         self.constraint_names = constraint_names
-        self.delta_min, self.weight = float(delta_min), float(weight)
+        self.delta_min, self.weight = relaxation_gains(delta_min, weight)
 
     def bind(self, spec):
         self._constraints = _bind(spec, self.constraint_names)

@@ -35,7 +35,7 @@ from typing import Sequence
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext
+from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext, relaxation_gains
 from wrappers.cbf.class_k import ClassK, Linear
 from wrappers.cbf.uncertainty import ParameterTreatment, box_extremum
 from wrappers.estimators.fixed_time import AssumptionError
@@ -145,10 +145,7 @@ class RobustAdaptiveCBF(Condition):
             unknown = set(relaxation) - {"delta_min", "weight"}
             if unknown:
                 raise ConfigError(f"relaxation takes delta_min and weight, got {sorted(unknown)}")
-            self.delta_min = float(relaxation.get("delta_min", 1.0))
-            self.weight = float(relaxation.get("weight", 10.0))
-            if not self.weight > 0:
-                raise ConfigError(f"relaxation weight must be positive, got {self.weight}")
+            self.delta_min, self.weight = relaxation_gains(relaxation.get("delta_min", 1.0), relaxation.get("weight", 10.0))
         self.relaxed = relaxation is not None
         if high_order is not None:
             unknown = set(high_order) - {"k0", "k1"}

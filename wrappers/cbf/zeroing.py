@@ -16,7 +16,7 @@ from typing import Sequence
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext
+from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext, relaxation_gains
 from wrappers.cbf.class_k import ClassK, Linear
 from wrappers.cbf.uncertainty import ParameterTreatment
 
@@ -105,11 +105,8 @@ class RelaxedCBF(_ConstraintRowsMixin, Condition):
         weight: float = 10.0,
         parameters: ParameterTreatment | None = None,
     ) -> None:
-        if not weight > 0:
-            raise ConfigError(f"relaxation weight must be positive, got {weight}")
         self.constraint_names = constraint_names
-        self.delta_min = float(delta_min)
-        self.weight = float(weight)
+        self.delta_min, self.weight = relaxation_gains(delta_min, weight)
         self.parameters = parameters
 
     def bind(self, spec) -> None:
