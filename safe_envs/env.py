@@ -64,6 +64,9 @@ class SafeControlEnv(gym.Env, abc.ABC):
     """A continuous-time control-affine plant, stepped at ``dt``, with published safety spec."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+    #: the ``info`` keys (from :meth:`_extra_info`) that say how the task went — goal reached,
+    #: success, collision —, reported by :meth:`task_outcome` in every run summary
+    task_outcome_keys: tuple[str, ...] = ()
 
     def __init__(self, render_mode: str | None = None, config: dict | str | None = None, **kwargs: Any) -> None:
         defaults = self.default_config()
@@ -209,6 +212,11 @@ class SafeControlEnv(gym.Env, abc.ABC):
         }
         info.update(self._extra_info())
         return info
+
+    def task_outcome(self) -> dict[str, Any]:
+        """The task's outcome at the current state: ``{key: info[key]}`` for :attr:`task_outcome_keys`."""
+        info = self._extra_info()
+        return {key: info[key] for key in self.task_outcome_keys}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

@@ -57,11 +57,17 @@ def _cmd_run(args) -> int:
         # the agent acts in the normalized action space it was trained in
         kwargs.update({"normalize_actions": True, **setup.get("env_kwargs", {})})
         agent_options = {"path": model, "algorithm": setup.get("algorithm", args.algo)}
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be at least 1, got {args.episodes}")
     env = gym.make(args.env_id, render_mode="rgb_array", **kwargs)
     env = make_filter(env, args.filter)
-    policy = make_agent(args.agent, env, **agent_options)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    agent_name = args.agent if args.agent is not None else env.unwrapped.config.get("agent", {}).get("name", "zero")
+    policy = make_agent(agent_name, env, **agent_options)
+    out = Path(args.out) if args.out is not None else run_directory(Path("runs"), args.env_id, args.filter)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot create the output folder {out}: {exc}") from exc
     episodes, summaries = [], []
     for k in tqdm(range(args.episodes), desc=f"{args.env_id} [{args.filter}]", unit="episode"):
         ep = run_episode(env, policy, seed=args.seed + k)
@@ -70,7 +76,7 @@ def _cmd_run(args) -> int:
     summary = {
         "env_id": args.env_id,
         "filter": args.filter,
-        "agent": type(policy).__name__,
+        "agent": agent_name,
         "episodes": summaries,
         "mean_return": float(np.mean([s["return"] for s in summaries])),
         "unsafe_episodes": int(sum(s["min_constraint"] < 0 for s in summaries)),
@@ -88,10 +94,24 @@ def _cmd_run(args) -> int:
         print(
             f"  episode {s['episode']}: steps={s['steps']} return={s['return']:.3f} cost={s['cost_sum']:.0f} "
             f"min h={s['min_constraint']:.4g} interventions={s['interventions']} infeasible={s['infeasible_steps']}"
+            + "".join(f" {k}={v}" for k, v in s["task"].items())
         )
     print(f"wrote {out / 'summary.json'} and {fig}")
+    print(f"results in {out}/")
     env.close()
     return 0
+
+
+def run_directory(root: Path, env_id: str, filter_name: str) -> Path:
+    """A new folder ``root/<env>-<filter>-<UTC timestamp>[-k]/`` for one ``run`` (never an earlier run's)."""
+    from datetime import datetime, timezone
+
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+    base = f"{env_id.split('/')[-1]}-{filter_name.replace('+', '_')}-{stamp}"
+    path, k = root / base, 1
+    while path.exists():
+        path, k = root / f"{base}-{k}", k + 1
+    return path
 
 
 def _cmd_config(args) -> int:
@@ -134,51 +154,62 @@ def _cmd_reproduce(args) -> int:
         config_path=args.config,
     )
     print(result.table)
-    out = Path(args.out) if args.out else Path("results") / args.study
+    out = Path(args.out) if args.out else Path("results") / (f"{args.study}-quick" if args.quick else args.study)
     print(f"wrote {out / 'results.json'}" + "".join(f", {p}" for p in result.figures))
     return 0
+
+
+class _DefaultsHelpFormatter(argparse.HelpFormatter):
+    """Appends "(default: X)" to an option's help unless the help already states its default or
+    the option is a flag or has no default value."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default is None or action.default is False or action.default == argparse.SUPPRESS or not action.option_strings:
+            return text
+        return f"{text} (default: {action.default})"
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="safe-envs", description="Safe-control environments and CBF safety filters.")
     sub = parser.add_subparsers(dest="command", required=True)
-    sub.add_parser("list", help="list env ids, filters, estimators, agents and studies").set_defaults(fn=_cmd_list)
+    fmt = {"formatter_class": _DefaultsHelpFormatter}
+    sub.add_parser("list", help="list env ids, filters, estimators, agents and studies", **fmt).set_defaults(fn=_cmd_list)
 
-
-    cfg = sub.add_parser("config", help="print an env's default configuration as YAML (a starting point for --config)")
-    cfg.add_argument("env_id")
+    cfg = sub.add_parser("config", help="print an env's default configuration as YAML (a starting point for --config)", **fmt)
+    cfg.add_argument("env_id", help="a registered env id, e.g. safe_envs/ShootTheGap-v0 (see `safe-envs list`)")
     cfg.set_defaults(fn=_cmd_config)
 
-    run = sub.add_parser("run", help="run episodes of an env with a filter and a nominal agent")
-    run.add_argument("env_id")
-    run.add_argument("--filter", default="none")
-    run.add_argument("--agent", default=None, help="nominal agent (default: the scenario's)")
-    run.add_argument("--episodes", type=int, default=1)
-    run.add_argument("--seed", type=int, default=0)
-    run.add_argument("--config", default=None, help="YAML file overriding the env's default_config()")
-    run.add_argument("--out", default="runs")
+    run = sub.add_parser("run", help="run episodes of an env with a filter and a nominal agent", **fmt)
+    run.add_argument("env_id", help="a registered env id, e.g. safe_envs/ShootTheGap-v0 (see `safe-envs list`)")
+    run.add_argument("--filter", default="none", help="safety filter name ('none': the nominal input, bounded; see `safe-envs list`)")
+    run.add_argument("--agent", default=None, help="nominal agent name (default: the scenario's, config key agent.name)")
+    run.add_argument("--episodes", type=int, default=1, help="number of episodes (seeds --seed, --seed + 1, ...)")
+    run.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    run.add_argument("--config", default=None, help="YAML file overriding the env's default_config() (default: none, the thesis values)")
+    run.add_argument("--out", default=None, help="output folder (default: a new runs/<env>-<filter>-<UTC time>/)")
     run.add_argument("--gif", action="store_true", help="also write the first episode as an animated GIF")
-    run.add_argument("--model", default=None, help="trained SB3 model (.zip) for --agent sb3")
+    run.add_argument("--model", default=None, help="trained SB3 model (.zip) for --agent sb3 (default: none)")
     run.add_argument("--algo", default="PPO", help="SB3 algorithm of --model when no training.json is beside it")
     run.set_defaults(fn=_cmd_run)
 
-    train = sub.add_parser("train", help="train a Stable-Baselines3 agent behind a safety filter (the 'rl' extra)")
-    train.add_argument("env_id")
-    train.add_argument("--filter", default="none")
+    train = sub.add_parser("train", help="train a Stable-Baselines3 agent behind a safety filter (the 'rl' extra)", **fmt)
+    train.add_argument("env_id", help="a registered env id (see `safe-envs list`)")
+    train.add_argument("--filter", default="none", help="safety filter the agent trains behind ('none': no filter)")
     train.add_argument("--algo", default="PPO", help="PPO | SAC | TD3 | A2C | DDPG")
-    train.add_argument("--timesteps", type=int, default=10_000)
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--config", default=None, help="YAML file overriding the env's default_config()")
-    train.add_argument("--out", default="runs/train")
+    train.add_argument("--timesteps", type=int, default=10_000, help="environment steps of training")
+    train.add_argument("--seed", type=int, default=0, help="seed of the env and the algorithm")
+    train.add_argument("--config", default=None, help="YAML file overriding the env's default_config() (default: none, the thesis values)")
+    train.add_argument("--out", default="runs/train", help="output folder (model.zip, monitor, training.json)")
     train.set_defaults(fn=_cmd_train)
 
-    rep = sub.add_parser("reproduce", help="reproduce a thesis study")
-    rep.add_argument("study")
-    rep.add_argument("--trials", type=int, default=None)
-    rep.add_argument("--seed", type=int, default=None)
-    rep.add_argument("--workers", type=int, default=1)
-    rep.add_argument("--out", default=None)
-    rep.add_argument("--quick", action="store_true", help="a small run for smoke tests")
+    rep = sub.add_parser("reproduce", help="reproduce a thesis study", **fmt)
+    rep.add_argument("study", help="study name (see `safe-envs list`)")
+    rep.add_argument("--trials", type=int, default=None, help="trials per row (default: the study config's `trials`)")
+    rep.add_argument("--seed", type=int, default=None, help="root seed of the trials (default: the study config's `seed`)")
+    rep.add_argument("--workers", type=int, default=1, help="parallel worker processes (≥ 1)")
+    rep.add_argument("--out", default=None, help="output folder (default: results/<study>/, results/<study>-quick/ with --quick)")
+    rep.add_argument("--quick", action="store_true", help="a small run for smoke tests (the config's `quick` block)")
     rep.add_argument("--config", default=None, help="study YAML (default: configs/STUDY.yaml)")
     rep.set_defaults(fn=_cmd_reproduce)
     return parser

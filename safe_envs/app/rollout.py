@@ -24,6 +24,7 @@ class Episode:
     terminated: bool
     truncated: bool
     infos: list[dict] = field(default_factory=list)  # kept only with keep_infos=True
+    task: dict[str, Any] = field(default_factory=dict)  # the env's task_outcome() at the end (goal reached, ...)
 
     @property
     def length(self) -> int:
@@ -44,6 +45,7 @@ class Episode:
             "infeasible_steps": int(sum(s != "optimal" for s in self.status)),
             "terminated": self.terminated,
             "truncated": self.truncated,
+            "task": dict(self.task),
         }
 
 
@@ -87,4 +89,5 @@ def run_episode(env, policy, seed: int | None = None, options: dict | None = Non
         terminated=bool(terminated),
         truncated=bool(truncated),
         infos=infos,
+        task=base.task_outcome() if hasattr(base, "task_outcome") else {},
     )

@@ -69,6 +69,7 @@ def predicted_min_distance_sq(xi: np.ndarray, nu: np.ndarray, horizon: float) ->
 class IntersectionEnv(SafeControlEnv):
     """N bicycles, joint action; see the module docstring for the scene, spec and episode rules."""
 
+    task_outcome_keys = ("success", "collision", "deadlock")
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     @classmethod

@@ -113,6 +113,7 @@ class ShootTheGapEnv(SafeControlEnv):
     ``info["goal_reached"]``: ‖z‖ ≤ ``goal_tolerance``.
     """
 
+    task_outcome_keys = ("goal_reached",)
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
 
     @classmethod

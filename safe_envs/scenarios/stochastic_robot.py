@@ -134,6 +134,7 @@ class StochasticRobotEnv(SafeControlEnv):
     (two standard normals per step, nothing else), which the vector env relies on.
     """
 
+    task_outcome_keys = ("goal_reached",)
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
 
     @classmethod

@@ -13,10 +13,13 @@ A study is a function ``run(ctx: StudyContext) -> StudyResult``. This module giv
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import json
 import math
+import signal
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
@@ -24,6 +27,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from safe_envs.config import configs_dir, load_yaml, merge_config
+from safe_envs.config_schema import Rule, validate_config
 from safe_envs.errors import ConfigError, UnknownNameError
 
 #: study name → "module:run"
@@ -43,12 +47,38 @@ class StudyContext:
     seed: int
     workers: int
     quick: bool
+    #: hash of the complete resolved configuration + seed + package version (:func:`config_fingerprint`)
+    fingerprint: str = ""
 
     def n_trials(self, default: int) -> int:
         """The trial count: --trials if given, else the config's (or its quick value)."""
         if self.trials is not None:
             return int(self.trials)
         return int(default)
+
+    def trial_store(self, filename: str) -> "TrialStore":
+        """The store ``out_dir/filename`` holding only records of this configuration."""
+        return TrialStore(self.out_dir / filename, self.fingerprint)
+
+
+def trial_seed(seed: int, trial: int) -> int:
+    """The integer seed of trial ``trial``: the trial-th child of ``SeedSequence(seed).spawn``.
+
+    Children of different roots share no stream (unlike seed + i, where --seed 1 reused all but
+    one trial of --seed 0); the 64-bit state makes two trials' seeds collide with probability ~2⁻⁶⁴.
+    """
+    child = np.random.SeedSequence(int(seed), spawn_key=(int(trial),))
+    return int(child.generate_state(1, np.uint64)[0])
+
+
+def config_fingerprint(config: dict[str, Any], seed: int) -> str:
+    """sha256 of the resolved study config (without the trial count, which only extends a run), the
+    seed and the package version: the key that says which run a stored record belongs to."""
+    from safe_envs import __version__
+
+    relevant = {k: v for k, v in config.items() if k not in ("trials", "quick")}
+    text = json.dumps({"config": relevant, "seed": int(seed), "version": __version__}, sort_keys=True, default=_json_default)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 @dataclass
@@ -65,11 +95,21 @@ def _key(key: dict[str, Any]) -> str:
 
 
 class TrialStore:
-    """Append-only JSON-lines store of per-trial records keyed by their identifying fields."""
+    """Append-only JSON-lines store of per-trial records keyed by their identifying fields.
 
-    def __init__(self, path: Path) -> None:
+    Every record carries the ``config_hash`` of the run that wrote it. Opening a file that holds
+    records of another configuration raises :class:`ConfigError` (a resume never mixes runs); a
+    line that is not a record (cut short by a kill, ``null``, ``{"foo": 1}``) is skipped with a
+    warning and its trial runs again.
+    """
+
+    def __init__(self, path: Path, fingerprint: str = "") -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.fingerprint = fingerprint
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"cannot create the output folder {self.path.parent}: {exc}") from exc
         self.records: dict[str, dict] = {}
         if self.path.exists():
             text = self.path.read_text()
@@ -77,6 +117,7 @@ class TrialStore:
                 # a run killed mid-write left half a line: end it, so the next record starts on its own line
                 with self.path.open("a") as fh:
                     fh.write("\n")
+            skipped = 0
             for line in text.splitlines():
                 line = line.strip()
                 if not line:
@@ -84,8 +125,24 @@ class TrialStore:
                 try:
                     rec = json.loads(line)
                 except json.JSONDecodeError:
-                    continue  # a line cut short by a kill: that trial simply runs again
+                    rec = None  # a line cut short by a kill
+                if not (isinstance(rec, dict) and isinstance(rec.get("key"), dict)):
+                    skipped += 1
+                    continue
+                if rec.get("config_hash", "") != fingerprint:
+                    raise ConfigError(
+                        f"{self.path} holds trials of another configuration (config hash {rec.get('config_hash')!r}, "
+                        f"this run {fingerprint!r}: a changed config, seed or package version); "
+                        "pass another --out, or delete the file to start over"
+                    )
                 self.records[_key(rec["key"])] = rec
+            if skipped:
+                warnings.warn(f"{self.path}: skipped {skipped} line(s) that are not trial records; those trials run again", stacklevel=2)
+        try:
+            with self.path.open("a"):
+                pass
+        except OSError as exc:
+            raise ConfigError(f"cannot write trial records to {self.path}: {exc}") from exc
 
     def has(self, key: dict) -> bool:
         return _key(key) in self.records
@@ -94,6 +151,7 @@ class TrialStore:
         return self.records[_key(key)]
 
     def append(self, record: dict) -> None:
+        record = {**record, "config_hash": self.fingerprint}
         self.records[_key(record["key"])] = record
         with self.path.open("a") as fh:
             fh.write(json.dumps(record, default=_json_default) + "\n")
@@ -127,18 +185,47 @@ def run_trials(
     if todo:
         bar = tqdm(total=len(keys), initial=len(keys) - len(todo), desc=desc, unit=unit)
         if workers > 1:
-            from joblib import Parallel, delayed
+            with _workers_stopped_on_signal():
+                from joblib import Parallel, delayed
 
-            results = Parallel(n_jobs=workers, return_as="generator_unordered")(
-                delayed(_keyed)(trial_fn, k) for k in todo
-            )
+                results = Parallel(n_jobs=workers, return_as="generator_unordered")(
+                    delayed(_keyed)(trial_fn, k) for k in todo
+                )
+                for record in results:
+                    store.append(record)
+                    bar.update(1)
         else:
-            results = (_keyed(trial_fn, k) for k in todo)
-        for record in results:
-            store.append(record)
-            bar.update(1)
+            for record in (_keyed(trial_fn, k) for k in todo):
+                store.append(record)
+                bar.update(1)
         bar.close()
     return [store.get(k) for k in keys]
+
+
+class _workers_stopped_on_signal:
+    """While parallel trials run: SIGTERM raises KeyboardInterrupt like SIGINT does, and either one
+    shuts the loky worker processes down before it propagates (else they run on for minutes)."""
+
+    def __enter__(self):
+        self._previous = None
+        try:
+            self._previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+        except ValueError:  # not the main thread: signals cannot be handled here
+            pass
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if self._previous is not None:
+            signal.signal(signal.SIGTERM, self._previous)
+        if exc_type is not None and issubclass(exc_type, (KeyboardInterrupt, SystemExit)):
+            from joblib.externals.loky import get_reusable_executor
+
+            get_reusable_executor().shutdown(wait=False, kill_workers=True)
+        return False
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def _keyed(trial_fn, key):
@@ -185,10 +272,29 @@ def format_table(rows: Iterable[dict], columns: Sequence[tuple[str, str, str]], 
 
 
 def load_study_config(name: str, path: str | Path | None = None) -> dict[str, Any]:
-    cfg = load_yaml(path if path is not None else configs_dir() / f"{name}.yaml")
+    """The study's YAML (the packaged ``configs/NAME.yaml`` unless ``path``), checked against the
+    packaged file: every key it has must be there, with a value of the same kind (config_schema)."""
+    packaged_path = configs_dir() / f"{name}.yaml"
+    cfg = load_yaml(path if path is not None else packaged_path)
     if cfg.get("study", name) != name:
         raise ConfigError(f"config is for study {cfg.get('study')!r}, not {name!r}")
+    if path is not None:
+        packaged = load_yaml(packaged_path)
+        missing = sorted(set(packaged) - set(cfg) - {"quick"})
+        if missing:
+            raise ConfigError(f"study config {path} lacks {missing} (see the packaged {packaged_path})")
+        validate_config(cfg, packaged, STUDY_RULES, where=name)
     return cfg
+
+
+#: the numbers every study config must get right (the rest is inferred from the packaged YAML)
+STUDY_RULES = {"seed": Rule("integer", minimum=0), "trials": Rule("integer", minimum=1)}
+
+
+def _check_count(value, what: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ConfigError(f"{what} must be an integer ≥ {minimum}, got {value!r}")
+    return int(value)
 
 
 def reproduce(
@@ -204,21 +310,35 @@ def reproduce(
     """Run study ``name`` and write ``out_dir/results.json``; returns the result."""
     if name not in STUDIES:
         raise UnknownNameError(f"unknown study {name!r}; available: {', '.join(STUDIES)}")
+    if trials is not None:
+        _check_count(trials, "--trials", 1)
+    workers = _check_count(workers, "--workers", 1)
     config = load_study_config(name, config_path)
     if overrides:
         config = merge_config(config, overrides, where=f"{name} study config")
     if quick:
         config = merge_config(config, config.get("quick", {}), where=f"{name}.quick")
-    seed = int(config.get("seed", 0) if seed is None else seed)
-    out = Path(out_dir if out_dir is not None else Path("results") / name)
-    out.mkdir(parents=True, exist_ok=True)
+    seed = _check_count(config.get("seed", 0) if seed is None else seed, "--seed", 0)
+    # a quick run never lands in (and never overwrites) the full run's folder
+    out = Path(out_dir if out_dir is not None else Path("results") / (f"{name}-quick" if quick else name))
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot create the output folder {out}: {exc}") from exc
     module, _, attr = STUDIES[name].partition(":")
     run = getattr(importlib.import_module(module), attr)
-    ctx = StudyContext(name=name, config=config, out_dir=out, trials=trials, seed=seed, workers=max(1, int(workers)), quick=quick)
+    ctx = StudyContext(
+        name=name, config=config, out_dir=out, trials=trials, seed=seed, workers=workers, quick=quick,
+        fingerprint=config_fingerprint(config, seed),
+    )
     start = time.perf_counter()
     result: StudyResult = run(ctx)
     elapsed = time.perf_counter() - start
     payload = {"study": name, "trials": int(result.trials), "seed": seed, "elapsed_s": elapsed, "rows": result.rows}
     payload.update(result.extra)
-    (out / "results.json").write_text(json.dumps(payload, indent=2, default=_json_default))
+    payload["config_hash"] = ctx.fingerprint
+    try:
+        (out / "results.json").write_text(json.dumps(payload, indent=2, default=_json_default))
+    except OSError as exc:
+        raise ConfigError(f"cannot write {out / 'results.json'}: {exc}") from exc
     return result

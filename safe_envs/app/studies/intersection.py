@@ -26,7 +26,7 @@ import numpy as np
 
 from safe_envs.errors import ConfigError
 from safe_envs.app.plotting import new_figure, save_figure
-from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, format_table, run_trials
+from safe_envs.app.studies.base import StudyContext, StudyResult, format_table, run_trials
 
 ENV_ID = "safe_envs/Intersection-v0"
 DEADLOCK_RULES = ("stopped", "timeout")
@@ -137,7 +137,7 @@ def run(ctx: StudyContext) -> StudyResult:
     ]
     options = dict(env_overrides=cfg.get("env", {}), filter_options=cfg.get("filters", {}), stop_on_infeasible=bool(cfg["stop_on_infeasible"]))
     fn = functools.partial(run_one, **options)
-    records = run_trials(keys, fn, TrialStore(ctx.out_dir / "trials.jsonl"), workers=ctx.workers, desc="intersection")
+    records = run_trials(keys, fn, ctx.trial_store("trials.jsonl"), workers=ctx.workers, desc="intersection")
     rows, tables = [], []
     for scenario in cfg["scenarios"]:
         for controller in cfg["controllers"]:

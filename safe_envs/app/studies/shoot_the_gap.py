@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from safe_envs.app.plotting import downsample, new_figure, save_figure
-from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, format_table, proportion_ci95, run_trials
+from safe_envs.app.studies.base import StudyContext, StudyResult, format_table, proportion_ci95, run_trials, trial_seed
 
 ENV_ID = "safe_envs/ShootTheGap-v0"
 
@@ -158,7 +158,7 @@ def run_sweep_one(key: dict, env_overrides: dict, filter_options: dict, box, the
     from safe_envs.spec import InputBounds
 
     probe = gym.make(ENV_ID, disable_env_checker=True, regressor=key["regressor"], **env_overrides).unwrapped
-    rng = np.random.default_rng([key["seed"], key["run"]])
+    rng = np.random.default_rng(trial_seed(key["seed"], key["run"]))
     theta_set = probe.safety_spec.parameter_bounds if theta_box is None else InputBounds(*(np.asarray(b, float) for b in theta_box))
     x0, theta_true = _sample_case(rng, probe.safety_spec, box, theta_set)
     env = _make(key, env_overrides, filter_options, {"initial_state": x0.tolist(), "theta_true": theta_true.tolist()})
@@ -178,7 +178,7 @@ def run(ctx: StudyContext) -> StudyResult:
     tol = float(cfg.get("settle_tolerance", 0.01))
     keys = [{"regressor": r, "controller": c, "seed": ctx.seed} for r in cfg["regressors"] for c in cfg["controllers"]]
     fn = functools.partial(run_one, env_overrides=env_over, filter_options=filt_opts, traj_dir=str(traj_dir), settle_tolerance=tol)
-    records = run_trials(keys, fn, TrialStore(ctx.out_dir / "trials.jsonl"), workers=ctx.workers, desc="shoot-the-gap")
+    records = run_trials(keys, fn, ctx.trial_store("trials.jsonl"), workers=ctx.workers, desc="shoot-the-gap")
     rows = [
         {"regressor": r["key"]["regressor"], "controller": r["key"]["controller"], **{k: v for k, v in r.items() if k != "key"}}
         for r in records
@@ -227,7 +227,7 @@ def run_robustness_sweep(ctx: StudyContext, sweep: dict, env_over: dict, filt_op
     fn = functools.partial(
         run_sweep_one, env_overrides={**env_over, **sweep.get("env", {})}, filter_options=filt_opts, box=sweep["initial_state_box"], theta_box=sweep.get("theta_box"), settle_tolerance=tol
     )
-    records = run_trials(keys, fn, TrialStore(ctx.out_dir / "sweep_trials.jsonl"), workers=ctx.workers, desc="robustness sweep")
+    records = run_trials(keys, fn, ctx.trial_store("sweep_trials.jsonl"), workers=ctx.workers, desc="robustness sweep")
     rows = []
     for r in regressors:
         for c in controllers:

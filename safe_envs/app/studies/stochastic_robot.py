@@ -2,7 +2,8 @@
 
 Each row runs N trials (default 100 000) of Example 5.1 on the native vector env behind the batched
 S-CBF (5.6) or RA-CBF (5.12) filter, with the nominal input u₀ = −k(z − s_g). Trial i of every row
-uses seed ``seed + i``, so rows see the same noise realizations and a row's result does not depend
+uses the seed ``trial_seed(seed, i)`` (the i-th child of ``SeedSequence(seed).spawn``; --seed 1
+shares no trial with --seed 0), so rows see the same noise realizations and a row's result does not depend
 on how it is chunked. A chunk of trials is the unit stored in ``trials.jsonl`` (a killed run resumes
 at the first missing chunk) and the unit ``--workers`` parallelizes over.
 
@@ -20,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 
 from safe_envs.app.plotting import new_figure, save_figure
-from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, format_table, proportion_ci95, run_trials
+from safe_envs.app.studies.base import StudyContext, StudyResult, format_table, proportion_ci95, run_trials, trial_seed
 
 ENV_ID = "safe_envs/StochasticRobot-v0"
 
@@ -42,7 +43,7 @@ def _nominal(env, obs: np.ndarray, gain: float) -> np.ndarray:
 def run_chunk(key: dict, env_overrides: dict, gain: float) -> dict:
     """Trials [start, start + size) of one row: per trial max_t B(z_t); filter totals for the chunk."""
     env = _make(key["size"], env_overrides, key["cbf"], key["options"])
-    seeds = [key["seed"] + key["start"] + i for i in range(key["size"])]
+    seeds = [trial_seed(key["seed"], key["start"] + i) for i in range(key["size"])]
     obs, info = env.reset(seed=seeds)
     max_b = info["barrier"].copy()
     for _ in range(env.unwrapped.max_steps):
@@ -78,7 +79,7 @@ def run(ctx: StudyContext) -> StudyResult:
     probe = gym.make(ENV_ID, disable_env_checker=True, **env_overrides).unwrapped
     horizon = float(probe.config["horizon"])
     gain = float(cfg["nominal_gain"])
-    store = TrialStore(ctx.out_dir / "trials.jsonl")
+    store = ctx.trial_store("trials.jsonl")
     rows, max_b_by_row = [], {}
     for cbf, index, options in _rows(cfg):
         keys = [
