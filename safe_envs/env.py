@@ -91,7 +91,7 @@ class SafeControlEnv(gym.Env, abc.ABC):
         if self.config["normalize_actions"]:
             if not (np.all(np.isfinite(self._u_lo)) and np.all(np.isfinite(self._u_hi))):
                 raise ConfigError("normalize_actions needs finite input bounds")
-            self.action_space = spaces.Box(-1.0, 1.0, shape=self._u_lo.shape, dtype=np.float64)
+            self.action_space = spaces.Box(-1.0, 1.0, shape=self._u_lo.shape, dtype=np.float32)
         else:
             self.action_space = spaces.Box(self._u_lo, self._u_hi, dtype=np.float64)
         self.observation_space = self._build_observation_space()
@@ -212,6 +212,10 @@ class SafeControlEnv(gym.Env, abc.ABC):
         }
         info.update(self._extra_info())
         return info
+
+    def control_labels(self) -> list[str]:
+        """A short name per control input, for figure legends (scenarios with named inputs override)."""
+        return [f"u[{j}]" for j in range(self.safety_spec.model.control_dim)]
 
     def task_outcome(self) -> dict[str, Any]:
         """The task's outcome at the current state: ``{key: info[key]}`` for :attr:`task_outcome_keys`."""

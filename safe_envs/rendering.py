@@ -10,7 +10,7 @@ def render_frame(draw, title: str = "", size=(4.0, 4.0), dpi: int = 80) -> np.nd
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=size, dpi=dpi)
+    fig = Figure(figsize=size, dpi=dpi, layout="constrained")  # constrained: axis labels are never clipped
     canvas = FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     draw(ax)

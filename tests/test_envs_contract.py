@@ -16,11 +16,29 @@ def _make(env_id, **kw):
     return gym.make(env_id, disable_env_checker=True, **kw)
 
 
+# Gymnasium's checker flags every unbounded Box as "probably too high/low" and every physical
+# (non-[-1, 1]) action box; the state spaces here are unbounded by physics and the actions are in
+# physical units unless normalize_actions: these two heuristics do not apply, nothing else is ignored
+CHECKER_HEURISTICS = (
+    pytest.mark.filterwarnings("ignore:.*A Box observation space (maximum|minimum) value is .*infinity:UserWarning"),
+    pytest.mark.filterwarnings("ignore:.*For Box action spaces, we recommend using a symmetric and normalized space:UserWarning"),
+)
+
+
+def _with_checker_heuristics_ignored(test):
+    for mark in CHECKER_HEURISTICS:
+        test = mark(test)
+    return test
+
+
+@_with_checker_heuristics_ignored
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_check_env_bare(env_id):
     check_env(_make(env_id, render_mode="rgb_array").unwrapped, skip_render_check=False)
 
 
+@_with_checker_heuristics_ignored
+@pytest.mark.filterwarnings("ignore:.*is different from the unwrapped version:UserWarning")  # the filter wrapper is what is checked
 @pytest.mark.parametrize("env_id", ENV_IDS)
 @pytest.mark.parametrize("filter_name", filter_names())
 def test_check_env_filtered(env_id, filter_name):

@@ -27,6 +27,11 @@ def save_figure(fig, path: str | Path) -> Path:
 
 def save_run_figure(env, episode, path: str | Path, title: str = "") -> Path:
     """Scene with the last episode's path, constraint values and controls over time."""
+    return save_figure(run_figure(env, episode, title), path)
+
+
+def run_figure(env, episode, title: str = ""):
+    """The figure of :func:`save_run_figure` (every time panel with axis labels; long legends outside)."""
     fig, axes = new_figure(1, 3, size=(14.0, 4.2))
     scene, hax, uax = axes[0]
     env.unwrapped._draw(scene)
@@ -39,16 +44,27 @@ def save_run_figure(env, episode, path: str | Path, title: str = "") -> Path:
     hax.set_title("constraint values (safe ≥ 0)")
     if len(episode.constraints) <= 10:
         hax.legend(fontsize=7)
+    else:
+        outside_legend(hax, len(episode.constraints))
     tu = episode.t[:-1]
-    for j in range(episode.u_applied.shape[1]):
-        line = uax.plot(tu, episode.u_applied[:, j], lw=1.2, label=f"u[{j}] applied")[0]
-        uax.plot(tu, episode.u_nominal[:, j], lw=0.8, ls=":", color=line.get_color(), label=f"u[{j}] nominal")
+    base = env.unwrapped
+    labels = base.control_labels() if hasattr(base, "control_labels") else [f"u[{j}]" for j in range(episode.u_applied.shape[1])]
+    for j, label in enumerate(labels):
+        line = uax.plot(tu, episode.u_applied[:, j], lw=1.2, label=label)[0]
+        uax.plot(tu, episode.u_nominal[:, j], lw=0.8, ls=":", color=line.get_color())
+    uax.plot([], [], color="0.3", lw=0.8, ls=":", label="(dotted: nominal)")
     uax.set_xlabel("t [s]")
+    uax.set_ylabel("u (applied; nominal dotted)")
     uax.set_title("controls")
-    uax.legend(fontsize=7)
+    outside_legend(uax, len(labels) + 1)
     if title:
         fig.suptitle(title)
-    return save_figure(fig, path)
+    return fig
+
+
+def outside_legend(ax, entries: int) -> None:
+    """A legend beside the axes (never over the data), in columns of at most 12 entries."""
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, ncol=max(1, -(-entries // 12)))
 
 
 def downsample(n: int, max_points: int = 4000) -> np.ndarray:

@@ -66,6 +66,10 @@ def predicted_min_distance_sq(xi: np.ndarray, nu: np.ndarray, horizon: float) ->
     return np.sum(d * d, axis=-1)
 
 
+def _subscript(i: int) -> str:
+    return str(i).translate(str.maketrans("0123456789", "₀₁₂₃₄₅₆₇₈₉"))
+
+
 class IntersectionEnv(SafeControlEnv):
     """N bicycles, joint action; see the module docstring for the scene, spec and episode rules."""
 
@@ -386,6 +390,10 @@ class IntersectionEnv(SafeControlEnv):
                 self.deadlock = True
                 return True
         return False
+
+    def control_labels(self):
+        """ω_i, a_i per vehicle i = 1…N (the joint input [ω₁, a₁, ω₂, a₂, …])."""
+        return [label for i in range(1, self.n_vehicles + 1) for label in (f"ω{_subscript(i)}", f"a{_subscript(i)}")]
 
     def _extra_info(self):
         return {

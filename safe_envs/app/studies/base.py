@@ -98,9 +98,9 @@ class TrialStore:
     """Append-only JSON-lines store of per-trial records keyed by their identifying fields.
 
     Every record carries the ``config_hash`` of the run that wrote it. Opening a file that holds
-    records of another configuration raises :class:`ConfigError` (a resume never mixes runs); a
-    line that is not a record (cut short by a kill, ``null``, ``{"foo": 1}``) is skipped with a
-    warning and its trial runs again.
+    records of another configuration raises :class:`ConfigError` (a resume never mixes runs). A
+    line cut short by a kill is skipped; valid JSON that is not a record (``null``, ``{"foo": 1}``)
+    is skipped with a warning; either way its trial runs again.
     """
 
     def __init__(self, path: Path, fingerprint: str = "") -> None:
@@ -125,9 +125,9 @@ class TrialStore:
                 try:
                     rec = json.loads(line)
                 except json.JSONDecodeError:
-                    rec = None  # a line cut short by a kill
+                    continue  # a line cut short by a kill (expected): that trial simply runs again
                 if not (isinstance(rec, dict) and isinstance(rec.get("key"), dict)):
-                    skipped += 1
+                    skipped += 1  # valid JSON, but not a record: someone edited the file
                     continue
                 if rec.get("config_hash", "") != fingerprint:
                     raise ConfigError(

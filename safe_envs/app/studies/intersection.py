@@ -179,6 +179,8 @@ def _paths(ax, series, title):
         line = ax.plot(states[:, 5 * i], states[:, 5 * i + 1], lw=1.5, label=f"vehicle {i + 1}")[0]
         ax.plot(states[0, 5 * i], states[0, 5 * i + 1], "o", color=line.get_color())
         ax.plot(states[-1, 5 * i], states[-1, 5 * i + 1], "s", color=line.get_color())
+    ax.plot([], [], "o", color="0.3", ls="none", label="start")
+    ax.plot([], [], "s", color="0.3", ls="none", label="end")
     for s in (-3.0, 3.0):
         ax.axhline(s, color="0.6", lw=0.8)
         ax.axvline(s, color="0.6", lw=0.8)
@@ -189,6 +191,10 @@ def _paths(ax, series, title):
     ax.set_ylabel("y [m]")
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7)
+
+
+def _sub(i: int) -> str:
+    return str(i).translate(str.maketrans("0123456789", "₀₁₂₃₄₅₆₇₈₉"))
 
 
 def _empty(ax, text):
@@ -222,10 +228,11 @@ def make_figures(out_dir: Path, records: list[dict], options: dict) -> list[Path
         ax_u, ax_h, ax_p = axes[0]
         t = s["t"]
         for i in range(s["u"].shape[1] // 2):
-            line = ax_u.plot(t[1:], s["u"][:, 2 * i + 1], lw=1.2, label=f"a_{i + 1}")[0]
-            ax_u.plot(t[1:], s["u"][:, 2 * i], lw=0.8, ls="--", color=line.get_color(), label=f"ω_{i + 1}")
+            line = ax_u.plot(t[1:], s["u"][:, 2 * i + 1], lw=1.2, label=f"a{_sub(i + 1)}")[0]
+            ax_u.plot(t[1:], s["u"][:, 2 * i], lw=0.8, ls="--", color=line.get_color(), label=f"ω{_sub(i + 1)}")
         ax_u.set_title("(a) RFF-CBF controls", fontsize=9)
         ax_u.set_xlabel("t [s]")
+        ax_u.set_ylabel("a [m/s²] (solid), ω [rad/s] (dashed)")
         for k, name in enumerate(rec["pairs"]):
             ij = name[3:].replace("_", "")
             label = "".join(str(int(c) + 1) for c in ij)
@@ -235,8 +242,9 @@ def make_figures(out_dir: Path, records: list[dict], options: dict) -> list[Path
         ax_h.set_yscale("symlog")
         ax_h.set_title("(b) RFF-CBF values", fontsize=9)
         ax_h.set_xlabel("t [s]")
-        for ax in (ax_u, ax_h):
-            ax.legend(fontsize=6, ncol=2)
+        ax_h.set_ylabel("H (solid), h0 (dashed) [m²], symlog")
+        for ax in (ax_u, ax_h):  # below the axes: the data stays uncovered
+            ax.legend(fontsize=6, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.14))
         _paths(ax_p, s, f"(c) RFF-CBF paths: {success['scenario']}, trial {success['trial']}")
     paths.append(save_figure(fig, out_dir / "fig2_4_rff_trial.png"))
     return paths
