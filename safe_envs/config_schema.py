@@ -59,7 +59,8 @@ class Rule:
             "mapping": "a mapping",
         }[self.kind]
         if self.shape is not None:
-            what += " of shape (" + ", ".join("n" if s is None else str(s) for s in self.shape) + ")"
+            dims = ["n" if s is None else str(s) for s in self.shape]
+            what += " of shape (" + ", ".join(dims) + ("," if len(dims) == 1 else "") + ")"
         elif self.ndim is not None and self.kind == "array":
             what += f" with {self.ndim} dimension(s)"
         if self.minimum is not None:
