@@ -170,8 +170,10 @@ def _check_range(rule: Rule, arr: np.ndarray, fail: ConfigError) -> None:
 def validate_config(config: dict[str, Any], defaults: Mapping[str, Any], rules: Mapping[str, Any], where: str = "config") -> None:
     """Check every key of ``config`` against its declared rule, else the rule its default implies.
 
-    ``rules[key]`` is a :class:`Rule`, or a nested mapping of rules for a mapping-valued key (whose
-    keys are then checked against their own defaults). A number written as a string YAML 1.1 does
+    ``rules[key]`` is a :class:`Rule` (``Rule("mapping")``: any mapping, whose keys its consumer
+    checks), or a nested mapping of rules for a required mapping whose keys are checked here too
+    (against their defaults). An undeclared key with a non-empty dict default is an optional
+    mapping checked key by key. A number written as a string YAML 1.1 does
     not read as a float (``1e-4``: PyYAML needs ``1.0e-4``) is converted in place.
     """
     for key, value in list(config.items()):
@@ -179,10 +181,8 @@ def validate_config(config: dict[str, Any], defaults: Mapping[str, Any], rules: 
         declared = rules.get(key)
         name = f"{where}.{key}"
         sub_rules: Mapping[str, Any] | None = None
-        if isinstance(declared, Mapping):
-            declared, sub_rules = Rule("mapping", optional=True), declared
-        elif isinstance(declared, Rule) and declared.kind == "mapping":
-            sub_rules = {}
+        if isinstance(declared, Mapping):  # a required mapping whose keys are checked too
+            declared, sub_rules = Rule("mapping"), declared
         elif declared is None and isinstance(default, Mapping) and default:
             declared, sub_rules = Rule("mapping", optional=True), {}
         rule = declared if declared is not None else infer_rule(default)

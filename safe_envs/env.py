@@ -125,9 +125,9 @@ class SafeControlEnv(gym.Env, abc.ABC):
             "dt": positive(),
             "horizon": positive(),
             "integrator": choice(*_INTEGRATORS),
-            "filter_facts": Rule("mapping"),
-            "filters": Rule("mapping"),
-            "agent": Rule("mapping"),
+            "filter_facts": {},  # required mappings, their keys checked against the defaults
+            "filters": {},
+            "agent": Rule("mapping"),  # the agent checks its own options (e.g. r: a number or one per input)
         }
 
     # ------------------------------------------------------------------ scenario hooks

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -128,6 +129,13 @@ def _children(pid):
     return [int(p) for p in out.split()]
 
 
+def _cmdline(pid):
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")
+    except OSError:  # the process is gone
+        return ""
+
+
 def _alive(pid):
     try:
         os.kill(pid, 0)
@@ -148,7 +156,7 @@ def test_killed_parallel_run_shuts_its_workers_down(tmp_path, sig):
     while time.monotonic() < deadline and len(workers) < 2:
         time.sleep(0.5)
         # loky's workers are children of the main process (a resource tracker may be too)
-        workers = [p for p in _children(proc.pid) if "loky" in open(f"/proc/{p}/cmdline", "rb").read().decode(errors="replace")]
+        workers = [p for p in _children(proc.pid) if "loky" in _cmdline(p)]
     assert len(workers) >= 2, "the loky workers did not start"
     proc.send_signal(sig)
     proc.wait(timeout=30)

@@ -62,6 +62,10 @@ class CompiledFilterStep:
         self.source = self._generate(src, filt, rows, closed_form=k == 0 or (k == 1 and solver != "daqp"))
         self.step = src.compile(self.source, "step", "<compiled safety-filter step>")
 
+    def reset(self) -> None:
+        """Drop the persistent DAQP model (its warm start): the next solve is a fresh model's."""
+        self._daqp_model = None
+
     @classmethod
     def build(cls, filt: "SafetyFilter", solver: str, solver_options: dict | None) -> "CompiledFilterStep | None":
         """The compiled step for ``filt``, or None when a condition, treatment or the solver has no compiled form."""

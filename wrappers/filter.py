@@ -293,6 +293,11 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             est.reset(t, x)
         for cond in self.conditions:
             cond.reset(t, x)
+        # same seed, same trajectory bit for bit: no warm start carries over from the last episode
+        self.solver.reset()
+        self._relax_solver.reset()
+        if self.compiled_step is not None:
+            self.compiled_step.reset()
         self._last_u = np.zeros_like(self._last_u)
         self._reset_totals()
         return obs, info
