@@ -14,7 +14,6 @@ A study is a function ``run(ctx: StudyContext) -> StudyResult``. This module giv
 from __future__ import annotations
 
 import hashlib
-import importlib
 import json
 import math
 import signal
@@ -28,14 +27,14 @@ import numpy as np
 
 from safe_envs.config import configs_dir, load_yaml, merge_config
 from safe_envs.config_schema import Rule, validate_config
-from safe_envs.errors import ConfigError, UnknownNameError
+from safe_envs.errors import ConfigError
+from safe_envs.registry import Registry
 
-#: study name → "module:run"
-STUDIES: dict[str, str] = {
-    "shoot-the-gap": "safe_envs.app.studies.shoot_the_gap:run",
-    "intersection": "safe_envs.app.studies.intersection:run",
-    "stochastic-robot": "safe_envs.app.studies.stochastic_robot:run",
-}
+#: study name → its ``run(ctx) -> StudyResult`` (``safe-envs reproduce NAME``)
+STUDIES = Registry("study")
+STUDIES.register("shoot-the-gap", "safe_envs.app.studies.shoot_the_gap:run", "§3.4.1, Figs 3.1–3.4: 7 controllers × 2 regressors + robustness sweep")
+STUDIES.register("intersection", "safe_envs.app.studies.intersection:run", "Tables 2.1–2.2, Figs 2.3–2.4: 0-CBF, FF-CBF, RFF-CBF × straight, left turn")
+STUDIES.register("stochastic-robot", "safe_envs.app.studies.stochastic_robot:run", "Tables 5.1–5.2, Figs 5.1–5.2: S-CBF and RA-CBF rows")
 
 
 @dataclass
@@ -308,8 +307,7 @@ def reproduce(
     overrides: dict | None = None,
 ) -> StudyResult:
     """Run study ``name`` and write ``out_dir/results.json``; returns the result."""
-    if name not in STUDIES:
-        raise UnknownNameError(f"unknown study {name!r}; available: {', '.join(STUDIES)}")
+    run = STUDIES.load(name)
     if trials is not None:
         _check_count(trials, "--trials", 1)
     workers = _check_count(workers, "--workers", 1)
@@ -325,8 +323,6 @@ def reproduce(
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"cannot create the output folder {out}: {exc}") from exc
-    module, _, attr = STUDIES[name].partition(":")
-    run = getattr(importlib.import_module(module), attr)
     ctx = StudyContext(
         name=name, config=config, out_dir=out, trials=trials, seed=seed, workers=workers, quick=quick,
         fingerprint=config_fingerprint(config, seed),
