@@ -36,7 +36,8 @@ BAD_ENV_CONFIGS = [
     (STG, {"filters": None}, "filters"),
     (STG, {"normalize_actions": "yes"}, "normalize_actions"),
     (STG, {"theta_true": [1.0, 2.0, 3.0]}, "theta_true"),
-    (STG, {"filters": {"cbf": {"relaxation": {"delta_min": NAN}}}}, "delta_min"),
+    (STG, {"filter_facts": {"relaxed_rows": {"relaxation": {"delta_min": NAN}}}}, "delta_min"),
+    (STG, {"filter_facts": {"clf": {"clf": {"settling_time": "abc"}}}}, "settling_time"),
 ]
 
 
@@ -66,6 +67,13 @@ def test_binary_yaml_is_a_config_error(tmp_path):
 def test_bad_relaxation_is_a_config_error(name, options):
     with pytest.raises(ConfigError, match="delta_min|weight"):
         make_filter(gym.make(STG, disable_env_checker=True), name, relaxation={"delta_min": 1.0, "weight": 10.0, **options})
+
+
+def test_bad_relaxation_in_the_users_filters_map_is_a_config_error():
+    """config["filters"][name] is the user's free map; the filter's conditions check what they read."""
+    env = gym.make(STG, disable_env_checker=True, filters={"cbf": {"relaxation": {"delta_min": NAN, "weight": 10.0}}})
+    with pytest.raises(ConfigError, match="delta_min"):
+        make_filter(env, "cbf")
 
 
 def test_control_weights_nan_is_a_config_error():

@@ -55,6 +55,21 @@ def test_pro_is_safe_from_the_issue_start_and_the_continuous_bound_is_not():
 
 @pytest.mark.parametrize("scheme", ["perfect-rate", "finite-difference", "predictor"])
 @pytest.mark.parametrize("gamma", [20.0, 2e4])
+def test_sampled_bound_holds_on_the_row_space_of_a_rank_deficient_regressor(rng, scheme, gamma):
+    """Δ = s(x)·[[1, 2], [½, 1]] (constant row space (1, 2)/√5): |θ̃_R,i| ≤ η at every sample."""
+    row = np.array([1.0, 2.0]) / math.sqrt(5.0)
+    theta_star = rng.uniform(THETA_BOX.lower, THETA_BOX.upper)
+    for theta0 in _initial_estimates(rng, 3):
+        est = RegressionFixedTimeEstimator(_spec(True), scheme=scheme, gamma=gamma, sigma_min=1.25, theta0=theta0)
+        _, th, _, eta = _run(est, theta_star, 400)
+        err_row = np.abs(np.outer((theta_star - th) @ row, row)).max(axis=1)
+        assert np.all(err_row <= eta * (1 + 1e-9) + 1e-12)
+    if gamma == 20.0 and scheme != "predictor":
+        assert eta[-1] < 0.5 * eta[0]
+
+
+@pytest.mark.parametrize("scheme", ["perfect-rate", "finite-difference", "predictor"])
+@pytest.mark.parametrize("gamma", [20.0, 2e4])
 def test_sampled_bound_holds_at_every_step(rng, scheme, gamma):
     """|θ̃_i| ≤ η at every sample, for a gain whose Euler step is accurate and one that overshoots."""
     theta_star = rng.uniform(THETA_BOX.lower, THETA_BOX.upper)
@@ -84,7 +99,16 @@ def test_sampled_bound_recursion_by_hand():
     rho = max(abs(1 - 0.3 * lam))
     assert bound.v_bar == pytest.approx(rho**2 * min(0.5 * (16 / 2 + 16 / 3), 0.5 * float(v @ v) / sig**2))
     assert bound.eta() == pytest.approx(math.sqrt(2 * 3.0 * bound.v_bar))
-    # a rank-deficient M contracts nothing in its null space: no a-posteriori bound, ρ ≥ 1
-    flat = SampledErrorBound(gamma, np.array([4.0, 4.0]))
-    flat.advance(np.array([[1.0, 2.0], [0.5, 1.0]]), 0.01, np.array([0.1, 0.05]))
+    # a rank-deficient M: the first step fixes the row space (V̄ restarts at its cap), the next
+    # ones contract the row-space part over the nonzero eigenvalue only
+    flat = SampledErrorBound(np.array([2.0, 2.0]), np.array([4.0, 4.0]))
+    M = np.array([[1.0, 2.0], [0.5, 1.0]])
+    flat.advance(M, 0.01, np.array([0.1, 0.05]))
+    assert flat.eta() == 4.0
+    v = np.array([0.1, 0.05])
+    flat.advance(2.0 * M, 0.01, v)  # same row space
+    sv = np.linalg.svd(2.0 * M * np.sqrt(2.0), compute_uv=False)
+    rho = abs(1 - 0.01 * sv[0] ** 2)
+    assert flat.v_bar == pytest.approx(rho**2 * min(flat.v_cap, 0.5 * float(v @ v) / sv[0] ** 2))
+    flat.advance(M, 0.01, v, projected=True)  # clipping may mix null-space error into R: restart
     assert flat.eta() == 4.0

@@ -222,6 +222,13 @@ class FixedTimeErrorBound:
         )
 
 
+def _same_subspace(a: np.ndarray | None, b: np.ndarray | None, tol: float = 1e-9) -> bool:
+    """Whether two orthonormal row bases span the same subspace (None: the whole space)."""
+    if a is None or b is None:
+        return a is None and b is None
+    return a.shape == b.shape and float(np.max(np.abs(a.T @ a - b.T @ b))) <= tol
+
+
 class SampledErrorBound:
     """A bound on V = ½θ̃ᵀΓ⁻¹θ̃ that is valid for the *sampled* loop (discrete analogue of Corollary 3.2).
 
@@ -249,25 +256,49 @@ class SampledErrorBound:
     −ηᵀΓ⁻¹η̇ ≥ 0 term only tightens the condition.
     """
 
-    def __init__(self, gamma_diag: np.ndarray, width: np.ndarray, cap: bool = True) -> None:
+    def __init__(self, gamma_diag: np.ndarray, width: np.ndarray, cap: bool = True, rank_rtol: float = 1e-9) -> None:
         self.gamma_diag = np.asarray(gamma_diag, dtype=float)
         self.lam_max = float(np.max(self.gamma_diag))
         self.theta_range = float(np.max(width))
         self.cap = bool(cap)
-        #: the current bound V̄ on ½θ̃ᵀΓ⁻¹θ̃
-        self.v_bar = 0.5 * float(np.sum(self.theta_range**2 / self.gamma_diag))
+        self.rank_rtol = float(rank_rtol)
+        #: V̄ at the start (and after any step the recursion cannot follow): max V over θ̂, θ* ∈ Θ
+        self.v_cap = 0.5 * float(np.sum(self.theta_range**2 / self.gamma_diag))
+        #: the current bound V̄ on ½θ̃ᵀΓ⁻¹θ̃ — or, for a rank-deficient M, on its row-space part
+        self.v_bar = self.v_cap
+        #: orthonormal basis (rows, in y = Γ^{-1/2}θ̃ coordinates) of the row space V̄ refers to; None: all of ℝᵖ
+        self._basis: np.ndarray | None = None
 
-    def advance(self, M: np.ndarray, step_gain: float, v: np.ndarray) -> None:
-        """Account for one Euler step θ̂ ← θ̂ + Δt·s·Γ·Mᵀv of the law, with ``step_gain`` = Δt·s."""
+    def advance(self, M: np.ndarray, step_gain: float, v: np.ndarray, projected: bool = False) -> None:
+        """Account for one Euler step θ̂ ← θ̂ + Δt·s·Γ·Mᵀv of the law, with ``step_gain`` = Δt·s;
+        ``projected``: the step's θ̂ was clipped onto Θ.
+
+        Full column rank: the recursion of the class docstring. Rank r < p (a rank-deficient Δ):
+        the step moves only y's component y_R in the row space R of MΓ^{1/2}, v = MΓ^{1/2}y_R, and
+        the same recursion bounds V_R = ½‖y_R‖² over the nonzero eigenvalues — while R stays the
+        same subspace. Then C·θ̃ = C·Γ^{1/2}y_R for every row C in the row space of M (C = ∂h/∂x·Δ
+        when M = Δ), and η = √(2λ_max V̄_R) bounds what (3.53) needs, the row-space error θ̃_R of
+        Corollary 3.2. When R changes, or the clipping onto Θ moved θ̂ (which can turn null-space
+        error into row-space error), V̄ restarts from its cap.
+        """
         root = np.sqrt(self.gamma_diag)
         MG = M * root  # M Γ^{1/2}
-        lam = np.linalg.eigvalsh(MG.T @ MG)
+        _, sv, Vt = np.linalg.svd(MG)
+        rank = int(np.sum(sv > self.rank_rtol * sv[0])) if sv.size and sv[0] > 0 else 0
+        p = MG.shape[1]
+        if rank == 0:  # no information this step, and θ̂ does not move (θ̂̇ ∝ Mᵀv = 0)
+            return
+        basis = None if rank == p else Vt[:rank]
+        if not _same_subspace(basis, self._basis) or (projected and basis is not None):
+            self._basis, self.v_bar = basis, self.v_cap
+            if basis is not None:
+                return  # restarted: this step's contraction is not tracked
+        lam = sv[:rank] ** 2
         rho = float(np.max(np.abs(1.0 - step_gain * lam)))
-        v_now = self.v_bar
-        s = np.linalg.svd(MG, compute_uv=False)
-        if M.shape[0] >= M.shape[1] and s.size and s[-1] > 0:
-            v_now = min(v_now, 0.5 * float(v @ v) / float(s[-1]) ** 2)
-        self.v_bar = rho * rho * v_now
+        posterior = 0.5 * float(v @ v) / float(sv[rank - 1]) ** 2
+        v_next = rho * rho * min(self.v_bar, posterior)
+        # with the cap (θ̂ kept in Θ), V ≤ V_cap always: the recursion never needs to exceed it
+        self.v_bar = min(self.v_cap, v_next) if self.cap else v_next
 
     def eta(self) -> float:
         val = math.sqrt(2.0 * self.lam_max * self.v_bar)
@@ -538,7 +569,8 @@ class RegressionFixedTimeEstimator(_FixedTimeEstimator):
     ``"perfect-rate"`` (ẋ is the true rate), for ``"finite-difference"`` when the plant is stepped
     by forward Euler (x_{k+1} = x_k + Δt·ẋ_k), and for ``"predictor"`` with the same plant because the
     predictor is discretized so that e_k = W_kθ̃_k holds exactly (see :meth:`update`). With a
-    rank-deficient M no step contracts the null-space error, so the sampled η stays at ϑ (robust).
+    rank-deficient M the sampled η bounds the row-space error θ̃_R (as Corollary 3.2 does) while
+    the row space stays the same (:meth:`SampledErrorBound.advance`).
     """
 
     name = "fxts-regression"
@@ -656,10 +688,11 @@ class RegressionFixedTimeEstimator(_FixedTimeEstimator):
             self._violate("sigma_min", m.t)
         s = self.law_gain(v)
         theta_dot = (self.gamma @ (M.T @ v)) * s
-        if self._sampled is not None:
-            self._sampled.advance(M, m.dt * s, v)
         theta_before = self._theta
         self._advance(theta_dot, m.dt)
+        if self._sampled is not None:
+            unclipped = theta_before + m.dt * theta_dot
+            self._sampled.advance(M, m.dt * s, v, projected=bool(np.any(self._theta != unclipped)))
         if self.scheme == "predictor":
             # (3.26)–(3.27) by Euler, with W stepped first and z fed the increment θ̂ actually
             # made (after projection): then e_{k+1} = W_{k+1}θ̃_{k+1} exactly whenever e_k = W_kθ̃_k
