@@ -50,6 +50,7 @@ class PairCount:
     violations: int = 0  # steps after an optimal QP with some h < −1e-6
     min_h_after_optimal: float = math.inf
     refused_starts: int = 0  # starts the filter refused at reset (outside its invariant set)
+    default_starts: int = 0  # episodes from the default x₀ (no boundary start found, or refused 20 times)
     applicable: bool = True
     guaranteed: bool = True
     reason: str = ""  # why the pair does not apply, or why it has no guarantee
@@ -97,10 +98,11 @@ def _safe_everywhere(spec, x: np.ndarray) -> bool:
     return True
 
 
-def _boundary_start(env, rng: np.random.Generator, x0: np.ndarray) -> np.ndarray:
+def _boundary_start(env, rng: np.random.Generator, x0: np.ndarray) -> np.ndarray | None:
     """A safe state near the default start with one randomly chosen constraint at h = ε ∈ [1e-4, 2e-2]
     (and, for relative degree 2, ḣ = a small non-negative rate), by least-norm Newton steps from a
-    perturbed start; redrawn until every constraint satisfies :func:`_safe_everywhere`."""
+    perturbed start; redrawn until every constraint satisfies :func:`_safe_everywhere` (None after
+    200 draws without one)."""
     spec = env.unwrapped.safety_spec
     for _ in range(200):
         x = x0 + rng.normal(scale=0.05 * (1.0 + np.abs(x0)))
@@ -118,7 +120,7 @@ def _boundary_start(env, rng: np.random.Generator, x0: np.ndarray) -> np.ndarray
             x = x + np.linalg.lstsq(J, r, rcond=None)[0]
         if _safe_everywhere(spec, x):
             return x
-    raise RuntimeError(f"no safe boundary start found near {x0}")
+    return None
 
 
 def _adversarial_action(env, rng: np.random.Generator) -> np.ndarray:
@@ -156,7 +158,10 @@ def run_pair(env_id: str, filter_name: str, steps: int, seed: int, episode_steps
     while out.steps < steps:
         # a filter may refuse a start outside the set it can keep invariant (AssumptionError, a
         # ConfigError): after 20 refusals in a row the episode starts from the default x₀
-        x0 = _boundary_start(env, start_rng, x_default) if refused_in_a_row < 20 else x_default
+        x0 = _boundary_start(env, start_rng, x_default) if refused_in_a_row < 20 else None
+        if x0 is None:
+            out.default_starts += 1
+            x0 = x_default
         try:
             _, info = env.reset(seed=seed + episode, options={"initial_state": x0})
         except ConfigError:
@@ -192,7 +197,7 @@ def all_pairs() -> list[tuple[str, str]]:
 
 
 def _main(steps: int) -> None:
-    print("| env | filter | steps | optimal steps | counted steps | violations | min h after a safe optimal step | refused starts | guarantee |")
+    print("| env | filter | steps | optimal steps | counted steps | violations | min h after a safe optimal step | refused starts (default starts) | guarantee |")
     print("|---|---|---|---|---|---|---|---|---|")
     for env_id, name in all_pairs():
         r = run_pair(env_id, name, steps, seed=0)
@@ -201,7 +206,7 @@ def _main(steps: int) -> None:
             continue
         guarantee = "yes" if r.guaranteed else f"no: {r.reason}"
         print(
-            f"| {env} | {name} | {r.steps} | {r.optimal_steps} | {r.counted_steps} | {r.violations} | {r.min_h_after_optimal:.3g} | {r.refused_starts} | {guarantee} |",
+            f"| {env} | {name} | {r.steps} | {r.optimal_steps} | {r.counted_steps} | {r.violations} | {r.min_h_after_optimal:.3g} | {r.refused_starts} ({r.default_starts}) | {guarantee} |",
             flush=True,
         )
 
