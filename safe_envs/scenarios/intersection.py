@@ -45,6 +45,7 @@ import numpy as np
 from safe_envs.constraints.collision import BicycleBody, PairDistance
 from safe_envs.dynamics.bicycle import BETA, PSI, V
 from safe_envs.dynamics.multi_bicycle import AGENT_STATE_DIM, MultiBicycle, accel_indices
+from safe_envs.config_schema import Rule, nonnegative, positive
 from safe_envs.env import SafeControlEnv
 from safe_envs.errors import ConfigError
 from safe_envs.scenarios.intersection_layout import APPROACHES, make_route, start_pose
@@ -64,9 +65,14 @@ def predicted_min_distance_sq(xi: np.ndarray, nu: np.ndarray, horizon: float) ->
     return np.sum(d * d, axis=-1)
 
 
+def _subscript(i: int) -> str:
+    return str(i).translate(str.maketrans("0123456789", "₀₁₂₃₄₅₆₇₈₉"))
+
+
 class IntersectionEnv(SafeControlEnv):
     """N bicycles, joint action; see the module docstring for the scene, spec and episode rules."""
 
+    task_outcome_keys = ("success", "collision", "deadlock")
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     @classmethod
@@ -133,6 +139,26 @@ class IntersectionEnv(SafeControlEnv):
         return config
 
     # ------------------------------------------------------------------ construction
+    @classmethod
+    def config_rules(cls):
+        """Ranges and shapes of §2.3.1's numbers (the rest follows from the defaults' types)."""
+        return {
+            **super().config_rules(),
+            "n_vehicles": Rule("integer", minimum=1),
+            "turning_vehicle": Rule("integer", minimum=0),
+            "max_resamples": Rule("integer", minimum=0),
+            **{
+                key: positive()
+                for key in ("lane_width", "route_far", "speed_limit", "safe_radius", "lr", "omega_max", "accel_max",
+                            "d0", "s0", "assumption_horizon", "stop_window", "goal_tolerance")
+            },
+            "delta_d": nonnegative(),
+            "delta_s": nonnegative(),
+            "stop_distance": nonnegative(),
+            "goals": Rule("array", shape=(None, 2), optional=True),
+            "initial_states": Rule("array", shape=(None, 5), optional=True),
+        }
+
     def _build_spec(self) -> SafetySpec:
         c = self.config
         if c["scenario"] not in SCENARIOS:
@@ -369,6 +395,10 @@ class IntersectionEnv(SafeControlEnv):
                 self.deadlock = True
                 return True
         return False
+
+    def control_labels(self):
+        """ω_i, a_i per vehicle i = 1…N (the joint input [ω₁, a₁, ω₂, a₂, …])."""
+        return [label for i in range(1, self.n_vehicles + 1) for label in (f"ω{_subscript(i)}", f"a{_subscript(i)}")]
 
     def _extra_info(self):
         return {
