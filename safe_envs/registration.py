@@ -12,7 +12,7 @@ NAMESPACE = "safe_envs"
 
 #: (name, entry point, vector entry point or None)
 GYM_ENVS: tuple[tuple[str, str, str | None], ...] = (
-    ("ShootTheGap-v0", "safe_envs.scenarios.shoot_the_gap:ShootTheGapEnv", None),
+    ("ShootTheGap-v0", "safe_envs.scenarios.shoot_the_gap:ShootTheGapEnv", "safe_envs.vector.shoot_the_gap:ShootTheGapVectorEnv"),
     ("Intersection-v0", "safe_envs.scenarios.intersection:IntersectionEnv", None),
     ("StochasticRobot-v0", "safe_envs.scenarios.stochastic_robot:StochasticRobotEnv", "safe_envs.vector.stochastic_robot:StochasticRobotVectorEnv"),
 )

@@ -15,6 +15,7 @@ import numpy as np
 from safe_envs.errors import ConfigError
 from wrappers.cbf import FixedTimeCLF, KnownParameters, RelaxedCBF, WorstCaseParameters, ZeroingCBF, parse_class_k
 from wrappers.cbf.exponential import ExponentialCBF
+from wrappers.cbf.zeroing_batched import BatchedZeroingCBF
 from wrappers.plan import FilterPlan, QPOptions, qp_option_defaults, resolve_plan_options
 
 
@@ -104,10 +105,30 @@ def plan_none(env: gym.Env, **options: Any) -> FilterPlan:
 
 
 def plan_cbf(env: gym.Env, **options: Any) -> FilterPlan:
-    """Standard CBF-QP on the nominal model (θ̂ = nominal_theta, default 0)."""
-    opts = resolve_plan_options(env, "cbf", cbf_defaults(), options, groups=CBF_FACT_GROUPS)
-    treatment = parameter_treatment(env, opts["parameters"], opts["nominal_theta"])
-    return qp_plan("cbf", cbf_conditions(opts, treatment, env.unwrapped.safety_spec), opts)
+    """Standard CBF-QP on the nominal model (θ̂ = nominal_theta, default 0); on a native vector env the
+    batched rows (2.4) of :class:`~wrappers.cbf.zeroing_batched.BatchedZeroingCBF`."""
+    from wrappers.builders.stochastic import batch_template  # stochastic builds on this module
+
+    target, batched = batch_template(env)
+    opts = resolve_plan_options(target, "cbf", cbf_defaults(), options, groups=CBF_FACT_GROUPS)
+    treatment = parameter_treatment(target, opts["parameters"], opts["nominal_theta"])
+    if batched:
+        return qp_plan("cbf", [batched_cbf_condition(opts, treatment)], opts)
+    return qp_plan("cbf", cbf_conditions(opts, treatment, target.unwrapped.safety_spec), opts)
+
+
+def batched_cbf_condition(opts: dict, treatment) -> BatchedZeroingCBF:
+    """The hard rows (2.4) only: the relaxed rows (3.60e) and the FxT-CLF row (3.60d) add decision
+    variables (δ_i, the CLF slack) beyond the two the batched QP enumerates."""
+    extra = [key for key in ("relaxation", "clf") if opts[key] is not None]
+    if extra:
+        raise ConfigError(
+            f"the batched cbf filter solves the hard CBF rows (2.4) only (at most 2 decision variables); "
+            f"{extra} add decision variables (relaxed rows (3.60e) / FxT-CLF row (3.60d)): pass "
+            + ", ".join(f"{key}=None" for key in extra)
+            + ", or filter each sub-env of a sync vector env"
+        )
+    return BatchedZeroingCBF(opts["constraints"], parse_class_k(opts["alpha"]), parameters=treatment)
 
 
 def plan_blr(env: gym.Env, **options: Any) -> FilterPlan:

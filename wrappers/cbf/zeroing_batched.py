@@ -1,0 +1,73 @@
+"""Batched form of the standard zeroing CBF condition (thesis (2.4)): one row per constraint for every sub-env.
+
+For each constraint h_i of the spec (or the chosen subset) and every sub-env of a native vector env:
+
+    L_g h_i·u ≥ −(∂h_i/∂t + L_f h_i + φ_h,i + α(h_i))                                   (2.4)
+
+with φ_h the parametric term of models with a regressor Δ(x) (KnownParameters: ∇h·Δ·θ̂; WorstCase:
+min over Θ of ∇h·Δ·θ). Built on the same constraint functions (value, grad, time derivative, evaluated
+on the stacked states) and the same parameter treatments as :class:`wrappers.cbf.zeroing.ZeroingCBF`,
+so its rows equal N single-env rows. The vector front-end (:mod:`wrappers.vector_filter`) solves them
+exactly over the batch. Only relative-degree-1 constraints have a row here (L_g h ≢ 0).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from safe_envs.errors import ConfigError
+from wrappers.cbf.class_k import ClassK, Linear
+from wrappers.cbf.uncertainty import ParameterTreatment
+
+
+class BatchedZeroingCBF:
+    """The rows (2.4) of :class:`wrappers.cbf.zeroing.ZeroingCBF` for every sub-env (stateless)."""
+
+    name = "cbf"
+
+    def __init__(
+        self,
+        constraint_names: Sequence[str] | None = None,
+        alpha: ClassK | None = None,
+        parameters: ParameterTreatment | None = None,
+    ) -> None:
+        self.constraint_names = constraint_names
+        self.alpha = alpha if alpha is not None else Linear(1.0)
+        self.parameters = parameters
+
+    def bind(self, spec, num_envs: int) -> None:
+        names = spec.names if self.constraint_names is None else tuple(self.constraint_names)
+        self._constraints = tuple(spec.constraint(n) for n in names)
+        if not self._constraints:
+            raise ConfigError("BatchedZeroingCBF needs at least one constraint")
+        second = [c.name for c in self._constraints if c.relative_degree != 1]
+        if second:
+            raise ConfigError(f"constraints {second} have relative degree 2 (L_g h = 0): the batched cbf has rows (2.4) only")
+        if (self.parameters is None) == spec.model.has_regressor:
+            raise ConfigError(
+                "BatchedZeroingCBF: give a parameter treatment exactly when the model has a regressor Δ(x)θ "
+                f"(model has one: {spec.model.has_regressor}, treatment: {self.parameters!r})"
+            )
+        self.model = spec.model
+        self.labels = tuple(f"{self.name}:{c.name}" for c in self._constraints)
+
+    def reset(self, mask: np.ndarray, t: np.ndarray, x: np.ndarray) -> None:
+        """Stateless."""
+
+    def row(self, t: np.ndarray, x: np.ndarray, f: np.ndarray, g: np.ndarray):
+        """(a (N, k, m), b (N, k), h (N, k)) for the k constraints."""
+        grads = np.stack([c.grad(t, x) for c in self._constraints], axis=1)  # (N, k, n)
+        h = np.stack([np.asarray(c.value(t, x), dtype=float) for c in self._constraints], axis=1)
+        drift = np.einsum("nkj,nj->nk", grads, f)
+        if any(c.time_varying for c in self._constraints):
+            drift = drift + np.stack(
+                [c.time_derivative(t, x) if c.time_varying else np.zeros(len(x)) for c in self._constraints], axis=1
+            )
+        if self.parameters is not None:
+            drift = drift + self.parameters.terms(None, np.einsum("nkj,njp->nkp", grads, self.model.regressor(x)), lower=True)
+        return np.einsum("nkj,njm->nkm", grads, g), -(drift + self.alpha(h)), h
+
+    def observe(self, stepped: np.ndarray, dt: float, u: np.ndarray) -> None:
+        """Stateless."""
