@@ -79,3 +79,14 @@ def test_shapes_are_checked():
         solve_rows_box_batch(np.ones(2), np.zeros((4, 2)), np.zeros((4, 1, 2)), np.zeros((4, 2)), -np.ones(2), np.ones(2))
     with pytest.raises(BatchedQPShapeError, match="positive"):
         solve_rows_box_batch(np.zeros(2), np.zeros((1, 2)), np.zeros((1, 1, 2)), np.zeros((1, 1)), -np.ones(2), np.ones(2))
+
+
+def test_blocks_do_not_change_the_answer(rng, monkeypatch):
+    import wrappers.qp.batched as batched
+
+    d, u_nom, A, b, lb, ub = _random_problems(rng, 1000, 2, 3)
+    whole = solve_rows_box_batch(d, u_nom, A, b, lb, ub)
+    monkeypatch.setattr(batched, "BLOCK_PROBLEMS", 77)
+    blocked = solve_rows_box_batch(d, u_nom, A, b, lb, ub)
+    np.testing.assert_array_equal(whole[1], blocked[1])
+    np.testing.assert_array_equal(whole[0], blocked[0])

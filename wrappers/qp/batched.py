@@ -35,6 +35,9 @@ PARALLEL_RTOL = 1e-12
 
 MAX_VARIABLES = 2
 
+BLOCK_PROBLEMS = 4096
+"""Problems solved per block (bounds the temporary arrays to a few MB for m = 3)."""
+
 
 class BatchedQPShapeError(ValueError):
     """The batch's arrays have inconsistent shapes, or n exceeds :data:`MAX_VARIABLES`."""
@@ -87,7 +90,8 @@ def solve_rows_box_batch(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray
     Shapes: ``u_nom`` (B, n) with n ≤ 2; ``A`` (B, m, n); ``b`` (B, m); ``d``, ``lb``, ``ub`` (n,) or
     (B, n); d > 0. Infinite bounds are allowed; m = 0 is allowed (the box projection). Returns
     ``(u, feasible)``: u (B, n), NaN where ``feasible`` (B,) is False (no point meets every
-    constraint within :data:`FEASIBILITY_RTOL`, lb > ub, or non-finite data).
+    constraint within :data:`FEASIBILITY_RTOL`, lb > ub, or non-finite data). The batch is processed
+    in blocks of :data:`BLOCK_PROBLEMS` (the candidate checks hold K·M entries per problem).
     """
     u_nom = np.asarray(u_nom, dtype=np.float64)
     if u_nom.ndim != 2 or not 1 <= u_nom.shape[1] <= MAX_VARIABLES:
@@ -100,21 +104,33 @@ def solve_rows_box_batch(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray
     d, lb, ub = (_broadcast(v, batch, n, what) for v, what in ((d, "d"), (lb, "lb"), (ub, "ub")))
     if np.any(~(d > 0)):
         raise BatchedQPShapeError("every weight d must be positive")
+    u = np.empty((batch, n))
+    feasible = np.empty(batch, dtype=bool)
+    for start in range(0, batch, BLOCK_PROBLEMS):
+        block = slice(start, start + BLOCK_PROBLEMS)
+        u[block], feasible[block] = _solve_block(d[block], u_nom[block], A[block], b[block], lb[block], ub[block])
+    return u, feasible
+
+
+def _solve_block(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`solve_rows_box_batch` on validated arrays of one block."""
+    batch = len(u_nom)
     G, h = _constraints(A, b, lb, ub)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         cand = _candidates(G, h, d, u_nom)  # (B, K, n)
         finite = np.isfinite(cand).all(axis=2)
-        terms = G[:, None, :, :] * cand[:, :, None, :]  # (B, K, M, n)
-        lhs = terms.sum(axis=3)
-        tol = FEASIBILITY_RTOL * (1.0 + np.abs(h)[:, None, :] + np.abs(terms).sum(axis=3))
+        lhs = np.einsum("bmj,bkj->bkm", G, cand)
+        size = np.einsum("bmj,bkj->bkm", np.abs(G), np.abs(cand))
+        tol = FEASIBILITY_RTOL * (1.0 + np.abs(h)[:, None, :] + size)
         meets = (lhs >= h[:, None, :] - tol) | np.isneginf(h)[:, None, :]
         ok = finite & meets.all(axis=2)
         cost = np.einsum("bj,bkj->bk", d, (cand - u_nom[:, None, :]) ** 2)
     data_ok = np.isfinite(u_nom).all(axis=1) & np.isfinite(A).all(axis=(1, 2)) & np.isfinite(b).all(axis=1) & (lb <= ub).all(axis=1)
     cost = np.where(ok, cost, np.inf)
     best = np.argmin(cost, axis=1)
-    feasible = ok[np.arange(batch), best] & data_ok
+    rows = np.arange(batch)
+    feasible = ok[rows, best] & data_ok
     # a candidate may sit outside the box by the feasibility tolerance: the returned point never does
-    u = np.minimum(np.maximum(cand[np.arange(batch), best], lb), ub)
+    u = np.minimum(np.maximum(cand[rows, best], lb), ub)
     u[~feasible] = np.nan
     return u, feasible
