@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 FEASIBILITY_RTOL = 1e-9
-"""A candidate meets constraint i when aᵢ·u ≥ bᵢ − FEASIBILITY_RTOL·(1 + |bᵢ| + Σ_j |aᵢⱼ uⱼ|)."""
+"""A candidate meets constraint i when aᵢ·u ≥ bᵢ − FEASIBILITY_RTOL·(1 + |bᵢ| + |aᵢ·u|)."""
 
 PARALLEL_RTOL = 1e-12
 """Two lines count as parallel (no intersection candidate) when |det| ≤ PARALLEL_RTOL·‖aᵢ‖‖aⱼ‖."""
@@ -51,37 +51,37 @@ def _broadcast(v, batch: int, n: int, what: str) -> np.ndarray:
         raise BatchedQPShapeError(f"{what} must have shape ({n},) or ({batch}, {n}), got {v.shape}") from None
 
 
-def _constraints(A: np.ndarray, b: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """All constraints as rows G u ≥ h: the m rows, then u_j ≥ lb_j, then −u_j ≥ −ub_j. Shapes (B, M, n), (B, M)."""
+def _constraints(A: np.ndarray, b: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+    """All constraints as rows G u ≥ h: the m rows, then u_j ≥ lb_j, then −u_j ≥ −ub_j.
+
+    Coordinate-major: G as one (B, M) array per coordinate j (n is at most 2, so numpy's inner loops
+    run over batch × constraints instead of over n), h of shape (B, M).
+    """
     batch, _, n = A.shape
-    eye = np.broadcast_to(np.eye(n), (batch, n, n))
-    G = np.concatenate([A, eye, -eye], axis=1)
+    eye = np.eye(n)
+    G = [np.concatenate([A[:, :, j], np.broadcast_to(eye[j], (batch, n)), -np.broadcast_to(eye[j], (batch, n))], axis=1) for j in range(n)]
     h = np.concatenate([b, lb, -ub], axis=1)
     return G, h
 
 
-def _candidates(G: np.ndarray, h: np.ndarray, d: np.ndarray, u_nom: np.ndarray) -> np.ndarray:
-    """Every candidate point of the module docstring, shape (B, K, n); non-finite where undefined."""
-    batch, M, n = G.shape
-    inv_d = 1.0 / d
+def _candidates(G: list[np.ndarray], h: np.ndarray, d: np.ndarray, u_nom: np.ndarray) -> list[np.ndarray]:
+    """Every candidate point of the module docstring, one (B, K) array per coordinate; non-finite where undefined."""
+    n = len(G)
     # single active constraint: the D-weighted projection onto its hyperplane
-    gdg = np.einsum("bmj,bj,bmj->bm", G, inv_d, G)
-    excess = h - np.einsum("bmj,bj->bm", G, u_nom)
-    step = excess / gdg  # 0/0 or x/0 for a zero row: non-finite, dropped by the caller
-    singles = u_nom[:, None, :] + step[:, :, None] * (G * inv_d[:, None, :])
-    parts = [u_nom[:, None, :], singles]
+    scaled = [G[j] / d[:, j : j + 1] for j in range(n)]
+    gdg = sum(G[j] * scaled[j] for j in range(n))
+    excess = h - sum(G[j] * u_nom[:, j : j + 1] for j in range(n))
+    step = excess / gdg  # x/0 for a zero row: non-finite, dropped by the caller
+    cand = [np.concatenate([u_nom[:, j : j + 1], u_nom[:, j : j + 1] + step * scaled[j]], axis=1) for j in range(n)]
     if n == 2:
-        i, j = np.triu_indices(M, k=1)
-        gi, gj, hi, hj = G[:, i], G[:, j], h[:, i], h[:, j]
-        det = gi[..., 0] * gj[..., 1] - gi[..., 1] * gj[..., 0]
-        scale = np.hypot(gi[..., 0], gi[..., 1]) * np.hypot(gj[..., 0], gj[..., 1])
+        i, k = np.triu_indices(h.shape[1], k=1)
+        g0i, g1i, g0k, g1k, hi, hk = G[0][:, i], G[1][:, i], G[0][:, k], G[1][:, k], h[:, i], h[:, k]
+        det = g0i * g1k - g1i * g0k
+        scale = np.hypot(g0i, g1i) * np.hypot(g0k, g1k)
         det = np.where(np.abs(det) > PARALLEL_RTOL * scale, det, np.nan)
-        pairs = np.stack(
-            [(hi * gj[..., 1] - hj * gi[..., 1]) / det, (gi[..., 0] * hj - gj[..., 0] * hi) / det],
-            axis=-1,
-        )
-        parts.append(pairs)
-    return np.concatenate(parts, axis=1)
+        cand[0] = np.concatenate([cand[0], (hi * g1k - hk * g1i) / det], axis=1)
+        cand[1] = np.concatenate([cand[1], (g0i * hk - g0k * hi) / det], axis=1)
+    return cand
 
 
 def solve_rows_box_batch(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
@@ -114,23 +114,24 @@ def solve_rows_box_batch(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray
 
 def _solve_block(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
     """:func:`solve_rows_box_batch` on validated arrays of one block."""
-    batch = len(u_nom)
+    batch, n = u_nom.shape
     G, h = _constraints(A, b, lb, ub)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        cand = _candidates(G, h, d, u_nom)  # (B, K, n)
-        finite = np.isfinite(cand).all(axis=2)
-        lhs = np.einsum("bmj,bkj->bkm", G, cand)
-        size = np.einsum("bmj,bkj->bkm", np.abs(G), np.abs(cand))
-        tol = FEASIBILITY_RTOL * (1.0 + np.abs(h)[:, None, :] + size)
-        meets = (lhs >= h[:, None, :] - tol) | np.isneginf(h)[:, None, :]
+        cand = _candidates(G, h, d, u_nom)  # n arrays (B, K)
+        finite = np.logical_and.reduce([np.isfinite(c) for c in cand])
+        lhs = sum(cand[j][:, :, None] * G[j][:, None, :] for j in range(n))  # (B, K, M)
+        hb = h[:, None, :]
+        slack = lhs - hb + FEASIBILITY_RTOL * (1.0 + np.abs(hb) + np.abs(lhs))
+        meets = (slack >= 0.0) | np.isneginf(h)[:, None, :]
         ok = finite & meets.all(axis=2)
-        cost = np.einsum("bj,bkj->bk", d, (cand - u_nom[:, None, :]) ** 2)
+        cost = sum(d[:, j : j + 1] * (cand[j] - u_nom[:, j : j + 1]) ** 2 for j in range(n))
     data_ok = np.isfinite(u_nom).all(axis=1) & np.isfinite(A).all(axis=(1, 2)) & np.isfinite(b).all(axis=1) & (lb <= ub).all(axis=1)
     cost = np.where(ok, cost, np.inf)
     best = np.argmin(cost, axis=1)
     rows = np.arange(batch)
     feasible = ok[rows, best] & data_ok
     # a candidate may sit outside the box by the feasibility tolerance: the returned point never does
-    u = np.minimum(np.maximum(cand[rows, best], lb), ub)
+    u = np.stack([cand[j][rows, best] for j in range(n)], axis=1)
+    u = np.minimum(np.maximum(u, lb), ub)
     u[~feasible] = np.nan
     return u, feasible
