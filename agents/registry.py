@@ -28,7 +28,13 @@ def describe_agents() -> dict[str, str]:
 
 
 def make_agent(name: str | None, env, **options: Any):
-    """Build and bind the named agent; ``name=None`` takes the scenario's default agent."""
+    """Build and bind the named agent; ``name=None`` takes the scenario's default agent. On a
+    PettingZoo parallel env: the agent on its joint scene, handing each agent its slice
+    (:class:`agents.multi_agent.ParallelPolicy`)."""
+    from agents.multi_agent import ParallelPolicy, is_parallel_env, joint_scene
+
+    if is_parallel_env(env):
+        return ParallelPolicy(make_agent(name, joint_scene(env), **options), env)
     scenario = dict(env.unwrapped.config.get("agent", {}))
     default_name = scenario.pop("name", "zero")
     if name is None:
