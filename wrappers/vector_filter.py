@@ -83,8 +83,12 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         self._d = np.broadcast_to(w, (n, m))
         self._lo, self._hi = self.spec_.input_bounds.lower, self.spec_.input_bounds.upper
         condition.bind(self.spec_, n)
-        #: row labels of a multi-row condition; None for a one-row condition (closed-form path)
-        self.labels: tuple[str, ...] | None = tuple(condition.labels) if hasattr(condition, "labels") else None
+        labels = tuple(condition.labels) if hasattr(condition, "labels") else (condition.label,)
+        #: a multi-row condition that binds to a single row takes the one-row closed form too
+        self._squeeze = hasattr(condition, "labels") and len(labels) == 1
+        self._label = labels[0]
+        #: row labels of a multi-row condition; None for one row (closed-form path)
+        self.labels: tuple[str, ...] | None = labels if len(labels) > 1 else None
         if self.labels is not None and m > MAX_VARIABLES:
             raise ConfigError(
                 f"the batched multi-row QP enumerates active sets for at most {MAX_VARIABLES} controls; "
@@ -107,6 +111,8 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         fallback's slacks (N, k) or None, and the solve time."""
         model = self.spec_.model
         a, b, values = self.condition.row(t, x, model.f(x), model.g(x))
+        if self._squeeze:
+            a, b, values = a[:, 0], b[:, 0], values[:, 0]
         start = time.perf_counter()
         if self.labels is None:
             u, feasible = solve_one_row_box_batch(self._d, u_nominal, a, b, self._lo, self._hi)
@@ -159,7 +165,7 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
     def _conditions_info(self, a, b, u, values, feasible, slack) -> dict[str, dict[str, Any]]:
         if self.labels is None:
             residual = np.einsum("ij,ij->i", a, u) - b
-            return {self.condition.label: {"value": values, "residual": np.where(feasible, residual, np.nan), "slack": None}}
+            return {self._label: {"value": values, "residual": np.where(feasible, residual, np.nan), "slack": None}}
         residual = np.einsum("ikj,ij->ik", a, u) - b
         residual = np.where(feasible[:, None], residual, np.nan)
         return {
