@@ -1,31 +1,32 @@
-"""Exact batched solution of B small multi-row QPs by active-set enumeration (n ≤ 2 decision variables).
+"""Exact batched solution of B small multi-row QPs (n ≤ 2 decision variables) by active-set enumeration.
 
-Every problem of the batch is the safety-filter QP of thesis (2.7) / (3.60) restricted to its hard
-rows and a diagonal weight:
+Every problem of the batch is the safety-filter QP of thesis (2.7) restricted to its hard rows and a
+diagonal weight:
 
     minimize ½ (u − u_nom)ᵀ D (u − u_nom)   s.t.   A u ≥ b  (m rows),   lb ≤ u ≤ ub,    D = diag(d), d > 0.
 
-The problem is strictly convex, so its minimizer u* is unique and is the D-weighted projection of
-u_nom onto the affine set of its active constraints (rows and bounds together); with n ≤ 2 that
-affine set is described by at most n linearly independent active constraints. Hence u* is one of
+The problem is strictly convex, so its minimizer u* is unique, and a *relaxation* (the same cost,
+fewer rows) whose minimizer happens to meet the dropped rows has u* as that minimizer. Sorting u* by
+the rows R active at it (bounds aside) gives three exhaustive cases, tried in turn on the problems
+not yet solved — each is an enumeration of candidate active sets, vectorized over the batch:
 
-* u_nom itself (nothing active),
-* the D-projection of u_nom onto one constraint's hyperplane  aᵢ·u = bᵢ:
-  u = u_nom + (bᵢ − aᵢ·u_nom)/(aᵢD⁻¹aᵢᵀ) · D⁻¹aᵢ,
-* (n = 2) the intersection point of two constraints' lines  aᵢ·u = bᵢ, aⱼ·u = bⱼ (non-parallel),
+1. R = ∅: u* = clip(u_nom, lb, ub) (the box-only relaxation);
+2. R ∋ one row i whose multiplier alone carries the rows' KKT force (always so when |R| = 1, and
+   when the active rows are parallel, n ≤ 2): u* solves the one-row-plus-box relaxation of row i,
+   solved exactly by :func:`wrappers.qp.solve_one_row_box_batch` (every bound active or not);
+3. (n = 2) two linearly independent rows i, j active: u* is the intersection of their lines.
 
-and every *feasible* candidate costs at least as much as u*, so the feasible candidate of least
-cost is u* — exactly, with no iteration and no multiplier test. No feasible candidate means the
-problem is infeasible (the feasible set, if non-empty, is a polyhedron whose cost minimum is among
-the candidates). The bounds enter as 2n more constraints (infinite bounds give no candidates).
-
-All candidates of all problems are built and checked on stacked arrays: with M = m + 2n
-constraints there are K = 1 + M + M(M−1)/2 candidates per problem (29 for m = 3, n = 2).
+In each case every feasible candidate is the optimum (case 1, 2) or costs at least as much (case 3,
+whose candidates include u*), so the feasible candidate of least cost is u*; a problem with no
+feasible candidate in any case is infeasible. For m rows that is at most 1 + m + m(m−1)/2
+candidates, each checked against the m rows (and, in case 3, the box).
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from wrappers.qp.closed_form import solve_one_row_box_batch
 
 FEASIBILITY_RTOL = 1e-9
 """A candidate meets constraint i when aᵢ·u ≥ bᵢ − FEASIBILITY_RTOL·(1 + |bᵢ| + |aᵢ·u|)."""
@@ -35,8 +36,8 @@ PARALLEL_RTOL = 1e-12
 
 MAX_VARIABLES = 2
 
-BLOCK_PROBLEMS = 4096
-"""Problems solved per block (bounds the temporary arrays to a few MB for m = 3)."""
+BLOCK_PROBLEMS = 1 << 16
+"""Problems solved per block (bounds the temporary arrays)."""
 
 
 class BatchedQPShapeError(ValueError):
@@ -49,39 +50,6 @@ def _broadcast(v, batch: int, n: int, what: str) -> np.ndarray:
         return np.broadcast_to(v, (batch, n))
     except ValueError:
         raise BatchedQPShapeError(f"{what} must have shape ({n},) or ({batch}, {n}), got {v.shape}") from None
-
-
-def _constraints(A: np.ndarray, b: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
-    """All constraints as rows G u ≥ h: the m rows, then u_j ≥ lb_j, then −u_j ≥ −ub_j.
-
-    Coordinate-major: G as one (B, M) array per coordinate j (n is at most 2, so numpy's inner loops
-    run over batch × constraints instead of over n), h of shape (B, M).
-    """
-    batch, _, n = A.shape
-    eye = np.eye(n)
-    G = [np.concatenate([A[:, :, j], np.broadcast_to(eye[j], (batch, n)), -np.broadcast_to(eye[j], (batch, n))], axis=1) for j in range(n)]
-    h = np.concatenate([b, lb, -ub], axis=1)
-    return G, h
-
-
-def _candidates(G: list[np.ndarray], h: np.ndarray, d: np.ndarray, u_nom: np.ndarray) -> list[np.ndarray]:
-    """Every candidate point of the module docstring, one (B, K) array per coordinate; non-finite where undefined."""
-    n = len(G)
-    # single active constraint: the D-weighted projection onto its hyperplane
-    scaled = [G[j] / d[:, j : j + 1] for j in range(n)]
-    gdg = sum(G[j] * scaled[j] for j in range(n))
-    excess = h - sum(G[j] * u_nom[:, j : j + 1] for j in range(n))
-    step = excess / gdg  # x/0 for a zero row: non-finite, dropped by the caller
-    cand = [np.concatenate([u_nom[:, j : j + 1], u_nom[:, j : j + 1] + step * scaled[j]], axis=1) for j in range(n)]
-    if n == 2:
-        i, k = np.triu_indices(h.shape[1], k=1)
-        g0i, g1i, g0k, g1k, hi, hk = G[0][:, i], G[1][:, i], G[0][:, k], G[1][:, k], h[:, i], h[:, k]
-        det = g0i * g1k - g1i * g0k
-        scale = np.hypot(g0i, g1i) * np.hypot(g0k, g1k)
-        det = np.where(np.abs(det) > PARALLEL_RTOL * scale, det, np.nan)
-        cand[0] = np.concatenate([cand[0], (hi * g1k - hk * g1i) / det], axis=1)
-        cand[1] = np.concatenate([cand[1], (g0i * hk - g0k * hi) / det], axis=1)
-    return cand
 
 
 def solve_rows_box_batch(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
@@ -112,26 +80,71 @@ def solve_rows_box_batch(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray
     return u, feasible
 
 
+def _meets_rows(A: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(B,) mask: u meets every row a_i·u ≥ b_i within :data:`FEASIBILITY_RTOL` (non-finite u never does)."""
+    lhs = sum(A[:, :, j] * u[:, j : j + 1] for j in range(u.shape[1]))
+    ok = lhs >= b - FEASIBILITY_RTOL * (1.0 + np.abs(b) + np.abs(lhs))
+    return ok.all(axis=1) & np.isfinite(u).all(axis=1)
+
+
+def _cost(d: np.ndarray, u: np.ndarray, u_nom: np.ndarray) -> np.ndarray:
+    return (d * (u - u_nom) ** 2).sum(axis=1)
+
+
+class _Best:
+    """The least-cost feasible candidate so far of each problem of a subset."""
+
+    def __init__(self, size: int, n: int) -> None:
+        self.u = np.full((size, n), np.nan)
+        self.cost = np.full(size, np.inf)
+
+    def offer(self, u: np.ndarray, feasible: np.ndarray, cost: np.ndarray) -> None:
+        better = feasible & (cost < self.cost)
+        self.u[better] = u[better]
+        self.cost[better] = cost[better]
+
+    @property
+    def found(self) -> np.ndarray:
+        return np.isfinite(self.cost)
+
+
 def _solve_block(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`solve_rows_box_batch` on validated arrays of one block."""
+    """:func:`solve_rows_box_batch` on validated arrays of one block: the three cases of the module docstring."""
     batch, n = u_nom.shape
-    G, h = _constraints(A, b, lb, ub)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        cand = _candidates(G, h, d, u_nom)  # n arrays (B, K)
-        finite = np.logical_and.reduce([np.isfinite(c) for c in cand])
-        lhs = sum(cand[j][:, :, None] * G[j][:, None, :] for j in range(n))  # (B, K, M)
-        hb = h[:, None, :]
-        slack = lhs - hb + FEASIBILITY_RTOL * (1.0 + np.abs(hb) + np.abs(lhs))
-        meets = (slack >= 0.0) | np.isneginf(h)[:, None, :]
-        ok = finite & meets.all(axis=2)
-        cost = sum(d[:, j : j + 1] * (cand[j] - u_nom[:, j : j + 1]) ** 2 for j in range(n))
+    m = A.shape[1]
     data_ok = np.isfinite(u_nom).all(axis=1) & np.isfinite(A).all(axis=(1, 2)) & np.isfinite(b).all(axis=1) & (lb <= ub).all(axis=1)
-    cost = np.where(ok, cost, np.inf)
-    best = np.argmin(cost, axis=1)
-    rows = np.arange(batch)
-    feasible = ok[rows, best] & data_ok
+    u = np.full((batch, n), np.nan)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        clipped = np.minimum(np.maximum(u_nom, lb), ub)
+        solved = data_ok & _meets_rows(A, b, clipped)
+        u[solved] = clipped[solved]
+        rest = np.flatnonzero(data_ok & ~solved)
+        if rest.size and m:
+            dr, ur, Ar, br, lr, hr = d[rest], u_nom[rest], A[rest], b[rest], lb[rest], ub[rest]
+            best = _Best(rest.size, n)
+            for i in range(m):
+                x, ok = solve_one_row_box_batch(dr, ur, Ar[:, i], br[:, i], lr, hr)
+                best.offer(x, ok & _meets_rows(Ar, br, x), _cost(dr, x, ur))
+            if n == 2 and m >= 2 and not best.found.all():
+                pending = np.flatnonzero(~best.found)
+                pairs = _Best(pending.size, n)
+                Ap, bp, lp, hp, dp, up = Ar[pending], br[pending], lr[pending], hr[pending], dr[pending], ur[pending]
+                for i, j in zip(*np.triu_indices(m, k=1)):
+                    x = _intersection(Ap[:, i], bp[:, i], Ap[:, j], bp[:, j])
+                    inside = (x >= lp - FEASIBILITY_RTOL * (1.0 + np.abs(lp))).all(axis=1) & (x <= hp + FEASIBILITY_RTOL * (1.0 + np.abs(hp))).all(axis=1)
+                    pairs.offer(x, inside & _meets_rows(Ap, bp, x), _cost(dp, x, up))
+                best.u[pending], best.cost[pending] = pairs.u, pairs.cost
+            u[rest] = best.u
+            solved[rest] = best.found
     # a candidate may sit outside the box by the feasibility tolerance: the returned point never does
-    u = np.stack([cand[j][rows, best] for j in range(n)], axis=1)
     u = np.minimum(np.maximum(u, lb), ub)
-    u[~feasible] = np.nan
-    return u, feasible
+    u[~solved] = np.nan
+    return u, solved
+
+
+def _intersection(ai: np.ndarray, bi: np.ndarray, aj: np.ndarray, bj: np.ndarray) -> np.ndarray:
+    """The point where the lines a_i·u = b_i and a_j·u = b_j meet (NaN where they are parallel)."""
+    det = ai[:, 0] * aj[:, 1] - ai[:, 1] * aj[:, 0]
+    scale = np.hypot(ai[:, 0], ai[:, 1]) * np.hypot(aj[:, 0], aj[:, 1])
+    det = np.where(np.abs(det) > PARALLEL_RTOL * scale, det, np.nan)
+    return np.stack([(bi * aj[:, 1] - bj * ai[:, 1]) / det, (ai[:, 0] * bj - aj[:, 0] * bi) / det], axis=1)
