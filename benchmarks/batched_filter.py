@@ -19,7 +19,8 @@ States: uniform in [−1, 3] × [−3, 1] outside every ellipse; nominal inputs 
   and its elastiqp backend (always l1-relaxed; default penalties), when cbfpy is installed.
 
 Agreement: max |u − u_batched| over the states every candidate calls feasible. Each figure is the
-best of ``ROUNDS`` timed passes (after a warm-up pass, which includes jit compilation).
+best of at least ``ROUNDS`` timed passes, more for short passes (as many as fit in 0.5 s, at most
+200), after a warm-up pass (which includes jit compilation).
 Run ``python benchmarks/batched_filter.py`` (``--quick``: B ≤ 10³, one round).
 """
 
@@ -51,6 +52,8 @@ CASES = {
 PLAIN = {"relaxation": None, "clf": None}
 SINGLE_LOOP_MAX = 2000
 ROUNDS = 3
+MIN_SECONDS = 0.5
+MAX_PASSES = 200
 
 
 def _states(config: dict, batch: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -64,9 +67,11 @@ def _states(config: dict, batch: int, rng: np.random.Generator) -> tuple[np.ndar
 
 
 def _best(fn, rounds: int) -> float:
+    """Best time of at least ``rounds`` passes, and of as many as fit in ``MIN_SECONDS`` (at most
+    ``MAX_PASSES``): on a shared VM a short pass is often preempted, the best pass is not."""
     fn()
     times = []
-    for _ in range(rounds):
+    while len(times) < rounds or (sum(times) < MIN_SECONDS and len(times) < MAX_PASSES):
         start = perf_counter()
         fn()
         times.append(perf_counter() - start)
@@ -81,9 +86,13 @@ def _ours(config, options, z, u_nom, rounds):
     solve = []
 
     def batched():
+        venv.filter(t, z, u_nom)
+
+    def batched_qp():
         solve.append(venv.filter(t, z, u_nom)[-1])
 
     per_state = _best(batched, rounds) / batch
+    _best(batched_qp, rounds)
     u, feasible = venv.filter(t, z, u_nom)[:2]
     single = make_filter(gym.make(ENV_ID, config=config), "cbf", **PLAIN, **options)
     single.reset(seed=0)
