@@ -45,18 +45,27 @@ def test_vector_env_bit_identical_to_single_envs(config, rng):
             np.testing.assert_array_equal(ia["constraints"][name], ib["constraints"][name])
 
 
-def test_make_filter_gives_the_batched_cbf_and_explains_the_qp_limit():
+@pytest.mark.parametrize("name", ["cbf", "blr"])
+def test_make_filter_gives_the_batched_cbf_and_explains_the_qp_limit(name):
     venv = _venv(2)
     with pytest.raises(ConfigError, match="relaxation=None, clf=None"):
-        make_filter(venv, "cbf")
-    assert isinstance(make_filter(_venv(2), "cbf", **PLAIN), VectorSafetyFilter)
+        make_filter(venv, name)
+    assert isinstance(make_filter(_venv(2), name, **PLAIN), VectorSafetyFilter)
 
 
-@pytest.mark.parametrize("options", [{}, {"alpha": "linear:5.0", "control_weights": [1.0, 3.0]}, {"parameters": "worst_case", "constraints": ["obstacle_1"]}])
-def test_batched_cbf_matches_the_single_filter(options):
+@pytest.mark.parametrize(
+    "name,options",
+    [
+        ("cbf", {}),
+        ("cbf", {"alpha": "linear:5.0", "control_weights": [1.0, 3.0]}),
+        ("cbf", {"parameters": "worst_case", "constraints": ["obstacle_1"]}),
+        ("blr", {"alpha": "linear:50.0"}),
+    ],
+)
+def test_batched_cbf_matches_the_single_filter(name, options):
     config = {"horizon": 0.03, "initial_state_noise": 0.4}
     n = 4
-    venv = make_filter(_venv(n, **config), "cbf", **PLAIN, **options)
+    venv = make_filter(_venv(n, **config), name, **PLAIN, **options)
     obs, _ = venv.reset(seed=3)
     states, u_safe, status = [obs], [], []
     for _ in range(venv.unwrapped.max_steps):
@@ -66,7 +75,7 @@ def test_batched_cbf_matches_the_single_filter(options):
         status.append(info["safety"]["status"])
     states, u_safe, status = np.asarray(states), np.asarray(u_safe), np.asarray(status)
     for i in range(n):
-        env = make_filter(gym.make(ENV_ID, config=config), "cbf", **PLAIN, **options)
+        env = make_filter(gym.make(ENV_ID, config=config), name, **PLAIN, **options)
         o, _ = env.reset(seed=3 + i)
         xs, us, st = [o], [], []
         for _ in range(env.unwrapped.max_steps):

@@ -132,15 +132,21 @@ def batched_cbf_condition(opts: dict, treatment) -> BatchedZeroingCBF:
 
 
 def plan_blr(env: gym.Env, **options: Any) -> FilterPlan:
-    """Purely robust CBF-QP: φ_h = min over Θ, φ_V = max over Θ (Black et al. [189], "BLR" of §3.4.1)."""
-    spec = env.unwrapped.safety_spec
+    """Purely robust CBF-QP: φ_h = min over Θ, φ_V = max over Θ (Black et al. [189], "BLR" of §3.4.1);
+    on a native vector env the batched hard rows (2.4) with the worst-case φ_h."""
+    from wrappers.builders.stochastic import batch_template  # stochastic builds on this module
+
+    target, batched = batch_template(env)
+    spec = target.unwrapped.safety_spec
     if not spec.model.has_regressor:
         raise ConfigError(
             f"'blr' is a robust filter against parametric uncertainty Δ(x)θ; "
-            f"{type(env.unwrapped).__name__} has no parametric regressor"
+            f"{type(target.unwrapped).__name__} has no parametric regressor"
         )
     defaults = cbf_defaults()
     defaults["parameters"] = "worst_case"
-    opts = resolve_plan_options(env, "blr", defaults, options, groups=CBF_FACT_GROUPS)
-    treatment = parameter_treatment(env, opts["parameters"], opts["nominal_theta"])
+    opts = resolve_plan_options(target, "blr", defaults, options, groups=CBF_FACT_GROUPS)
+    treatment = parameter_treatment(target, opts["parameters"], opts["nominal_theta"])
+    if batched:
+        return qp_plan("blr", [batched_cbf_condition(opts, treatment)], opts)
     return qp_plan("blr", cbf_conditions(opts, treatment, spec), opts)
