@@ -35,14 +35,14 @@ os.environ.setdefault("JAX_ENABLE_X64", "True")
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
 
-import gymnasium as gym  # noqa: E402
-import numpy as np  # noqa: E402
+import gymnasium as gym
+import numpy as np
 
 if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import safe_envs  # noqa: E402,F401
-from wrappers import make_filter  # noqa: E402
+import safe_envs  # noqa: F401
+from wrappers import make_filter
 
 ENV_ID = "safe_envs/ShootTheGap-v0"
 CASES = {
@@ -146,19 +146,19 @@ def _cbfpy_filter(config, options, backend):
     return jax, cbf.safety_filter
 
 
+def _jax_runner(jax, fn, z, u_nom, batched: bool):
+    """A no-argument call of the jitted (and, for a batch, vmapped) filter that waits for its result."""
+    jitted = jax.jit(jax.vmap(fn) if batched else fn)
+    zz, uu = jax.numpy.asarray(z), jax.numpy.asarray(u_nom)
+    return lambda: jitted(zz, uu).block_until_ready()
+
+
 def _cbfpy(config, options, z, u_nom, u_ref, feasible, rounds):
     out = {}
     for backend in ("qpax", "elastiqp"):
         jax, fn = _cbfpy_filter(config, options, backend)
         batch = len(z)
-        if batch == 1:
-            jitted = jax.jit(fn)
-            zz, uu = jax.numpy.asarray(z[0]), jax.numpy.asarray(u_nom[0])
-            run = lambda: jitted(zz, uu).block_until_ready()  # noqa: E731
-        else:
-            jitted = jax.jit(jax.vmap(fn))
-            zz, uu = jax.numpy.asarray(z), jax.numpy.asarray(u_nom)
-            run = lambda: jitted(zz, uu).block_until_ready()  # noqa: E731
+        run = _jax_runner(jax, fn, z[0] if batch == 1 else z, u_nom[0] if batch == 1 else u_nom, batched=batch > 1)
         per_state = _best(run, rounds) / batch
         u = np.asarray(run()).reshape(batch, 2)
         out[f"cbfpy_{backend}"] = 1e6 * per_state

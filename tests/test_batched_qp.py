@@ -82,7 +82,7 @@ def test_shapes_are_checked():
 
 
 def test_blocks_do_not_change_the_answer(rng, monkeypatch):
-    import wrappers.qp.batched as batched
+    from wrappers.qp import batched
 
     d, u_nom, A, b, lb, ub = _random_problems(rng, 1000, 2, 3)
     whole = solve_rows_box_batch(d, u_nom, A, b, lb, ub)

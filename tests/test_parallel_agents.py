@@ -45,8 +45,8 @@ def test_parallel_policy_on_the_decentralized_filter_env():
 
 def test_a_foreign_parallel_env_is_a_config_error():
     class Foreign:
-        possible_agents = ["a"]
-        agents = ["a"]
+        possible_agents = ("a",)
+        agents = ("a",)
 
     with pytest.raises(ConfigError, match="safe-envs parallel env"):
         make_agent(None, Foreign())

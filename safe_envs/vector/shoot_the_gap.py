@@ -15,7 +15,8 @@ action; ``pending_reset`` says which sub-envs that step will reset).
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -37,7 +38,7 @@ class ShootTheGapVectorEnv(gym.vector.VectorEnv):
     ``reset(seed=s)`` seeds sub-env i with s + i (a list gives one seed each).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, render_mode: str | None = None, config: dict | str | None = None, **kwargs: Any) -> None:
         if int(num_envs) < 1:

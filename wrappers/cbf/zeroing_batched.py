@@ -13,7 +13,7 @@ exactly over the batch. Only relative-degree-1 constraints have a row here (L_g 
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
