@@ -2,7 +2,6 @@
 trial seeds, quick runs in their own folder, wrong records skipped, bad counts and folders named,
 loky workers shut down on SIGINT/SIGTERM."""
 
-import json
 import os
 import signal
 import subprocess
@@ -11,7 +10,6 @@ import textwrap
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from safe_envs.app.studies import base

@@ -57,7 +57,7 @@ from safe_envs.constraints.pair_rff import BicyclePairRFF
 from safe_envs.constraints.speed import SpeedLimit
 from safe_envs.dynamics.bicycle import BETA, PSI, V
 from safe_envs.dynamics.model import ControlAffineModel
-from safe_envs.dynamics.multi_bicycle import AGENT_CONTROL_DIM, AGENT_STATE_DIM, MultiBicycle, control_slice
+from safe_envs.dynamics.multi_bicycle import AGENT_CONTROL_DIM, AGENT_STATE_DIM, MultiBicycle
 from safe_envs.env import SafeControlEnv
 from safe_envs.errors import ConfigError
 from safe_envs.scenarios.warehouse_traffic import Crossing, NonResponsiveTraffic

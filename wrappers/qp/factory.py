@@ -43,9 +43,6 @@ class AutoSolver(QPSolver):
                 pass  # non-diagonal P: daqp below
         return self.daqp.solve(P, q, A, b, lb, ub)
 
-    def reset(self) -> None:
-        self.daqp.reset()
-
 
 def available_solver_names() -> list[str]:
     """Every name ``make_solver`` accepts on this machine."""
