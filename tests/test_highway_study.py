@@ -37,12 +37,13 @@ def test_eta_levels_are_monotone_and_stored(tmp_path):
 
 def test_summary_counts():
     recs = [
-        {"merged": True, "collided": False, "off_road": False, "unsafe": False, "unsafe_road": False, "unsafe_collision": False, "behind": 2, "ahead_of": 4, "infeasible_steps": 0},
-        {"merged": False, "collided": True, "off_road": False, "unsafe": True, "unsafe_road": False, "unsafe_collision": True, "behind": None, "ahead_of": 2, "infeasible_steps": 3},
+        {"merged": True, "collided": False, "off_road": False, "unsafe": False, "unsafe_road": False, "unsafe_collision": False, "behind": 2, "ahead_of": 4, "infeasible_steps": 0, "xy": [[0.0, -5.0], [10.0, -0.1]]},
+        {"merged": False, "collided": True, "off_road": False, "unsafe": True, "unsafe_road": False, "unsafe_collision": True, "behind": None, "ahead_of": 2, "infeasible_steps": 3, "xy": [[0.0, -5.0], [9.0, -2.0]]},
     ]
     row = summarize("x", recs, 0.01, 2)
     assert row["safe_merges"] == 0.5 and row["collisions"] == 0.5 and row["measured_rho"] == 0.5
     assert row["behind_conflict_vehicle"] == 0.5 and row["ahead_of_conflict_vehicle"] == 0.5
+    assert row["on_highway_at_T"] == 0.5 and abs(row["mean_final_offset"] - 1.05) < 1e-12
     json.dumps(row)
 
 

@@ -135,6 +135,8 @@ def summarize(name: str, records: list[dict], rho_spec: float, conflict: int) ->
         "unsafe_collision": count("unsafe_collision") / n,
         "safe_merges": safe_merges / n,
         "merged": count("merged") / n,
+        "on_highway_at_T": sum(r["xy"][-1][1] >= -1.5 for r in records) / n,  # the ego's centre past the highway's lower edge
+        "mean_final_offset": float(np.mean([abs(r["xy"][-1][1]) for r in records])),  # |y − y_1| at T (m)
         "collisions": count("collided") / n,
         "road_violations": count("off_road") / n,
         "behind_conflict_vehicle": sum(r["behind"] == conflict for r in records) / n,
@@ -164,6 +166,8 @@ def run(ctx: StudyContext) -> StudyResult:
             ("specified_rho", "ρ spec.", ".4f"),
             ("measured_rho", "ρ meas.", ".4f"),
             ("safe_merges", "safe merges", ".3f"),
+            ("on_highway_at_T", "on highway", ".3f"),
+            ("mean_final_offset", "|y| at T", ".2f"),
             ("collisions", "collisions", ".3f"),
             ("road_violations", "road viol.", ".3f"),
             ("behind_conflict_vehicle", "behind veh. 2", ".3f"),
