@@ -18,6 +18,7 @@ _AGENTS: dict[str, tuple[str, str]] = {
     "bicycle-lqr": ("agents.bicycle_lqr:BicycleLQRTracker", "Appendix-A LQR goal tracking for a bicycle"),
     "sb3": ("agents.sb3:SB3Policy", "a trained Stable-Baselines3 model (path=..., algorithm=...; the 'rl' extra)"),
     "intersection-lqr": ("agents.intersection_lqr:IntersectionLQR", "Appendix-A LQR per vehicle on intersection routes / rover goals"),
+    "lemniscate-tracker": ("agents.lemniscate_tracker:LemniscateTracker", "PD + feed-forward lemniscate tracker ([213] on the double integrator, §4.4.2)"),
 }
 
 

@@ -15,6 +15,7 @@ GYM_ENVS: tuple[tuple[str, str, str | None], ...] = (
     ("ShootTheGap-v0", "safe_envs.scenarios.shoot_the_gap:ShootTheGapEnv", None),
     ("Intersection-v0", "safe_envs.scenarios.intersection:IntersectionEnv", None),
     ("StochasticRobot-v0", "safe_envs.scenarios.stochastic_robot:StochasticRobotEnv", "safe_envs.vector.stochastic_robot:StochasticRobotVectorEnv"),
+    ("DoubleIntegratorLemniscate-v0", "safe_envs.scenarios.double_integrator:DoubleIntegratorLemniscateEnv", None),
 )
 
 #: (name, PettingZoo ParallelEnv factory) — multi-agent scenarios, registered when pettingzoo is installed
