@@ -32,6 +32,11 @@ _FILTERS: dict[str, tuple[str, str]] = {
     "rff-cbf": ("wrappers.builders.collision:build_rff_cbf", "relaxed future-focused CBF (2.23) + speed CBFs"),
     "s-cbf": ("wrappers.builders.stochastic:build_s_cbf", "stochastic CBF-QP (5.6): generator ≤ −αB + β, risk bound (5.7)"),
     "ra-cbf": ("wrappers.builders.stochastic:build_ra_cbf", "risk-aware CBF-QP (5.12)–(5.13): risk ≤ ρ_d over [0, T] [cascaded levels, Thm 5.4]"),
+    "koopman-robust": ("wrappers.builders.koopman:plan_koopman_robust", "robust CBF (4.48) on the FxT Koopman-generator estimate (4.39), bound ξ(t) (4.43)"),
+    "koopman-robust-adaptive": ("wrappers.builders.koopman:plan_koopman_robust_adaptive", "robust-adaptive CBF (4.51) on the FxT Koopman-generator estimate (4.39)"),
+    "koopman-naive": ("wrappers.builders.koopman:plan_koopman_naive", "CBF with the FxT Koopman estimate d̂ (4.41) taken as exact (§4.4.2)"),
+    "dd-km": ("wrappers.builders.koopman:plan_dd_km", "CBF with d̂ from the data-driven Koopman matrix (EDMD [119], (4.25), (4.27)), taken as exact"),
+    "dd-kg": ("wrappers.builders.koopman:plan_dd_kg", "CBF with d̂ from EDMD on the Koopman generator ([122], (4.26)), taken as exact"),
 }
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from safe_envs.constraints.base import Constraint
-from safe_envs.constraints.future_focused import Horizon, future_focused_terms
+from safe_envs.constraints.future_focused import Horizon, _ff_scalar, future_focused_terms
 from safe_envs.errors import ConfigError
 
 
@@ -75,6 +75,16 @@ class FutureFocusedCircle(Constraint):
 
     def _terms(self, x):
         return future_focused_terms(self.base.relative_position(x), self.base.relative_velocity(x), self.base.radius, self.horizon)
+
+    def value_and_grad(self, t: float, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """(h_τ̂, ∂h_τ̂/∂z) at one state, on floats (the same kernel (2.17)–(2.19) as the array path)."""
+        i, j = self.base.position
+        k, l = self.base.velocity
+        cx, cy = float(self.base.center[0]), float(self.base.center[1])
+        h, h_xi, h_nu, *_ = _ff_scalar(float(x[i]) - cx, float(x[j]) - cy, float(x[k]), float(x[l]), self.base.radius**2, self.horizon)
+        grad = np.zeros(len(x))
+        grad[i], grad[j], grad[k], grad[l] = h_xi[0], h_xi[1], h_nu[0], h_nu[1]
+        return h, grad
 
     def value(self, t, x):
         return self._terms(x)[0]

@@ -1,0 +1,89 @@
+"""CBF conditions on a Koopman disturbance estimate d̂ (thesis §4.3) for plants (4.28).
+
+For each barrier h (the future-focused form (2.17) of a static-circle constraint, or any
+relative-degree-1 constraint) and the estimator's d̂(x) and bound ξ(t) (‖d − d̂‖∞ ≤ ξ):
+
+* ``"naive"`` — d̂ taken as exact:  L_f h + L_g h u + ∂h/∂x d̂ ≥ −α(h)   (the literature's
+  Koopman CBF, the DD-KM / DD-KG controllers of §4.4.2);
+* ``"robust"`` — (4.48): L_f h + L_g h u + ∂h/∂x d̂ − b_c(t) ≥ −α(h), b_c = |∂h/∂x| ξ(t)·1 (4.49);
+* ``"robust-adaptive"`` — (4.51) on h_r = h − ½ξᵀΩ⁻¹ξ, ξ = ξ(t)·1 (4.50):
+  L_f h + L_g h u + ∂h/∂x d̂ − Tr(Ω⁻¹)ξξ̇ − b_c(t) ≥ −α(h_r), Ω diagonal (so ξᵀΩ⁻¹ξ = Tr(Ω⁻¹)ξ²).
+  The ∂h/∂x d̂ term is kept as in the proof of Theorem 4.3 (the printed (4.51) folds it into r).
+
+With ``estimator=None`` d̂ = 0 (the nominal model only).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from safe_envs.constraints.future_focused import Horizon
+from safe_envs.constraints.static_obstacle import CircleExterior
+from safe_envs.errors import ConfigError
+from wrappers.cbf.base import Condition, ConditionRows, StepContext
+from wrappers.cbf.class_k import ClassK, Linear
+
+MODES = ("naive", "robust", "robust-adaptive")
+
+
+def koopman_barriers(spec, horizon: Horizon, names: Sequence[str] | None = None) -> tuple:
+    """The barriers the conditions use: the FF form (2.17) of each :class:`CircleExterior`, and
+    relative-degree-1 constraints as they are. Anything else is a :class:`ConfigError`."""
+    chosen = spec.constraints if names is None else tuple(spec.constraint(n) for n in names)
+    out = []
+    for c in chosen:
+        if isinstance(c, CircleExterior):
+            out.append(c.future_focused(horizon))
+        elif c.relative_degree == 1:
+            out.append(c)
+        else:
+            raise ConfigError(f"constraint {c.name} has relative degree {c.relative_degree} and no future-focused form")
+    if not out:
+        raise ConfigError("no constraints to guard")
+    return tuple(out)
+
+
+class KoopmanCBF(Condition):
+    """One row per barrier: L_g h·u ≥ −(L_f h + ∂h/∂x d̂ − robustness + α(h or h_r))."""
+
+    def __init__(self, barriers: Sequence, estimator=None, mode: str = "naive", alpha: ClassK | None = None, omega=1e6) -> None:
+        if mode not in MODES:
+            raise ConfigError(f"Koopman CBF mode must be one of {MODES}, got {mode!r}")
+        if mode != "naive" and (estimator is None or not hasattr(estimator, "bound")):
+            raise ConfigError(f"the {mode} Koopman CBF needs an estimator with an error bound ξ(t)")
+        omega = np.atleast_1d(np.asarray(omega, dtype=float))
+        if np.any(omega <= 0):
+            raise ConfigError(f"Ω must be positive definite (diagonal), got {omega}")
+        self.barriers = tuple(barriers)
+        self.estimator, self.mode = estimator, mode
+        self.alpha = alpha if alpha is not None else Linear(1.0)
+        self._omega = omega
+        self.name = f"koopman-{mode}"
+        self._labels = tuple(f"{self.name}:{b.name}" for b in self.barriers)
+
+    def bind(self, spec) -> None:
+        n = spec.model.state_dim
+        if self._omega.size not in (1, n):
+            raise ConfigError(f"Ω must be a scalar or {n} diagonal entries, got {self._omega.size}")
+        self._trace_omega_inv = float(np.sum(1.0 / np.broadcast_to(self._omega, (n,))))
+
+    def rows(self, ctx: StepContext) -> ConditionRows:
+        t, x = ctx.t, ctx.x
+        terms = [b.value_and_grad(t, x) if hasattr(b, "value_and_grad") else (float(b.value(t, x)), b.grad(t, x)) for b in self.barriers]
+        h = np.array([v for v, _ in terms])
+        grads = np.array([g for _, g in terms])
+        drift = grads @ ctx.f
+        if self.estimator is not None:
+            drift = drift + grads @ self.estimator.disturbance(x)
+        values = h
+        if self.mode != "naive":
+            xi, xi_rate = self.estimator.bound(t, x)
+            drift = drift - np.abs(grads).sum(axis=1) * xi  # b_c(t) (4.49)
+            if self.mode == "robust-adaptive":
+                values = h - 0.5 * self._trace_omega_inv * xi * xi  # h_r (4.50)
+                drift = drift - self._trace_omega_inv * xi * xi_rate
+        return ConditionRows(
+            A_u=grads @ ctx.g, A_z=np.zeros((len(h), 0)), b=-(drift + self.alpha(values)), labels=self._labels, values=values
+        )
