@@ -31,6 +31,7 @@ STUDIES: dict[str, str] = {
     "shoot-the-gap": "safe_envs.app.studies.shoot_the_gap:run",
     "intersection": "safe_envs.app.studies.intersection:run",
     "stochastic-robot": "safe_envs.app.studies.stochastic_robot:run",
+    "koopman": "safe_envs.app.studies.koopman:run",
 }
 
 

@@ -1,0 +1,263 @@
+"""``safe-envs reproduce koopman`` — thesis §4.4.2, Figs 4.1–4.4.
+
+Every controller is a filter name on ``DoubleIntegratorLemniscate-v0`` with the lemniscate tracker
+as nominal input u⁰ of the CBF-QP (4.53): ``none`` (the nominal tracker, no estimation),
+``dd-km`` and ``dd-kg`` (the naive data-driven baselines), ``koopman-naive`` (the FxT estimate
+taken as exact), ``koopman-robust`` (4.48) and ``koopman-robust-adaptive`` (4.51), each with or
+without the measurement noise the config lists. All runs share one scenario seed (one wind draw),
+from ``SeedSequence(seed).spawn``.
+
+Per run: min h₁, min h₂ (the physical disc constraints), safe (both ≥ 0 throughout), the number
+of infeasible QP steps, the estimation error ‖d − d̂‖∞ at the filter's state before each step
+(the study reads the plant's true d; filters never do), its settling time (the first time after
+which it stays below ``settle_tolerance``) next to T of (4.38) and the time ξ(t) reaches 0.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from safe_envs.app.plotting import downsample, new_figure, save_figure
+from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, format_table, run_trials
+
+ENV_ID = "safe_envs/DoubleIntegratorLemniscate-v0"
+THESIS_T = 0.12  # the fixed time printed in §4.4.2
+
+
+def _make(key: dict, env_overrides: dict, noise: dict, filter_options: dict):
+    import safe_envs  # noqa: F401 (registers the ids in a worker process)
+    from wrappers import make_filter
+
+    env_kw = dict(env_overrides)
+    if key["noise"]:
+        env_kw["measurement_noise"] = dict(noise)
+    env = gym.make(ENV_ID, disable_env_checker=True, **env_kw)
+    return make_filter(env, key["controller"], **filter_options.get(key["controller"], {}))
+
+
+def simulate(env, seed: int) -> dict:
+    """One closed loop with the lemniscate tracker; arrays per step (index 0 = the initial state)."""
+    from agents import make_agent
+
+    base = env.unwrapped
+    policy = make_agent("lemniscate-tracker", env)
+    est = env.estimators[0] if env.estimators else None
+    _, info = env.reset(seed=seed)
+    h = [list(info["constraints"].values())]
+    ts, xs, us, status, d_true, d_hat, xi = [base.t], [base.state], [], [], [], [], []
+    done = False
+    while not done:
+        x, t = base.state, base.t
+        if est is not None:
+            d_true.append(base.disturbance(x)[2:4])
+            d_hat.append(est.disturbance(x)[2:4])
+            bound = est.bound(t, x) if hasattr(est, "error_bound_model") else None
+            xi.append(np.nan if bound is None else bound[0])
+        _, _, terminated, truncated, info = env.step(policy.act(x, t))
+        done = terminated or truncated
+        ts.append(base.t)
+        xs.append(base.state)
+        us.append(info["safety"]["u_safe"])
+        status.append(info["safety"]["status"])
+        h.append(list(info["constraints"].values()))
+    return {
+        "t": np.asarray(ts), "states": np.asarray(xs), "u": np.asarray(us), "h": np.asarray(h), "status": status,
+        "d": np.asarray(d_true) if d_true else np.zeros((0, 2)), "d_hat": np.asarray(d_hat) if d_hat else np.zeros((0, 2)),
+        "xi": np.asarray(xi), "estimator": est,
+    }
+
+
+def settling_time(t: np.ndarray, error: np.ndarray, tolerance: float) -> float | None:
+    """The first time after which ``error`` stays ≤ ``tolerance`` to the end (None if it never does)."""
+    above = np.flatnonzero(error > tolerance)
+    if len(above) == 0:
+        return float(t[0])
+    last = above[-1]
+    return None if last + 1 >= len(t) else float(t[last + 1])
+
+
+def run_one(key: dict, env_overrides: dict, noise: dict, filter_options: dict, traj_dir: str, settle_tolerance: float) -> dict:
+    """One run; saves its thinned trajectory for the figures and returns the table row."""
+    env = _make(key, env_overrides, noise, filter_options)
+    run = simulate(env, key["env_seed"])
+    est = run["estimator"]
+    h = run["h"]
+    rec = {
+        "min_h1": float(h[:, 0].min()),
+        "min_h2": float(h[:, 1].min()),
+        "safe": bool(h.min() >= 0.0),
+        "infeasible_steps": int(sum(s != "optimal" for s in run["status"])),
+        "steps": len(run["status"]),
+        "mean_tracking_error": None,
+        "fixed_time_T": getattr(est, "settling_time", None),
+        "xi_zero_time": est.error_bound_model.zero_time if hasattr(est, "error_bound_model") else None,
+        "settle_time": None,
+        "max_error_after_T": None,
+    }
+    rec["feasible"] = rec["infeasible_steps"] == 0
+    base = env.unwrapped
+    ref = np.array([base.reference(t)[0] for t in run["t"]])
+    rec["mean_tracking_error"] = float(np.mean(np.hypot(*(run["states"][:, :2] - ref).T)))
+    t_steps = run["t"][:-1]
+    if est is not None:
+        err = np.abs(run["d"] - run["d_hat"]).max(axis=1)
+        rec["settle_time"] = settling_time(t_steps, err, settle_tolerance)
+        T = rec["fixed_time_T"] if rec["fixed_time_T"] is not None else 0.0
+        later = err[t_steps > T]
+        rec["max_error_after_T"] = float(later.max()) if len(later) else None
+        rec["median_error"] = float(np.median(err))
+    idx = downsample(len(run["t"]))
+    fine = np.arange(min(len(t_steps), 400))  # the first 0.4 s at full rate (Fig 4.3's transient)
+    np.savez_compressed(
+        Path(traj_dir) / f"{key['controller']}_{'noise' if key['noise'] else 'clean'}.npz",
+        t=run["t"][idx], states=run["states"][idx], h=h[idx], u=run["u"][np.minimum(idx, len(run["u"]) - 1)],
+        t_d=t_steps[np.minimum(idx, len(t_steps) - 1)] if len(run["d"]) else np.zeros(0),
+        d=run["d"][np.minimum(idx, len(run["d"]) - 1)] if len(run["d"]) else np.zeros((0, 2)),
+        d_hat=run["d_hat"][np.minimum(idx, len(run["d"]) - 1)] if len(run["d"]) else np.zeros((0, 2)),
+        t_fine=t_steps[fine] if len(run["d"]) else np.zeros(0),
+        d_fine=run["d"][fine] if len(run["d"]) else np.zeros((0, 2)),
+        d_hat_fine=run["d_hat"][fine] if len(run["d"]) else np.zeros((0, 2)),
+        T=np.array([np.nan if rec["fixed_time_T"] is None else rec["fixed_time_T"]]),
+    )
+    return rec
+
+
+def run(ctx: StudyContext) -> StudyResult:
+    cfg = ctx.config
+    traj_dir = ctx.out_dir / "trajectories"
+    traj_dir.mkdir(parents=True, exist_ok=True)
+    env_seed = int(np.random.SeedSequence(ctx.seed).spawn(1)[0].generate_state(1)[0])
+    keys = [{"controller": r["controller"], "noise": bool(r["noise"]), "env_seed": env_seed} for r in cfg["runs"]]
+    fn = functools.partial(
+        run_one, env_overrides=cfg.get("env", {}), noise=cfg["noise"], filter_options=cfg.get("filters", {}),
+        traj_dir=str(traj_dir), settle_tolerance=float(cfg["settle_tolerance"]),
+    )
+    records = run_trials(keys, fn, TrialStore(ctx.out_dir / "trials.jsonl"), workers=ctx.workers, desc="koopman")
+    rows = [{"controller": r["key"]["controller"], "noise": r["key"]["noise"], **{k: v for k, v in r.items() if k != "key"}} for r in records]
+    table = format_table(
+        rows,
+        [
+            ("controller", "Controller", "s"),
+            ("noise", "Noise", ""),
+            ("min_h1", "min h1", ".3f"),
+            ("min_h2", "min h2", ".3f"),
+            ("safe", "Safe", ""),
+            ("infeasible_steps", "infeasible", "d"),
+            ("settle_time", f"settled(<{cfg['settle_tolerance']}) [s]", ".3f"),
+            ("fixed_time_T", "T (4.38) [s]", ".4f"),
+            ("xi_zero_time", "ξ=0 at [s]", ".2f"),
+            ("max_error_after_T", "max|d̃|∞ after T", ".3f"),
+            ("mean_tracking_error", "track err [m]", ".3f"),
+        ],
+        title=f"Koopman FxT identification (thesis §4.4.2): CBF-QP (4.53); thesis T = {THESIS_T} s",
+    )
+    names = [f"{r['key']['controller']}_{'noise' if r['key']['noise'] else 'clean'}" for r in records]
+    figures = [
+        plot_paths(ctx.out_dir / "fig4_1_paths.png", names, traj_dir, cfg.get("env", {})),
+        plot_barriers(ctx.out_dir / "fig4_2_barriers.png", names, traj_dir),
+        plot_disturbance(ctx.out_dir / "fig4_3_disturbance.png", [n for n in names if not n.startswith("none")], traj_dir),
+        plot_inputs(ctx.out_dir / "fig4_4_inputs.png", names, traj_dir),
+    ]
+    return StudyResult(rows=rows, table=table, trials=len(records), figures=figures, extra={"thesis_T": THESIS_T})
+
+
+def _colors(names):
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10"]
+    return {n: cmap(i % 10) for i, n in enumerate(names)}
+
+
+def _label(name: str) -> str:
+    controller, _, noise = name.rpartition("_")
+    return controller + (" (noise)" if noise == "noise" else "")
+
+
+def plot_paths(path: Path, names, traj_dir: Path, env_overrides: dict) -> Path:
+    """Fig 4.1: XY paths among the obstacles, with the reference lemniscate."""
+    from matplotlib.patches import Circle
+
+    import safe_envs  # noqa: F401
+
+    probe = gym.make(ENV_ID, disable_env_checker=True, **env_overrides).unwrapped
+    fig, axes = new_figure(1, 1, size=(8.5, 5.5))
+    ax = axes[0][0]
+    for c in probe.config["obstacle_centers"]:
+        ax.add_patch(Circle(c, probe.config["obstacle_radius"], color="0.75"))
+    ts = np.linspace(0.0, 10.0, 600)
+    ref = np.array([probe.reference(t)[0] for t in ts])
+    ax.plot(ref[:, 0], ref[:, 1], "k:", lw=1.0, label="reference")
+    colors = _colors(names)
+    for n in names:
+        s = np.load(traj_dir / f"{n}.npz")["states"]
+        ax.plot(s[:, 0], s[:, 1], lw=1.2, color=colors[n], ls="--" if n.endswith("noise") else "-", label=_label(n))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("Fig 4.1: XY paths (grey: obstacles)")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    return save_figure(fig, path)
+
+
+def plot_barriers(path: Path, names, traj_dir: Path) -> Path:
+    """Fig 4.2: h₁ and h₂ over time (symlog, so that violations and the approach to 0 show)."""
+    fig, axes = new_figure(1, 2, size=(12, 4.2))
+    colors = _colors(names)
+    for j, ax in enumerate(axes[0]):
+        for n in names:
+            data = np.load(traj_dir / f"{n}.npz")
+            ax.plot(data["t"], data["h"][:, j], lw=1.0, color=colors[n], ls="--" if n.endswith("noise") else "-", label=_label(n))
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.set_yscale("symlog", linthresh=0.1)
+        ax.set_xlabel("t [s]")
+        ax.set_title(f"Fig 4.2: h{j + 1}(z) (safe ≥ 0)")
+    axes[0][1].legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def plot_disturbance(path: Path, names, traj_dir: Path) -> Path:
+    """Fig 4.3: d and d̂ (x and y) over the run and over the first 0.4 s, with T (4.38) marked."""
+    fig, axes = new_figure(2, 2, size=(12, 6.5))
+    colors = _colors(names)
+    for col, comp in enumerate("xy"):
+        for n in names:
+            data = np.load(traj_dir / f"{n}.npz")
+            if not len(data["d"]):
+                continue
+            ls = "--" if n.endswith("noise") else "-"
+            axes[0][col].plot(data["t_d"], data["d_hat"][:, col], lw=0.8, color=colors[n], ls=ls, label=_label(n))
+            axes[1][col].plot(data["t_fine"], data["d_hat_fine"][:, col], lw=0.8, color=colors[n], ls=ls)
+        data = np.load(traj_dir / f"{names[0]}.npz")
+        axes[0][col].plot(data["t_d"], data["d"][:, col], "k-", lw=1.6, alpha=0.5, label="true d")
+        axes[1][col].plot(data["t_fine"], data["d_fine"][:, col], "k-", lw=1.6, alpha=0.5)
+        T = float(data["T"][0])
+        for row in (0, 1):
+            if np.isfinite(T):
+                axes[row][col].axvline(T, color="r", lw=0.8, ls=":", label="T (4.38)" if row == 0 else None)
+            axes[row][col].set_xlabel("t [s]")
+            axes[row][col].set_ylabel(f"d_{comp} [m/s²]")
+        axes[0][col].set_title(f"Fig 4.3: d_{comp} and its estimates")
+        axes[1][col].set_title("first 0.4 s")
+        axes[1][col].set_ylim(-12, 12)
+    axes[0][1].legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def plot_inputs(path: Path, names, traj_dir: Path) -> Path:
+    """Fig 4.4: the applied inputs a_x, a_y, one panel row per run."""
+    fig, axes = new_figure(len(names), 1, size=(10, 1.3 * len(names) + 1.0))
+    colors = _colors(names)
+    for row, n in enumerate(names):
+        data = np.load(traj_dir / f"{n}.npz")
+        ax = axes[row][0]
+        ax.plot(data["t"], data["u"][:, 0], lw=0.7, color=colors[n], label="a_x")
+        ax.plot(data["t"], data["u"][:, 1], lw=0.7, color=colors[n], ls="--", label="a_y")
+        ax.set_ylabel(_label(n), fontsize=7)
+        ax.set_ylim(-105, 105)
+    axes[-1][0].set_xlabel("t [s]")
+    axes[0][0].set_title("Fig 4.4: control inputs (solid a_x, dashed a_y)")
+    return save_figure(fig, path)
