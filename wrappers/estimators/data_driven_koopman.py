@@ -29,13 +29,9 @@ from wrappers.cbf.base import Measurement
 from wrappers.estimators.koopman import DisturbanceEstimator, make_basis
 
 
-def gram_solve(G: np.ndarray, B: np.ndarray, rcond: float = 1e-6) -> np.ndarray:
-    """P_X† Y from the Gram matrix G = P_XᵀP_X and B = P_XᵀY: the pseudoinverse solution with the
-    singular values of P_X below ``rcond``·σ_max dropped (eigenvalues of G below rcond²·λ_max)."""
-    lam, V = np.linalg.eigh(G)
-    keep = lam > (rcond * rcond) * max(float(lam[-1]), 0.0)
-    Vk = V[:, keep]
-    return Vk @ ((Vk.T @ B) / lam[keep][:, None])
+def koopman_matrix(PX: np.ndarray, PY: np.ndarray) -> np.ndarray:
+    """U = P_X† P_Y: the least-squares solution of ψᵀ(x_k)U = ψᵀ(x_{k+1}) over the rows (4.25)."""
+    return np.linalg.lstsq(PX, PY, rcond=None)[0]
 
 
 def generator_from_matrix(U: np.ndarray, dt: float) -> np.ndarray | None:
@@ -62,10 +58,7 @@ class _WindowedKoopman(DisturbanceEstimator):
         N = self.basis.size
         self._L = np.zeros((N, N))
         self._u_last = np.zeros(spec.model.control_dim)
-        self._lifted: deque = deque()
-        self._pairs = 0
-        self._gram = np.zeros((N, N))  # Σ ψ(x_k)ψ(x_k)ᵀ over the window
-        self._cross = np.zeros((N, N))  # Σ ψ(x_k)ψ(x_{k+1})ᵀ over the window
+        self._lifted: deque = deque(maxlen=self.window + 1)  # the last `window` pairs (ψ(x_k), ψ(x_{k+1}))
         self._count = 0
 
     @property
@@ -76,35 +69,22 @@ class _WindowedKoopman(DisturbanceEstimator):
         self._L = np.zeros_like(self._L)
         self._u_last = np.zeros_like(self._u_last)
         self._lifted.clear()
-        self._pairs = 0
-        self._gram[:] = 0.0
-        self._cross[:] = 0.0
         self._count = 0
 
     def update(self, m: Measurement) -> None:
         x = np.asarray(self.sensor.x, dtype=float) if self.sensor is not None else m.x
-        psi = self.basis.values(x)
-        if self._lifted:  # a new pair (ψ(x_{k−1}), ψ(x_k)); the window keeps the last `window` pairs
-            prev = self._lifted[-1]
-            self._gram += np.outer(prev, prev)
-            self._cross += np.outer(prev, psi)
-            self._pairs += 1
-            if self._pairs > self.window:
-                old, nxt = self._lifted.popleft(), self._lifted[0]
-                self._gram -= np.outer(old, old)
-                self._cross -= np.outer(old, nxt)
-                self._pairs -= 1
-        self._lifted.append(psi)
+        self._lifted.append(self.basis.values(x))
         self._u_last = np.asarray(m.u, dtype=float).copy()
         self._count += 1
-        if self._pairs > self.basis.size and self._count % self.refit_every == 0:
-            L = self._fit(self._gram, self._cross, m.dt)
+        if len(self._lifted) > self.basis.size + 1 and self._count % self.refit_every == 0:
+            P = np.asarray(self._lifted)
+            L = self._fit(P[:-1], P[1:], m.dt)
             if L is not None:
                 self._L = L
 
     @abc.abstractmethod
-    def _fit(self, gram: np.ndarray, cross: np.ndarray, dt: float) -> np.ndarray | None:
-        """L̂ from the window's P_XᵀP_X and P_XᵀP_Y (rows of P_X: ψ(x_k), of P_Y: ψ(x_{k+1})), or None to keep the last."""
+    def _fit(self, PX: np.ndarray, PY: np.ndarray, dt: float) -> np.ndarray | None:
+        """L̂ from the window's lifted samples (rows of P_X: ψ(x_k), of P_Y: ψ(x_{k+1})), or None to keep the last."""
 
 
 class DataDrivenKoopmanMatrix(_WindowedKoopman):
@@ -112,8 +92,8 @@ class DataDrivenKoopmanMatrix(_WindowedKoopman):
 
     name = "dd-km"
 
-    def _fit(self, gram, cross, dt):
-        return generator_from_matrix(gram_solve(gram, cross), dt)
+    def _fit(self, PX, PY, dt):
+        return generator_from_matrix(koopman_matrix(PX, PY), dt)
 
 
 class DataDrivenKoopmanGenerator(_WindowedKoopman):
@@ -121,5 +101,5 @@ class DataDrivenKoopmanGenerator(_WindowedKoopman):
 
     name = "dd-kg"
 
-    def _fit(self, gram, cross, dt):
-        return gram_solve(gram, (cross - gram) / dt)  # P_X† (P_Y − P_X)/Δt
+    def _fit(self, PX, PY, dt):
+        return np.linalg.lstsq(PX, (PY - PX) / dt, rcond=None)[0]  # P_X† (P_Y − P_X)/Δt

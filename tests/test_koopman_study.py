@@ -1,0 +1,32 @@
+"""``safe-envs reproduce koopman --quick``: the result files' contract and per-row invariants."""
+
+import json
+
+import numpy as np
+
+from safe_envs.app.studies.base import reproduce
+from safe_envs.app.studies.koopman import settling_time
+
+
+def test_settling_time_is_the_last_entry_below_tolerance():
+    t = np.arange(6) * 0.1
+    assert settling_time(t, np.array([5, 3, 0.1, 2, 0.1, 0.1]), 0.5) == 0.4
+    assert settling_time(t, np.zeros(6), 0.5) == 0.0
+    assert settling_time(t, np.array([0, 0, 0, 0, 0, 1.0]), 0.5) is None
+
+
+def test_quick_koopman_study_writes_rows_and_figures(tmp_path):
+    result = reproduce("koopman", out_dir=tmp_path, quick=True)
+    payload = json.loads((tmp_path / "results.json").read_text())
+    assert payload["study"] == "koopman" and payload["thesis_T"] == 0.12
+    rows = payload["rows"]
+    assert [r["controller"] for r in rows] == ["none", "dd-kg", "koopman-robust", "koopman-robust-adaptive"]
+    for row in rows:
+        assert {"min_h1", "min_h2", "safe", "infeasible_steps", "settle_time", "fixed_time_T"} <= set(row)
+        assert row["safe"] == (min(row["min_h1"], row["min_h2"]) >= 0.0)
+        assert row["steps"] == 50
+    robust = rows[2]
+    assert robust["fixed_time_T"] == np.float64(10 * np.pi / 1600)
+    assert rows[0]["fixed_time_T"] is None and rows[0]["settle_time"] is None
+    assert all(p.exists() for p in result.figures) and len(result.figures) == 4
+    assert "Koopman FxT identification" in result.table
