@@ -79,19 +79,19 @@ def test_future_focused_circle_derivatives():
 
 
 def _approach_states(rng, base, n):
-    """States 0.4–0.9 m outside obstacle 2, heading at it at 1–2.5 m/s, with both FF barriers ≥ 0.1."""
+    """States 0.4–0.9 m outside obstacle 2, closing in on it at 1–2.5 m/s, with both FF barriers ≥ 0.1."""
     from safe_envs.constraints.future_focused import Horizon
 
     ffs = [c.future_focused(Horizon()) for c in base.safety_spec.constraints]
+    c = np.asarray(base.config["obstacle_centers"][1])
     out = []
     while len(out) < n:
-        phi = rng.uniform(0, 2 * np.pi)
-        r = base.config["obstacle_radius"] + rng.uniform(0.4, 0.9)
-        c = np.asarray(base.config["obstacle_centers"][1])
-        p = c + r * np.array([np.cos(phi), np.sin(phi)])
-        v = -rng.uniform(1.0, 2.5) * np.array([np.cos(phi + rng.uniform(-0.5, 0.5)), np.sin(phi + rng.uniform(-0.5, 0.5))])
+        phi, heading = rng.uniform(0, 2 * np.pi, size=2)
+        radial = np.array([np.cos(phi), np.sin(phi)])
+        p = c + (base.config["obstacle_radius"] + rng.uniform(0.4, 0.9)) * radial
+        v = rng.uniform(1.0, 2.5) * np.array([np.cos(heading), np.sin(heading)])
         x = np.concatenate([p, v])
-        if min(float(f.value(0.0, x)) for f in ffs) >= 0.1:
+        if v @ radial < -0.3 and min(float(f.value(0.0, x)) for f in ffs) >= 0.1:
             out.append(x)
     return out
 
@@ -102,7 +102,7 @@ def test_robust_koopman_filters_keep_h_nonnegative_after_feasible_steps(name):
     step following a step whose QP was optimal."""
     rng = np.random.default_rng(7)
     probe = _env().unwrapped
-    for k, x0 in enumerate(_approach_states(rng, probe, 2)):
+    for k, x0 in enumerate(_approach_states(rng, probe, 4)):
         env = make_filter(_env(horizon=0.4), name, record_timing=False)
         env.reset(seed=100 + k, options={"initial_state": x0.tolist()})
         for _ in range(env.unwrapped.max_steps):

@@ -166,7 +166,7 @@ def test_dd_km_recovers_a_linear_systems_koopman_matrix_exactly():
     and L = log(U)/dt = diag(λ, 2λ, 0) exactly."""
     rates = np.array([-0.5, 0.3, -1.2, 0.8])
     dt = 0.1  # 5 s of one trajectory in the window: the 9 exponentials are numerically independent
-    est = DataDrivenKoopmanMatrix(SPEC, basis="monomial", window=50)
+    est = DataDrivenKoopmanMatrix(SPEC, basis="monomial", window=50, refit_every=60)  # one fit, on the full window
     _linear_run(est, rates, np.array([1.0, -2.0, 0.5, 1.5]), steps=60, dt=dt)
     np.testing.assert_allclose(est.generator, np.diag(np.concatenate([rates, 2 * rates, [0.0]])), atol=1e-6)
     # with L̂ = L the reconstruction (4.41) returns ẋ − f − g u: here d = Λx
