@@ -18,7 +18,12 @@ runs:
 # Gaussian measurement noise on x and ẋ (the thesis gives no level; docs/koopman.md §Parameters)
 noise: {state_std: 0.001, rate_std: 0.01}
 env: {}                # overrides of the env's default_config()
-filters: {}            # per-controller option overrides, e.g. {koopman-robust: {estimator_options: {basis: monomial}}}
+# per-controller option overrides, e.g. {koopman-robust: {estimator_options: {basis: monomial}}}.
+# The DD baselines refit every 10 steps (10 ms) instead of every step, to keep the study within
+# its time budget (a 500-sample least squares and a 16×16 matrix logarithm per fit)
+filters:
+  dd-km: {estimator_options: {refit_every: 10}}
+  dd-kg: {estimator_options: {refit_every: 10}}
 settle_tolerance: 0.5  # ‖d − d̂‖∞ [m/s²] (5 % of C) below which d̂ counts as settled
 quick:
   env: {horizon: 0.05}

@@ -37,7 +37,7 @@ def koopman_matrix(PX: np.ndarray, PY: np.ndarray) -> np.ndarray:
 def generator_from_matrix(U: np.ndarray, dt: float) -> np.ndarray | None:
     """L = log(U)/Δt (4.27), the real part of the principal logarithm; None if it does not exist."""
     with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # scipy's "logm result may be inaccurate" (err ~1e-12)
+        warnings.simplefilter("ignore")  # scipy: "logm result may be inaccurate", "input matrix is exactly singular"
         try:
             logU = scipy.linalg.logm(U)
         except (ValueError, np.linalg.LinAlgError):
