@@ -13,10 +13,12 @@ planar bodies with the second one fixed at c).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from safe_envs.constraints.base import Constraint
-from safe_envs.constraints.future_focused import Horizon, _ff_scalar, future_focused_terms
+from safe_envs.constraints.future_focused import Horizon, ff_components, future_focused_terms
 from safe_envs.errors import ConfigError
 
 
@@ -81,7 +83,7 @@ class FutureFocusedCircle(Constraint):
         i, j = self.base.position
         k, l = self.base.velocity
         cx, cy = float(self.base.center[0]), float(self.base.center[1])
-        h, h_xi, h_nu, *_ = _ff_scalar(float(x[i]) - cx, float(x[j]) - cy, float(x[k]), float(x[l]), self.base.radius**2, self.horizon)
+        h, h_xi, h_nu, *_ = ff_components(float(x[i]) - cx, float(x[j]) - cy, float(x[k]), float(x[l]), self.base.radius**2, self.horizon, math.tanh)
         grad = np.zeros(len(x))
         grad[i], grad[j], grad[k], grad[l] = h_xi[0], h_xi[1], h_nu[0], h_nu[1]
         return h, grad

@@ -24,8 +24,6 @@ from safe_envs.errors import ConfigError
 from wrappers.builders.adaptive import make_estimator
 from wrappers.cbf.class_k import Linear
 from wrappers.cbf.koopman import KoopmanCBF, koopman_barriers
-from wrappers.estimators.data_driven_koopman import DataDrivenKoopmanGenerator, DataDrivenKoopmanMatrix
-from wrappers.estimators.koopman import KoopmanGeneratorEstimator
 from wrappers.plan import FilterPlan, QPOptions, filter_target, qp_option_defaults, resolve_plan_options
 
 _HORIZON = {"tau_bar": 5.0, "k": 1000.0, "eps": 1e-3}
@@ -42,7 +40,7 @@ def _defaults(**extra: Any) -> dict[str, Any]:
     }
 
 
-def _plan(env, name: str, mode: str, estimator_cls, options: dict, extra: dict | None = None) -> FilterPlan:
+def _plan(env, name: str, mode: str, estimator: str, options: dict, extra: dict | None = None) -> FilterPlan:
     base = filter_target(env, name)
     spec = base.safety_spec
     if spec.model.has_regressor or spec.model.is_stochastic:
@@ -59,7 +57,7 @@ def _plan(env, name: str, mode: str, estimator_cls, options: dict, extra: dict |
     est_options = dict(opts["estimator_options"])
     if getattr(base, "measurement_noisy", False):
         est_options.setdefault("sensor", base.sensor)
-    estimator = make_estimator(estimator_cls, spec, {}, est_options, f"{name}.estimator_options")
+    estimator = make_estimator(estimator, spec, est_options, f"{name}.estimator_options")
     kwargs = {"omega": opts["omega"]} if "omega" in opts else {}
     cond = KoopmanCBF(barriers, estimator, mode, alpha=Linear(float(opts["alpha"])), **kwargs)
     return FilterPlan(name, (cond,), estimators=(estimator,), qp=QPOptions.from_options(opts))
@@ -67,24 +65,24 @@ def _plan(env, name: str, mode: str, estimator_cls, options: dict, extra: dict |
 
 def plan_koopman_robust(env, **options: Any) -> FilterPlan:
     """Robust CBF (4.48) with the FxT Koopman-generator identification (4.39), bound ξ(t) (4.43)."""
-    return _plan(env, "koopman-robust", "robust", KoopmanGeneratorEstimator, options)
+    return _plan(env, "koopman-robust", "robust", "koopman-fxts", options)
 
 
 def plan_koopman_robust_adaptive(env, **options: Any) -> FilterPlan:
     """Robust-adaptive CBF (4.51) on h_r = h − ½ξᵀΩ⁻¹ξ (4.50); ``omega`` = Ω's diagonal (default 1e6·I)."""
-    return _plan(env, "koopman-robust-adaptive", "robust-adaptive", KoopmanGeneratorEstimator, options, {"omega": 1e6})
+    return _plan(env, "koopman-robust-adaptive", "robust-adaptive", "koopman-fxts", options, {"omega": 1e6})
 
 
 def plan_koopman_naive(env, **options: Any) -> FilterPlan:
     """The FxT Koopman estimate d̂ taken as exact (no error bound)."""
-    return _plan(env, "koopman-naive", "naive", KoopmanGeneratorEstimator, options)
+    return _plan(env, "koopman-naive", "naive", "koopman-fxts", options)
 
 
 def plan_dd_km(env, **options: Any) -> FilterPlan:
     """DD-KM: d̂ from the EDMD Koopman matrix [119] on the last 500 samples, taken as exact."""
-    return _plan(env, "dd-km", "naive", DataDrivenKoopmanMatrix, options)
+    return _plan(env, "dd-km", "naive", "edmd-koopman-matrix", options)
 
 
 def plan_dd_kg(env, **options: Any) -> FilterPlan:
     """DD-KG: d̂ from EDMD on the Koopman generator [122] on the last 500 samples, taken as exact."""
-    return _plan(env, "dd-kg", "naive", DataDrivenKoopmanGenerator, options)
+    return _plan(env, "dd-kg", "naive", "edmd-koopman-generator", options)
