@@ -10,6 +10,9 @@ filter_facts:
       k: 1000.0
       eps: 0.001
     alpha: 1.0
+  exponential:
+    l0: 1.0
+    l1: 2.0
 filters: {}
 agent:
   name: lemniscate-tracker

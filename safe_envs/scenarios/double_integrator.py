@@ -96,6 +96,10 @@ class DoubleIntegratorLemniscateEnv(SafeControlEnv):
                 "filter_facts": {
                     # the FF-CBF form (2.17) of h_1, h_2 with the Chapter 2 horizon; α(h) = h (§4.4.2)
                     "koopman": {"horizon": {"tau_bar": 5.0, "k": 1000.0, "eps": 1e-3}, "alpha": 1.0},
+                    # the generic filters on the known model (no disturbance estimate): exponential CBF
+                    # rows ḧ + l1 ḣ + l0 h ≥ 0 on the relative-degree-2 discs, both roots at −1, i.e.
+                    # α(h) = h in both stages (docs/koopman.md §Parameters)
+                    "exponential": {"l0": 1.0, "l1": 2.0},
                 },
                 "agent": {"name": "lemniscate-tracker"},
             }
