@@ -20,6 +20,7 @@ GYM_ENVS: tuple[tuple[str, str, str | None], ...] = (
     ("HighwayMerge-v0", "safe_envs.scenarios.highway_merge:HighwayMergeEnv", None),
     ("QuadrotorLemniscate-v0", "safe_envs.scenarios.quadrotor:QuadrotorLemniscateEnv", None),
     ("Warehouse-v0", "safe_envs.scenarios.warehouse:WarehouseEnv", None),
+    ("DoubleIntegratorLemniscate-v0", "safe_envs.scenarios.double_integrator:DoubleIntegratorLemniscateEnv", None),
 )
 
 #: (name, PettingZoo ParallelEnv factory) — multi-agent scenarios, registered when pettingzoo is installed

@@ -36,6 +36,11 @@ for _name, _target, _description in (
     ("ra-cbf", "stochastic:plan_ra_cbf", "risk-aware CBF-QP (5.12)–(5.13): risk ≤ ρ_d over [0, T] [cascaded levels, Thm 5.4]"),
     ("ho-cbf", "consolidated:plan_ho_cbf", "input-constrained HO-CBF H = h − ḣ²/(2a_max) (Breeden & Panagou [168]) on relative-degree-2 constraints, levels 1–4 (§6.4.1.2)"),
     ("c-cbf", "consolidated:plan_c_cbf", "consolidated CBF-QP (6.46), H = 1 − Σe^{−w_i h_i} (6.18), weights by a named law (default predictor–corrector (6.35))"),
+    ("koopman-robust", "koopman:plan_koopman_robust", "robust CBF (4.48) on the FxT Koopman-generator estimate (4.39), bound ξ(t) (4.43)"),
+    ("koopman-robust-adaptive", "koopman:plan_koopman_robust_adaptive", "robust-adaptive CBF (4.51) on the FxT Koopman-generator estimate (4.39)"),
+    ("koopman-naive", "koopman:plan_koopman_naive", "CBF with the FxT Koopman estimate d̂ (4.41) taken as exact (§4.4.2)"),
+    ("dd-km", "koopman:plan_dd_km", "CBF with d̂ from the data-driven Koopman matrix (EDMD [119], (4.25), (4.27)), taken as exact"),
+    ("dd-kg", "koopman:plan_dd_kg", "CBF with d̂ from EDMD on the Koopman generator ([122], (4.26)), taken as exact"),
 ):
     FILTERS.register(_name, f"wrappers.builders.{_target}", _description)
 FILTERS.register("sp-cbf", "wrappers.builders.quadrotor:plan_sp_cbf", "quadrotor controller (3.62) with the state-predictor FxT estimator (3.26)-(3.35) [structure: thesis | cascaded-hocbf; adaptation: sp | none = 0-CW]")
@@ -54,6 +59,9 @@ for _name, _target, _fixed, _robust, _used_by, _description in (
     ("racbf-smid", "baselines:RaCBFAdaptation", {"smid": {}}, True, ("lsm",), "RaCBF adaptation with set-membership identification of Θ (Lopez et al. [198], LSM)"),
     ("acbf-clf-gradient", "baselines:CLFGradientAdaptation", {}, False, ("tay",), "aCLF gradient adaptation (Taylor & Ames [32], TAY)"),
     ("l1-piecewise-constant", "baselines:PiecewiseConstantDisturbanceEstimator", {}, False, ("zha",), "piecewise-constant disturbance estimate with error bound (Zhao et al. [87], ZHA)"),
+    ("koopman-fxts", "koopman:KoopmanGeneratorEstimator", {}, False, ("koopman-robust", "koopman-robust-adaptive", "koopman-naive"), "Koopman-generator FxT identification (4.39) of a disturbance d(x), reconstruction (4.41), bound ξ(t) (4.43)"),
+    ("edmd-koopman-matrix", "data_driven_koopman:DataDrivenKoopmanMatrix", {}, False, ("dd-km",), "EDMD Koopman matrix (4.25) on the last 500 samples, generator by (4.27) ([119], DD-KM)"),
+    ("edmd-koopman-generator", "data_driven_koopman:DataDrivenKoopmanGenerator", {}, False, ("dd-kg",), "EDMD on the Koopman generator (4.26) with finite differences of lifted states ([122], DD-KG)"),
 ):
     ESTIMATORS.register(_name, f"wrappers.estimators.{_target}", _description, fixed=_fixed, robust_adaptive=_robust, used_by=_used_by)
 ESTIMATORS.register("sp", "wrappers.estimators.state_predictor:StatePredictorEstimator", "state-predictor FxT law (3.26)-(3.35) with the quadrotor gains (§3.4.2.2), bound (3.33) + T_w and Theorem 4.1", fixed={}, robust_adaptive=True, used_by=("sp-cbf",))

@@ -42,6 +42,7 @@ STUDIES.register("quadrotor", "safe_envs.app.studies.quadrotor:run", "§3.4.2, �
 STUDIES.register("warehouse", "safe_envs.app.studies.warehouse:run", "§6.4.2.1, Figs 6.9–6.13: nominal scene + Monte Carlo, non-communicating C-CBF")
 STUDIES.register("intersection-author", "safe_envs.app.studies.intersection:run", "Tables 2.1–2.2 as the author's code computed them (configs/intersection-author.yaml)")
 STUDIES.register("intersection-ablation", "safe_envs.app.studies.intersection_ablation:run", "the intersection study with one author-code setting switched on per row")
+STUDIES.register("koopman", "safe_envs.app.studies.koopman:run", "§4.4.2, Figs 4.1–4.4: nominal, DD-KM, DD-KG, naive, robust, robust-adaptive Koopman CBFs")
 
 
 @dataclass
