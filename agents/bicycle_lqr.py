@@ -5,14 +5,14 @@ q* = [x*, y*, ẋ*, ẏ*], a planar double-integrator LQR gives μ = −K(ζ −
 
     [ω⁰, a⁰]ᵀ = S⁻¹ [μ_x + ẏψ̇,  μ_y − ẋψ̇]ᵀ,   ψ̇ = v tan β / l_r
 
-(the thesis prints ψ where ψ̇ is meant; SCENARIOS.md §10). S is invertible iff v ≠ 0; for
+(the thesis prints ψ where ψ̇ is meant; docs/sources.md §10). S is invertible iff v ≠ 0; for
 |v| < ε the law assigns ω⁰ = 0 and a⁰ = ‖μ‖ (thesis) — or ±‖μ‖ by whether μ points ahead
 (``signed_low_speed``, the author's code). The output is saturated to the input bounds.
 
 The reference comes from :meth:`BicycleLQRTracker.reference`, which subclasses override; the
 default seeks a fixed goal with the author's speed schedule v_d = v̄·min(1, ‖p − p_g‖/d) along
 the bearing to the goal and the state-dependent weight Q = min(q/(0.01 + ‖e‖²), q_max)·I₄
-(SCENARIOS.md §10).
+(docs/sources.md §10).
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ class BicycleLQRTracker(Policy):
         return self
 
     def reference(self, z: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """(q*, Q) for the goal-seeking reference of SCENARIOS.md §10."""
+        """(q*, Q) for the goal-seeking reference of docs/sources.md §10."""
         e = z[:2] - self._goal
         dist = float(np.hypot(e[0], e[1]))
         bearing = np.arctan2(-e[1], -e[0])

@@ -9,7 +9,7 @@
 * :class:`RouteLQRTracker` — the waypoint reference of the intersection: q* is the closest point
   of the vehicle's route with the desired velocity v_d(s)·(route tangent), so the LQR corrects
   the lateral offset and tracks the speed schedule. v_d is ``cruise_speed`` (7.5 m/s, the author's
-  average approach speed, SCENARIOS.md §2.2) on straight segments and ``turn_speed`` on the
+  average approach speed, docs/sources.md §2.2) on straight segments and ``turn_speed`` on the
   turning arc (2 m/s on the 1.5 m radius), approached with a constant deceleration
   ``turn_decel``; Q = diag(10, 10, 1, 1), R = I. The thesis gives no reference speeds or weights;
   these are our documented choices. ``curvature_feedforward`` (default on) adds the reference's

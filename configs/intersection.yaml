@@ -24,7 +24,7 @@ redraw_on_first_qp_failure: false
 qp_zero_target_vehicles: []         # [3]: uCost(4) = 0, vehicle 4's a pulled toward 0 in the shared QP
 non_communicating_vehicles: []      # [3]: nNon = 1, vehicle 4 solves its own QP
 # "stopped": all vehicles stopped for 3 s (§2.3.1, thesis); "timeout": a trial that reaches the
-# 20 s horizon without success (the author's simulate_monte_carlo.m, SCENARIOS.md §11 #10).
+# 20 s horizon without success (the author's simulate_monte_carlo.m, docs/sources.md §11 #10).
 deadlock_rule: stopped
 quick:
   trials: 3

@@ -1,4 +1,4 @@
-# The 5-rover lab experiment of thesis §2.3.2, run in simulation (SCENARIOS.md §2.7): a config of
+# The 5-rover lab experiment of thesis §2.3.2, run in simulation (docs/sources.md §2.7): a config of
 # Intersection-v0's free layout (no lanes). Each rover starts at −goal facing its goal and drives
 # through the shared centre with its own decentralized RFF-CBF-QP (2.7), u_i = [ω_i, a_i] both in the QP.
 #   gym:        gym.make("safe_envs/Intersection-v0", config="configs/rovers.yaml")

@@ -1,7 +1,7 @@
 # Thesis §3.4.1 "Shoot the Gap" comparative study (Table 3.1, Figs 3.1–3.4).
 # Scenario numbers (dynamics, ellipses, CLF, QP weights) are the env's default_config():
 # safe_envs/scenarios/shoot_the_gap.py; each controller's own gains are its builder's defaults
-# (wrappers/builders_adaptive.py, SCENARIOS.md §3.3–3.6). This file says what the study runs.
+# (wrappers/builders_adaptive.py, docs/sources.md §3.3–3.6). This file says what the study runs.
 study: shoot-the-gap
 seed: 0
 regressors: [full_rank, rank_deficient]

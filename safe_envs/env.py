@@ -110,7 +110,7 @@ class SafeControlEnv(gym.Env, abc.ABC):
         return {
             "dt": 0.01,
             "horizon": 10.0,  # seconds; the episode is truncated after horizon/dt steps
-            "integrator": "euler",  # the thesis code's choice (SCENARIOS.md §0.2)
+            "integrator": "euler",  # the thesis code's choice (docs/sources.md §0.2)
             "normalize_actions": False,
             "filter_facts": {},  # QP-level facts by condition-type group, read by filter plans (wrappers/plan.py)
             "filters": {},  # the user's per-filter options (by filter name); the env carries them, never reads them

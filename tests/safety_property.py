@@ -35,6 +35,9 @@ NO_GUARANTEE = {
     "none": "no safety conditions",
     "s-cbf": "stochastic CBF (5.6): a bound on the risk (5.7), not a sure guarantee; the plant noise is unbounded",
     "ra-cbf": "risk-aware CBF (5.12): risk ≤ ρ_d, not a sure guarantee; the plant noise is unbounded",
+    "koopman-naive": "takes the Koopman estimate d̂ (4.41) as exact: no error bound enters its rows (§4.4.2's naive baseline)",
+    "dd-km": "takes the EDMD estimate d̂ as exact (the data-driven baseline [119] of §4.4.2)",
+    "dd-kg": "takes the EDMD-generator estimate d̂ as exact (the data-driven baseline [122] of §4.4.2)",
 }
 
 
@@ -61,6 +64,20 @@ class PairCount:
 CERTAINTY_EQUIVALENT = ("cbf", "e-cbf", "ff-cbf", "rff-cbf")
 
 
+#: (env id, filter) pairs measured to lose the guarantee on this env, with the reason (docs/reliability.md)
+NO_GUARANTEE_ON = {
+    ("safe_envs/PotentialWell-v0", "c-cbf"): (
+        "measured: h < 0 after optimal QPs with the thesis's viability function (6.40) and P = 100I: at Δt = 0.01 the "
+        "corrector's full Newton steps violate Assumption 6.3 (docs/consolidated.md); the author's form is an option"
+    ),
+    ("safe_envs/Warehouse-v0", "c-cbf"): "the centralized C-CBF models the six non-responsive agents' inputs as zero; the env drives them",
+    ("safe_envs/Warehouse-v0", "nc-c-cbf"): (
+        "measured: constituents < 0 after optimal QPs from safe states (docs/warehouse.md): the sampled C-CBF at Δt = 0.05 "
+        "with the QP weight law, and the ten constituents of §6.4.2.1 let β reach ±π/2 where (6.55) is singular"
+    ),
+}
+
+
 def guarantee(env, filter_name: str) -> tuple[bool, str]:
     """Whether ``filter_name`` guarantees the safety of ``env``'s plant (and why not, if not).
 
@@ -68,6 +85,9 @@ def guarantee(env, filter_name: str) -> tuple[bool, str]:
     """
     if filter_name in NO_GUARANTEE:
         return False, NO_GUARANTEE[filter_name]
+    env_id = env.unwrapped.spec.id if env.unwrapped.spec is not None else None
+    if (env_id, filter_name) in NO_GUARANTEE_ON:
+        return False, NO_GUARANTEE_ON[(env_id, filter_name)]
     model = env.unwrapped.safety_spec.model
     if type(model).diffusion is not ControlAffineModel.diffusion:
         return False, "the plant has unbounded (Brownian) noise: no filter keeps it safe surely"

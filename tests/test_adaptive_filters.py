@@ -173,7 +173,7 @@ def test_quick_study_reproduces_with_the_issue_keys(tmp_path):
 
 def _authors_tay_qp(filt, t, x):
     """The author's TAY QP solved directly: min ½vᵀv + inner costs + Σ½p·δ_j² s.t. the inner rows on
-    v, lo − δ ≤ v ≤ hi + δ, δ ≥ δ_min, v free (SCENARIOS.md §3.3/§3.6)."""
+    v, lo − δ ≤ v ≤ hi + δ, δ ≥ δ_min, v free (docs/sources.md §3.3/§3.6)."""
     from wrappers.qp import make_solver
 
     soft = filt.conditions[0]

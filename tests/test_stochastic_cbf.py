@@ -138,7 +138,7 @@ def test_eta_analytic_and_empirical():
     spec = env.unwrapped.safety_spec
     barrier = StochasticBarrier(spec.constraints[0])
     sigma = 0.3 * 10 * 0.001
-    assert eta_analytic(barrier, spec.model) == pytest.approx(2 * sigma)  # SCENARIOS.md §11 #19: 0.006
+    assert eta_analytic(barrier, spec.model) == pytest.approx(2 * sigma)  # docs/sources.md §11 #19: 0.006
     assert eta_analytic(barrier, spec.model, 0.25) == pytest.approx(2 * sigma * 0.5)
     states = np.concatenate([run_episode(env, make_agent(None, env), seed=s).states for s in range(5)])
     empirical = eta_empirical(barrier, spec.model, states, (0.6, 1.0))

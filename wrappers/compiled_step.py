@@ -1,7 +1,7 @@
 """The SafetyFilter's compiled step: one fused Python function per filter, no numpy on the hot path.
 
 A numpy call on a tiny array costs 0.3–1 µs, and a generic Python loop over rows and coordinates
-about as much per element, while a whole CBF row is a few dozen multiplications (QP_SOLVERS.md §1,
+about as much per element, while a whole CBF row is a few dozen multiplications (docs/sources.md §Q1,
 §6). So when every condition states its rows in the declarative :class:`~wrappers.cbf.base.LieRow`
 form and the solver is ``"auto"``, ``"closed-form"`` or ``"daqp"``, the filter generates the source
 of one function for its exact dimensions and compiles it once. Per step that function

@@ -25,6 +25,7 @@ agent:
 well_position: 1.5616
 u_max: 1.0
 state_limit: 2.0
+divergence_limit: 10.0
 initial_state: 0.0
 reference_amplitude: 4.0
 reference_period: 5.0

@@ -14,7 +14,7 @@ Derivatives are exact (∂/∂ξ, ∂/∂ν incl. the τ̂ terms of (2.20)); the
 ṗ(z) and the model's drift gives ḣ = L_f h + L_g h·u, whose drift part holds the relative
 acceleration α of (2.20). The gradient of k0 is that of τ̂ where τ̂ − 1 > ε0 and zero where the
 max saturates (exact off the kink; ``Relaxation.saturated_rate="kept"`` keeps it, the author's
-code). ``relaxation="constant"`` gives the rover experiment's constant relaxation H = h_τ̂ + c·h0 (SCENARIOS.md §2.7).
+code). ``relaxation="constant"`` gives the rover experiment's constant relaxation H = h_τ̂ + c·h0 (docs/sources.md §2.7).
 
 * :func:`future_focused_terms` / :func:`relaxed_terms` — batched (ξ, ν) kernels.
 * :class:`FutureFocusedBarrier`, :class:`RelaxedFutureFocusedBarrier` — the barriers as
@@ -42,8 +42,8 @@ class Horizon:
     """Look-ahead τ̄ and the smooth-saturation shape k, ε of (2.18)–(2.19); thesis/code values."""
 
     tau_bar: float = 5.0  # τ̄ (§2.3.1)
-    k: float = 1000.0  # K_δ shape (SCENARIOS.md §0.3)
-    eps: float = 1e-3  # ε of (2.19) (SCENARIOS.md §0.3)
+    k: float = 1000.0  # K_δ shape (docs/sources.md §0.3)
+    eps: float = 1e-3  # ε of (2.19) (docs/sources.md §0.3)
 
     def __post_init__(self) -> None:
         if not (self.tau_bar > 0 and self.k > 0 and self.eps > 0):

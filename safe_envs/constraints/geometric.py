@@ -23,7 +23,7 @@ class EllipseExterior(Constraint):
         if len(self.indices) != 2 or self.center.shape != (2,) or self.inv_sq.shape != (2,):
             raise ValueError("EllipseExterior is planar: two indices, a 2-D center and two semi-axes")
         # plain floats: single-state evaluation is on the filter's hot path, where numpy calls on
-        # 2-element arrays cost more than the arithmetic (QP_SOLVERS.md §6)
+        # 2-element arrays cost more than the arithmetic (docs/sources.md §Q6)
         self._i, self._j = self.indices
         self._cx, self._cy = float(self.center[0]), float(self.center[1])
         self._kx, self._ky = float(self.inv_sq[0]), float(self.inv_sq[1])

@@ -3,7 +3,7 @@
 * :class:`SpeedEnvelope` — the thesis's h_s = (v_max − v)·v ≥ 0 (2.9): speed limit and no reversing
   in one function.
 * :class:`SpeedLimit` — h = v_max − v, and :class:`NoReverse` — h = v: the author's code's two
-  linear CBFs instead of the product (SCENARIOS.md §2.4, §11 #8).
+  linear CBFs instead of the product (docs/sources.md §2.4, §11 #8).
 
 All are relative degree 1 in the acceleration (v̇ = a).
 """
@@ -68,7 +68,7 @@ class SpeedEnvelope(_SpeedConstraint):
 
 
 class SpeedLimit(_SpeedConstraint):
-    """h = v_max − v (author's code, SCENARIOS.md §2.4)."""
+    """h = v_max − v (author's code, docs/sources.md §2.4)."""
 
     def __init__(self, name: str, index: int, v_max: float) -> None:
         super().__init__(name, index, v_max)
@@ -81,7 +81,7 @@ class SpeedLimit(_SpeedConstraint):
 
 
 class NoReverse(_SpeedConstraint):
-    """h = v (author's code, SCENARIOS.md §2.4)."""
+    """h = v (author's code, docs/sources.md §2.4)."""
 
     def value(self, t, x):
         v = self._speed(x)

@@ -8,7 +8,7 @@ State (thesis order) z = [x, y, ψ, β, v], input u = [ω, a]:
     β̇ = ω                             (2.8d)
     v̇ = a                             (2.8e)
 
-The thesis author's code orders the state [x, y, ψ, v, β] (SCENARIOS.md §0.1);
+The thesis author's code orders the state [x, y, ψ, v, β] (docs/sources.md §0.1);
 :func:`from_code_order` / :func:`to_code_order` convert.
 """
 

@@ -1,7 +1,7 @@
 """Fixed-step integrators for the simulated plants.
 
 ``dynamics(x, u)`` is any callable returning ẋ (batched or not). The thesis's published code used
-forward Euler everywhere (SCENARIOS.md §0.2), which is therefore every scenario's default.
+forward Euler everywhere (docs/sources.md §0.2), which is therefore every scenario's default.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ def euler_maruyama_step(
     With ``per_step_noise=False`` (proper Euler–Maruyama) the increment is σ(x)·√dt·N(0, I).
     With ``per_step_noise=True`` it is σ(x)·N(0, I), independent of dt: the convention of the
     thesis's published code, under which a σ such as 0.3·v_max·Δt is a per-step standard deviation
-    (SCENARIOS.md §0.2).
+    (docs/sources.md §0.2).
     """
     sigma = diffusion(x)
     xi = rng.standard_normal(sigma.shape[:-2] + sigma.shape[-1:])

@@ -6,7 +6,7 @@ z = [z_1 … z_p]),
     z = [x_1, y_1, ψ_1, β_1, v_1,  x_2, …,  v_N] ∈ ℝ^{5N},    u = [ω_1, a_1,  ω_2, a_2, …] ∈ ℝ^{2N},
 
 and agent i's block evolves by (2.8) independently of the others (2.1). Author's-code ordered
-joint vectors ([x, y, ψ, v, β] per agent, SCENARIOS.md §0.1) convert with
+joint vectors ([x, y, ψ, v, β] per agent, docs/sources.md §0.1) convert with
 :func:`joint_to_code_order` / :func:`joint_from_code_order`.
 """
 
@@ -38,7 +38,7 @@ def accel_indices(n_agents: int) -> list[int]:
 
 
 def joint_to_code_order(z: np.ndarray) -> np.ndarray:
-    """Thesis-ordered joint state → author's-code order, agent by agent (SCENARIOS.md §0.1)."""
+    """Thesis-ordered joint state → author's-code order, agent by agent (docs/sources.md §0.1)."""
     z = np.asarray(z, dtype=float)
     blocks = z.reshape(z.shape[:-1] + (-1, AGENT_STATE_DIM))
     return to_code_order(blocks).reshape(z.shape)

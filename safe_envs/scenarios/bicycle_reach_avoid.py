@@ -38,6 +38,8 @@ from safe_envs.spec import InputBounds, SafetySpec
 class BicycleReachAvoidEnv(SafeControlEnv):
     """``safe_envs/BicycleReachAvoid-v0``: observation z = [x, y, ψ, β, v], action u = [ω, a]."""
 
+    task_outcome_keys = ("goal_reached",)
+
     @classmethod
     def default_config(cls):
         config = super().default_config()

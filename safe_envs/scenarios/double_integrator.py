@@ -73,6 +73,8 @@ class DoubleIntegratorLemniscateEnv(SafeControlEnv):
     plots only — filters never read it), ``reference`` (p*(t)), ``tracking_error``.
     """
 
+    task_outcome_keys = ("collided",)
+
     @classmethod
     def default_config(cls):
         config = super().default_config()
@@ -182,6 +184,7 @@ class DoubleIntegratorLemniscateEnv(SafeControlEnv):
             "disturbance": self.disturbance(self._state)[2:4].tolist(),
             "reference": p.tolist(),
             "tracking_error": self._tracking_error(self._state, self.t),
+            "collided": any(h < 0.0 for h in self.safety_spec.values(self.t, self._state).values()),
         }
 
     def _draw(self, ax):

@@ -67,6 +67,8 @@ class HighwayMergeEnv(SafeControlEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
 
+    task_outcome_keys = ("merged", "collided", "off_road")
+
     @classmethod
     def default_config(cls) -> dict[str, Any]:
         config = super().default_config()

@@ -3,9 +3,9 @@
 Plant: N dynamic bicycles (2.8), joint state z = [z_1 … z_N], z_i = [x, y, ψ, β, v], joint control
 u = [ω_1, a_1, …, ω_N, a_N] (the action: all vehicles at once, i.e. the centralized setting of
 (2.26)–(2.28)); l_r = 1, forward Euler at Δt = 0.01 s, ψ wrapped to (−π, π], 20 s horizon
-(SCENARIOS.md §0.2, §2.1).
+(docs/sources.md §0.2, §2.1).
 
-Scene (§2.3.1, SCENARIOS.md §2.2): one lane per direction, lane width 3 m, right-hand traffic,
+Scene (§2.3.1, docs/sources.md §2.2): one lane per direction, lane width 3 m, right-hand traffic,
 speed limit v_max = 10 m/s, safe separation 2R = 2 m. ``scenario="straight"``: every vehicle goes
 straight (Table 2.1); ``"left_turn"``: vehicle ``turning_vehicle`` turns left (Table 2.2);
 ``routes`` sets every vehicle's route explicitly. ``n_vehicles`` (≤ 4, one per approach by
@@ -18,11 +18,11 @@ policy, which with β = 0 is constant velocity) are rejected and redrawn; ``info
 counts them.
 
 Free layout (``goals`` and ``initial_states`` given, no lanes): the 5-rover lab experiment of
-§2.3.2 in simulation (``configs/rovers.yaml``, SCENARIOS.md §2.7); a vehicle is done at its goal.
+§2.3.2 in simulation (``configs/rovers.yaml``, docs/sources.md §2.7); a vehicle is done at its goal.
 
 Safety spec: h0_ij (2.10) for every pair, and per vehicle the speed constraint (2.9)
 h_s = (v_max − v)v (``speed_constraint="product"``, thesis) or the author's two linear ones
-v_max − v and v (``"linear"``, SCENARIOS.md §11 #8). Input bounds |ω| ≤ ω̄ = π/2 (thesis; the
+v_max − v and v (``"linear"``, docs/sources.md §11 #8). Input bounds |ω| ≤ ω̄ = π/2 (thesis; the
 author's code clipped at 4π, §11 #3) and |a| ≤ ā = 9.81 (the code did not bound a in its QP, §11 #4:
 ``accel_max: 1000`` reproduces that).
 
@@ -81,17 +81,17 @@ class IntersectionEnv(SafeControlEnv):
         config.update(
             {
                 "dt": 0.01,  # Δt (§2.3.1)
-                "horizon": 20.0,  # s (SCENARIOS.md §2.1)
+                "horizon": 20.0,  # s (docs/sources.md §2.1)
                 "scenario": "straight",  # "straight" (Table 2.1) | "left_turn" (Table 2.2)
                 "n_vehicles": 4,
                 "approaches": None,  # default: the first n_vehicles of south, north, east, west (A1–A4)
                 "turning_vehicle": 0,  # the vehicle that turns left in "left_turn" (A1, northbound)
                 "routes": None,  # explicit per-vehicle routes: "straight" | "left" | "right"
-                "lane_width": 3.0,  # m (SCENARIOS.md §2.1)
+                "lane_width": 3.0,  # m (docs/sources.md §2.1)
                 "route_far": 225.0,  # m, how far routes run past the box (author's far² = 225)
                 "speed_limit": 10.0,  # v_max (§2.3.1)
                 "safe_radius": 1.0,  # R: 2R = 2 m (author's code; the thesis leaves R open, §11 #2)
-                "lr": 1.0,  # l_r = l_f = 1 (SCENARIOS.md §0.1)
+                "lr": 1.0,  # l_r = l_f = 1 (docs/sources.md §0.1)
                 "omega_max": math.pi / 2,  # ω̄ (§2.3.1); author's code 4π (§11 #3)
                 "accel_max": 9.81,  # ā (§2.3.1)
                 "d0": 12.0,  # initial distance (§2.3.1)
@@ -127,7 +127,7 @@ class IntersectionEnv(SafeControlEnv):
                     "r": 1.0,
                     "low_speed_eps": 0.1,
                     "signed_low_speed": False,  # thesis a⁰ = ‖μ‖ at low speed; True: the author's ±‖μ‖
-                    "goal_speed": 0.5,  # free layout (rovers): goal-seeking reference of SCENARIOS.md §10
+                    "goal_speed": 0.5,  # free layout (rovers): goal-seeking reference of docs/sources.md §10
                     "slow_down_distance": 4.0,
                     "q_gain": 4.0,
                     "q_max": 40.0,
@@ -357,7 +357,7 @@ class IntersectionEnv(SafeControlEnv):
         return self.safety_spec.model.xdot(x, u)
 
     def _post_step(self, x):
-        # wrap ψ_i to (−π, π] (SCENARIOS.md §0.2)
+        # wrap ψ_i to (−π, π] (docs/sources.md §0.2)
         for k in range(PSI, self.n_vehicles * AGENT_STATE_DIM, AGENT_STATE_DIM):
             psi = x[k]
             if psi > math.pi:

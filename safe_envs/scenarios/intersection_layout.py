@@ -1,9 +1,9 @@
-"""Geometry of the unsignaled four-way intersection (thesis §2.1.3, §2.3.1; SCENARIOS.md §2.2).
+"""Geometry of the unsignaled four-way intersection (thesis §2.1.3, §2.3.1; docs/sources.md §2.2).
 
 One lane per direction, lane width w (3 m), right-hand traffic, origin at the centre of the box
 |x|, |y| ≤ w. Approach "south" drives north in the lane x = +w/2; the other approaches are that
 one rotated about the origin ("east" drives west at y = +w/2, "north" south at x = −w/2, "west"
-east at y = −w/2), matching the author's agents A1–A4 (SCENARIOS.md §2.2).
+east at y = −w/2), matching the author's agents A1–A4 (docs/sources.md §2.2).
 
 Routes are polylines of straight and circular segments, parameterized by arc length s:
 

@@ -11,7 +11,7 @@ horizon).
 :meth:`IntersectionParallelEnv.agent_env` gives the single-agent view a decentralized safety filter
 is built on (``wrappers.make_filter(parallel_env, name)``): the joint model, only the ego's
 constraints, and the ego's controls as the QP's free controls, the others' fixed (to zero: the
-agents do not communicate, SCENARIOS.md §2.7).
+agents do not communicate, docs/sources.md §2.7).
 """
 
 from __future__ import annotations

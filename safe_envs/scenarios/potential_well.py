@@ -54,8 +54,10 @@ class PotentialWellModel(ControlAffineModel):
 class PotentialWellEnv(SafeControlEnv):
     """``safe_envs/PotentialWell-v0``: track an unsafe sinusoid without falling into a well.
 
-    Observation: [x]. Action: u ∈ [−1, 1]. ``info["reference"]``: x*(t) after the step.
-    Truncated at ``horizon``; never terminated early.
+    Observation: [x]. Action: u ∈ [−1, 1]. ``info["reference"]``: x*(t) after the step;
+    ``info["diverged"]``: the state has fallen into a well past ``divergence_limit``, where the drift
+    x(e^{kx²} − 1) grows without bound (the episode terminates there; floats overflow soon after).
+    Truncated at ``horizon``.
     """
 
     @classmethod
@@ -68,6 +70,7 @@ class PotentialWellEnv(SafeControlEnv):
                 "well_position": 1.5616,  # p; k = ln 2 / p² (6.54)
                 "u_max": 1.0,  # 𝒰 = [−1, 1]
                 "state_limit": 2.0,  # h₁ = 2 − x, h₂ = x + 2
+                "divergence_limit": 10.0,  # |x| beyond which the state has fallen into a well: terminate
                 "initial_state": 0.0,  # x(0) = 0
                 "reference_amplitude": 4.0,  # x*(t) = 4 sin(2πt/5 + θ)
                 "reference_period": 5.0,
@@ -127,8 +130,16 @@ class PotentialWellEnv(SafeControlEnv):
     def _reward(self, x, u, x_next):
         return -self.dt * float(x_next[0] - self.reference(self.t + self.dt)) ** 2
 
+    task_outcome_keys = ("diverged",)
+
+    def _diverged(self, x) -> bool:
+        return bool(abs(float(x[0])) > float(self.config["divergence_limit"]))
+
+    def _terminated(self, x):
+        return self._diverged(x)
+
     def _extra_info(self):
-        return {"reference": self.reference(self.t)}
+        return {"reference": self.reference(self.t), "diverged": self._diverged(self._state)}
 
     def _draw(self, ax):
         traj = np.asarray(self._trajectory)[:, 0]

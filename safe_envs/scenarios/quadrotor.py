@@ -161,6 +161,8 @@ class QuadrotorLemniscateEnv(SafeControlEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
 
+    task_outcome_keys = ("tracking",)
+
     @classmethod
     def default_config(cls):
         config = super().default_config()

@@ -4,13 +4,13 @@ Dynamics (3.58):  ż = u + Δ(z)θ*,  z = [x, y],  u = [u_x, u_y],  |u_j| ≤ ū
 
 * full-rank regressor   Δ_F(z) = K_Δ·diag(1 + sin²(2πf₁x), 1 + cos²(2πf₂y)),  K_Δ = ū/3, f₁ = 1, f₂ = 4
 * rank-deficient        Δ_D(z) = k_D·[[−ax, −2ax], [−ax/2, −ax]],  a = ½,  k_D = 1 (thesis) or K_Δ (the
-  author's code scales Δ_D by K_Δ, SCENARIOS.md §11 #11: ``rank_deficient_gain``)
+  author's code scales Δ_D by K_Δ, docs/sources.md §11 #11: ``rank_deficient_gain``)
 
-True parameters θ* = (−1, 1), admissible set Θ = [−10, 10]² (SCENARIOS.md §3.1). The filter's
+True parameters θ* = (−1, 1), admissible set Θ = [−10, 10]² (docs/sources.md §3.1). The filter's
 known model has Δ but not θ*.
 
 Safe set: outside two ellipses (3.59) h_i(z) = ((x − x_i)/a₁)² + ((y − y_i)/a₂)² − 1 with
-a₁ = 1, a₂ = 4.99, centers (1, −6) and (1, 4): a vertical gap of 0.02 m at x = 1 (SCENARIOS.md §3.2).
+a₁ = 1, a₂ = 4.99, centers (1, −6) and (1, 4): a vertical gap of 0.02 m at x = 1 (docs/sources.md §3.2).
 
 Goal: the origin, with the CLF V(z) = K_V(x² + y²), K_V = 1 (§3.4.1.2).
 
@@ -121,7 +121,7 @@ class ShootTheGapEnv(SafeControlEnv):
         config = super().default_config()
         config.update(
             {
-                "dt": 1e-4,  # SCENARIOS.md §3.1 (the author's simulation step)
+                "dt": 1e-4,  # docs/sources.md §3.1 (the author's simulation step)
                 "horizon": 4.0,  # s, ibid.
                 "regressor": "full_rank",
                 "u_max": 2.5,

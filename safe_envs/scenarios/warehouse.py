@@ -105,6 +105,8 @@ class WarehouseEnv(SafeControlEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
+    task_outcome_keys = ("success", "collision")
+
     @classmethod
     def default_config(cls):
         config = super().default_config()

@@ -110,7 +110,7 @@ def plan_pro(env: gym.Env, **options: Any) -> FilterPlan:
 def plan_tay(env: gym.Env, **options: Any) -> FilterPlan:
     """TAY (Taylor & Ames [32]): aCBF rows on h_a (worst case over Θ) and an aCLF with θ̂̇ = Γ(∂V/∂x·Δ)ᵀ.
 
-    Two options reproduce the author's TAY code (SCENARIOS.md §3.6); the defaults are [32] with the
+    Two options reproduce the author's TAY code (docs/sources.md §3.6); the defaults are [32] with the
     thesis's QP (3.60):
 
     * ``input_relaxation`` (default None: 𝒰 hard, (3.60b)) = ``{"delta_min", "weight"}`` (unset

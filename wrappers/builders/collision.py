@@ -4,11 +4,11 @@ Each plans one QP with
 
 * the agent constraints (speed limit / no reversing, (2.28c)): zeroing CBF rows (2.4) with
   α_i = ``speed_alpha`` (10h, the author's speed-CBF gain), optionally the author's slack on the
-  linear speed-limit rows (``speed_slack: {max: 1.0, weight: 1.0}``, SCENARIOS.md §2.4);
+  linear speed-limit rows (``speed_slack: {max: 1.0, weight: 1.0}``, docs/sources.md §2.4);
 * one collision row per PairDistance constraint h0_ij (2.28d):
   ``e-cbf`` the exponential CBF on h0 (l0 = 10, l1 = √60, the "0-CBF" of §2.3.1),
   ``ff-cbf`` the FF-CBF (2.17) with α(h) = 10h, ``rff-cbf`` the RFF-CBF (2.23) with α0 = k0·h0,
-  k0 = 0.1·max(τ̂ − 1, 10⁻³); τ̄ = 5 s, k = 1000, ε = 10⁻³ (§2.3.1, SCENARIOS.md §0.3);
+  k0 = 0.1·max(τ̂ − 1, 10⁻³); τ̄ = 5 s, k = 1000, ε = 10⁻³ (§2.3.1, docs/sources.md §0.3);
   ``prediction: turning`` uses the turning-agent prediction of §2.2.2 (wrappers/cbf/turning.py).
 
 Which controls the QP decides is ``free_controls``, a QP fact the scenario publishes (the centralized
@@ -36,7 +36,7 @@ from wrappers.plan import FilterPlan, qp_option_defaults, resolve_plan_options
 
 def collision_defaults() -> dict[str, Any]:
     return {
-        "tau_bar": 5.0,  # τ̄ (§2.3.1); the author's later code used 4.0 (SCENARIOS.md §11 #7)
+        "tau_bar": 5.0,  # τ̄ (§2.3.1); the author's later code used 4.0 (docs/sources.md §11 #7)
         "k": 1000.0,  # K_δ shape (2.18)
         "eps": 1e-3,  # ε of (2.19)
         "alpha": "linear:10",  # α_ij(h) = 10h (§2.3.1)

@@ -1,5 +1,5 @@
 """Conditions of the Chapter 3 literature baselines that are not the robust-adaptive CBF itself
-(the formulas of the author's comparison code, SCENARIOS.md §3.6; LOP and LSM are
+(the formulas of the author's comparison code, docs/sources.md §3.6; LOP and LSM are
 :class:`~wrappers.cbf.robust_adaptive.RobustAdaptiveCBF` rows with a box-valued estimator).
 
 * :class:`AdaptiveBarrierCBF` — TAY [32] aCBF on the saturated barrier
@@ -12,7 +12,7 @@
       L_f V + L_g V·u + ∂V/∂x·d̂ ± ‖∂V/∂x‖γ ≤ δ₀ − c₁V^{1−1/μ} − c₂V^{1+1/μ}     (goal)
   The robust CLF adds +‖∂V/∂x‖γ (the worst case); ``clf_sign="code"`` subtracts it, as the
   author's code does (which relaxes the CLF instead).
-* :class:`SoftenedInputBounds` — the author's TAY code's softened input bounds (SCENARIOS.md §3.6),
+* :class:`SoftenedInputBounds` — the author's TAY code's softened input bounds (docs/sources.md §3.6),
   an option of the ``tay`` filter; the thesis's QP (3.60b) keeps 𝒰 hard (the default).
 """
 
@@ -37,7 +37,7 @@ def _bind(spec, names):
 
 
 class AdaptiveBarrierCBF(Condition):
-    """TAY's aCBF rows on h_a (see the module docstring); α_a = 1.3 (SCENARIOS.md §3.6)."""
+    """TAY's aCBF rows on h_a (see the module docstring); α_a = 1.3 (docs/sources.md §3.6)."""
 
     name = "acbf"
 
@@ -144,8 +144,8 @@ class DisturbanceRobustCLF(Condition):
 
 class SoftenedInputBounds(Condition):
     """The rows of ``conditions`` on a virtual input v that may leave 𝒰 at a price — the author's TAY
-    code's softened input bounds (SCENARIOS.md §3.6 "|u_j| ≤ u_max + δ_{j+2}"; the δ's are the slots
-    of the CBF relaxations of (3.60), δ_j ≥ 1 with weight p = 10, SCENARIOS.md §3.3):
+    code's softened input bounds (docs/sources.md §3.6 "|u_j| ≤ u_max + δ_{j+2}"; the δ's are the slots
+    of the CBF relaxations of (3.60), δ_j ≥ 1 with weight p = 10, docs/sources.md §3.3):
 
         min ½vᵀWv + Σ_j ½p·δ_j²   s.t.  inner rows on v,   lo_j − δ_j ≤ v_j ≤ hi_j + δ_j,  δ_j ≥ δ_min.
 

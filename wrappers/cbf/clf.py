@@ -3,7 +3,7 @@
     ∂V/∂t + L_f V + φ_V + L_g V·u ≤ δ₀ − c₁V^γ₁ − c₂V^γ₂,   δ₀ ≥ 0 penalized by ½q₀δ₀²,
 
 with γ₁ = 1 − 1/μ, γ₂ = 1 + 1/μ and c₁ = c₂ = πμ/(2T), which renders the goal fixed-time stable
-with settling time ≤ T when δ₀ = 0 (the FxT-CLF of [65]; SCENARIOS.md §3.3: T = 4, μ = 5).
+with settling time ≤ T when δ₀ = 0 (the FxT-CLF of [65]; docs/sources.md §3.3: T = 4, μ = 5).
 """
 
 from __future__ import annotations

@@ -395,6 +395,12 @@ class ConsolidatedCBF(Condition):
     def rows(self, ctx: StepContext) -> ConditionRows:
         if self.w is None:
             self.reset(ctx.t, ctx.x)
+        # far outside the safe set e^{−wh} overflows: the row comes out non-finite, the QP layer rejects
+        # it and the filter applies its fallback; observe() then leaves the weights as they are
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return self._rows(ctx)
+
+    def _rows(self, ctx: StepContext) -> ConditionRows:
         st = self.state(ctx.t, ctx.x, ctx.f, ctx.g, ctx.dt, self.w, ctx.free)
         rates = self.adaptation.rates(st)
         dHdw = st.grad_w
@@ -421,6 +427,8 @@ class ConsolidatedCBF(Condition):
         if self._last is None:
             return
         st, rates = self._last
+        if not (np.all(np.isfinite(rates.mu)) and np.all(np.isfinite(rates.nu))):
+            return  # a step the filter could not certify (non-finite row): keep w
         u = np.asarray(measurement.u, dtype=float)
         if st.jet.g_columns is not None:
             u = u[st.jet.g_columns]

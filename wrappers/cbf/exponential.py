@@ -6,7 +6,7 @@ For h(x) with L_g h = 0 (e.g. h0_ij (2.13) in the accelerations), the condition
 
 keeps h ≥ 0 when s² + l1 s + l0 is Hurwitz and the initial condition ḣ(0) + λh(0) ≥ 0 holds for its
 slower root (Nguyen & Sreenath's exponential CBF). The thesis's author implemented the "0-CBF" of
-Tables 2.1–2.2 this way with l0 = 10, l1 = √(6·l0) = √60 (SCENARIOS.md §2.4, §11 #5). With
+Tables 2.1–2.2 this way with l0 = 10, l1 = √(6·l0) = √60 (docs/sources.md §2.4, §11 #5). With
 x' = f(x) + g(x)u (f, g the filter's effective drift and free-control input matrix):
 
     L_f h    = ∇h·f

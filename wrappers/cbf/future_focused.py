@@ -40,7 +40,7 @@ class CollisionCBF(Condition):
 
     With all controls free this is the centralized row (2.28d) (both agents' inputs); with only
     the ego's controls free (the others fixed, e.g. to zero, in the drift) it is the decentralized
-    row (2.7c). ``alpha_mode="h0_scaled"`` uses α(h) = h0·h (the CDC-era code, SCENARIOS.md §11 #6)
+    row (2.7c). ``alpha_mode="h0_scaled"`` uses α(h) = h0·h (the CDC-era code, docs/sources.md §11 #6)
     instead of the class-K ``alpha`` (thesis α(h) = 10h).
 
     Evaluated for all pairs at once (:class:`~wrappers.cbf.pairs.PairGeometry`): bicycle bodies are

@@ -3,7 +3,7 @@
     L_f h + L_g h·u + s_i ≥ −α(h),   0 ≤ s_i ≤ s_max,   cost ½·w·s_i²
 
 The thesis's intersection code softened its linear speed-limit CBF this way with s ∈ [0, 1] and
-weight 1 (SCENARIOS.md §2.4, §11 #8); a slack bounded by s_max lets the speed exceed the limit only
+weight 1 (docs/sources.md §2.4, §11 #8); a slack bounded by s_max lets the speed exceed the limit only
 at a bounded rate (v̇ ≤ α(v_max − v) + s_max), unlike the unbounded "relax" fallback.
 """
 

@@ -3,7 +3,7 @@
 Given c = ∂φ/∂x · Δ(x) (a row over the p parameters), a treatment returns the scalar added to the
 Lie derivative L_f φ: the nominal value c·θ̂, or the worst case over the admissible box Θ
 (lowest for a barrier, highest for a Lyapunov function) — the purely robust "BLR" treatment of
-SCENARIOS.md §3.6. Adaptive treatments (Chapter 3 estimators) implement the same protocol.
+docs/sources.md §3.6. Adaptive treatments (Chapter 3 estimators) implement the same protocol.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Adaptation and identification laws of the Chapter 3 literature baselines (thesis Table 3.1).
 
 The thesis cites the methods and reports their outcomes; the formulas and numbers below are those
-of the author's comparison code (SCENARIOS.md §3.6), rewritten for the plant class (3.4)
+of the author's comparison code (docs/sources.md §3.6), rewritten for the plant class (3.4)
 ẋ = f + g u + Δ(x)θ*.
 
 * :class:`CLFGradientAdaptation` — TAY [32] aCLF law θ̂̇ = Γ(∂V/∂x·Δ(x))ᵀ, the gradient that
@@ -40,7 +40,7 @@ class _GainEstimator(DiagonalGainEstimator):
 class CLFGradientAdaptation(_GainEstimator):
     """TAY [32]: the aCLF adaptation θ̂̇ = Γ·(∂V/∂x·Δ(x))ᵀ on the spec's goal Lyapunov function (Euler).
 
-    Default Γ: the initial-state rule with k_Γ = 1 (SCENARIOS.md §3.6). θ̂ is not clipped (as in
+    Default Γ: the initial-state rule with k_Γ = 1 (docs/sources.md §3.6). θ̂ is not clipped (as in
     [32] and the author's code), so the reported error bound is infinite.
     """
 
@@ -160,7 +160,7 @@ class PiecewiseConstantDisturbanceEstimator(Estimator):
         x̂̇ = f + g u + d̂ − a·x̃,  x̃ = x̂ − x,  x̂(0) = x(0)
         d̂(t) = −a/(e^{aT_s} − 1)·x̃(iT_s)  for t ∈ [iT_s, (i + 1)T_s)
 
-    and the robust bound ‖d − d̂‖ ≤ γ(t) (SCENARIOS.md §3.6 constants, from [87]):
+    and the robust bound ‖d − d̂‖ ≤ γ(t) (docs/sources.md §3.6 constants, from [87]):
         D̄ = ‖(Σ_j|Δ_1j(x)|·θ̄, …)‖ (θ̄ = max|Θ|),  l_d = ξD̄/span,  l_t = ξD̄/horizon,  b_d = ξD̄,
         θ_z = l_d·span + b_d,  φ = ‖ū‖ + θ_z,  η_z = l_t + l_d·φ,
         γ = θ_z for t < T_s,  else  2√η_z·η_z·T_s + √n(1 − e^{−aT_s})·θ_z.

@@ -24,7 +24,7 @@ Both expose the time-varying error bound η(t) (Corollaries 3.1/3.2, (3.44)–(3
 bounds (3.23)/(3.33) plus the warm-up T_w of Remark 3.5.
 
 Gains: the thesis gives none for §3.4.1; the defaults are the values of the author's study code
-(SCENARIOS.md §3.3–3.5) — Γ = k_Γ·‖θ_max − θ_min‖²/(2 min_i h_i(x₀))·I with k_Γ = 1.2, BLA
+(docs/sources.md §3.3–3.5) — Γ = k_Γ·‖θ_max − θ_min‖²/(2 min_i h_i(x₀))·I with k_Γ = 1.2, BLA
 k_e = 0.001, ℓ_e = 100, c₁ = c₂ = 50, γ = 0.8/1.2; PRO a = b = 0.5, μ = 5, σ̲ = 1.
 """
 

@@ -8,7 +8,7 @@ constraints go into one nonnegative cone, s = h − M x ≥ 0:
     x ≥ lb      →   −x_i + s = −lb_i   (finite entries only)
 
 Infinite bounds are dropped rather than passed. The solver is not reused via ``update``:
-QP_SOLVERS.md §5 measured the reuse path failing on feasible problems that a fresh solver solved
+docs/sources.md §Q5 measured the reuse path failing on feasible problems that a fresh solver solved
 (its scaling is kept from the first problem). Keyword options are ``clarabel.DefaultSettings``
 attributes (``verbose`` defaults to False).
 """

@@ -20,7 +20,7 @@ aᵢrᵢ = aᵢ²/dᵢ, only while x_u,ᵢ + λrᵢ is inside [lbᵢ, ubᵢ]). S
   the set of coordinates free on that segment).
 
 "Project onto the half-space, then clip" is *not* this solution: clipping after the projection
-can break the row again (see QP_SOLVERS.md §1 and the counterexample in the tests).
+can break the row again (see docs/sources.md §Q1 and the counterexample in the tests).
 
 Two implementations share this algorithm: :func:`solve_one_row_box` in pure Python on floats (for
 single problems: numpy on tiny arrays costs more than the whole algorithm) and

@@ -1,4 +1,4 @@
-"""DAQP backend: a persistent native ``daqp.Model`` (the fastest exact solver per QP_SOLVERS.md).
+"""DAQP backend: a persistent native ``daqp.Model`` (the fastest exact solver per docs/sources.md §Q1).
 
 DAQP solves min ½xᵀHx + fᵀx s.t. blower ≤ [x; A x] ≤ bupper, so our A x ≥ b rows become
 blower = [lb; b], bupper = [ub; +inf]. The model is set up on the first call and whenever (n, k)

@@ -1,7 +1,7 @@
 """Escape hatch: any backend of the ``qpsolvers`` package, named ``"qpsolvers:<backend>"``.
 
 qpsolvers writes inequalities as G x ≤ h, so our A x ≥ b becomes G = −A, h = −b. Its wrapper
-layer costs about 20 µs to 2 ms per call (QP_SOLVERS.md §4), so this is for trying other solvers,
+layer costs about 20 µs to 2 ms per call (docs/sources.md §Q4), so this is for trying other solvers,
 not for the hot path. qpsolvers only says whether a solution was found: "not found" is reported as
 ``"infeasible"`` (for a strictly convex QP the only mathematical reason) with the backend's extras
 in the message, and any exception is reported as ``"error"``. Keyword options are forwarded to the
