@@ -10,6 +10,7 @@ from agents.bicycle_lqr import BicycleLQRTracker, appendix_a_map
 from agents.intersection_lqr import FastBicycleLQR, diagonal_double_integrator_gain
 from agents.lqr import double_integrator_lqr_gain
 from agents.registry import make_agent
+from safe_envs.constraints import Constraint
 from safe_envs.errors import ConfigError
 from safe_envs.app.rollout import run_episode
 from safe_envs.scenarios.intersection import predicted_min_distance_sq
@@ -191,14 +192,17 @@ def test_cbf_on_the_intersection_is_the_exponential_0_cbf():
 
 
 @pytest.mark.parametrize("speed_constraint", ["product", "linear"])
-def test_fast_constraint_values_equal_the_spec(speed_constraint, rng):
-    """IntersectionEnv.constraint_values (floats, the per-step path) returns exactly spec.values."""
+def test_constraint_values_are_inlined_and_equal_the_value_methods(speed_constraint, rng):
+    """The per-step values come from the constraints' published expressions (no hand-written twin)
+    and equal their array ``value`` methods bit for bit."""
     env = _env(speed_constraint=speed_constraint).unwrapped
     env.reset(seed=0)
+    assert all(type(c).expression is not Constraint.expression for c in env.safety_spec.constraints)
     for _ in range(20):
         env._state = rng.normal(size=20) * 6
-        fast, generic = env.constraint_values(), env.safety_spec.values(env.t, env._state)
-        assert list(fast) == list(generic) and fast == generic
+        values = env.constraint_values()
+        reference = {c.name: float(c.value(env.t, env._state)) for c in env.safety_spec.constraints}
+        assert list(values) == list(reference) and values == reference
 
 
 def test_route_projection_memo_matches_a_fresh_projection(rng):

@@ -247,6 +247,15 @@ class PairDistance(Constraint):
         out[..., self._pj] = -2.0 * xi
         return out
 
+    def expression(self, x, code):
+        """h0 = dx² + dy² − d² (2.13) as source, the same float operations as :meth:`value`."""
+        i, j = self.body_i.offset, self.body_j.offset
+        dx, dy = f"({x[i]} - {x[j]})", f"({x[i + 1]} - {x[j + 1]})"
+        grad = ["0.0"] * len(x)
+        grad[i], grad[i + 1] = f"2.0 * {dx}", f"2.0 * {dy}"
+        grad[j], grad[j + 1] = f"-2.0 * {dx}", f"-2.0 * {dy}"
+        return f"{dx} * {dx} + {dy} * {dy} - {code.constant(self.distance**2)}", grad, "0.0"
+
     def hessian(self, t, x):
         x = np.asarray(x, dtype=float)
         out = np.zeros(x.shape + x.shape[-1:])

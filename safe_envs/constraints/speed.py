@@ -38,6 +38,11 @@ class _SpeedConstraint(Constraint):
         out[..., self.index] = slope
         return out
 
+    def _grad_source(self, x, slope: str) -> list[str]:
+        grad = ["0.0"] * len(x)
+        grad[self.index] = slope
+        return grad
+
     @staticmethod
     def _out(h):
         return np.float64(h) if isinstance(h, float) else h
@@ -66,6 +71,10 @@ class SpeedEnvelope(_SpeedConstraint):
     def grad(self, t, x):
         return self._unit(x, self.v_max - 2.0 * self._speed(x))
 
+    def expression(self, x, code):
+        v, vm = x[self.index], code.constant(self.v_max)
+        return f"({vm} - {v}) * {v}", self._grad_source(x, f"{vm} - 2.0 * {v}"), "0.0"
+
 
 class SpeedLimit(_SpeedConstraint):
     """h = v_max − v (author's code, docs/sources.md §2.4)."""
@@ -79,6 +88,9 @@ class SpeedLimit(_SpeedConstraint):
     def grad(self, t, x):
         return self._unit(x, -1.0)
 
+    def expression(self, x, code):
+        return f"{code.constant(self.v_max)} - {x[self.index]}", self._grad_source(x, "-1.0"), "0.0"
+
 
 class NoReverse(_SpeedConstraint):
     """h = v (author's code, docs/sources.md §2.4)."""
@@ -89,3 +101,6 @@ class NoReverse(_SpeedConstraint):
 
     def grad(self, t, x):
         return self._unit(x, 1.0)
+
+    def expression(self, x, code):
+        return f"1.0 * {x[self.index]}", self._grad_source(x, "1.0"), "0.0"

@@ -192,7 +192,6 @@ class IntersectionEnv(SafeControlEnv):
             self.agent_constraints[i].append(f"h0_{i}_{j}")
             self.agent_constraints[j].append(f"h0_{i}_{j}")
         self.bodies = tuple(bodies)
-        self._fast_values = self._constraint_value_plan(constraints)
         limits = np.tile([float(c["omega_max"]), float(c["accel_max"])], n)
         return SafetySpec(
             model=model,
@@ -206,44 +205,6 @@ class IntersectionEnv(SafeControlEnv):
         facts = super()._filter_facts()
         facts["qp"] = {"free_controls": accel_indices(self.n_vehicles), **facts.get("qp", {})}
         return facts
-
-    @staticmethod
-    def _constraint_value_plan(constraints) -> list[tuple]:
-        """Per constraint (kind, name, indices, constant) so constraint_values() runs on floats.
-
-        The values are the constraints' own formulas (h0 (2.13), h_s (2.9), v_max − v, v), on the
-        same float operations as their ``value`` methods (tested equal to ``spec.values``).
-        """
-        plan = []
-        for c in constraints:
-            if isinstance(c, PairDistance):
-                plan.append(("pair", c.name, c.body_i.offset, c.body_j.offset, c.distance**2))
-            elif isinstance(c, SpeedEnvelope):
-                plan.append(("envelope", c.name, c.index, 0, c.v_max))
-            elif isinstance(c, SpeedLimit):
-                plan.append(("limit", c.name, c.index, 0, c.v_max))
-            elif isinstance(c, NoReverse):
-                plan.append(("no_reverse", c.name, c.index, 0, 0.0))
-            else:
-                plan.append(("generic", c.name, c, 0, 0.0))
-        return plan
-
-    def constraint_values(self) -> dict[str, float]:
-        z = self._state.tolist()
-        out = {}
-        for kind, name, i, j, k in self._fast_values:
-            if kind == "pair":
-                dx, dy = z[i] - z[j], z[i + 1] - z[j + 1]
-                out[name] = dx * dx + dy * dy - k
-            elif kind == "envelope":
-                out[name] = (k - z[i]) * z[i]
-            elif kind == "limit":
-                out[name] = k - z[i]
-            elif kind == "no_reverse":
-                out[name] = z[i]
-            else:
-                out[name] = float(i.value(self.t, self._state))
-        return out
 
     def _setup_lanes(self) -> None:
         c = self.config
