@@ -6,7 +6,7 @@
 study: warehouse
 seed: 0
 trials: 20                 # Monte Carlo scenes (N), besides the one nominal scene
-filter: nc-c-cbf           # each robot's decentralized C-CBF-QP (6.46), QP weight law (6.25)
+filter: c-cbf           # each robot's decentralized C-CBF-QP (6.46), QP weight law (6.25)
 env: {}                    # overrides of WarehouseEnv.default_config() (e.g. {nonresponsive_law: code})
 # every scene runs under each variant (env and filter-option overrides); the figures use the first
 variants:

@@ -70,9 +70,8 @@ NO_GUARANTEE_ON = {
         "measured: h < 0 after optimal QPs with the thesis's viability function (6.40) and P = 100I: at Δt = 0.01 the "
         "corrector's full Newton steps violate Assumption 6.3 (docs/consolidated.md); the author's form is an option"
     ),
-    ("safe_envs/Warehouse-v0", "c-cbf"): "the centralized C-CBF models the six non-responsive agents' inputs as zero; the env drives them",
     ("safe_envs/Warehouse-v0", "cbf"): "the centralized CBF models the six non-responsive agents' inputs as zero; the env drives them",
-    ("safe_envs/Warehouse-v0", "nc-c-cbf"): (
+    ("safe_envs/Warehouse-v0", "c-cbf"): (
         "measured: constituents < 0 after optimal QPs from safe states (docs/warehouse.md): the sampled C-CBF at Δt = 0.05 "
         "with the QP weight law, and the ten constituents of §6.4.2.1 let β reach ±π/2 where (6.55) is singular"
     ),

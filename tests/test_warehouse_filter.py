@@ -18,7 +18,7 @@ from wrappers.cbf.qp_weight_adaptation import QPWeightAdaptation, projector
 
 
 def _gym(**kw):
-    return make_filter(gym.make("safe_envs/Warehouse-v0", disable_env_checker=True, **kw), "nc-c-cbf", record_timing=False)
+    return make_filter(gym.make("safe_envs/Warehouse-v0", disable_env_checker=True, **kw), "c-cbf", record_timing=False)
 
 
 def _run_gym(env, steps, seed):
@@ -82,7 +82,7 @@ def _scene_states(rng, n):
     out = []
     for k in range(n):
         env = WarehouseEnv(randomize=True)
-        filt = make_filter(env, "nc-c-cbf")
+        filt = make_filter(env, "c-cbf")
         filt.reset(seed=k)
         ctx = StepContext.build(env.safety_spec, 0.0, env.state, np.zeros(6), env.dt)
         for cond in filt.conditions:
@@ -127,15 +127,16 @@ def test_bad_law_options_and_inapplicable_envs_raise():
     with pytest.raises(ConfigError):
         QPWeightAdaptation(alpha_w=0.0)
     with pytest.raises(UnknownNameError):
-        make_filter(gym.make("safe_envs/Warehouse-v0", disable_env_checker=True), "nc-c-cbf", weight_adaptation="nope")
-    with pytest.raises(ConfigError, match="nc-c-cbf"):
-        make_filter(gym.make("safe_envs/ShootTheGap-v0", disable_env_checker=True), "nc-c-cbf")
+        make_filter(gym.make("safe_envs/Warehouse-v0", disable_env_checker=True), "c-cbf", weight_adaptation="nope")
+    # off a multi-agent scene c-cbf is the single-agent consolidated CBF, not the per-agent form
+    single = make_filter(gym.make("safe_envs/PotentialWell-v0", disable_env_checker=True), "c-cbf")
+    assert type(single.conditions[0]).__name__ == "ConsolidatedCBF"
 
 
 def test_worst_case_term_is_the_box_support_of_the_others_inputs(rng):
     env = WarehouseEnv()
     env.reset(seed=0)
-    tight, loose = (make_filter(env, "nc-c-cbf", worst_case_others=w) for w in (True, False))
+    tight, loose = (make_filter(env, "c-cbf", worst_case_others=w) for w in (True, False))
     tight.reset(seed=0)
     x = env.state
     spec = env.safety_spec
@@ -158,7 +159,7 @@ def test_centralized_and_pettingzoo_filters_agree_for_the_same_seed():
     """The Gym view's one QP is the three robots' decentralized QPs side by side."""
     central = _gym(randomize=True)
     records = _run_gym(central, 60, seed=4)
-    pz = make_filter(parallel_env(randomize=True), "nc-c-cbf", record_timing=False)
+    pz = make_filter(parallel_env(randomize=True), "c-cbf", record_timing=False)
     pz.reset(seed=4)
     scene = pz.env.scene
     policy = make_agent(None, scene)

@@ -45,7 +45,6 @@ for _name, _target, _description in (
     FILTERS.register(_name, f"wrappers.builders.{_target}", _description)
 FILTERS.register("sp-cbf", "wrappers.builders.quadrotor:plan_sp_cbf", "quadrotor controller (3.62) with the state-predictor FxT estimator (3.26)-(3.35) [structure: thesis | cascaded-hocbf; adaptation: sp | none = 0-CW]")
 FILTERS.register("robust-cbf", "wrappers.builders.quadrotor:plan_robust_cbf", "robust CBF (4.30) in high-order form: drag worst case over Θ, no adaptation")
-FILTERS.register("nc-c-cbf", "wrappers.builders.warehouse:plan_nc_c_cbf", "non-communicating C-CBF-QP (6.46) per agent, others' inputs worst case, weights by a named law (§6.4.2.1)")
 
 #: estimator name → class; ``fixed`` are the arguments the name fixes, ``robust_adaptive`` whether
 #: ``robust-adaptive-cbf`` may use it (an estimate θ̂ with an error box), ``used_by`` its filters

@@ -142,7 +142,7 @@ class WarehouseEnv(SafeControlEnv):
                 "timing_jitter": 2.0,
                 "resume_jitter": 3.0,
                 "filter_facts": {
-                    # read by c-cbf and nc-c-cbf (docs/warehouse.md §Filter; the thesis gives no numbers but w(0))
+                    # read by c-cbf (docs/warehouse.md §Filter; the thesis gives no numbers but w(0))
                     "consolidated": {
                         "weight_adaptation": "qp",  # the QP weight law (6.21)/(6.25)
                         "w0": 1.0,  # w(0) = 1₁₀ (§6.4.2.1)

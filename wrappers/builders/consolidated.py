@@ -49,8 +49,16 @@ def parse_ccbf_alpha(spec: Any) -> ClassK:
 
 
 def plan_c_cbf(env: Any, **options: Any) -> FilterPlan:
-    """The C-CBF-QP (6.46) with ẇ from the named weight-adaptation law."""
+    """The C-CBF-QP (6.46) with ẇ from the named weight-adaptation law; on a non-communicating
+    multi-agent scene (the spec publishes ``robot_constraints`` and ``agents_model``) one row per agent,
+    the others' inputs at their worst case (:mod:`wrappers.builders.warehouse`, §6.4.2.1)."""
     from wrappers.registry import WEIGHT_ADAPTATIONS
+
+    meta = env.unwrapped.safety_spec.metadata
+    if "robot_constraints" in meta and "agents_model" in meta:
+        from wrappers.builders.warehouse import plan_noncommunicating_c_cbf
+
+        return plan_noncommunicating_c_cbf(env, **options)
 
     # the law's options are checked by its constructor, so the caller may add keys the facts lack
     options = dict(options)

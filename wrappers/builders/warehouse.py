@@ -1,4 +1,7 @@
-"""The non-communicating C-CBF filter ``nc-c-cbf`` (thesis §6.4.2.1): one C-CBF row per agent.
+"""``c-cbf`` on a non-communicating multi-agent scene (thesis §6.4.2.1): one C-CBF row per agent.
+
+:func:`wrappers.builders.consolidated.plan_c_cbf` hands over to this plan when the spec publishes
+every agent's constituents and the all-agent model (``robot_constraints``, ``agents_model``).
 
 For every agent the filter decides (``spec.metadata["agent"]`` on a PettingZoo agent view; every
 robot of ``spec.metadata["robots"]`` on the centralized Gym view) it builds a
@@ -24,7 +27,7 @@ from wrappers.builders.consolidated import parse_ccbf_alpha
 from wrappers.cbf.noncommunicating import NonCommunicatingConsolidatedCBF
 from wrappers.plan import FilterPlan, QPOptions, qp_option_defaults, resolve_plan_options
 
-NAME = "nc-c-cbf"
+NAME = "c-cbf"
 
 
 def nc_c_cbf_defaults() -> dict[str, Any]:
@@ -43,7 +46,7 @@ def nc_c_cbf_defaults() -> dict[str, Any]:
     }
 
 
-def plan_nc_c_cbf(env, **options: Any) -> FilterPlan:
+def plan_noncommunicating_c_cbf(env, **options: Any) -> FilterPlan:
     """The plan of the module docstring; ConfigError if the env publishes no multi-agent spec."""
     from wrappers.registry import WEIGHT_ADAPTATIONS
 

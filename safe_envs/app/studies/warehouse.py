@@ -1,7 +1,7 @@
 """``safe-envs reproduce warehouse`` — thesis §6.4.2.1, Figs 6.9–6.13, plus a Monte Carlo beyond the thesis.
 
 The nominal scene (the thesis's starts, goals and traffic) is run once with the configured filter
-(default ``nc-c-cbf``: each robot's decentralized C-CBF-QP (6.46), others' inputs at their worst
+(default ``c-cbf``: each robot's decentralized C-CBF-QP (6.46), others' inputs at their worst
 case, weights by the QP law (6.25)) and the Appendix-A LQR nominal of every robot; its time series
 give Figs 6.9 (XY paths), 6.10 (w per robot), 6.11 (controls), 6.12 (constituent h) and 6.13 (H).
 The Monte Carlo runs N scenes with randomized robot starts and traffic timings
