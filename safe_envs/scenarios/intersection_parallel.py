@@ -16,9 +16,7 @@ agents do not communicate, docs/sources.md §2.7).
 
 from __future__ import annotations
 
-import copy
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
@@ -26,62 +24,7 @@ from pettingzoo import ParallelEnv
 from safe_envs.dynamics.multi_bicycle import control_slice
 from safe_envs.errors import InvalidActionError
 from safe_envs.scenarios.intersection import IntersectionEnv
-from safe_envs.spec import SafetySpec
-
-
-class AgentView(gym.Env):
-    """Vehicle i's decentralized view of the scene: what its own safety filter is built on.
-
-    It never steps (the parallel env does); it exposes the live state and time, the ego's spec,
-    and filter facts whose QP decides only the ego's controls (2.7).
-    """
-
-    def __init__(self, scene: IntersectionEnv, index: int) -> None:
-        self.scene = scene
-        self.index = int(index)
-        ctrl = control_slice(self.index)
-        self.control_indices = list(range(ctrl.start, ctrl.stop))
-        names = set(scene.agent_constraints[self.index])
-        spec = scene.safety_spec
-        self.safety_spec = SafetySpec(
-            model=spec.model,
-            constraints=tuple(c for c in spec.constraints if c.name in names),
-            input_bounds=spec.input_bounds,
-            metadata={**spec.metadata, "agent": self.index, "controls": self.control_indices},
-        )
-        self.config = copy.deepcopy(scene.config)
-        #: the decentralized QP (2.7) decides only the ego's controls
-        self.filter_facts = {**copy.deepcopy(scene.filter_facts), "qp": {**scene.filter_facts.get("qp", {}), "free_controls": list(self.control_indices)}}
-        self.dt = scene.dt
-        self.action_space = scene.action_space
-        self.observation_space = scene.observation_space
-
-    @property
-    def state(self) -> np.ndarray:
-        return self.scene.state
-
-    @property
-    def t(self) -> float:
-        return self.scene.t
-
-    @property
-    def state_derivative(self):
-        return self.scene.state_derivative
-
-    def check_action(self, action):
-        return self.scene.check_action(action)
-
-    def action_to_control(self, action):
-        return self.scene.action_to_control(action)
-
-    def control_to_action(self, u):
-        return self.scene.control_to_action(u)
-
-    def reset(self, *, seed=None, options=None):
-        raise RuntimeError("an AgentView does not reset: reset the ParallelEnv it belongs to")
-
-    def step(self, action):
-        raise RuntimeError("an AgentView does not step: step the ParallelEnv it belongs to")
+from safe_envs.agent_view import AgentView
 
 
 class IntersectionParallelEnv(ParallelEnv):
@@ -115,7 +58,9 @@ class IntersectionParallelEnv(ParallelEnv):
         if agent not in self._index:
             raise InvalidActionError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
         if agent not in self._views:
-            self._views[agent] = AgentView(self.scene, self._index[agent])
+            i = self._index[agent]
+            ctrl = control_slice(i)
+            self._views[agent] = AgentView(self.scene, i, range(ctrl.start, ctrl.stop), self.scene.agent_constraints[i])
         return self._views[agent]
 
     def _agent_infos(self, info: dict) -> dict:

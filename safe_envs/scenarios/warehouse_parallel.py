@@ -14,9 +14,7 @@ constraints, its own controls as the QP's free controls, and ``metadata["agent"]
 
 from __future__ import annotations
 
-import copy
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
@@ -24,58 +22,7 @@ from pettingzoo import ParallelEnv
 from safe_envs.dynamics.multi_bicycle import control_slice
 from safe_envs.errors import InvalidActionError
 from safe_envs.scenarios.warehouse import WarehouseEnv
-from safe_envs.spec import SafetySpec
-
-
-class RobotView(gym.Env):
-    """Robot i's view of the scene: what its own safety filter is built on (it never steps)."""
-
-    def __init__(self, scene: WarehouseEnv, index: int) -> None:
-        self.scene = scene
-        self.index = int(index)
-        ctrl = control_slice(self.index)
-        self.control_indices = list(range(ctrl.start, ctrl.stop))
-        names = set(scene.robot_constraints[self.index])
-        spec = scene.safety_spec
-        self.safety_spec = SafetySpec(
-            model=spec.model,
-            constraints=tuple(c for c in spec.constraints if c.name in names),
-            input_bounds=spec.input_bounds,
-            metadata={**spec.metadata, "agent": self.index, "controls": self.control_indices},
-        )
-        self.config = copy.deepcopy(scene.config)
-        self.filter_facts = copy.deepcopy(scene.filter_facts)
-        self.filter_facts.setdefault("qp", {})["free_controls"] = list(self.control_indices)
-        self.dt = scene.dt
-        self.action_space = scene.action_space
-        self.observation_space = scene.observation_space
-
-    @property
-    def state(self) -> np.ndarray:
-        return self.scene.state
-
-    @property
-    def t(self) -> float:
-        return self.scene.t
-
-    @property
-    def state_derivative(self):
-        return self.scene.state_derivative
-
-    def check_action(self, action):
-        return self.scene.check_action(action)
-
-    def action_to_control(self, action):
-        return self.scene.action_to_control(action)
-
-    def control_to_action(self, u):
-        return self.scene.control_to_action(u)
-
-    def reset(self, *, seed=None, options=None):
-        raise RuntimeError("a RobotView does not reset: reset the ParallelEnv it belongs to")
-
-    def step(self, action):
-        raise RuntimeError("a RobotView does not step: step the ParallelEnv it belongs to")
+from safe_envs.agent_view import AgentView
 
 
 class WarehouseParallelEnv(ParallelEnv):
@@ -92,7 +39,7 @@ class WarehouseParallelEnv(ParallelEnv):
         self._action_space = spaces.Box(bounds.lower[:2], bounds.upper[:2], dtype=np.float64)
         self._observation_space = spaces.Box(-np.inf, np.inf, shape=(self.scene.safety_spec.model.state_dim,), dtype=np.float64)
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
-        self._views: dict[str, RobotView] = {}
+        self._views: dict[str, AgentView] = {}
 
     def observation_space(self, agent):
         return self._observation_space
@@ -103,12 +50,14 @@ class WarehouseParallelEnv(ParallelEnv):
     def state(self) -> np.ndarray:
         return self.scene.state
 
-    def agent_env(self, agent: str) -> RobotView:
+    def agent_env(self, agent: str) -> AgentView:
         """The decentralized single-robot view of ``agent`` (built once, live on the scene)."""
         if agent not in self._index:
             raise InvalidActionError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
         if agent not in self._views:
-            self._views[agent] = RobotView(self.scene, self._index[agent])
+            i = self._index[agent]
+            ctrl = control_slice(i)
+            self._views[agent] = AgentView(self.scene, i, range(ctrl.start, ctrl.stop), self.scene.robot_constraints[i])
         return self._views[agent]
 
     def _agent_infos(self, info: dict) -> dict:
