@@ -21,22 +21,12 @@ import numpy as np
 
 from agents.base import Policy
 from agents.lqr import double_integrator_lqr_gain
-from safe_envs.dynamics.bicycle import BETA, PSI, V, DynamicBicycle
+from safe_envs.dynamics.bicycle import DynamicBicycle
 
 
 def appendix_a_map(model: DynamicBicycle, z: np.ndarray, mu: np.ndarray, eps: float, signed_low_speed: bool) -> np.ndarray:
-    """Map a desired c.g. acceleration μ = (ẍ, ÿ) to (ω, a) (Appendix A)."""
-    v = z[V]
-    if abs(v) < eps:
-        mag = float(np.hypot(mu[0], mu[1]))
-        if signed_low_speed:
-            heading = np.array([np.cos(z[PSI]), np.sin(z[PSI])])
-            mag = mag if mu @ heading >= 0.0 else -mag
-        return np.array([0.0, mag])
-    vel = model.velocity(z)
-    psi_dot = v * np.tan(z[BETA]) / model.lr
-    rhs = np.array([mu[0] + vel[1] * psi_dot, mu[1] - vel[0] * psi_dot])
-    return np.linalg.solve(model.acceleration_map(z), rhs)
+    """Map a desired c.g. acceleration μ = (ẍ, ÿ) to (ω, a) (Appendix A; :meth:`DynamicBicycle.input_for_acceleration`)."""
+    return np.array(model.input_for_acceleration(np.asarray(z, dtype=float).tolist(), float(mu[0]), float(mu[1]), eps, signed_low_speed))
 
 
 class BicycleLQRTracker(Policy):

@@ -89,20 +89,7 @@ class FastBicycleLQR(BicycleLQRTracker):
         fx, fy = self._feedforward_floats(zl, vx, vy)
         mux = fx - (K[0][0] * e[0] + K[0][2] * e[2])
         muy = fy - (K[1][1] * e[1] + K[1][3] * e[3])
-        if abs(v) < self.eps:
-            mag = math.hypot(mux, muy)
-            if self.signed_low_speed and mux * c + muy * s < 0.0:
-                mag = -mag
-            omega, accel = 0.0, mag
-        else:
-            # S⁻¹ of Appendix A in closed form: det S = −v sec²β
-            sec2 = 1.0 / math.cos(beta) ** 2
-            psi_dot = v * tb / self.model.lr
-            r0, r1 = mux + vy * psi_dot, muy - vx * psi_dot
-            s00, s01, s10, s11 = -v * s * sec2, c - s * tb, v * c * sec2, s + c * tb
-            det = -v * sec2
-            omega = (r0 * s11 - s01 * r1) / det
-            accel = (s00 * r1 - s10 * r0) / det
+        omega, accel = self.model.input_for_acceleration(zl, mux, muy, self.eps, self.signed_low_speed)
         lo, hi = self._bounds
         return min(max(omega, lo[0]), hi[0]), min(max(accel, lo[1]), hi[1])
 

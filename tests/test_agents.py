@@ -23,6 +23,19 @@ def test_appendix_a_map_realizes_the_desired_acceleration(rng):
         np.testing.assert_allclose(accel, mu, rtol=1e-5, atol=1e-5)
 
 
+def test_appendix_a_closed_form_inverts_the_acceleration_map(rng):
+    """The float closed form of S⁻¹ equals a linear solve with S(z) of the model."""
+    model = DynamicBicycle(lr=1.3)
+    for _ in range(200):
+        z = np.array([*rng.normal(size=2), rng.uniform(-np.pi, np.pi), rng.uniform(-1.2, 1.2), rng.choice([-1, 1]) * rng.uniform(0.2, 20)])
+        mu = rng.normal(size=2) * 4
+        psi_dot = z[4] * np.tan(z[3]) / model.lr
+        vel = model.velocity(z)
+        expected = np.linalg.solve(model.acceleration_map(z), [mu[0] + vel[1] * psi_dot, mu[1] - vel[0] * psi_dot])
+        got = model.input_for_acceleration(z.tolist(), float(mu[0]), float(mu[1]), 0.1, signed_low_speed=True)
+        np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-10)
+
+
 def test_appendix_a_low_speed_branch():
     model = DynamicBicycle()
     z = np.array([0, 0, 0.0, 0, 0.05])

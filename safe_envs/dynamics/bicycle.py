@@ -14,6 +14,9 @@ The thesis author's code orders the state [x, y, ψ, v, β] (docs/sources.md §0
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 import numpy as np
 
 from safe_envs.dynamics.model import ControlAffineModel
@@ -94,3 +97,30 @@ class DynamicBicycle(ControlAffineModel):
         S[..., 1, 0] = v * c * sec2
         S[..., 1, 1] = s + c * tb
         return S
+
+    def input_for_acceleration(
+        self, z: Sequence[float], mu_x: float, mu_y: float, low_speed_eps: float, signed_low_speed: bool
+    ) -> tuple[float, float]:
+        """(ω, a) giving the c.g. acceleration μ = (μ_x, μ_y) at one state z (thesis Appendix A), on floats.
+
+        [ω, a]ᵀ = S⁻¹ [μ_x + ẏψ̇, μ_y − ẋψ̇]ᵀ with ψ̇ = v tan β / l_r, S = :meth:`acceleration_map`,
+        written out with det S = −v sec²β. S is singular at v = 0: for |v| < ``low_speed_eps`` the law
+        assigns ω = 0 and a = ‖μ‖ (thesis), or −‖μ‖ when μ points behind the heading and
+        ``signed_low_speed`` (the author's code, docs/sources.md §10). This is the one form of the map;
+        every Appendix-A controller calls it.
+        """
+        psi, beta, v = float(z[PSI]), float(z[BETA]), float(z[V])
+        c, s = math.cos(psi), math.sin(psi)
+        if abs(v) < low_speed_eps:
+            mag = math.hypot(mu_x, mu_y)
+            if signed_low_speed and mu_x * c + mu_y * s < 0.0:
+                mag = -mag
+            return 0.0, mag
+        tb = math.tan(beta)
+        vx, vy = v * (c - s * tb), v * (s + c * tb)
+        sec2 = 1.0 / math.cos(beta) ** 2
+        psi_dot = v * tb / self.lr
+        r0, r1 = mu_x + vy * psi_dot, mu_y - vx * psi_dot
+        s00, s01, s10, s11 = -v * s * sec2, c - s * tb, v * c * sec2, s + c * tb
+        det = -v * sec2
+        return (r0 * s11 - s01 * r1) / det, (s00 * r1 - s10 * r0) / det

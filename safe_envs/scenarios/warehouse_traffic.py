@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from safe_envs.dynamics.bicycle import BETA, PSI, V, DynamicBicycle
+from safe_envs.dynamics.bicycle import V, DynamicBicycle
 from safe_envs.errors import ConfigError
 
 LAWS = ("lqr", "code")
@@ -98,12 +98,5 @@ class NonResponsiveTraffic:
         v_d = s.cruise_speed
         if s.stops and t < s.t_resume:
             v_d *= min(1.0, max(0.0, (s.x_stop - z[0]) / (s.cruise_speed * self.tau)))
-        mu = np.array([-self.kv * (vel[0] - v_d), -self.kp * z[1] - self.kv * vel[1]])
-        if abs(z[V]) < self.eps:
-            heading = np.array([math.cos(z[PSI]), math.sin(z[PSI])])
-            mag = float(np.hypot(mu[0], mu[1]))
-            return 0.0, mag if mu @ heading >= 0.0 else -mag
-        psi_dot = z[V] * math.tan(z[BETA]) / self.model.lr
-        rhs = np.array([mu[0] + vel[1] * psi_dot, mu[1] - vel[0] * psi_dot])
-        omega, accel = np.linalg.solve(self.model.acceleration_map(z), rhs)
-        return float(omega), float(accel)
+        mu_x, mu_y = -self.kv * (float(vel[0]) - v_d), -self.kp * float(z[1]) - self.kv * float(vel[1])
+        return self.model.input_for_acceleration(z.tolist(), mu_x, mu_y, self.eps, signed_low_speed=True)
