@@ -4,19 +4,20 @@ Options (thesis symbols): ``alpha`` — α of the C-CBF condition (6.14) (``"lin
 for γH³ of §6.4.1.1, ``"power5:0.9"`` for the author's reach-avoid 0.9·H⁵); ``w0`` — initial weights
 (a number or one per constraint); ``w_min``/``w_max`` — the weight bounds of (6.30)–(6.31);
 ``weight_adaptation`` — a name in the registry :data:`wrappers.registry.WEIGHT_ADAPTATIONS` (default
-``"predictor-corrector"``, (6.35)); ``adaptation`` — keyword options of that law's class.
-A scenario publishes its thesis values in ``filter_facts["consolidated"]``.
+``"predictor-corrector"``, (6.35)); ``adaptation`` — keyword options of that law's class;
+``alpha_multiplier`` and ``row_scaling`` — the author's code's row forms (docs/sources.md §7, §8; off
+by default). A scenario publishes its thesis values in ``filter_facts["consolidated"]``.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 from safe_envs.config import merge_config
 from safe_envs.errors import ConfigError
 from wrappers.cbf.base import DecisionVariable
-from wrappers.cbf.class_k import ClassK, parse_class_k
-from wrappers.cbf.consolidated import ConsolidatedCBF, Power
+from wrappers.cbf.class_k import parse_class_k
+from wrappers.cbf.consolidated import ConsolidatedCBF, WeightAdaptation, parse_consolidated_alpha
 from wrappers.plan import FilterPlan, QPOptions, qp_option_defaults, resolve_plan_options
 
 
@@ -31,55 +32,52 @@ def ccbf_defaults() -> dict[str, Any]:
         "bound_margin": 0.01,  # w kept in [(1 + m)w_min, (1 − m)w_max] (docs/consolidated.md §Weight adaptation)
         "alpha_multiplier": None,  # {"target", "weight", "max"}: the author's code's a·α(H) relaxation (not the thesis)
         "substeps": 1,  # Euler sub-steps of ẇ per env step (docs/consolidated.md §Weight adaptation)
+        "row_scaling": "none",  # "viability": the row divided by max(1e-6, |b_{2c+1}|) (the author's 1-D code)
         "weight_adaptation": "predictor-corrector",
         "adaptation": {},  # keyword options of the adaptation law's class
     }
 
 
-def parse_ccbf_alpha(spec: Any) -> ClassK:
-    """α from config: what :func:`parse_class_k` accepts, plus ``"power<p>:<gain>"`` (k·H^p, p odd)."""
-    if isinstance(spec, str) and spec.startswith("power"):
-        kind, _, gain = spec.partition(":")
+def weight_law_factory(name: str, opts: dict[str, Any], law_options: Any) -> Callable[[], WeightAdaptation]:
+    """A constructor of the law ``opts["weight_adaptation"]`` with ``opts["adaptation"]`` (the scenario's
+    facts) updated by the caller's ``law_options``; the law's constructor checks the keys, so the caller
+    may add keys the facts lack. ConfigError for a non-mapping or an option the law does not take."""
+    from wrappers.registry import WEIGHT_ADAPTATIONS
+
+    if not isinstance(law_options, dict) or not isinstance(opts["adaptation"], dict):
+        raise ConfigError(f"{name} option 'adaptation' must be a mapping of the law's options, got {law_options!r}")
+    merged = merge_config(opts["adaptation"], law_options, strict=False, where=f"filters.{name}.adaptation")
+    law_class = WEIGHT_ADAPTATIONS.load(opts["weight_adaptation"])
+
+    def make() -> WeightAdaptation:
         try:
-            power = int(kind[len("power"):])
-        except ValueError:
-            raise ConfigError(f"class-K {spec!r}: write power<p>:<gain>, e.g. 'power5:0.9'") from None
-        return Power(float(gain) if gain else 1.0, power)
-    return parse_class_k(spec)
+            return law_class(**merged)
+        except TypeError as exc:
+            raise ConfigError(f"{name} weight adaptation {opts['weight_adaptation']!r}: {exc}") from None
+
+    return make
 
 
 def plan_c_cbf(env: Any, **options: Any) -> FilterPlan:
     """The C-CBF-QP (6.46) with ẇ from the named weight-adaptation law; on a non-communicating
     multi-agent scene (the spec publishes ``robot_constraints`` and ``agents_model``) one row per agent,
     the others' inputs at their worst case (:mod:`wrappers.builders.warehouse`, §6.4.2.1)."""
-    from wrappers.registry import WEIGHT_ADAPTATIONS
-
     meta = env.unwrapped.safety_spec.metadata
     if "robot_constraints" in meta and "agents_model" in meta:
         from wrappers.builders.warehouse import plan_noncommunicating_c_cbf
 
         return plan_noncommunicating_c_cbf(env, **options)
 
-    # the law's options are checked by its constructor, so the caller may add keys the facts lack
     options = dict(options)
     law_options = options.pop("adaptation", {})
     opts = resolve_plan_options(env, "c-cbf", ccbf_defaults(), options, groups=("consolidated",))
-    if not isinstance(law_options, dict):
-        raise ConfigError(f"c-cbf option 'adaptation' must be a mapping of the law's options, got {law_options!r}")
-    opts["adaptation"] = merge_config(opts["adaptation"], law_options, strict=False, where="filters.c-cbf.adaptation")
     if opts["free_controls"] is not None:
         raise ConfigError("c-cbf decides every control: its adaptation law (6.35) is affine in the full u")
     spec = env.unwrapped.safety_spec
     names = spec.names if opts["constraints"] is None else tuple(opts["constraints"])
     for n in names:
         spec.constraint(n)
-    if not isinstance(opts["adaptation"], dict):
-        raise ConfigError(f"c-cbf option 'adaptation' must be a mapping of the law's options, got {opts['adaptation']!r}")
-    law_class = WEIGHT_ADAPTATIONS.load(opts["weight_adaptation"])
-    try:
-        law = law_class(**opts["adaptation"])
-    except TypeError as exc:
-        raise ConfigError(f"c-cbf weight adaptation {opts['weight_adaptation']!r}: {exc}") from None
+    law = weight_law_factory("c-cbf", opts, law_options)()
     multiplier = None
     if opts["alpha_multiplier"] is not None:
         m = merge_config({"target": 1.0, "weight": 1.0, "max": 1e6}, opts["alpha_multiplier"], where="filters.c-cbf.alpha_multiplier")
@@ -87,9 +85,9 @@ def plan_c_cbf(env: Any, **options: Any) -> FilterPlan:
             raise ConfigError(f"c-cbf alpha_multiplier needs a positive weight and max, got {m}")
         multiplier = DecisionVariable("alpha_multiplier", 0.0, float(m["max"]), float(m["weight"]), float(m["target"]))
     cond = ConsolidatedCBF(
-        law, w0=opts["w0"], alpha=parse_ccbf_alpha(opts["alpha"]), constraint_names=names,
+        law, w0=opts["w0"], alpha=parse_consolidated_alpha(opts["alpha"]), constraint_names=names,
         w_min=opts["w_min"], w_max=opts["w_max"], bound_margin=opts["bound_margin"], substeps=opts["substeps"],
-        alpha_multiplier=multiplier,
+        alpha_multiplier=multiplier, row_scaling=opts["row_scaling"],
     )
     return FilterPlan("c-cbf", (cond,), qp=QPOptions.from_options(opts))
 

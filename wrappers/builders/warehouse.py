@@ -21,9 +21,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from safe_envs.config import merge_config
 from safe_envs.errors import ConfigError
-from wrappers.builders.consolidated import parse_ccbf_alpha
+from wrappers.builders.consolidated import weight_law_factory
+from wrappers.cbf.consolidated import parse_consolidated_alpha
 from wrappers.cbf.noncommunicating import NonCommunicatingConsolidatedCBF
 from wrappers.plan import FilterPlan, QPOptions, qp_option_defaults, resolve_plan_options
 
@@ -48,42 +48,27 @@ def nc_c_cbf_defaults() -> dict[str, Any]:
 
 def plan_noncommunicating_c_cbf(env, **options: Any) -> FilterPlan:
     """The plan of the module docstring; ConfigError if the env publishes no multi-agent spec."""
-    from wrappers.registry import WEIGHT_ADAPTATIONS
-
     options = dict(options)
     law_options = options.pop("adaptation", {})
     opts = resolve_plan_options(env, NAME, nc_c_cbf_defaults(), options, groups=("consolidated",))
-    if not isinstance(law_options, dict) or not isinstance(opts["adaptation"], dict):
-        raise ConfigError(f"{NAME} option 'adaptation' must be a mapping of the law's options")
-    law_options = merge_config(opts["adaptation"], law_options, strict=False, where=f"filters.{NAME}.adaptation")
-    spec = env.unwrapped.safety_spec
-    meta = spec.metadata
+    make_law = weight_law_factory(NAME, opts, law_options)
+    meta = env.unwrapped.safety_spec.metadata
     if "robot_constraints" not in meta or "agents_model" not in meta:
         raise ConfigError(
             f"filter {NAME!r} needs a multi-agent scene whose spec publishes each agent's constituents "
             "(robot_constraints) and the all-agent model (agents_model), e.g. safe_envs/Warehouse-v0"
         )
-    if float(opts["drift_margin"]) < 0:
-        raise ConfigError(f"{NAME}: drift_margin must be ≥ 0, got {opts['drift_margin']}")
     egos = [int(meta["agent"])] if "agent" in meta else [int(i) for i in meta["robots"]]
-    law_class = WEIGHT_ADAPTATIONS.load(opts["weight_adaptation"])
-
-    def law():
-        try:
-            return law_class(**law_options)
-        except TypeError as exc:
-            raise ConfigError(f"{NAME}: weight adaptation {opts['weight_adaptation']!r}: {exc}") from None
-
     conditions = tuple(
         NonCommunicatingConsolidatedCBF(
-            law(),
+            make_law(),
             ego,
             meta["robot_constraints"][ego],
             worst_case=opts["worst_case_others"],
             drift_margin=float(opts["drift_margin"]),
             label=f"ccbf:robot_{ego}",
             w0=opts["w0"],
-            alpha=parse_ccbf_alpha(opts["alpha"]),
+            alpha=parse_consolidated_alpha(opts["alpha"]),
             w_min=float(opts["w_min"]),
             w_max=float(opts["w_max"]),
             bound_margin=float(opts["bound_margin"]),

@@ -39,7 +39,7 @@ import numpy as np
 
 from safe_envs.errors import ConfigError, MissingModelTermError
 from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, Measurement, StepContext
-from wrappers.cbf.class_k import ClassK, Cubic, Linear
+from wrappers.cbf.class_k import ClassK, Cubic, Linear, parse_class_k
 
 
 # --------------------------------------------------------------------------- class-K helpers
@@ -65,6 +65,18 @@ class Power(ClassK):
 
     def __repr__(self) -> str:
         return f"Power({self.gain}, {self.power})"
+
+
+def parse_consolidated_alpha(spec) -> ClassK:
+    """α from config: what :func:`parse_class_k` accepts, plus ``"power<p>:<gain>"`` (k·H^p, p odd)."""
+    if isinstance(spec, str) and spec.startswith("power"):
+        kind, _, gain = spec.partition(":")
+        try:
+            power = int(kind[len("power"):])
+        except ValueError:
+            raise ConfigError(f"class-K {spec!r}: write power<p>:<gain>, e.g. 'power5:0.9'") from None
+        return Power(float(gain) if gain else 1.0, power)
+    return parse_class_k(spec)
 
 
 def class_k_second_derivative(alpha: ClassK, h: float) -> float:
@@ -271,6 +283,8 @@ class WeightAdaptation(abc.ABC):
 
     #: short name used in diagnostics
     name: str = "weight-adaptation"
+    #: whether :meth:`rates` reports a viability value ``diagnostics["b_viability"]`` (b_{2c+1} of (6.40))
+    reports_viability: bool = False
 
     def bind(self, n_constituents: int, n_controls: int) -> None:
         """Check and size the law's parameters; reset its internal state."""
@@ -298,6 +312,11 @@ class StaticWeights(WeightAdaptation):
 
 
 # --------------------------------------------------------------------------- the C-CBF-QP condition
+ROW_SCALINGS = ("none", "viability")
+#: the smallest |b_{2c+1}| the ``"viability"`` row scaling divides by (the author's 1-D code, docs/sources.md §7)
+ROW_SCALE_FLOOR = 1e-6
+
+
 class ConsolidatedCBF(Condition):
     """The C-CBF condition (6.14) as one QP row of the C-CBF-QP (6.46); weights are filter state.
 
@@ -306,12 +325,18 @@ class ConsolidatedCBF(Condition):
     w_lo = (1 + bound_margin)·w_min and w_hi = (1 − bound_margin)·w_max keep w strictly inside the
     bounds the log-barrier of (6.34) needs.
 
-    ``alpha_multiplier`` (the author's code, docs/consolidated.md §Departures): the row becomes
+    ``alpha_multiplier`` (the author's code, docs/sources.md §8): the row becomes
     Ḣ + a·α(H) ≥ 0 with a ∈ [lower, upper] a QP variable of cost ½·weight·(a − target)² — a
     relaxation (any row is feasible while H > 0 and a may grow), without the thesis's guarantee.
 
-    ``rows(...).extra["consolidated"]`` carries w, ẇ (of the previous step), H and the law's
-    diagnostics (e.g. b_{2c+1} (6.40)).
+    ``row_scaling`` (the author's 1-D code, docs/sources.md §7): ``"none"`` (the thesis's row) or
+    ``"viability"``, the whole row divided by max(10⁻⁶, |b_{2c+1}|) with b_{2c+1} the law's viability
+    value (a law reporting none is rejected at bind). A positive factor leaves the feasible set and a
+    feasible QP's solution unchanged; it changes what the filter's slack fallback trades off when the
+    row is infeasible (slack in units of the scaled row).
+
+    ``rows(...).extra["consolidated"]`` carries w, ẇ (of the previous step), H, the row scale and the
+    law's diagnostics (e.g. b_{2c+1} (6.40)).
     """
 
     name = "ccbf"
@@ -330,6 +355,7 @@ class ConsolidatedCBF(Condition):
         kernel: ExponentialKernel | None = None,
         substeps: int = 1,
         alpha_multiplier: DecisionVariable | None = None,
+        row_scaling: str = "none",
     ) -> None:
         if not 0 < w_min < w_max:
             raise ConfigError(f"c-cbf weights need 0 < w_min < w_max, got w_min={w_min}, w_max={w_max}")
@@ -337,7 +363,12 @@ class ConsolidatedCBF(Condition):
             raise ConfigError(f"bound_margin must be in [0, 0.5), got {bound_margin}")
         if int(substeps) < 1:
             raise ConfigError(f"substeps must be a positive integer, got {substeps}")
+        if row_scaling not in ROW_SCALINGS:
+            raise ConfigError(f"c-cbf row_scaling must be one of {ROW_SCALINGS}, got {row_scaling!r}")
         self.substeps = int(substeps)
+        self.row_scaling = row_scaling
+        #: the row's label in ``info["safety"]``
+        self.label = f"{self.name}:H"
         #: the author's code's relaxation: α(H) multiplied by a QP variable a ≥ 0 pulled toward a target
         self.alpha_multiplier = alpha_multiplier
         self.adaptation = adaptation
@@ -369,6 +400,10 @@ class ConsolidatedCBF(Condition):
             raise ConfigError(f"c-cbf initial weights {w0} must lie inside (w_min, w_max) = ({self.w_min}, {self.w_max})")
         self._w0 = w0
         self.labels = tuple(c.name for c in self._constraints)
+        if self.row_scaling == "viability" and not self.adaptation.reports_viability:
+            raise ConfigError(
+                f"c-cbf row_scaling='viability' divides the row by |b_{{2c+1}}|; the weight law {self.adaptation.name!r} has no b_{{2c+1}}"
+            )
         self.adaptation.bind(c, spec.input_bounds.lower.shape[0])
 
     def state(self, t: float, x: np.ndarray, f: np.ndarray, g: np.ndarray, dt: float, w: np.ndarray,
@@ -398,30 +433,41 @@ class ConsolidatedCBF(Condition):
         # far outside the safe set e^{−wh} overflows: the row comes out non-finite, the QP layer rejects
         # it and the filter applies its fallback; observe() then leaves the weights as they are
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            return self._rows(ctx)
+            st, rates, A_u, A_z, b = self._row(ctx)
+            self._last = (st, rates)
+            scale = self._row_scale(rates)
+            return ConditionRows(
+                A_u=scale * A_u[None, :], A_z=scale * A_z, b=np.array([scale * b]), labels=(self.label,),
+                values=np.array([st.value]), extra={"consolidated": self._report(st, rates, scale)},
+            )
 
-    def _rows(self, ctx: StepContext) -> ConditionRows:
+    def _row(self, ctx: StepContext) -> tuple[ConsolidatedState, WeightRates, np.ndarray, np.ndarray, float]:
+        """(state, rates, A_u (m,), A_z (1, k), b) of the row A_u·u + A_z·z ≥ b of (6.46)."""
         st = self.state(ctx.t, ctx.x, ctx.f, ctx.g, ctx.dt, self.w, ctx.free)
         rates = self.adaptation.rates(st)
         dHdw = st.grad_w
         A = st.control_rate + dHdw @ rates.nu
         H = st.value
         if self.alpha_multiplier is None:
-            b, A_z = -(st.drift_rate + float(dHdw @ rates.mu) + float(self.alpha(H))), np.zeros((1, 0))
-        else:  # Ḣ + a·α(H) ≥ 0 with the multiplier a a decision variable
-            b, A_z = -(st.drift_rate + float(dHdw @ rates.mu)), np.array([[float(self.alpha(H))]])
-        self._last = (st, rates)
-        extra = {
+            return st, rates, A, np.zeros((1, 0)), -(st.drift_rate + float(dHdw @ rates.mu) + float(self.alpha(H)))
+        # Ḣ + a·α(H) ≥ 0 with the multiplier a a decision variable
+        return st, rates, A, np.array([[float(self.alpha(H))]]), -(st.drift_rate + float(dHdw @ rates.mu))
+
+    def _row_scale(self, rates: WeightRates) -> float:
+        if self.row_scaling == "none":
+            return 1.0
+        return 1.0 / max(ROW_SCALE_FLOOR, abs(float(rates.diagnostics["b_viability"])))
+
+    def _report(self, st: ConsolidatedState, rates: WeightRates, scale: float) -> dict:
+        """``extra["consolidated"]``: w, ẇ of the previous step, H, the constituents, the row scale, the law's diagnostics."""
+        return {
             "w": self.w.tolist(),
             "w_dot": self.w_dot.tolist(),
-            "H": H,
+            "H": st.value,
             "h": st.jet.h.tolist(),
+            "row_scale": scale,
             **{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in rates.diagnostics.items()},
         }
-        return ConditionRows(
-            A_u=A[None, :], A_z=A_z, b=np.array([b]), labels=(f"{self.name}:H",), values=np.array([H]),
-            extra={"consolidated": extra},
-        )
 
     def observe(self, measurement: Measurement) -> None:
         if self._last is None:

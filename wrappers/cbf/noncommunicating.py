@@ -28,7 +28,7 @@ import numpy as np
 
 from safe_envs.dynamics.multi_bicycle import AGENT_CONTROL_DIM
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import ConditionRows, StepContext
+from wrappers.cbf.base import StepContext
 from wrappers.cbf.consolidated import ConsolidatedCBF
 
 
@@ -38,6 +38,8 @@ class NonCommunicatingConsolidatedCBF(ConsolidatedCBF):
     def __init__(self, adaptation, ego: int, constraint_names: Sequence[str], *, worst_case: bool = True,
                  drift_margin: float = 0.0, label: str | None = None, **kwargs) -> None:
         super().__init__(adaptation, constraint_names=constraint_names, **kwargs)
+        if self.alpha_multiplier is not None:
+            raise ConfigError("the non-communicating C-CBF row takes no alpha_multiplier (§6.4.2.1 states the row with α(H) alone)")
         if drift_margin < 0:
             raise ConfigError(f"drift_margin must be ≥ 0, got {drift_margin}")
         self.ego = int(ego)
@@ -71,9 +73,8 @@ class NonCommunicatingConsolidatedCBF(ConsolidatedCBF):
         g_others = self.agents_model.g(x)[:, self.other_columns]
         return float(np.abs(grad_x @ g_others) @ self.other_bounds)
 
-    def rows(self, ctx: StepContext) -> ConditionRows:
-        if self.w is None:
-            self.reset(ctx.t, ctx.x)
+    def _row(self, ctx: StepContext):
+        """The row of the module docstring, over every decided control (the others' columns zero)."""
         x = ctx.x
         f = self.agents_model.f(x)  # everyone's drift at zero input: the others' inputs are not known
         g_own = self._spec.model.g(x)[:, self.own_columns]
@@ -83,7 +84,6 @@ class NonCommunicatingConsolidatedCBF(ConsolidatedCBF):
         H = st.value
         margin = self.drift_margin * float(np.sum(-st.k.h))  # δ subtracted from every L_f h_i: ∂H/∂h_i = −p_i
         b = -(st.drift_rate - self.worst_case_rate(st.grad_x, x) - margin + float(dHdw @ rates.mu) + float(self.alpha(H)))
-        self._last = (st, rates)
         A_own = st.control_rate + dHdw @ rates.nu
         free = np.arange(self._spec.model.control_dim) if ctx.free is None else np.asarray(ctx.free)
         pos = np.searchsorted(free, self.own_columns)
@@ -91,13 +91,8 @@ class NonCommunicatingConsolidatedCBF(ConsolidatedCBF):
             raise ConfigError(f"{self.label}: the QP must decide the ego's controls {self.own_columns.tolist()}, free are {free.tolist()}")
         A = np.zeros(len(free))
         A[pos] = A_own
-        extra = {
-            "w": self.w.tolist(),
-            "w_dot": self.w_dot.tolist(),
-            "H": H,
-            "h": st.jet.h.tolist(),
-            **{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in rates.diagnostics.items()},
-        }
-        self.last_report = extra
-        return ConditionRows(A_u=A[None, :], A_z=np.zeros((1, 0)), b=np.array([b]), labels=(self.label,), values=np.array([H]),
-                             extra={"consolidated": extra})
+        return st, rates, A, np.zeros((1, 0)), b
+
+    def _report(self, st, rates, scale) -> dict:
+        self.last_report = super()._report(st, rates, scale)
+        return self.last_report

@@ -21,6 +21,12 @@ fixed over the step as the thesis does. The initial weights are corrected per Re
 The cost J = ½(w − w_d)ᵀQ(w − w_d) is not stated by the thesis; w_d is a constant or, as in the
 author's 1-D code, the constituent values h(x) (``desired_weights="constraint-values"``) — see
 docs/consolidated.md §Weight adaptation.
+
+Named options for the author's code's forms (docs/sources.md §7, §8), the thesis's form the default:
+``viability_form="per-constraint"`` (the 1-D code's b_{2c+1}), ``viability_barrier="code"`` (the
+code's b_{2c+1} term log(y)/y^p, y = −b_{2c+1} − ε, in place of log(−b_{2c+1}) in (6.34);
+:class:`ViabilityBarrier`) and ``viability_alpha`` (the reach-avoid code's b_{2c+1} uses 1.0·H³
+while its C-CBF row uses another α).
 """
 
 from __future__ import annotations
@@ -30,7 +36,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.cbf.consolidated import ConsolidatedState, WeightAdaptation, WeightRates, class_k_second_derivative
+from wrappers.cbf.class_k import ClassK
+from wrappers.cbf.consolidated import (
+    ConsolidatedState,
+    WeightAdaptation,
+    WeightRates,
+    class_k_second_derivative,
+    parse_consolidated_alpha,
+)
 
 DESIRED = "constraint-values"
 
@@ -48,15 +61,18 @@ class ViabilityJet:
     grad_wt: np.ndarray  # (c,)   = ∂(∇_w b)/∂t
 
 
-def viability(state: ConsolidatedState, mu_f: np.ndarray, nu_f: np.ndarray, eta: float, second_order: bool = True) -> ViabilityJet:
-    """b_{2c+1} (6.40) with exact derivatives.
+def viability(state: ConsolidatedState, mu_f: np.ndarray, nu_f: np.ndarray, eta: float, second_order: bool = True,
+              alpha: ClassK | None = None) -> ViabilityJet:
+    """b_{2c+1} (6.40) with exact derivatives; ``alpha`` is the α(H) of (6.41) (default: the state's,
+    i.e. the C-CBF row's α, as the thesis writes it).
 
     With φ-partials p (of (6.44)–(6.45)), k_i = a_i + σ·(𝐋_g)_i and m_i = μ^f_i + σ·ν^f_i
     (σ_j the maximizing box vertex of sup q·u, piecewise constant):
     b = η + Σ p_h a + Σ p_w μ^f − α(H) − sup q·u,   ∂b/∂w_i = p_hw,i k_i + p_ww,i m_i + α'(H) p_w,i,
     ∂b/∂h_l = p_hh,l k_l + p_hw,l m_l + α'(H) p_h,l,   ∂b/∂a_l = p_h,l,   ∂b/∂(𝐋_g)_l = p_h,l σ.
     """
-    p, jet, alpha = state.k, state.jet, state.alpha
+    p, jet = state.k, state.jet
+    alpha = state.alpha if alpha is None else alpha
     H = state.value
     q = state.control_rate + state.grad_w @ nu_f
     # the maximizing vertex; at q_j = 0 (a kink of sup q·u) the subgradient 0 keeps symmetric problems symmetric
@@ -99,6 +115,37 @@ def per_constraint_viability(state: ConsolidatedState) -> ViabilityJet:
 
 
 VIABILITY_FORMS = ("thesis", "per-constraint")
+VIABILITY_BARRIERS = ("thesis", "code")
+
+
+class ViabilityBarrier:
+    """The b_{2c+1} term of Φ (6.34): −(1/s)·ψ(y) with y = −b_{2c+1} − ε and ψ(y) = log(y)/y^p.
+
+    p = 0, ε = 0 is the thesis's log(−b_{2c+1}) (6.34). The author's code uses p = 3, ε = 0.1 (1-D,
+    docs/sources.md §7) and an exponent 5 with ε = 10⁻⁶ (reach-avoid, docs/sources.md §8). For p > 0
+    ψ is not monotone: −ψ is smallest at y = e^{1/p}, so that term pulls −b_{2c+1} toward ε + e^{1/p}
+    instead of pushing it ever further from 0, and −ψ is convex only for y < e^{(2p+1)/(p(p+1))}
+    (Assumption 6.1's convexity of Φ can then fail; the diagnostics report the smallest eigenvalue).
+
+    ψ'(y) = y^{−p−1}(1 − p·log y),   ψ''(y) = y^{−p−2}(p(p+1)·log y − 2p − 1).
+    """
+
+    def __init__(self, power: float = 0.0, epsilon: float = 0.0) -> None:
+        if power < 0 or epsilon < 0:
+            raise ConfigError(f"viability barrier power and epsilon must be ≥ 0, got power={power}, epsilon={epsilon}")
+        self.power, self.epsilon = float(power), float(epsilon)
+
+    def argument(self, b: float) -> float:
+        """y = −b − ε (≤ 0 outside the barrier's domain)."""
+        return -b - self.epsilon
+
+    def value(self, y: float) -> float:
+        return float(np.log(y)) * y ** (-self.power)
+
+    def derivatives(self, y: float) -> tuple[float, float]:
+        """(ψ'(y), ψ''(y))."""
+        p, log_y = self.power, float(np.log(y))
+        return y ** (-p - 1.0) * (1.0 - p * log_y), y ** (-p - 2.0) * (p * (p + 1.0) * log_y - 2.0 * p - 1.0)
 
 
 def _diagonal(name: str, value, c: int) -> np.ndarray:
@@ -119,10 +166,14 @@ class PredictorCorrector(WeightAdaptation):
     true b_{2c+1}), ``init_margin``/``init_iterations``/``init_step``: Remark 6.2's correction of w(0)
     (descend b_{2c+1} in w until b_{2c+1} ≤ −init_margin; Φ itself is undefined outside 𝒲),
     ``viability_form``: ``"thesis"`` (6.40) or ``"per-constraint"`` (the author's 1-D code,
-    :func:`per_constraint_viability`; docs/consolidated.md §Measured).
+    :func:`per_constraint_viability`; docs/consolidated.md §Measured), ``viability_barrier``:
+    ``"thesis"`` (log(−b_{2c+1}) in (6.34)) or ``"code"`` (:class:`ViabilityBarrier` with
+    ``barrier_power`` p and ``barrier_epsilon`` ε, which only that form reads), ``viability_alpha``:
+    the α(H) of δ (6.41) as a class-K spec (default None: the C-CBF row's α, as in the thesis).
     """
 
     name = "predictor-corrector"
+    reports_viability = True
 
     def __init__(
         self,
@@ -138,6 +189,10 @@ class PredictorCorrector(WeightAdaptation):
         init_iterations: int = 1000,
         init_step: float = 0.1,
         viability_form: str = "thesis",
+        viability_barrier: str = "thesis",
+        barrier_power: float | None = None,
+        barrier_epsilon: float | None = None,
+        viability_alpha: str | None = None,
     ) -> None:
         if not barrier > 0:
             raise ConfigError(f"barrier parameter s must be positive (6.34), got {barrier}")
@@ -150,6 +205,16 @@ class PredictorCorrector(WeightAdaptation):
         if viability_form not in VIABILITY_FORMS:
             raise ConfigError(f"viability_form must be one of {VIABILITY_FORMS}, got {viability_form!r}")
         self.viability_form = viability_form
+        if viability_barrier not in VIABILITY_BARRIERS:
+            raise ConfigError(f"viability_barrier must be one of {VIABILITY_BARRIERS}, got {viability_barrier!r}")
+        if viability_barrier == "thesis" and (barrier_power is not None or barrier_epsilon is not None):
+            raise ConfigError("barrier_power and barrier_epsilon shape the code's b_{2c+1} term: set viability_barrier='code'")
+        # the code form's defaults are the 1-D code's p = 3, ε = 0.1 (docs/sources.md §7)
+        self.viability_barrier = (
+            ViabilityBarrier() if viability_barrier == "thesis"
+            else ViabilityBarrier(3.0 if barrier_power is None else barrier_power, 0.1 if barrier_epsilon is None else barrier_epsilon)
+        )
+        self.viability_alpha = None if viability_alpha is None else parse_consolidated_alpha(viability_alpha)
         if isinstance(desired_weights, str) and desired_weights != DESIRED:
             raise ConfigError(f"desired_weights must be numbers or {DESIRED!r}, got {desired_weights!r}")
         self.gain_value, self.cost_value, self.desired_value = gain, cost_weights, desired_weights
@@ -180,32 +245,36 @@ class PredictorCorrector(WeightAdaptation):
     def _viability(self, state: ConsolidatedState, second_order: bool = True) -> ViabilityJet:
         if self.viability_form == "per-constraint":
             return per_constraint_viability(state)
-        return viability(state, self.mu_f, self.nu_f, self.eta, second_order)
+        return viability(state, self.mu_f, self.nu_f, self.eta, second_order, self.viability_alpha)
 
     def objective(self, state: ConsolidatedState) -> float:
         """Φ(t, w, x) of (6.34) at this step (μ^f, ν^f held), +∞ outside 𝒲."""
-        b = self._viability(state, second_order=False).value
+        y = self.viability_barrier.argument(self._viability(state, second_order=False).value)
         w = state.w
         lo, hi = w - state.w_min, state.w_max - w
-        if (b >= 0 and self.viability_form == "thesis") or np.any(lo <= 0) or np.any(hi <= 0):
+        if (y <= 0 and self.viability_form == "thesis") or np.any(lo <= 0) or np.any(hi <= 0):
             return float("inf")
         wd = state.jet.h if self.desired is None else self.desired
         J = 0.5 * float(np.sum(self.Q * (w - wd) ** 2))
-        return J - (float(np.sum(np.log(lo)) + np.sum(np.log(hi))) + float(np.log(max(-b, self.floor)))) / self.barrier
+        psi = self.viability_barrier.value(max(y, self.floor))
+        return J - (float(np.sum(np.log(lo)) + np.sum(np.log(hi))) + psi) / self.barrier
 
     def barrier_derivatives(self, state: ConsolidatedState, b: ViabilityJet):
-        """(Φ_w, Φ_ww, Φ_wx, Φ_wt) of (6.34) at this step."""
+        """(Φ_w, Φ_ww, Φ_wx, Φ_wt) of (6.34) at this step.
+
+        The b_{2c+1} term −(1/s)ψ(y), y = −b − ε (dy/db = −1): ∇_w = (1/s)ψ'∇b and
+        ∇_w∇_z = (1/s)(ψ'∇_w∇_z b − ψ''∇_w b ∇_z bᵀ) for z ∈ {w, x, t}; y is floored at
+        ``viability_floor`` outside the domain (the derivatives are then those at the floor).
+        """
         inv_s = 1.0 / self.barrier
         w = state.w
         lo, hi = w - state.w_min, state.w_max - w
         Jw, Jww, Jwx, Jwt = self._cost_terms(state)
-        neg_b = max(-b.value, self.floor)
-        # −(1/s)log(−b): ∇_w = −(1/s)∇b/b, ∇² = −(1/s)(∇²b/b − ∇b∇bᵀ/b²); b → −neg_b when floored
-        bb = -neg_b
-        Phi_w = Jw - inv_s * (1.0 / lo - 1.0 / hi) - inv_s * b.grad_w / bb
-        Phi_ww = Jww + inv_s * np.diag(1.0 / lo**2 + 1.0 / hi**2) - inv_s * (b.hess_ww / bb - np.outer(b.grad_w, b.grad_w) / bb**2)
-        Phi_wx = Jwx - inv_s * (b.grad_wx / bb - np.outer(b.grad_w, b.grad_x) / bb**2)
-        Phi_wt = Jwt - inv_s * (b.grad_wt / bb - b.grad_w * b.grad_t / bb**2)
+        d1, d2 = self.viability_barrier.derivatives(max(self.viability_barrier.argument(b.value), self.floor))
+        Phi_w = Jw - inv_s * (1.0 / lo - 1.0 / hi) + inv_s * d1 * b.grad_w
+        Phi_ww = Jww + inv_s * np.diag(1.0 / lo**2 + 1.0 / hi**2) + inv_s * (d1 * b.hess_ww - d2 * np.outer(b.grad_w, b.grad_w))
+        Phi_wx = Jwx + inv_s * (d1 * b.grad_wx - d2 * np.outer(b.grad_w, b.grad_x))
+        Phi_wt = Jwt + inv_s * (d1 * b.grad_wt - d2 * b.grad_w * b.grad_t)
         return Phi_w, Phi_ww, Phi_wx, Phi_wt
 
     def rates(self, state: ConsolidatedState) -> WeightRates:
@@ -237,13 +306,13 @@ class PredictorCorrector(WeightAdaptation):
             return w
         make = lambda v: ConsolidatedState(state.jet, v, state.kernel, state.alpha, state.lower, state.upper,
                                            state.w_min, state.w_max, state.dt)
-        b = viability(make(w), self.mu_f, self.nu_f, self.eta, second_order=False)
+        b = viability(make(w), self.mu_f, self.nu_f, self.eta, second_order=False, alpha=self.viability_alpha)
         step = self.init_step
         for _ in range(self.init_iterations):
             if b.value <= -self.init_margin:
                 break
             trial = np.clip(w - step * b.grad_w / max(1.0, float(np.linalg.norm(b.grad_w))), lo, hi)
-            bt = viability(make(trial), self.mu_f, self.nu_f, self.eta, second_order=False)
+            bt = viability(make(trial), self.mu_f, self.nu_f, self.eta, second_order=False, alpha=self.viability_alpha)
             if bt.value < b.value:
                 w, b, step = trial, bt, step * 1.5
             else:
