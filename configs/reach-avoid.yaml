@@ -12,6 +12,21 @@ controllers:
     filter: c-cbf
     env: {obstacle_scales: [3, 9, 9, 3, 3], limit_scale: 5.0, reach_shrink: linear}
     options: {alpha: "power5:0.9", alpha_multiplier: {target: 0.9, weight: 50.0}, control_weights: [1.0, 10.0]}
+  # ablation of the code's b_{2c+1} forms (docs/sources.md §7–8), on the thesis's constraint forms and α(H) = H:
+  # its b_{2c+1} term log(y)/y⁵, y = −b − 1e-6, in Φ (6.34); its b_{2c+1} built with 1.0·H³; the 1-D code's row scaling
+  - {label: C-CBF + code b3 barrier, filter: c-cbf, options: {adaptation: {viability_barrier: code, barrier_power: 5.0, barrier_epsilon: 1.0e-6}}}
+  - {label: C-CBF + code b3 alpha, filter: c-cbf, options: {adaptation: {viability_alpha: "cubic:1.0"}}}
+  - {label: C-CBF + row scaling, filter: c-cbf, options: {row_scaling: viability}}
+  # the code-forms + QP multiplier controller with the code's b_{2c+1} forms too (all named code options at once)
+  - label: C-CBF (all code options)
+    filter: c-cbf
+    env: {obstacle_scales: [3, 9, 9, 3, 3], limit_scale: 5.0, reach_shrink: linear}
+    options:
+      alpha: "power5:0.9"
+      alpha_multiplier: {target: 0.9, weight: 50.0}
+      control_weights: [1.0, 10.0]
+      row_scaling: viability
+      adaptation: {viability_barrier: code, barrier_power: 5.0, barrier_epsilon: 1.0e-6, viability_alpha: "cubic:1.0"}
   - {label: HO-CBF-1, filter: ho-cbf, options: {level: 1}}
   - {label: HO-CBF-2, filter: ho-cbf, options: {level: 2}}
   - {label: HO-CBF-3, filter: ho-cbf, options: {level: 3}}

@@ -44,11 +44,12 @@ def test_viability_derivatives_match_finite_differences(seed, alpha):
     assert relative_error(jet.grad_wt, (b(t + eps, x, w).grad_w - b(t - eps, x, w).grad_w) / (2 * eps)) < 1e-6
 
 
-def _feasible_law_case(seed):
-    """A law and a state inside 𝒲 (b_{2c+1} < 0) for the Φ checks."""
+def _feasible_law_case(seed, **law_options):
+    """A law and a state inside 𝒲 (b_{2c+1} < −ε) for the Φ checks."""
     for s in range(seed * 100, seed * 100 + 100):
         t, x, w, mu_f, nu_f = _case(s)
-        law = PredictorCorrector(gain=2.0, barrier=3.0, cost_weights=[1.0, 2.0, 0.5, 1.0], desired_weights="constraint-values")
+        law = PredictorCorrector(gain=2.0, barrier=3.0, cost_weights=[1.0, 2.0, 0.5, 1.0], desired_weights="constraint-values",
+                                 **law_options)
         law.bind(len(CONS), 2)
         law.mu_f, law.nu_f = 0.1 * mu_f, 0.1 * nu_f
         st = _state(t, x, w, Linear(1.0))
@@ -57,17 +58,61 @@ def _feasible_law_case(seed):
     raise AssertionError("no feasible case found")
 
 
+#: the thesis's log(−b_{2c+1}) (6.34); the author's 1-D term log(y)/y³, y = −b − 0.1 (docs/sources.md §7);
+#: an exponent 5 with ε = 10⁻⁶ (§8); and the thesis barrier with b_{2c+1} built from another α (§8's 1.0·H³)
+BARRIER_FORMS = [
+    {},
+    {"viability_barrier": "code"},
+    {"viability_barrier": "code", "barrier_power": 5.0, "barrier_epsilon": 1e-6},
+    {"viability_alpha": "cubic:1.0"},
+]
+
+
+@pytest.mark.parametrize("form", BARRIER_FORMS, ids=["thesis", "code-p3", "code-p5", "viability-alpha"])
 @pytest.mark.parametrize("seed", range(3))
-def test_barrier_function_derivatives_match_finite_differences(seed):
-    law, t, x, w = _feasible_law_case(seed)
+def test_barrier_function_derivatives_match_finite_differences(seed, form):
+    law, t, x, w = _feasible_law_case(seed, **form)
     st = lambda tt, xx, ww: _state(tt, xx, ww, Linear(1.0))
-    derivs = lambda tt, xx, ww: law.barrier_derivatives(st(tt, xx, ww), viability(st(tt, xx, ww), law.mu_f, law.nu_f, law.eta))
+    derivs = lambda tt, xx, ww: law.barrier_derivatives(st(tt, xx, ww), law._viability(st(tt, xx, ww)))
     Phi_w, Phi_ww, Phi_wx, Phi_wt = derivs(t, x, w)
     eps = 1e-6
     assert relative_error(Phi_w, numerical_jacobian(lambda v: law.objective(st(t, x, v)), w)) < 1e-5
     assert relative_error(Phi_ww, numerical_jacobian(lambda v: derivs(t, x, v)[0], w)) < 1e-5
     assert relative_error(Phi_wx, numerical_jacobian(lambda y: derivs(t, y, w)[0], x)) < 1e-5
     assert relative_error(Phi_wt, (derivs(t + eps, x, w)[0] - derivs(t - eps, x, w)[0]) / (2 * eps)) < 1e-5
+
+
+def test_code_barrier_is_the_authors_term_and_reduces_to_the_log():
+    from wrappers.cbf.weight_adaptation import ViabilityBarrier
+
+    code = ViabilityBarrier(3.0, 0.1)
+    for b in (-0.15, -0.7, -2.0, -9.0):
+        y = code.argument(b)
+        assert y == pytest.approx(-b - 0.1)
+        assert code.value(y) == pytest.approx(np.log(-b - 0.1) / (-b - 0.1) ** 3)
+        d1, d2 = code.derivatives(y)
+        h = 1e-6 * y
+        assert d1 == pytest.approx((code.value(y + h) - code.value(y - h)) / (2 * h), rel=1e-6)
+        assert d2 == pytest.approx((code.derivatives(y + h)[0] - code.derivatives(y - h)[0]) / (2 * h), rel=1e-6)
+    thesis = ViabilityBarrier()
+    assert thesis.value(0.3) == pytest.approx(np.log(0.3))
+    assert thesis.derivatives(0.3) == pytest.approx((1 / 0.3, -1 / 0.3**2))
+    # −ψ is smallest at y = e^{1/p}: the code's term pulls −b − ε toward it instead of away from 0
+    ys = np.linspace(0.5, 4.0, 2001)
+    assert ys[np.argmin([-code.value(y) for y in ys])] == pytest.approx(np.exp(1 / 3), abs=2e-3)
+
+
+def test_viability_alpha_replaces_the_rows_alpha_in_delta():
+    t, x, w, mu_f, nu_f = _case(4)
+    st = _state(t, x, w, Linear(1.0))
+    H = st.value
+    b_row = viability(st, mu_f, nu_f, 0.0).value
+    b_cubic = viability(st, mu_f, nu_f, 0.0, alpha=Cubic(1.0)).value
+    assert b_cubic - b_row == pytest.approx(H - H**3)  # −α(H) in δ (6.41)
+    law = PredictorCorrector(viability_alpha="cubic:1.0")
+    law.bind(len(CONS), 2)
+    law.mu_f, law.nu_f = mu_f, nu_f
+    assert law._viability(st).value == pytest.approx(viability(st, mu_f, nu_f, law.eta, alpha=Cubic(1.0)).value)
 
 
 def test_rates_are_the_predictor_corrector_law():
@@ -111,6 +156,14 @@ def test_initial_weight_correction_enters_the_feasible_set():
 def test_bad_options_raise():
     with pytest.raises(ConfigError):
         PredictorCorrector(barrier=0.0)
+    with pytest.raises(ConfigError):
+        PredictorCorrector(viability_barrier="other")
+    with pytest.raises(ConfigError):  # the code form's parameters without the code form
+        PredictorCorrector(barrier_power=3.0)
+    with pytest.raises(ConfigError):
+        PredictorCorrector(viability_barrier="code", barrier_epsilon=-1.0)
+    with pytest.raises(ConfigError):
+        PredictorCorrector(viability_alpha="power2:1.0")
     with pytest.raises(ConfigError):
         PredictorCorrector(desired_weights="nonsense")
     law = PredictorCorrector(gain=-1.0)

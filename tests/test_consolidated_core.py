@@ -114,6 +114,12 @@ def _oned_spec():
         def g(self, x):
             return np.ones(np.shape(x) + (1,))
 
+        def f_jacobian(self, x):
+            return np.zeros((1, 1))
+
+        def g_jacobian(self, x):
+            return np.zeros((1, 1, 1))
+
     return SafetySpec(Scalar(), (UpperLimit("h1", 0, 2.0), LowerLimit("h2", 0, -2.0)), InputBounds.symmetric([1.0]))
 
 
@@ -156,3 +162,27 @@ def test_alpha_multiplier_moves_alpha_onto_a_decision_variable():
     H = rows.values[0]
     assert rows.A_z[0, 0] == pytest.approx(0.9 * H**5)
     assert rows.b[0] == pytest.approx(0.0)  # f = 0, static weights: no drift term left
+
+
+def test_viability_row_scaling_divides_the_row_by_abs_b():
+    from wrappers.cbf.weight_adaptation import PredictorCorrector
+
+    spec = _oned_spec()
+    x = np.array([0.5])
+    ctx = StepContext.build(spec, 0.0, x, np.array([0.0]), 0.01)
+    plain = ConsolidatedCBF(PredictorCorrector(), w0=[1.0, 2.0], alpha=Linear(1.0))
+    scaled = ConsolidatedCBF(PredictorCorrector(), w0=[1.0, 2.0], alpha=Linear(1.0), row_scaling="viability")
+    for cond in (plain, scaled):
+        cond.bind(spec)
+        cond.reset(0.0, x)
+    r0, r1 = plain.rows(ctx), scaled.rows(ctx)
+    b = r0.extra["consolidated"]["b_viability"]
+    k = 1.0 / max(1e-6, abs(b))
+    assert r1.extra["consolidated"]["row_scale"] == pytest.approx(k) and r0.extra["consolidated"]["row_scale"] == 1.0
+    assert k != pytest.approx(1.0)
+    assert np.allclose(r1.A_u, k * r0.A_u) and np.allclose(r1.b, k * r0.b)
+    assert r1.values[0] == r0.values[0]  # H itself is reported unscaled
+    with pytest.raises(ConfigError):  # a law without b_{2c+1}
+        ConsolidatedCBF(StaticWeights(), row_scaling="viability").bind(spec)
+    with pytest.raises(ConfigError):
+        ConsolidatedCBF(StaticWeights(), row_scaling="other")

@@ -185,3 +185,12 @@ def test_optional_slip_constraint(rng):
     assert max(constraint_derivative_errors(h, 0.0, z).values()) < 1e-8
     with pytest.raises(ConfigError):
         WarehouseEnv(slip_limit=2.0)
+
+
+def test_code_speed_constraint_is_the_authors_scaled_product(rng):
+    env = WarehouseEnv(speed_constraint="code")
+    h = env.safety_spec.constraint("speed_robot_2")
+    z = _random_state(rng, 9)
+    v = z[2 * 5 + 4]
+    assert h.value(0.0, z) == pytest.approx(10.0 * (1.0 - v) * (1.0 + v))
+    assert max(constraint_derivative_errors(h, 0.0, z).values()) < 1e-8

@@ -12,7 +12,7 @@ Eight constraints (thesis numbering):
   R_i = 4 m, T = 5 s (relative degree 2, time-varying)
 
 Obstacle centres and radius, the scales s and x₀ are not in the thesis; they come from the author's
-code (docs/consolidated.md §Parameters): centres (1.05, 1.35), (1.5, 2.5), (2.75, 2.0), (2.25, 0.5),
+code (docs/sources.md §8): centres (1.05, 1.35), (1.5, 2.5), (2.75, 2.0), (2.25, 0.5),
 (1.05, 0.0), R = 0.45; the code scales obstacles by (3, 9, 9, 3, 3) and speed/slip by 5 and shrinks
 the reach set linearly — named options (``obstacle_scales``, ``limit_scale``, ``reach_shrink``) with
 the thesis's unscaled forms as default. x₀ = [0, 0, atan2(y_g, x_g), β₀ = 0, v₀ = 0.5] (the thesis
@@ -47,7 +47,7 @@ class BicycleReachAvoidEnv(SafeControlEnv):
             {
                 "dt": 1e-2,  # §6.4.1.2
                 "horizon": 5.0,  # 𝒯 = [0, 5] s
-                "lr": 1.0,  # docs/consolidated.md §Parameters
+                "lr": 1.0,  # the author's code (docs/sources.md §8)
                 "u_max": [math.pi / 2, 0.5],  # [ω̄, ā], ibid.
                 "goal": [2.0, 2.0],  # (x_g, y_g)
                 "goal_radius": 0.1,  # R_g
@@ -69,7 +69,7 @@ class BicycleReachAvoidEnv(SafeControlEnv):
                         "w_min": 0.01,
                         "w_max": 50.0,
                         # the thesis gives no adaptation gains for §6.4.1.2; these are the author's code's
-                        # (docs/consolidated.md §Parameters), with s = 10³ (the intended barrier coefficient)
+                        # (docs/sources.md §8), with s = 10³ (the intended barrier coefficient; the code used 1/w₈)
                         "adaptation": {
                             "gain": 5e-5,
                             "barrier": 1e3,
@@ -82,7 +82,7 @@ class BicycleReachAvoidEnv(SafeControlEnv):
                     }
                 },
                 "agent": {
-                    "name": "bicycle-lqr",  # Appendix A with the reach-avoid gains (docs/consolidated.md §Parameters)
+                    "name": "bicycle-lqr",  # Appendix A with the reach-avoid gains (docs/sources.md §8, §10)
                     "speed": 0.25,
                     "slow_down_distance": 2.0,
                     "q_gain": 10.0,

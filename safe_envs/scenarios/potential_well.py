@@ -6,7 +6,8 @@ Constraints h₁ = 2 − x ≥ 0, h₂ = x + 2 ≥ 0. With |u| ≤ 1 the drift b
 |x| > p (the wells): x then escapes past ±2. At x = ±2 the control has no effect (4 − x² = 0).
 
 The nominal tracks x*(t) = A·sin(2πt/T_r + θ), A = 4, T_r = 5 s, θ ∈ {0, π} (``reference_phase``):
-the reference leaves the safe set on purpose. Δt = 10⁻², t_f = 10 s (docs/consolidated.md §Parameters).
+the reference leaves the safe set on purpose. Δt = 10⁻², t_f = 10 s and |u| ≤ 1 as in the author's code
+(docs/sources.md §7; the thesis states 𝒰 = [−1, 1]).
 Reward: −Δt·(x − x*)² (tracking). The C-CBF gains of §6.4.1.1 are published in
 ``filter_facts["consolidated"]``.
 """
@@ -65,7 +66,7 @@ class PotentialWellEnv(SafeControlEnv):
         config = super().default_config()
         config.update(
             {
-                "dt": 1e-2,  # §6.4.1.1 (docs/consolidated.md §Parameters)
+                "dt": 1e-2,  # the author's code (docs/sources.md §7)
                 "horizon": 10.0,
                 "well_position": 1.5616,  # p; k = ln 2 / p² (6.54)
                 "u_max": 1.0,  # 𝒰 = [−1, 1]
@@ -81,7 +82,7 @@ class PotentialWellEnv(SafeControlEnv):
                         "w0": 2.38,  # w(0) = (2.38, 2.38) (§6.4.1.1)
                         "w_min": 0.01,
                         "w_max": 50.0,
-                        # P = 100I (§6.4.1.1); s, J, η, ω_n from the author's code (docs/consolidated.md §Parameters)
+                        # P = 100I (§6.4.1.1); s, J, η, ω_n from the author's code (docs/sources.md §7)
                         "adaptation": {
                             "gain": 100.0,
                             "barrier": 1.0,

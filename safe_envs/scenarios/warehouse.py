@@ -49,12 +49,12 @@ import math
 
 import numpy as np
 
-from safe_envs.constraints.base import FunctionConstraint
 from safe_envs.constraints.collision import BicycleBody, PairDistance
 from safe_envs.constraints.corridor import CorridorBarrier, FunnelCorridorBarrier
 from safe_envs.constraints.future_focused import Horizon, Relaxation
 from safe_envs.constraints.pair_rff import BicyclePairRFF
 from safe_envs.constraints.speed import SpeedLimit
+from safe_envs.constraints.state_bounds import SquaredLimit
 from safe_envs.dynamics.bicycle import BETA, PSI, V
 from safe_envs.dynamics.model import ControlAffineModel
 from safe_envs.dynamics.multi_bicycle import AGENT_CONTROL_DIM, AGENT_STATE_DIM, MultiBicycle
@@ -228,38 +228,16 @@ class WarehouseEnv(SafeControlEnv):
         idx, s_max = AGENT_STATE_DIM * i + V, float(c["speed_limit"])
         if c["speed_constraint"] == "linear":
             return SpeedLimit(f"speed_robot_{i}", idx, s_max)  # (6.56)
-
-        def value(t, x):  # the author's scaled product 10(s_M − v)(s_M + v)
-            v = np.asarray(x)[..., idx]
-            return 10.0 * (s_max - v) * (s_max + v)
-
-        def grad(t, x):
-            out = np.zeros(np.shape(x))
-            out[..., idx] = -20.0 * np.asarray(x)[..., idx]
-            return out
-
-        return FunctionConstraint(f"speed_robot_{i}", value, grad)
+        return SquaredLimit(f"speed_robot_{i}", idx, s_max, scale=10.0)  # the author's 10(s_M − v)(s_M + v) (docs/sources.md §9)
 
     def _slip(self, i: int) -> list:
         """[h_β = B² − β_i²] if ``slip_limit`` B is set (keeps |β| < π/2, where (6.55) is regular), else []."""
         limit = self.config["slip_limit"]
         if limit is None:
             return []
-        B = float(limit)
-        if not 0 < B < math.pi / 2:
+        if not 0 < float(limit) < math.pi / 2:
             raise ConfigError(f"slip_limit must be in (0, π/2), got {limit}")
-        idx = AGENT_STATE_DIM * i + BETA
-
-        def value(t, x):
-            beta = np.asarray(x)[..., idx]
-            return B * B - beta * beta
-
-        def grad(t, x):
-            out = np.zeros(np.shape(x))
-            out[..., idx] = -2.0 * np.asarray(x)[..., idx]
-            return out
-
-        return [FunctionConstraint(f"slip_robot_{i}", value, grad)]
+        return [SquaredLimit(f"slip_robot_{i}", AGENT_STATE_DIM * i + BETA, float(limit))]  # h₇ of §6.4.1.2
 
     def _corridor(self, i: int, body: BicycleBody, state_dim: int):
         c = self.config
@@ -356,7 +334,8 @@ class WarehouseEnv(SafeControlEnv):
         d2 = (2.0 * float(self.config["safe_radius"])) ** 2
         z = x.tolist()
         for i, j in self.pairs:
-            dx, dy = z[5 * i] - z[5 * j], z[5 * i + 1] - z[5 * j + 1]
+            a, b = AGENT_STATE_DIM * i, AGENT_STATE_DIM * j
+            dx, dy = z[a] - z[b], z[a + 1] - z[b + 1]
             if dx * dx + dy * dy < d2:
                 self.collision = True
         return all(self.reached) or (self.collision and bool(self.config["terminate_on_collision"]))

@@ -93,9 +93,9 @@ def plan_c_cbf(env: Any, **options: Any) -> FilterPlan:
 
 
 # --------------------------------------------------------------------------- the baselines of §6.4.1.2
-#: HO-CBF levels 1–4 (most → least conservative): the linear class-K gain k of Ḣ ≥ −kH (docs/consolidated.md §Baselines)
+#: HO-CBF levels 1–4 (most → least conservative): the linear class-K gain k of Ḣ ≥ −kH (the author's double-integrator code, docs/sources.md §8)
 HO_CBF_LEVELS = {1: 0.1, 2: 0.2, 3: 0.5, 4: 0.8}
-#: E-CBF levels 1–4: the author's (l1, l0) of H = l1·ḣ + l1·l0·h with Ḣ + H ≥ 0, i.e. ḧ + (l0 + 1)ḣ + l0·h ≥ 0
+#: E-CBF levels 1–4: the author's (l1, l0) of H = l1·ḣ + l1·l0·h with Ḣ + H ≥ 0 (docs/sources.md §8), i.e. ḧ + (l0 + 1)ḣ + l0·h ≥ 0
 E_CBF_LEVELS = {1: (1.0, 0.25), 2: (2.0, 0.5), 3: (5.0, 1.25), 4: (10.0, 2.5)}
 
 

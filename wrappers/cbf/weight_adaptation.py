@@ -102,7 +102,7 @@ def viability(state: ConsolidatedState, mu_f: np.ndarray, nu_f: np.ndarray, eta:
 
 
 def per_constraint_viability(state: ConsolidatedState) -> ViabilityJet:
-    """The author's 1-D code's b_{2c+1} (docs/consolidated.md §Departures): −1 + Σ_i e^{−v_i} with
+    """The author's 1-D code's b_{2c+1} (docs/sources.md §7): −1 + Σ_i e^{−v_i} with
     v_i = ∂h_i/∂t + L_f h_i + sup_u L_g h_i·u + h_i, each constituent's own viability margin.
 
     It does not depend on w, so in Φ (6.34) it shifts the value only: its w-derivatives are zero.
@@ -166,7 +166,7 @@ class PredictorCorrector(WeightAdaptation):
     true b_{2c+1}), ``init_margin``/``init_iterations``/``init_step``: Remark 6.2's correction of w(0)
     (descend b_{2c+1} in w until b_{2c+1} ≤ −init_margin; Φ itself is undefined outside 𝒲),
     ``viability_form``: ``"thesis"`` (6.40) or ``"per-constraint"`` (the author's 1-D code,
-    :func:`per_constraint_viability`; docs/consolidated.md §Measured), ``viability_barrier``:
+    :func:`per_constraint_viability`; docs/sources.md §7), ``viability_barrier``:
     ``"thesis"`` (log(−b_{2c+1}) in (6.34)) or ``"code"`` (:class:`ViabilityBarrier` with
     ``barrier_power`` p and ``barrier_epsilon`` ε, which only that form reads), ``viability_alpha``:
     the α(H) of δ (6.41) as a class-K spec (default None: the C-CBF row's α, as in the thesis).
