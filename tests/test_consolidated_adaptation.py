@@ -90,13 +90,13 @@ def test_code_barrier_is_the_authors_term_and_reduces_to_the_log():
         y = code.argument(b)
         assert y == pytest.approx(-b - 0.1)
         assert code.value(y) == pytest.approx(np.log(-b - 0.1) / (-b - 0.1) ** 3)
-        d1, d2 = code.derivatives(y)
+        d1 = lambda z: code.factors(z)[0] / z  # ψ'
         h = 1e-6 * y
-        assert d1 == pytest.approx((code.value(y + h) - code.value(y - h)) / (2 * h), rel=1e-6)
-        assert d2 == pytest.approx((code.derivatives(y + h)[0] - code.derivatives(y - h)[0]) / (2 * h), rel=1e-6)
+        assert d1(y) == pytest.approx((code.value(y + h) - code.value(y - h)) / (2 * h), rel=1e-6)
+        assert code.factors(y)[1] / y**2 == pytest.approx((d1(y + h) - d1(y - h)) / (2 * h), rel=1e-6)
     thesis = ViabilityBarrier()
-    assert thesis.value(0.3) == pytest.approx(np.log(0.3))
-    assert thesis.derivatives(0.3) == pytest.approx((1 / 0.3, -1 / 0.3**2))
+    assert thesis.value(0.3) == np.log(0.3)
+    assert thesis.factors(0.3) == (1.0, -1.0)  # exactly: the thesis's Φ derivatives are the plain log-barrier's
     # −ψ is smallest at y = e^{1/p}: the code's term pulls −b − ε toward it instead of away from 0
     ys = np.linspace(0.5, 4.0, 2001)
     assert ys[np.argmin([-code.value(y) for y in ys])] == pytest.approx(np.exp(1 / 3), abs=2e-3)

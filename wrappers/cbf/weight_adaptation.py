@@ -127,7 +127,7 @@ class ViabilityBarrier:
     instead of pushing it ever further from 0, and −ψ is convex only for y < e^{(2p+1)/(p(p+1))}
     (Assumption 6.1's convexity of Φ can then fail; the diagnostics report the smallest eigenvalue).
 
-    ψ'(y) = y^{−p−1}(1 − p·log y),   ψ''(y) = y^{−p−2}(p(p+1)·log y − 2p − 1).
+    y·ψ'(y) = y^{−p}(1 − p·log y),   y²·ψ''(y) = y^{−p}(p(p+1)·log y − 2p − 1)  (for p = 0: 1 and −1).
     """
 
     def __init__(self, power: float = 0.0, epsilon: float = 0.0) -> None:
@@ -142,10 +142,12 @@ class ViabilityBarrier:
     def value(self, y: float) -> float:
         return float(np.log(y)) * y ** (-self.power)
 
-    def derivatives(self, y: float) -> tuple[float, float]:
-        """(ψ'(y), ψ''(y))."""
+    def factors(self, y: float) -> tuple[float, float]:
+        """(y·ψ'(y), y²·ψ''(y)): exactly (1, −1) for the thesis's logarithm, so its Φ derivatives are the
+        textbook ∇b/b, ∇b∇bᵀ/b² forms to the last bit."""
         p, log_y = self.power, float(np.log(y))
-        return y ** (-p - 1.0) * (1.0 - p * log_y), y ** (-p - 2.0) * (p * (p + 1.0) * log_y - 2.0 * p - 1.0)
+        scale = y ** (-p)
+        return (1.0 - p * log_y) * scale, (p * (p + 1.0) * log_y - 2.0 * p - 1.0) * scale
 
 
 def _diagonal(name: str, value, c: int) -> np.ndarray:
@@ -262,19 +264,22 @@ class PredictorCorrector(WeightAdaptation):
     def barrier_derivatives(self, state: ConsolidatedState, b: ViabilityJet):
         """(Φ_w, Φ_ww, Φ_wx, Φ_wt) of (6.34) at this step.
 
-        The b_{2c+1} term −(1/s)ψ(y), y = −b − ε (dy/db = −1): ∇_w = (1/s)ψ'∇b and
-        ∇_w∇_z = (1/s)(ψ'∇_w∇_z b − ψ''∇_w b ∇_z bᵀ) for z ∈ {w, x, t}; y is floored at
+        The b_{2c+1} term −(1/s)ψ(y), y = −b − ε (dy/db = −1), written with β = −y (= b_{2c+1} for the
+        thesis's ε = 0), r = yψ'(y) and q = y²ψ''(y): ∇_w = −(1/s)·r∇b/β and
+        ∇_w∇_z = −(1/s)(r·∇_w∇_z b/β + q·∇_w b ∇_z bᵀ/β²) for z ∈ {w, x, t}; y is floored at
         ``viability_floor`` outside the domain (the derivatives are then those at the floor).
         """
         inv_s = 1.0 / self.barrier
         w = state.w
         lo, hi = w - state.w_min, state.w_max - w
         Jw, Jww, Jwx, Jwt = self._cost_terms(state)
-        d1, d2 = self.viability_barrier.derivatives(max(self.viability_barrier.argument(b.value), self.floor))
-        Phi_w = Jw - inv_s * (1.0 / lo - 1.0 / hi) + inv_s * d1 * b.grad_w
-        Phi_ww = Jww + inv_s * np.diag(1.0 / lo**2 + 1.0 / hi**2) + inv_s * (d1 * b.hess_ww - d2 * np.outer(b.grad_w, b.grad_w))
-        Phi_wx = Jwx + inv_s * (d1 * b.grad_wx - d2 * np.outer(b.grad_w, b.grad_x))
-        Phi_wt = Jwt + inv_s * (d1 * b.grad_wt - d2 * b.grad_w * b.grad_t)
+        y = max(self.viability_barrier.argument(b.value), self.floor)
+        bb = -y
+        r, q = self.viability_barrier.factors(y)
+        Phi_w = Jw - inv_s * (1.0 / lo - 1.0 / hi) - inv_s * (r * b.grad_w) / bb
+        Phi_ww = Jww + inv_s * np.diag(1.0 / lo**2 + 1.0 / hi**2) - inv_s * (r * b.hess_ww / bb + q * np.outer(b.grad_w, b.grad_w) / bb**2)
+        Phi_wx = Jwx - inv_s * (r * b.grad_wx / bb + q * np.outer(b.grad_w, b.grad_x) / bb**2)
+        Phi_wt = Jwt - inv_s * (r * b.grad_wt / bb + q * b.grad_w * b.grad_t / bb**2)
         return Phi_w, Phi_ww, Phi_wx, Phi_wt
 
     def rates(self, state: ConsolidatedState) -> WeightRates:
