@@ -63,8 +63,10 @@ def _figures(ctx: StudyContext, rows: list[dict], traj_dir) -> list:
     for s in np.linspace(0.0, c["deadline"], 6):
         a.add_patch(Circle(env.goal, np.sqrt(max(float(reach.value(s, probe)), 0.0)), fill=False, ls="--", color="0.6", lw=0.7))
     a.add_patch(Circle(env.goal, c["goal_radius"], fill=False, ls=":", color="g", lw=1.5))
-    for label, d in data.items():
-        a.plot(d["x"][:, 0], d["x"][:, 1], lw=1.2, label=label)
+    style = {"c-cbf": "-", "ho-cbf": "--", "e-cbf": ":"}  # 15 paths: the line style tells the filter family
+    for r in rows:
+        d = data[r["label"]]
+        a.plot(d["x"][:, 0], d["x"][:, 1], style.get(r["filter"], "-."), lw=1.2, label=r["label"])
     a.set(xlim=(-0.5, 3.5), ylim=(-0.75, 3.25), aspect="equal", xlabel="x [m]", ylabel="y [m]", title="Fig 6.5 XY paths")
     a.legend(fontsize=6)
     paths.append(save_figure(fig, ctx.out_dir / "fig6_5_paths.png"))
