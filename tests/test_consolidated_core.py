@@ -66,10 +66,6 @@ def test_consolidated_derivatives_match_finite_differences(seed):
     assert relative_error(st.grad_x, numerical_jacobian(lambda y: _state(t, y, w).value, x)) < 1e-6
     assert relative_error(st.grad_w, numerical_jacobian(lambda v: _state(t, x, v).value, w)) < 1e-6
     assert relative_error(st.grad_t, (_state(t + eps, x, w).value - _state(t - eps, x, w).value) / (2 * eps)) < 1e-6
-    assert relative_error(st.hess_ww(), numerical_jacobian(lambda v: _state(t, x, v).grad_w, w)) < 1e-6
-    assert relative_error(st.hess_wx(), numerical_jacobian(lambda y: _state(t, y, w).grad_w, x)) < 1e-6
-    assert relative_error(st.hess_wt(), (_state(t + eps, x, w).grad_w - _state(t - eps, x, w).grad_w) / (2 * eps)) < 1e-6
-    assert relative_error(st.hess_xx(), numerical_jacobian(lambda y: _state(t, y, w).grad_x, x)) < 1e-6
     # the Lie terms are the chain rule through the model
     assert st.drift_rate == pytest.approx(st.grad_t + st.grad_x @ MODEL.f(x), abs=1e-10)
     assert np.allclose(st.control_rate, st.grad_x @ MODEL.g(x))

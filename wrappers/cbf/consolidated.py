@@ -18,8 +18,8 @@ This module holds the mathematics every adaptation law shares:
 * :class:`ExponentialKernel` — φ and its partials up to third order;
 * :class:`ConstituentJet` — per step, h_i, ∂h_i/∂x, ∂h_i/∂t, the drift rates L_t + L_f, the
   control matrix 𝐋_g (6.43) and (on demand) their x- and t-derivatives;
-* :class:`ConsolidatedState` — H and its exact derivatives in x, w, t and the Hessian blocks
-  ∂²H/∂w², ∂²H/∂w∂x, ∂²H/∂w∂t, ∂²H/∂x², for one (t, x, w);
+* :class:`ConsolidatedState` — H, its exact derivatives in x, w, t and the kernel partials (the
+  second-order terms of (6.35)–(6.37) are built from these by the adaptation law), for one (t, x, w);
 * :class:`WeightAdaptation` — the pluggable law (predictor–corrector (6.35)–(6.37) in
   :mod:`wrappers.cbf.weight_adaptation`; other laws, e.g. the QP law (6.25), plug in the same way);
 * :class:`ConsolidatedCBF` — the C-CBF-QP row (6.46) as a stateful :class:`Condition`.
@@ -242,19 +242,6 @@ class ConsolidatedState:
     def control_rate(self) -> np.ndarray:
         """∂H/∂x·g = −p_hᵀ𝐋_g, shape (m,)."""
         return -self.k.h @ self.jet.Lg
-
-    def hess_ww(self) -> np.ndarray:
-        return np.diag(-self.k.ww)
-
-    def hess_wx(self) -> np.ndarray:
-        return -self.k.hw[:, None] * self.jet.grad
-
-    def hess_wt(self) -> np.ndarray:
-        return -self.k.hw * self.jet.ht
-
-    def hess_xx(self) -> np.ndarray:
-        hess = self.jet.second_order()["hess"]
-        return -np.einsum("i,ik,il->kl", self.k.hh, self.jet.grad, self.jet.grad) - np.einsum("i,ikl->kl", self.k.h, hess)
 
     def sup_control(self, c: np.ndarray) -> float:
         """sup_{u∈𝒰} c·u over the input box; |c|ᵀu_max for the symmetric box of (6.27)."""
