@@ -8,7 +8,7 @@ layer. Two laws (docs/warehouse.md §Non-responsive agents):
 * ``"lqr"`` (thesis default: "a similar LQR controller"): the Appendix-A LQR tracking the
   passageway y = 0 at the cruise speed; a stopping agent slows to rest at its stop point x_stop and
   waits there until t_resume, then cruises again.
-* ``"code"`` (the author's law): ω = 0; a = 0 (constant speed), except a stopping agent brakes with
+* ``"code"`` (the author's law, docs/sources.md §9): ω = 0; a = 0 (constant speed), except a stopping agent brakes with
   a = −v/3 once x ≥ x_brake until t_resume and then re-accelerates with a = (v_c − v)/3.
 
 Both are pure functions of (t, z_i) and a per-agent schedule (x_brake / x_stop, t_resume), so a
