@@ -94,7 +94,7 @@ def test_quick_study_rows_and_figures(tmp_path):
     payload = json.loads((tmp_path / "results.json").read_text())
     assert payload["study"] == "potential-well"
     variants = {r["variant"] for r in payload["rows"]}
-    assert variants == {"thesis", "code-viability", "gain-1"}
+    assert variants == {"thesis", "code-viability", "gain-1", "code-barrier", "code-row-scaling", "code-all"}
     for r in payload["rows"]:
         assert {"min_h1", "min_h2", "feasible", "tracking_rms", "max_b"} <= set(r)
     assert (tmp_path / "fig6_3_thesis.png").exists() and (tmp_path / "fig6_4_code-viability.png").exists()

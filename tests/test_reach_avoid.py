@@ -67,10 +67,23 @@ def test_property_constraints_hold_after_feasible_steps_from_random_starts(name,
 def test_quick_study_rows_and_figures(tmp_path):
     result = reproduce("reach-avoid", out_dir=tmp_path, quick=True)
     payload = json.loads((tmp_path / "results.json").read_text())
-    assert payload["study"] == "reach-avoid" and payload["trials"] == len(payload["rows"]) == 11
+    assert payload["study"] == "reach-avoid" and payload["trials"] == len(payload["rows"]) == 15
     labels = [r["label"] for r in payload["rows"]]
-    assert labels[0] == "C-CBF" and "HO-CBF-1" in labels and "E-CBF-4" in labels
+    assert labels[0] == "C-CBF" and "C-CBF (all code options)" in labels and "HO-CBF-1" in labels and "E-CBF-4" in labels
     for r in payload["rows"]:
         assert {"reached_goal", "min_h8", "feasible_steps", "first_infeasible_t"} <= set(r)
     assert (tmp_path / "fig6_5_paths.png").exists() and (tmp_path / "fig6_8_C-CBF.png").exists()
     assert "Reached by T" in result.table
+
+
+def test_perturbed_config_moves_only_the_initial_heading(tmp_path):
+    from pathlib import Path
+
+    config = Path(__file__).resolve().parents[1] / "configs" / "reach-avoid-perturbed.yaml"
+    reproduce("reach-avoid", out_dir=tmp_path, quick=True, config_path=config)
+    rows = json.loads((tmp_path / "results.json").read_text())["rows"]
+    assert len(rows) == 10 and all(r["filter"] == "c-cbf" for r in rows)
+    # the pair of a controller differs only by ±1e-6 rad of heading: over the quick horizon they agree closely
+    for a, b in zip(rows[0::2], rows[1::2]):
+        assert a["label"].replace("-1e-6", "+1e-6") == b["label"]
+        assert abs(a["final_distance"] - b["final_distance"]) < 1e-4
