@@ -14,6 +14,7 @@ constraints, its own controls as the QP's free controls, and ``metadata["agent"]
 
 from __future__ import annotations
 
+
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
