@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from safe_envs.app.studies.base import reproduce
 from safe_envs.app.studies.koopman import settling_time
@@ -20,7 +21,9 @@ def test_quick_koopman_study_writes_rows_and_figures(tmp_path):
     payload = json.loads((tmp_path / "results.json").read_text())
     assert payload["study"] == "koopman" and payload["thesis_T"] == 0.12
     rows = payload["rows"]
-    assert [r["controller"] for r in rows] == ["none", "dd-kg", "koopman-robust", "koopman-robust-adaptive"]
+    assert [(r["controller"], r["variant"]) for r in rows] == [
+        ("none", "thesis"), ("dd-kg", "thesis"), ("koopman-robust", "thesis"), ("koopman-robust-adaptive", "thesis"), ("koopman-robust", "monomial")
+    ]
     for row in rows:
         assert {"min_h1", "min_h2", "safe", "infeasible_steps", "settle_time", "fixed_time_T"} <= set(row)
         assert row["safe"] == (min(row["min_h1"], row["min_h2"]) >= 0.0)
@@ -28,5 +31,7 @@ def test_quick_koopman_study_writes_rows_and_figures(tmp_path):
     robust = rows[2]
     assert robust["fixed_time_T"] == np.float64(10 * np.pi / 1600)
     assert rows[0]["fixed_time_T"] is None and rows[0]["settle_time"] is None
-    assert all(p.exists() for p in result.figures) and len(result.figures) == 4
+    # the monomial basis' floor of ‖ψ‖ is its constant observable (s = 1), so T (4.38) is 4× longer
+    assert rows[4]["fixed_time_T"] == pytest.approx(10 * np.pi / 400)
+    assert all(p.exists() for p in result.figures) and len(result.figures) == 5
     assert "Koopman FxT identification" in result.table

@@ -121,6 +121,7 @@ class DoubleIntegratorLemniscateEnv(SafeControlEnv):
         self.reference = Lemniscate(float(c["reference"]["amplitude"]), float(c["reference"]["omega"]))
         self.sensor = SensorReading()
         self.wind_field: GustField | None = None
+        self._last_disturbance: tuple[bytes, np.ndarray] | None = None  # (state bytes, d) of the last single state
         obstacles = tuple(
             CircleExterior(f"h{i + 1}", center, float(c["obstacle_radius"])) for i, center in enumerate(c["obstacle_centers"])
         )
@@ -133,6 +134,7 @@ class DoubleIntegratorLemniscateEnv(SafeControlEnv):
 
     def _draw_wind(self) -> GustField:
         w = self.config["wind"]
+        self._last_disturbance = None  # a new field: forget the last value
         return GustField(
             seed=self.np_random, amplitude=float(w["amplitude"]), n_modes=int(w["n_modes"]),
             length_scale=float(w["length_scale"]), dim=2,
@@ -152,11 +154,21 @@ class DoubleIntegratorLemniscateEnv(SafeControlEnv):
         return z0
 
     def disturbance(self, x: np.ndarray) -> np.ndarray:
-        """The true wind acceleration d(z) = clip(C_d(w(p) − v), −C, C) on the velocity rows (4.55)."""
+        """The true wind acceleration d(z) = clip(C_d(w(p) − v), −C, C) on the velocity rows (4.55).
+
+        x may be one state or a batch (..., 4). The last single state's value is kept: a step asks
+        for d at its start state twice (the integration, then the info of the previous step's end
+        state is the same state), and the wind field costs a sum over its modes.
+        """
         x = np.asarray(x, dtype=float)
+        key = x.tobytes() if x.shape == (4,) else None
+        if key is not None and self._last_disturbance is not None and self._last_disturbance[0] == key:
+            return self._last_disturbance[1].copy()
         d = np.zeros(x.shape)
         wind = self.wind_field.velocity(0.0, x[..., 0:2])
         d[..., 2:4] = np.clip(self.drag * (wind - x[..., 2:4]), -self.wind_bound, self.wind_bound)
+        if key is not None:
+            self._last_disturbance = (key, d.copy())
         return d
 
     def plant_derivative(self, x, u):

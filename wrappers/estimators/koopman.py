@@ -28,6 +28,7 @@ Lᵀψ(x) = ∂ψ/∂x·ẋ (4.26); with λ = vec(L) column by column (4.32) and
 from __future__ import annotations
 
 import abc
+import functools
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -151,9 +152,10 @@ def make_basis(name: str, state_dim: int, options: dict | None = None) -> Basis:
 
 @dataclass(frozen=True)
 class LiftedState:
-    """ψ(x), ∂ψ/∂x, its pseudoinverse (∂ψ/∂x)† and extreme singular values at one state."""
+    """ψ(x), ‖ψ(x)‖, ∂ψ/∂x, its pseudoinverse (∂ψ/∂x)† and extreme singular values at one state."""
 
     psi: np.ndarray
+    psi_norm: float
     jacobian: np.ndarray
     pinv: np.ndarray
     sigma_min: float
@@ -161,11 +163,26 @@ class LiftedState:
 
     @classmethod
     def of(cls, basis: Basis, x: np.ndarray) -> "LiftedState":
+        """Lift x; (∂ψ/∂x)† = (JᵀJ)⁻¹Jᵀ in closed form when JᵀJ is diagonal, else from the SVD.
+
+        JᵀJ is exactly diagonal when every observable depends on one coordinate (both bases here:
+        the columns of J then have disjoint supports); its diagonal holds the squared singular
+        values, and the closed form saves an SVD per step.
+        """
         J = basis.jacobian(x)
-        U, S, Vt = np.linalg.svd(J, full_matrices=False)
-        if not S[-1] > 1e-12 * max(S[0], 1.0):
+        gram = J.T @ J
+        squared = np.diag(gram).copy()
+        diagonal = np.count_nonzero(gram - np.diag(squared)) == 0
+        if diagonal:
+            sigma_min, sigma_max = math.sqrt(squared.min()), math.sqrt(squared.max())
+        else:
+            U, S, Vt = np.linalg.svd(J, full_matrices=False)
+            sigma_min, sigma_max = float(S[-1]), float(S[0])
+        if not sigma_min > 1e-12 * max(sigma_max, 1.0):
             raise ConfigError("∂ψ/∂x is not full column rank at this state; (4.41) needs it (choose another basis)")
-        return cls(basis.values(x), J, (Vt.T / S) @ U.T, float(S[-1]), float(S[0]))
+        pinv = J.T / squared[:, None] if diagonal else (Vt.T / S) @ U.T
+        psi = basis.values(x)
+        return cls(psi, math.sqrt(float(psi @ psi)), J, pinv, sigma_min, sigma_max)
 
 
 def reconstruct_disturbance(lifted: LiftedState, L: np.ndarray, drift: np.ndarray) -> np.ndarray:
@@ -252,32 +269,34 @@ class KoopmanErrorBound:
     sigma_min_w0: float  # σ_min(W(0))
     k_v: float = 1.0
 
-    @property
+    # the constants below are cached: ξ(t) and ξ̇(t) are asked for at every step
+
+    @functools.cached_property
     def c1(self) -> float:
         return self.a * self.k_v ** (2.0 + 2.0 / self.w)
 
-    @property
+    @functools.cached_property
     def c2(self) -> float:
         return self.b * self.k_v ** (2.0 - 2.0 / self.w)
 
-    @property
+    @functools.cached_property
     def big_lambda(self) -> float:
         """Λ (4.44)."""
         return math.sqrt(2.0 * self.gamma_max) * (self.c1 / self.c2) ** (self.w / 4.0)
 
-    @property
+    @functools.cached_property
     def xi_angle(self) -> float:
         """Ξ (4.47)."""
         l = 2.0 * self.disturbance_bound / self.sigma_min_w0
         v0 = 0.5 * l * l * self.gamma_inverse_sum
         return math.atan(math.sqrt(self.c2 / self.c1) * v0 ** (1.0 / self.w))
 
-    @property
+    @functools.cached_property
     def decay_rate(self) -> float:
         """−Ȧ = √(c₁c₂)/w."""
         return math.sqrt(self.c1 * self.c2) / self.w
 
-    @property
+    @functools.cached_property
     def zero_time(self) -> float:
         """The time at which A(t) and ξ(t) reach 0."""
         return self.xi_angle / self.decay_rate
@@ -408,7 +427,9 @@ class KoopmanGeneratorEstimator(DisturbanceEstimator):
         self._L = np.zeros((N, N))
         self._u_last = np.zeros(spec.model.control_dim)
         self.error_bound_model: KoopmanErrorBound | None = None
-        self._sigma_prev: tuple[float, float] | None = None
+        # (τ, σ_max(W)) at the latest and at the previous time bound() was asked about
+        self._sigma_now: tuple[float, float] | None = None
+        self._sigma_before: tuple[float, float] | None = None
 
     @property
     def settling_time(self) -> float:
@@ -431,28 +452,32 @@ class KoopmanGeneratorEstimator(DisturbanceEstimator):
         lifted = self.lift(x)
         self.error_bound_model = KoopmanErrorBound(
             self.law.a, self.law.b, self.law.w, self.gamma_max, self._gamma_inverse_sum, self.C,
-            sigma_min_w0=float(np.linalg.norm(lifted.psi)) / lifted.sigma_max, k_v=1.0 if self.bound_form == "printed" else self.k_v,
+            sigma_min_w0=lifted.psi_norm / lifted.sigma_max, k_v=1.0 if self.bound_form == "printed" else self.k_v,
         )
-        self._sigma_prev = None
+        self._sigma_now = self._sigma_before = None
 
     def update(self, m: Measurement) -> None:
         x, xdot = read_rate(m, self.rate_source, self.sensor)
-        psi = self.basis.values(x)
-        target = self.basis.jacobian(x) @ xdot
-        self._L = self.law.step(self._L, psi, target, m.dt)
+        lifted = self.lift(x)  # without noise x is the state the filter just lifted (a cache hit)
+        self._L = self.law.step(self._L, lifted.psi, lifted.jacobian @ xdot, m.dt)  # target ∂ψ/∂x·ẋ (4.40)
         self._u_last = np.asarray(m.u, dtype=float).copy()
 
     def sigma_max_w(self, x: np.ndarray) -> float:
         """σ_max(W(x)) = ‖ψ(x)‖/σ_min(∂ψ/∂x) (4.45)."""
         lifted = self.lift(x)
-        return float(np.linalg.norm(lifted.psi)) / lifted.sigma_min
+        return lifted.psi_norm / lifted.sigma_min
 
     def bound(self, t, x):
-        """(ξ(t), ξ̇(t)) of (4.43), (4.52); σ̇_max(W) by a backward difference (Remark 4.1)."""
+        """(ξ(t), ξ̇(t)) of (4.43), (4.52); σ̇_max(W) by a backward difference (Remark 4.1).
+
+        The difference is taken against the σ_max(W) of the last *earlier* time asked about, so
+        asking again at the same t (an observer reading ξ before the filter does) changes nothing.
+        """
         sigma = self.sigma_max_w(x)
         tau = float(t) - self._t0
-        prev = self._sigma_prev
-        sigma_rate = (sigma - prev[1]) / (tau - prev[0]) if prev is not None and tau > prev[0] else 0.0
-        self._sigma_prev = (tau, sigma)
+        if self._sigma_now is None or tau > self._sigma_now[0]:
+            self._sigma_before, self._sigma_now = self._sigma_now, (tau, sigma)
+        before = self._sigma_before
+        sigma_rate = (sigma - before[1]) / (tau - before[0]) if before is not None else 0.0
         model = self.error_bound_model
         return model.value(tau, sigma), model.rate(tau, sigma, sigma_rate)

@@ -4,8 +4,10 @@ Every controller is a filter name on ``DoubleIntegratorLemniscate-v0`` with the 
 as nominal input u⁰ of the CBF-QP (4.53): ``none`` (the nominal tracker, no estimation),
 ``dd-km`` and ``dd-kg`` (the naive data-driven baselines), ``koopman-naive`` (the FxT estimate
 taken as exact), ``koopman-robust`` (4.48) and ``koopman-robust-adaptive`` (4.51), each with or
-without the measurement noise the config lists. All runs share one scenario seed (one wind draw),
-from ``SeedSequence(seed).spawn``.
+without the measurement noise the config lists, and each in a *variant*: ``thesis`` (the filter's
+defaults: the thesis's sinusoid basis, the printed bound) or a named set of option overrides from
+the config's ``variants`` (e.g. the author's monomial basis, the corollary-3.2 form of ξ(t)). All
+runs share one scenario seed (one wind draw), from ``SeedSequence(seed).spawn``.
 
 Per run: min h₁, min h₂ (the physical disc constraints), safe (both ≥ 0 throughout), the number
 of infeasible QP steps, the estimation error ‖d − d̂‖∞ at the filter's state before each step
@@ -22,10 +24,29 @@ import gymnasium as gym
 import numpy as np
 
 from safe_envs.app.plotting import downsample, new_figure, save_figure
-from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, format_table, run_trials
+from safe_envs.app.studies.base import StudyContext, StudyResult, format_table, run_trials
+from safe_envs.config import merge_config
+from safe_envs.errors import ConfigError, UnknownNameError
 
 ENV_ID = "safe_envs/DoubleIntegratorLemniscate-v0"
 THESIS_T = 0.12  # the fixed time printed in §4.4.2
+THESIS_VARIANT = "thesis"  # the filters' defaults: sinusoid basis (§4.4.2), ξ(t) as printed
+
+
+def run_name(key: dict) -> str:
+    """The run's file stem: controller, variant and noise, e.g. ``koopman-robust_monomial_noise``."""
+    return f"{key['controller']}_{key['variant']}_{'noise' if key['noise'] else 'clean'}"
+
+
+def filter_options_of(key: dict, filter_options: dict, variants: dict) -> dict:
+    """The run's filter options: the controller's ``filters`` entry, then its variant's overrides."""
+    options = filter_options.get(key["controller"], {})
+    variant = key["variant"]
+    if variant == THESIS_VARIANT:
+        return options
+    if variant not in variants:
+        raise UnknownNameError(f"koopman study: unknown variant {variant!r}; the config defines {sorted(variants)} and {THESIS_VARIANT!r}")
+    return merge_config(options, variants[variant], strict=False)
 
 
 def _make(key: dict, env_overrides: dict, noise: dict, filter_options: dict):
@@ -36,7 +57,7 @@ def _make(key: dict, env_overrides: dict, noise: dict, filter_options: dict):
     if key["noise"]:
         env_kw["measurement_noise"] = dict(noise)
     env = gym.make(ENV_ID, disable_env_checker=True, **env_kw)
-    return make_filter(env, key["controller"], **filter_options.get(key["controller"], {}))
+    return make_filter(env, key["controller"], **filter_options)
 
 
 def simulate(env, seed: int) -> dict:
@@ -80,9 +101,11 @@ def settling_time(t: np.ndarray, error: np.ndarray, tolerance: float) -> float |
     return None if last + 1 >= len(t) else float(t[last + 1])
 
 
-def run_one(key: dict, env_overrides: dict, noise: dict, filter_options: dict, traj_dir: str, settle_tolerance: float) -> dict:
+def run_one(
+    key: dict, env_overrides: dict, noise: dict, filter_options: dict, variants: dict, traj_dir: str, settle_tolerance: float
+) -> dict:
     """One run; saves its thinned trajectory for the figures and returns the table row."""
-    env = _make(key, env_overrides, noise, filter_options)
+    env = _make(key, env_overrides, noise, filter_options_of(key, filter_options, variants))
     run = simulate(env, key["env_seed"])
     est = run["estimator"]
     h = run["h"]
@@ -113,7 +136,7 @@ def run_one(key: dict, env_overrides: dict, noise: dict, filter_options: dict, t
     idx = downsample(len(run["t"]))
     fine = np.arange(min(len(t_steps), 400))  # the first 0.4 s at full rate (Fig 4.3's transient)
     np.savez_compressed(
-        Path(traj_dir) / f"{key['controller']}_{'noise' if key['noise'] else 'clean'}.npz",
+        Path(traj_dir) / f"{run_name(key)}.npz",
         t=run["t"][idx], states=run["states"][idx], h=h[idx], u=run["u"][np.minimum(idx, len(run["u"]) - 1)],
         t_d=t_steps[np.minimum(idx, len(t_steps) - 1)] if len(run["d"]) else np.zeros(0),
         d=run["d"][np.minimum(idx, len(run["d"]) - 1)] if len(run["d"]) else np.zeros((0, 2)),
@@ -131,17 +154,29 @@ def run(ctx: StudyContext) -> StudyResult:
     traj_dir = ctx.out_dir / "trajectories"
     traj_dir.mkdir(parents=True, exist_ok=True)
     env_seed = int(np.random.SeedSequence(ctx.seed).spawn(1)[0].generate_state(1)[0])
-    keys = [{"controller": r["controller"], "noise": bool(r["noise"]), "env_seed": env_seed} for r in cfg["runs"]]
+    variants = cfg.get("variants", {})
+    keys = [
+        {"controller": r["controller"], "variant": r.get("variant", THESIS_VARIANT), "noise": bool(r["noise"]), "env_seed": env_seed}
+        for r in cfg["runs"]
+    ]
+    for key in keys:  # a bad variant fails here, before any run
+        if "_" in key["variant"]:
+            raise ConfigError(f"koopman study: variant names may not contain '_' (it separates the file names' parts), got {key['variant']!r}")
+        filter_options_of(key, cfg.get("filters", {}), variants)
     fn = functools.partial(
         run_one, env_overrides=cfg.get("env", {}), noise=cfg["noise"], filter_options=cfg.get("filters", {}),
-        traj_dir=str(traj_dir), settle_tolerance=float(cfg["settle_tolerance"]),
+        variants=variants, traj_dir=str(traj_dir), settle_tolerance=float(cfg["settle_tolerance"]),
     )
-    records = run_trials(keys, fn, TrialStore(ctx.out_dir / "trials.jsonl"), workers=ctx.workers, desc="koopman")
-    rows = [{"controller": r["key"]["controller"], "noise": r["key"]["noise"], **{k: v for k, v in r.items() if k != "key"}} for r in records]
+    records = run_trials(keys, fn, ctx.trial_store("trials.jsonl"), workers=ctx.workers, desc="koopman")
+    rows = [
+        {"controller": r["key"]["controller"], "variant": r["key"]["variant"], "noise": r["key"]["noise"], **{k: v for k, v in r.items() if k != "key"}}
+        for r in records
+    ]
     table = format_table(
         rows,
         [
             ("controller", "Controller", "s"),
+            ("variant", "Variant", "s"),
             ("noise", "Noise", ""),
             ("min_h1", "min h1", ".3f"),
             ("min_h2", "min h2", ".3f"),
@@ -155,13 +190,17 @@ def run(ctx: StudyContext) -> StudyResult:
         ],
         title=f"Koopman FxT identification (thesis §4.4.2): CBF-QP (4.53); thesis T = {THESIS_T} s",
     )
-    names = [f"{r['key']['controller']}_{'noise' if r['key']['noise'] else 'clean'}" for r in records]
+    # Figs 4.1–4.4 show the thesis-variant runs; the variants get one comparison figure of their own
+    names = [run_name(r["key"]) for r in records if r["key"]["variant"] == THESIS_VARIANT]
+    variant_names = [run_name(r["key"]) for r in records if r["key"]["variant"] != THESIS_VARIANT]
     figures = [
         plot_paths(ctx.out_dir / "fig4_1_paths.png", names, traj_dir, cfg.get("env", {})),
         plot_barriers(ctx.out_dir / "fig4_2_barriers.png", names, traj_dir),
         plot_disturbance(ctx.out_dir / "fig4_3_disturbance.png", [n for n in names if not n.startswith("none")], traj_dir),
         plot_inputs(ctx.out_dir / "fig4_4_inputs.png", names, traj_dir),
     ]
+    if variant_names:
+        figures.append(plot_variants(ctx.out_dir / "fig_variants.png", variant_names, names, traj_dir))
     return StudyResult(rows=rows, table=table, trials=len(records), figures=figures, extra={"thesis_T": THESIS_T})
 
 
@@ -173,8 +212,8 @@ def _colors(names):
 
 
 def _label(name: str) -> str:
-    controller, _, noise = name.rpartition("_")
-    return controller + (" (noise)" if noise == "noise" else "")
+    controller, variant, noise = name.rsplit("_", 2)
+    return controller + ("" if variant == THESIS_VARIANT else f" [{variant}]") + (" (noise)" if noise == "noise" else "")
 
 
 def plot_paths(path: Path, names, traj_dir: Path, env_overrides: dict) -> Path:
@@ -260,4 +299,28 @@ def plot_inputs(path: Path, names, traj_dir: Path) -> Path:
         ax.set_ylim(-105, 105)
     axes[-1][0].set_xlabel("t [s]")
     axes[0][0].set_title("Fig 4.4: control inputs (solid a_x, dashed a_y)")
+    return save_figure(fig, path)
+
+
+def plot_variants(path: Path, variant_names, thesis_names, traj_dir: Path) -> Path:
+    """The variants beside their thesis-variant twins: min(h₁, h₂) and ‖d − d̂‖∞ over time."""
+    twins = {f"{controller}_{THESIS_VARIANT}_{noise}" for controller, _, noise in (n.rsplit("_", 2) for n in variant_names)}
+    shown = [n for n in thesis_names if n in twins] + list(variant_names)
+    fig, axes = new_figure(1, 2, size=(13, 4.5))
+    colors = _colors(shown)
+    for n in shown:
+        data = np.load(traj_dir / f"{n}.npz")
+        ls = "-" if n in variant_names else ":"
+        axes[0][0].plot(data["t"], data["h"].min(axis=1), lw=1.0, color=colors[n], ls=ls, label=_label(n))
+        if len(data["d"]):
+            err = np.abs(data["d"] - data["d_hat"]).max(axis=1)
+            axes[0][1].plot(data["t_d"], np.maximum(err, 1e-6), lw=0.8, color=colors[n], ls=ls, label=_label(n))
+    axes[0][0].axhline(0.0, color="k", lw=0.8)
+    axes[0][0].set_yscale("symlog", linthresh=0.1)
+    axes[0][0].set_title("min(h1, h2) (safe ≥ 0); dotted: the thesis variant")
+    axes[0][1].set_yscale("log")
+    axes[0][1].set_title("‖d − d̂‖∞ [m/s²] at the filter's state")
+    for ax in axes[0]:
+        ax.set_xlabel("t [s]")
+    axes[0][1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return save_figure(fig, path)
