@@ -117,3 +117,28 @@ def test_koopman_filters_refuse_envs_they_do_not_apply_to():
             make_filter(gym.make("safe_envs/ShootTheGap-v0", disable_env_checker=True), name)
     with pytest.raises(ConfigError, match="unknown"):
         make_filter(_env(), "koopman-robust", estimator_options={"no_such_gain": 1.0})
+
+
+def test_robust_koopman_conditions_need_an_estimator_with_an_error_bound():
+    from wrappers.cbf.koopman import KoopmanCBF
+    from wrappers.estimators.data_driven_koopman import DataDrivenKoopmanGenerator
+
+    spec = _env().unwrapped.safety_spec
+    for mode in ("robust", "robust-adaptive"):
+        with pytest.raises(ConfigError, match="error bound"):
+            KoopmanCBF((), DataDrivenKoopmanGenerator(spec), mode)
+    KoopmanCBF((), DataDrivenKoopmanGenerator(spec), "naive")
+
+
+def test_disturbance_keeps_its_last_value_only_for_that_state():
+    """The one-entry memory of d(z) returns what the wind field gives, state by state and after a new draw."""
+    env = _env().unwrapped
+    env.reset(seed=0)
+    x, y = np.array([0.5, -1.0, 1.0, 2.0]), np.array([-2.0, 0.3, 0.0, -1.0])
+    fresh = lambda z: np.concatenate([[0.0, 0.0], np.clip(env.drag * (env.wind_field.velocity(0.0, z[:2]) - z[2:]), -10, 10)])
+    for z in (x, x, y, x):
+        np.testing.assert_array_equal(env.disturbance(z), fresh(z))
+    env.disturbance(x)[2] = 1e9  # a caller's edit does not reach the memory
+    np.testing.assert_array_equal(env.disturbance(x), fresh(x))
+    env.reset(seed=1)  # another wind draw
+    np.testing.assert_array_equal(env.disturbance(x), fresh(x))

@@ -203,3 +203,60 @@ def test_theorem_4_1_bounds_bound_the_comparison_system():
     assert robust_fxts_bounds(a, b, mu, sigma, gamma, 0.2).gamma_min_required == pytest.approx(2 * (0.2 / sigma) ** 2)
     with pytest.raises(ConfigError):
         robust_fxts_bounds(a, b, 2.0, sigma, gamma, 0.1)
+
+
+class _Mixing(SinusoidBasis):
+    """The sinusoid basis of M x for a mixing matrix M: ∂ψ/∂x = J(Mx)·M has non-orthogonal columns."""
+
+    def __init__(self):
+        super().__init__(4)
+        self.M = np.array([[1.0, 0.3, 0.0, 0.0], [0.0, 1.0, -0.4, 0.0], [0.2, 0.0, 1.0, 0.5], [0.0, 0.1, 0.0, 1.0]])
+
+    def values(self, x):
+        return super().values(self.M @ x)
+
+    def jacobian(self, x):
+        return super().jacobian(self.M @ x) @ self.M
+
+    def values_and_jacobian(self, x):
+        return self.values(x), self.jacobian(x)
+
+
+@pytest.mark.parametrize("basis", [SinusoidBasis(4), MonomialBasis(4, scale=100.0), _Mixing()])
+def test_lifted_pseudoinverse_and_singular_values_match_the_svd(basis):
+    """The closed form (JᵀJ diagonal) and the SVD branch agree with numpy's pinv and singular values."""
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        x = rng.normal(scale=2.0, size=4)
+        lifted = LiftedState.of(basis, x)
+        J = basis.jacobian(x)
+        S = np.linalg.svd(J, compute_uv=False)
+        np.testing.assert_allclose(lifted.pinv, np.linalg.pinv(J), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose([lifted.sigma_min, lifted.sigma_max], [S[-1], S[0]], rtol=1e-12)
+        np.testing.assert_allclose(lifted.psi, basis.values(x), rtol=0, atol=0)
+        assert lifted.psi_norm == pytest.approx(np.linalg.norm(lifted.psi), rel=1e-15)
+
+
+def test_sinusoid_values_and_jacobian_are_values_and_jacobian():
+    b = SinusoidBasis(3, (1.0, 2.0, 3.0))
+    x = np.array([0.3, -1.1, 2.4])
+    psi, J = b.values_and_jacobian(x)
+    np.testing.assert_array_equal(psi, b.values(x))
+    np.testing.assert_array_equal(J, b.jacobian(x))
+
+
+def test_bound_rate_uses_the_last_earlier_time_so_repeated_asks_change_nothing():
+    """σ_max(W) varies with x for the monomial basis: ξ̇ (4.52) carries Λσ̇_max tan^{w/2}(A). Asking
+    bound() twice at one t (an observer, then the filter) returns the same (ξ, ξ̇) both times, and
+    disturbance_error_bound() (an observer's read) leaves it untouched."""
+    est = KoopmanGeneratorEstimator(SPEC, basis="monomial", basis_options={"scale": 1.0})
+    x0 = np.array([0.5, -0.2, 0.3, 0.1])
+    est.reset(0.0, x0)
+    est.bound(0.0, x0)
+    x1 = x0 + 0.01
+    first = est.bound(1e-3, x1)
+    assert est.disturbance_error_bound(1e-3, x1) == first[0]
+    assert est.bound(1e-3, x1) == first
+    sigma_rate = (est.sigma_max_w(x1) - est.sigma_max_w(x0)) / 1e-3
+    assert sigma_rate != 0.0
+    assert first[1] == pytest.approx(est.error_bound_model.rate(1e-3, est.sigma_max_w(x1), sigma_rate), rel=1e-12)

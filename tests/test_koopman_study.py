@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from safe_envs.app.studies.base import reproduce
-from safe_envs.app.studies.koopman import settling_time
+from safe_envs.app.studies.koopman import filter_options_of, settling_time
+from safe_envs.errors import UnknownNameError
 
 
 def test_settling_time_is_the_last_entry_below_tolerance():
@@ -35,3 +36,18 @@ def test_quick_koopman_study_writes_rows_and_figures(tmp_path):
     assert rows[4]["fixed_time_T"] == pytest.approx(10 * np.pi / 400)
     assert all(p.exists() for p in result.figures) and len(result.figures) == 5
     assert "Koopman FxT identification" in result.table
+
+
+def test_a_run_naming_an_unknown_variant_fails_before_any_run(tmp_path):
+    runs = [{"controller": "koopman-robust", "variant": "no-such-variant", "noise": False}]
+    with pytest.raises(UnknownNameError, match="no-such-variant"):
+        reproduce("koopman", out_dir=tmp_path, quick=True, overrides={"quick": {"runs": runs}})
+    assert not (tmp_path / "trials.jsonl").exists() or (tmp_path / "trials.jsonl").read_text() == ""
+
+
+def test_variant_options_merge_over_the_controllers_options():
+    filters = {"dd-km": {"estimator_options": {"refit_every": 10}}}
+    variants = {"monomial": {"estimator_options": {"basis": "monomial"}}}
+    key = {"controller": "dd-km", "variant": "monomial"}
+    assert filter_options_of(key, filters, variants) == {"estimator_options": {"refit_every": 10, "basis": "monomial"}}
+    assert filter_options_of({**key, "variant": "thesis"}, filters, variants) == filters["dd-km"]

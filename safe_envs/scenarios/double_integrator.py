@@ -96,8 +96,9 @@ class DoubleIntegratorLemniscateEnv(SafeControlEnv):
                 "measurement_noise": {"state_std": 0.0, "rate_std": 0.0},  # Gaussian, on the sensor reading
                 "initial_state": None,  # None: the reference at t = 0
                 "filter_facts": {
-                    # the FF-CBF form (2.17) of h_1, h_2 with the Chapter 2 horizon; α(h) = h (§4.4.2)
-                    "koopman": {"horizon": {"tau_bar": 5.0, "k": 1000.0, "eps": 1e-3}, "alpha": 1.0},
+                    # the Koopman filters use the FF-CBF form (2.17) of h_1, h_2 with the Chapter 2
+                    # horizon (their default); α(h) = h (§4.4.2)
+                    "koopman": {"alpha": 1.0},
                     # the generic filters on the known model (no disturbance estimate): exponential CBF
                     # rows ḧ + l1 ḣ + l0 h ≥ 0 on the relative-degree-2 discs, both roots at −1, i.e.
                     # α(h) = h in both stages (docs/koopman.md §Parameters)

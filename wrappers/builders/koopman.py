@@ -7,8 +7,9 @@
   [122] on the last 500 samples (§4.4.2).
 
 All take the CBF-QP (4.53) (objective ½‖u − u⁰‖², the input box), the barriers of
-:func:`wrappers.cbf.koopman.koopman_barriers` (FF form (2.17) of circular obstacles, horizon from
-the scenario's ``filter_facts["koopman"]``) and α(h) = ``alpha``·h. Estimator gains go in
+:func:`wrappers.cbf.koopman.koopman_barriers` (FF form (2.17) of circular obstacles with the Chapter 2
+horizon unless ``horizon`` or the scenario's ``filter_facts["koopman"]`` say otherwise) and
+α(h) = ``alpha``·h. Estimator gains go in
 ``estimator_options`` (see :class:`~wrappers.estimators.koopman.KoopmanGeneratorEstimator`,
 :mod:`wrappers.estimators.data_driven_koopman`). When the env publishes a noisy sensor reading
 (``measurement_noisy``), the estimator reads it.
@@ -16,6 +17,7 @@ the scenario's ``filter_facts["koopman"]``) and α(h) = ``alpha``·h. Estimator 
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 from safe_envs.config import merge_config
@@ -26,7 +28,7 @@ from wrappers.cbf.class_k import Linear
 from wrappers.cbf.koopman import KoopmanCBF, koopman_barriers
 from wrappers.plan import FilterPlan, QPOptions, filter_target, qp_option_defaults, resolve_plan_options
 
-_HORIZON = {"tau_bar": 5.0, "k": 1000.0, "eps": 1e-3}
+_HORIZON = dataclasses.asdict(Horizon())  # the Chapter 2 τ̄, k, ε of (2.18)–(2.19)
 
 
 def _defaults(**extra: Any) -> dict[str, Any]:

@@ -11,6 +11,9 @@ relative-degree-1 constraint) and the estimator's d̂(x) and bound ξ(t) (‖d �
   The ∂h/∂x d̂ term is kept as in the proof of Theorem 4.3 (the printed (4.51) folds it into r).
 
 With ``estimator=None`` d̂ = 0 (the nominal model only).
+
+``rows(...).extra["koopman"]`` (copied into ``info["safety"]`` by the filter) carries the d̂(x)
+and ξ(t) the rows used: ``{"disturbance_estimate": [...] | None, "error_bound": float | None}``.
 """
 
 from __future__ import annotations
@@ -48,10 +51,13 @@ def koopman_barriers(spec, horizon: Horizon, names: Sequence[str] | None = None)
 class KoopmanCBF(Condition):
     """One row per barrier: L_g h·u ≥ −(L_f h + ∂h/∂x d̂ − robustness + α(h or h_r))."""
 
+    #: the filter copies ``rows(...).extra`` (d̂ and ξ of this step) into ``info["safety"]``
+    reports_extra = True
+
     def __init__(self, barriers: Sequence, estimator=None, mode: str = "naive", alpha: ClassK | None = None, omega=1e6) -> None:
         if mode not in MODES:
             raise ConfigError(f"Koopman CBF mode must be one of {MODES}, got {mode!r}")
-        if mode != "naive" and (estimator is None or not hasattr(estimator, "bound")):
+        if mode != "naive" and not getattr(estimator, "has_error_bound", False):
             raise ConfigError(f"the {mode} Koopman CBF needs an estimator with an error bound ξ(t)")
         omega = np.atleast_1d(np.asarray(omega, dtype=float))
         if np.any(omega <= 0):
@@ -75,8 +81,10 @@ class KoopmanCBF(Condition):
         h = np.array([v for v, _ in terms])
         grads = np.array([g for _, g in terms])
         drift = grads @ ctx.f
+        d_hat, xi = None, None
         if self.estimator is not None:
-            drift = drift + grads @ self.estimator.disturbance(x)
+            d_hat = self.estimator.disturbance(x)
+            drift = drift + grads @ d_hat
         values = h
         if self.mode != "naive":
             xi, xi_rate = self.estimator.bound(t, x)
@@ -85,5 +93,6 @@ class KoopmanCBF(Condition):
                 values = h - 0.5 * self._trace_omega_inv * xi * xi  # h_r (4.50)
                 drift = drift - self._trace_omega_inv * xi * xi_rate
         return ConditionRows(
-            A_u=grads @ ctx.g, A_z=np.zeros((len(h), 0)), b=-(drift + self.alpha(values)), labels=self._labels, values=values
+            A_u=grads @ ctx.g, A_z=np.zeros((len(h), 0)), b=-(drift + self.alpha(values)), labels=self._labels, values=values,
+            extra={"koopman": {"disturbance_estimate": None if d_hat is None else d_hat.tolist(), "error_bound": xi}},
         )

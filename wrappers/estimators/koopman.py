@@ -42,7 +42,7 @@ from wrappers.estimators.base import Estimator
 
 BOUND_FORMS = ("printed", "corollary-3.2")
 INTEGRATIONS = ("exact", "euler")
-RATE_SOURCES = ("finite-difference", "perfect-rate", "sensor")
+RATE_SOURCES = ("finite-difference", "perfect-rate")  # a noisy env's sensor reading overrides both
 
 
 # ---------------------------------------------------------------------------------------------
@@ -63,6 +63,10 @@ class Basis(abc.ABC):
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         """∂ψ/∂x, shape (N, n)."""
 
+    def values_and_jacobian(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(ψ(x), ∂ψ/∂x) together (a basis overrides this when the two share work)."""
+        return self.values(x), self.jacobian(x)
+
     @abc.abstractmethod
     def norm_floor(self) -> float:
         """A lower bound s ≤ ‖ψ(x)‖ = σ_N(Ψ(x)) over all x (Assumption 4.3)."""
@@ -82,30 +86,40 @@ class SinusoidBasis(Basis):
         if self.frequencies.ndim != 1 or self.frequencies.size == 0 or np.any(self.frequencies <= 0):
             raise ConfigError(f"sinusoid frequencies must be positive numbers, got {frequencies}")
         self.size = 2 * self.state_dim * self.frequencies.size
-        self._w = math.pi * self.frequencies  # kπ
 
         n, K = self.state_dim, self.frequencies.size
-        # row of √2 cos(kπz_j) is 2(jK + k), of √2 sin(kπz_j) the next one; column j
-        self._rows_cos = 2 * np.arange(n * K)
-        self._cols = np.repeat(np.arange(n), K)
-        self._w_flat = np.tile(self._w, n)
+        # pair p = jK + k (coordinate j, frequency k): row 2p is √2 cos(kπz_j), row 2p + 1 √2 sin(kπz_j)
+        self._coordinate = np.repeat(np.arange(n), K)  # j of each pair
+        self._w = np.tile(math.pi * self.frequencies, n)  # kπ of each pair
+        # flat indices into the row-major N × n Jacobian of the pairs' two nonzero entries (column j)
+        self._flat_cos = 2 * np.arange(n * K) * n + self._coordinate
+        self._flat_sin = self._flat_cos + n
 
-    def _arguments(self, x):
-        return np.repeat(np.asarray(x, dtype=float), self._w.size) * self._w_flat  # kπ z_j, j-major
+    def _cos_sin(self, x) -> tuple[np.ndarray, np.ndarray]:
+        a = np.asarray(x, dtype=float)[self._coordinate] * self._w  # kπ z_j per pair
+        return np.cos(a), np.sin(a)
 
-    def values(self, x):
-        a = self._arguments(x)
+    def _values(self, c, s) -> np.ndarray:
         out = np.empty(self.size)
-        out[0::2] = np.cos(a)
-        out[1::2] = np.sin(a)
+        out[0::2] = c
+        out[1::2] = s
         return math.sqrt(2.0) * out
 
+    def _jacobian(self, c, s) -> np.ndarray:
+        J = np.zeros(self.size * self.state_dim)
+        J[self._flat_cos] = -math.sqrt(2.0) * self._w * s  # ∂/∂z_j √2 cos(kπz_j)
+        J[self._flat_sin] = math.sqrt(2.0) * self._w * c  # ∂/∂z_j √2 sin(kπz_j)
+        return J.reshape(self.size, self.state_dim)
+
+    def values(self, x):
+        return self._values(*self._cos_sin(x))
+
     def jacobian(self, x):
-        a = self._arguments(x)
-        J = np.zeros((self.size, self.state_dim))
-        J[self._rows_cos, self._cols] = -math.sqrt(2.0) * self._w_flat * np.sin(a)
-        J[self._rows_cos + 1, self._cols] = math.sqrt(2.0) * self._w_flat * np.cos(a)
-        return J
+        return self._jacobian(*self._cos_sin(x))
+
+    def values_and_jacobian(self, x):
+        c, s = self._cos_sin(x)
+        return self._values(c, s), self._jacobian(c, s)
 
     def norm_floor(self):
         return math.sqrt(2.0 * self.state_dim * self.frequencies.size)
@@ -169,7 +183,7 @@ class LiftedState:
         the columns of J then have disjoint supports); its diagonal holds the squared singular
         values, and the closed form saves an SVD per step.
         """
-        J = basis.jacobian(x)
+        psi, J = basis.values_and_jacobian(x)
         gram = J.T @ J
         squared = np.diag(gram).copy()
         diagonal = np.count_nonzero(gram - np.diag(squared)) == 0
@@ -181,7 +195,6 @@ class LiftedState:
         if not sigma_min > 1e-12 * max(sigma_max, 1.0):
             raise ConfigError("∂ψ/∂x is not full column rank at this state; (4.41) needs it (choose another basis)")
         pinv = J.T / squared[:, None] if diagonal else (Vt.T / S) @ U.T
-        psi = basis.values(x)
         return cls(psi, math.sqrt(float(psi @ psi)), J, pinv, sigma_min, sigma_max)
 
 
@@ -328,9 +341,12 @@ class KoopmanErrorBound:
 class DisturbanceEstimator(Estimator):
     """An estimator of an additive disturbance d(x) (4.28): ``disturbance(x)`` = d̂(x) and a bound.
 
-    ``bound(t, x)`` = (ξ, ξ̇) with ‖d(x) − d̂(x)‖∞ ≤ ξ, or None when the method gives none (the
+    ``bound(t, x)`` = (ξ, ξ̇) with ‖d(x) − d̂(x)‖∞ ≤ ξ when :attr:`has_error_bound`, else None (the
     data-driven baselines).
     """
+
+    #: True when :meth:`bound` returns ξ(t) (the robust filters need it)
+    has_error_bound = False
 
     _lift_cache: tuple[bytes, LiftedState] | None = None
 
@@ -386,6 +402,7 @@ class KoopmanGeneratorEstimator(DisturbanceEstimator):
     """
 
     name = "koopman-fxts"
+    has_error_bound = True
 
     def __init__(
         self,
@@ -413,8 +430,8 @@ class KoopmanGeneratorEstimator(DisturbanceEstimator):
         if G.shape != (N * N,):
             raise ConfigError(f"Γ must be a scalar or its {N * N} diagonal entries, got shape {G.shape}")
         self.law = FixedTimeKoopmanLaw(float(a), float(b), float(w), G.reshape((N, N), order="F"), integration, int(substeps))
-        if rate not in RATE_SOURCES[:2]:
-            raise ConfigError(f"rate must be one of {RATE_SOURCES[:2]}, got {rate!r}")
+        if rate not in RATE_SOURCES:
+            raise ConfigError(f"rate must be one of {RATE_SOURCES}, got {rate!r}")
         if bound_form not in BOUND_FORMS:
             raise ConfigError(f"bound_form must be one of {BOUND_FORMS}, got {bound_form!r}")
         if not disturbance_bound > 0:
@@ -466,6 +483,10 @@ class KoopmanGeneratorEstimator(DisturbanceEstimator):
         """σ_max(W(x)) = ‖ψ(x)‖/σ_min(∂ψ/∂x) (4.45)."""
         lifted = self.lift(x)
         return lifted.psi_norm / lifted.sigma_min
+
+    def disturbance_error_bound(self, t: float, x: np.ndarray) -> float:
+        """ξ(t) (4.43) at x alone (an observer's read: the backward difference of :meth:`bound` is untouched)."""
+        return self.error_bound_model.value(float(t) - self._t0, self.sigma_max_w(x))
 
     def bound(self, t, x):
         """(ξ(t), ξ̇(t)) of (4.43), (4.52); σ̇_max(W) by a backward difference (Remark 4.1).

@@ -61,25 +61,32 @@ def _make(key: dict, env_overrides: dict, noise: dict, filter_options: dict):
 
 
 def simulate(env, seed: int) -> dict:
-    """One closed loop with the lemniscate tracker; arrays per step (index 0 = the initial state)."""
+    """One closed loop with the lemniscate tracker; arrays per step (index 0 = the initial state).
+
+    Per step before it is taken: the true d at the filter's state (the env's ``info["disturbance"]``
+    of the state it reached), the d̂ the filter's rows used (``info["safety"]["koopman"]``) and, for
+    the FxT estimator, ξ(t) (4.43) at that state — also for the naive filter, which ignores it.
+    """
     from agents import make_agent
 
     base = env.unwrapped
     policy = make_agent("lemniscate-tracker", env)
     est = env.estimators[0] if env.estimators else None
+    has_bound = getattr(est, "has_error_bound", False)
     _, info = env.reset(seed=seed)
     h = [list(info["constraints"].values())]
     ts, xs, us, status, d_true, d_hat, xi = [base.t], [base.state], [], [], [], [], []
     done = False
     while not done:
         x, t = base.state, base.t
-        if est is not None:
-            d_true.append(base.disturbance(x)[2:4])
-            d_hat.append(est.disturbance(x)[2:4])
-            bound = est.bound(t, x) if hasattr(est, "error_bound_model") else None
-            xi.append(np.nan if bound is None else bound[0])
+        d_here = info["disturbance"]
+        if has_bound:
+            xi.append(est.disturbance_error_bound(t, x))
         _, _, terminated, truncated, info = env.step(policy.act(x, t))
         done = terminated or truncated
+        if est is not None:
+            d_true.append(d_here)
+            d_hat.append(info["safety"]["koopman"]["disturbance_estimate"][2:4])
         ts.append(base.t)
         xs.append(base.state)
         us.append(info["safety"]["u_safe"])
@@ -117,7 +124,7 @@ def run_one(
         "steps": len(run["status"]),
         "mean_tracking_error": None,
         "fixed_time_T": getattr(est, "settling_time", None),
-        "xi_zero_time": est.error_bound_model.zero_time if hasattr(est, "error_bound_model") else None,
+        "xi_zero_time": est.error_bound_model.zero_time if getattr(est, "has_error_bound", False) else None,
         "settle_time": None,
         "max_error_after_T": None,
     }
@@ -133,6 +140,10 @@ def run_one(
         later = err[t_steps > T]
         rec["max_error_after_T"] = float(later.max()) if len(later) else None
         rec["median_error"] = float(np.median(err))
+        if len(run["xi"]):  # the FxT estimator: does ξ(t) (4.43) bound the error along this run?
+            exceeded = np.flatnonzero(err > run["xi"])
+            rec["bound_exceeded_steps"] = int(len(exceeded))
+            rec["bound_first_exceeded_t"] = float(t_steps[exceeded[0]]) if len(exceeded) else None
     idx = downsample(len(run["t"]))
     fine = np.arange(min(len(t_steps), 400))  # the first 0.4 s at full rate (Fig 4.3's transient)
     np.savez_compressed(
@@ -186,6 +197,8 @@ def run(ctx: StudyContext) -> StudyResult:
             ("fixed_time_T", "T (4.38) [s]", ".4f"),
             ("xi_zero_time", "ξ=0 at [s]", ".2f"),
             ("max_error_after_T", "max|d̃|∞ after T", ".3f"),
+            ("bound_exceeded_steps", "|d̃|∞>ξ steps", "d"),
+            ("bound_first_exceeded_t", "first |d̃|∞>ξ [s]", ".3f"),
             ("mean_tracking_error", "track err [m]", ".3f"),
         ],
         title=f"Koopman FxT identification (thesis §4.4.2): CBF-QP (4.53); thesis T = {THESIS_T} s",
