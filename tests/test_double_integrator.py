@@ -142,3 +142,17 @@ def test_disturbance_keeps_its_last_value_only_for_that_state():
     np.testing.assert_array_equal(env.disturbance(x), fresh(x))
     env.reset(seed=1)  # another wind draw
     np.testing.assert_array_equal(env.disturbance(x), fresh(x))
+
+
+@pytest.mark.parametrize("name, bounded", [("koopman-naive", False), ("koopman-robust", True), ("dd-kg", False)])
+def test_info_reports_the_estimate_and_bound_the_rows_used(name, bounded):
+    env = make_filter(_env(horizon=0.03), name, record_timing=False)
+    env.reset(seed=0)
+    base, est = env.unwrapped, env.estimators[0]
+    for _ in range(30):
+        x, t = base.state, base.t
+        expected_d, expected_xi = est.disturbance(x), est.disturbance_error_bound(t, x) if bounded else None
+        _, _, _, _, info = env.step(np.zeros(2))
+        report = info["safety"]["koopman"]
+        np.testing.assert_array_equal(report["disturbance_estimate"], expected_d)
+        assert report["error_bound"] == expected_xi
