@@ -18,6 +18,7 @@ which it stays below ``settle_tolerance``) next to T of (4.38) and the time ξ(t
 from __future__ import annotations
 
 import functools
+import math
 from pathlib import Path
 
 import gymnasium as gym
@@ -272,30 +273,32 @@ def plot_barriers(path: Path, names, traj_dir: Path) -> Path:
 
 
 def plot_disturbance(path: Path, names, traj_dir: Path) -> Path:
-    """Fig 4.3: d and d̂ (x and y) over the run and over the first 0.4 s, with T (4.38) marked."""
+    """Fig 4.3, x and y: the estimation error d̂ − d over the run (symlog) and d̂ with the true d over
+    the first 0.4 s, with T (4.38) marked. Each run's d is the wind along its own path (the paths
+    part after ≈ 1.6 s), so each run is compared with its own d."""
     fig, axes = new_figure(2, 2, size=(12, 6.5))
     colors = _colors(names)
+    runs = {n: np.load(traj_dir / f"{n}.npz") for n in names}
+    runs = {n: data for n, data in runs.items() if len(data["d"])}
+    T = next((float(data["T"][0]) for data in runs.values() if np.isfinite(data["T"][0])), math.nan)
     for col, comp in enumerate("xy"):
-        for n in names:
-            data = np.load(traj_dir / f"{n}.npz")
-            if not len(data["d"]):
-                continue
+        for k, (n, data) in enumerate(runs.items()):
             ls = "--" if n.endswith("noise") else "-"
-            axes[0][col].plot(data["t_d"], data["d_hat"][:, col], lw=0.8, color=colors[n], ls=ls, label=_label(n))
+            axes[0][col].plot(data["t_d"], data["d_hat"][:, col] - data["d"][:, col], lw=0.8, color=colors[n], ls=ls, label=_label(n))
+            axes[1][col].plot(data["t_fine"], data["d_fine"][:, col], "k-", lw=1.6, alpha=0.3, label="true d (each run's)" if k == 0 else None)
             axes[1][col].plot(data["t_fine"], data["d_hat_fine"][:, col], lw=0.8, color=colors[n], ls=ls)
-        data = np.load(traj_dir / f"{names[0]}.npz")
-        axes[0][col].plot(data["t_d"], data["d"][:, col], "k-", lw=1.6, alpha=0.5, label="true d")
-        axes[1][col].plot(data["t_fine"], data["d_fine"][:, col], "k-", lw=1.6, alpha=0.5)
-        T = float(data["T"][0])
         for row in (0, 1):
             if np.isfinite(T):
-                axes[row][col].axvline(T, color="r", lw=0.8, ls=":", label="T (4.38)" if row == 0 else None)
+                axes[row][col].axvline(T, color="r", lw=0.8, ls=":", label="T (4.38)")
             axes[row][col].set_xlabel("t [s]")
-            axes[row][col].set_ylabel(f"d_{comp} [m/s²]")
-        axes[0][col].set_title(f"Fig 4.3: d_{comp} and its estimates")
-        axes[1][col].set_title("first 0.4 s")
+        axes[0][col].set_yscale("symlog", linthresh=0.1)
+        axes[0][col].set_ylabel(f"d̂_{comp} − d_{comp} [m/s²]")
+        axes[0][col].set_title(f"Fig 4.3: error of the d_{comp} estimates")
+        axes[1][col].set_ylabel(f"d_{comp}, d̂_{comp} [m/s²]")
+        axes[1][col].set_title("first 0.4 s: d (grey) and its estimates")
         axes[1][col].set_ylim(-12, 12)
-    axes[0][1].legend(fontsize=7)
+    axes[0][1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    axes[1][1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return save_figure(fig, path)
 
 
