@@ -5,10 +5,6 @@ integrator: euler
 normalize_actions: false
 filter_facts:
   koopman:
-    horizon:
-      tau_bar: 5.0
-      k: 1000.0
-      eps: 0.001
     alpha: 1.0
   exponential:
     l0: 1.0
