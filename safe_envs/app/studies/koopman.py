@@ -268,7 +268,8 @@ def plot_barriers(path: Path, names, traj_dir: Path) -> Path:
         ax.set_yscale("symlog", linthresh=0.1)
         ax.set_xlabel("t [s]")
         ax.set_title(f"Fig 4.2: h{j + 1}(z) (safe ≥ 0)")
-    axes[0][1].legend(fontsize=7)
+    # a fixed place: loc="best" searches 10 000-point lines and warns (an error under pytest) when slow
+    axes[0][1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return save_figure(fig, path)
 
 
