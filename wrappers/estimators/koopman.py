@@ -28,6 +28,7 @@ Lᵀψ(x) = ∂ψ/∂x·ẋ (4.26); with λ = vec(L) column by column (4.32) and
 from __future__ import annotations
 
 import abc
+import functools
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -41,7 +42,7 @@ from wrappers.estimators.base import Estimator
 
 BOUND_FORMS = ("printed", "corollary-3.2")
 INTEGRATIONS = ("exact", "euler")
-RATE_SOURCES = ("finite-difference", "perfect-rate", "sensor")
+RATE_SOURCES = ("finite-difference", "perfect-rate")  # a noisy env's sensor reading overrides both
 
 
 # ---------------------------------------------------------------------------------------------
@@ -62,6 +63,10 @@ class Basis(abc.ABC):
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         """∂ψ/∂x, shape (N, n)."""
 
+    def values_and_jacobian(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(ψ(x), ∂ψ/∂x) together (a basis overrides this when the two share work)."""
+        return self.values(x), self.jacobian(x)
+
     @abc.abstractmethod
     def norm_floor(self) -> float:
         """A lower bound s ≤ ‖ψ(x)‖ = σ_N(Ψ(x)) over all x (Assumption 4.3)."""
@@ -81,30 +86,40 @@ class SinusoidBasis(Basis):
         if self.frequencies.ndim != 1 or self.frequencies.size == 0 or np.any(self.frequencies <= 0):
             raise ConfigError(f"sinusoid frequencies must be positive numbers, got {frequencies}")
         self.size = 2 * self.state_dim * self.frequencies.size
-        self._w = math.pi * self.frequencies  # kπ
 
         n, K = self.state_dim, self.frequencies.size
-        # row of √2 cos(kπz_j) is 2(jK + k), of √2 sin(kπz_j) the next one; column j
-        self._rows_cos = 2 * np.arange(n * K)
-        self._cols = np.repeat(np.arange(n), K)
-        self._w_flat = np.tile(self._w, n)
+        # pair p = jK + k (coordinate j, frequency k): row 2p is √2 cos(kπz_j), row 2p + 1 √2 sin(kπz_j)
+        self._coordinate = np.repeat(np.arange(n), K)  # j of each pair
+        self._w = np.tile(math.pi * self.frequencies, n)  # kπ of each pair
+        # flat indices into the row-major N × n Jacobian of the pairs' two nonzero entries (column j)
+        self._flat_cos = 2 * np.arange(n * K) * n + self._coordinate
+        self._flat_sin = self._flat_cos + n
 
-    def _arguments(self, x):
-        return np.repeat(np.asarray(x, dtype=float), self._w.size) * self._w_flat  # kπ z_j, j-major
+    def _cos_sin(self, x) -> tuple[np.ndarray, np.ndarray]:
+        a = np.asarray(x, dtype=float)[self._coordinate] * self._w  # kπ z_j per pair
+        return np.cos(a), np.sin(a)
 
-    def values(self, x):
-        a = self._arguments(x)
+    def _values(self, c, s) -> np.ndarray:
         out = np.empty(self.size)
-        out[0::2] = np.cos(a)
-        out[1::2] = np.sin(a)
+        out[0::2] = c
+        out[1::2] = s
         return math.sqrt(2.0) * out
 
+    def _jacobian(self, c, s) -> np.ndarray:
+        J = np.zeros(self.size * self.state_dim)
+        J[self._flat_cos] = -math.sqrt(2.0) * self._w * s  # ∂/∂z_j √2 cos(kπz_j)
+        J[self._flat_sin] = math.sqrt(2.0) * self._w * c  # ∂/∂z_j √2 sin(kπz_j)
+        return J.reshape(self.size, self.state_dim)
+
+    def values(self, x):
+        return self._values(*self._cos_sin(x))
+
     def jacobian(self, x):
-        a = self._arguments(x)
-        J = np.zeros((self.size, self.state_dim))
-        J[self._rows_cos, self._cols] = -math.sqrt(2.0) * self._w_flat * np.sin(a)
-        J[self._rows_cos + 1, self._cols] = math.sqrt(2.0) * self._w_flat * np.cos(a)
-        return J
+        return self._jacobian(*self._cos_sin(x))
+
+    def values_and_jacobian(self, x):
+        c, s = self._cos_sin(x)
+        return self._values(c, s), self._jacobian(c, s)
 
     def norm_floor(self):
         return math.sqrt(2.0 * self.state_dim * self.frequencies.size)
@@ -151,9 +166,10 @@ def make_basis(name: str, state_dim: int, options: dict | None = None) -> Basis:
 
 @dataclass(frozen=True)
 class LiftedState:
-    """ψ(x), ∂ψ/∂x, its pseudoinverse (∂ψ/∂x)† and extreme singular values at one state."""
+    """ψ(x), ‖ψ(x)‖, ∂ψ/∂x, its pseudoinverse (∂ψ/∂x)† and extreme singular values at one state."""
 
     psi: np.ndarray
+    psi_norm: float
     jacobian: np.ndarray
     pinv: np.ndarray
     sigma_min: float
@@ -161,11 +177,25 @@ class LiftedState:
 
     @classmethod
     def of(cls, basis: Basis, x: np.ndarray) -> "LiftedState":
-        J = basis.jacobian(x)
-        U, S, Vt = np.linalg.svd(J, full_matrices=False)
-        if not S[-1] > 1e-12 * max(S[0], 1.0):
+        """Lift x; (∂ψ/∂x)† = (JᵀJ)⁻¹Jᵀ in closed form when JᵀJ is diagonal, else from the SVD.
+
+        JᵀJ is exactly diagonal when every observable depends on one coordinate (both bases here:
+        the columns of J then have disjoint supports); its diagonal holds the squared singular
+        values, and the closed form saves an SVD per step.
+        """
+        psi, J = basis.values_and_jacobian(x)
+        gram = J.T @ J
+        squared = np.diag(gram).copy()
+        diagonal = np.count_nonzero(gram - np.diag(squared)) == 0
+        if diagonal:
+            sigma_min, sigma_max = math.sqrt(squared.min()), math.sqrt(squared.max())
+        else:
+            U, S, Vt = np.linalg.svd(J, full_matrices=False)
+            sigma_min, sigma_max = float(S[-1]), float(S[0])
+        if not sigma_min > 1e-12 * max(sigma_max, 1.0):
             raise ConfigError("∂ψ/∂x is not full column rank at this state; (4.41) needs it (choose another basis)")
-        return cls(basis.values(x), J, (Vt.T / S) @ U.T, float(S[-1]), float(S[0]))
+        pinv = J.T / squared[:, None] if diagonal else (Vt.T / S) @ U.T
+        return cls(psi, math.sqrt(float(psi @ psi)), J, pinv, sigma_min, sigma_max)
 
 
 def reconstruct_disturbance(lifted: LiftedState, L: np.ndarray, drift: np.ndarray) -> np.ndarray:
@@ -252,32 +282,34 @@ class KoopmanErrorBound:
     sigma_min_w0: float  # σ_min(W(0))
     k_v: float = 1.0
 
-    @property
+    # the constants below are cached: ξ(t) and ξ̇(t) are asked for at every step
+
+    @functools.cached_property
     def c1(self) -> float:
         return self.a * self.k_v ** (2.0 + 2.0 / self.w)
 
-    @property
+    @functools.cached_property
     def c2(self) -> float:
         return self.b * self.k_v ** (2.0 - 2.0 / self.w)
 
-    @property
+    @functools.cached_property
     def big_lambda(self) -> float:
         """Λ (4.44)."""
         return math.sqrt(2.0 * self.gamma_max) * (self.c1 / self.c2) ** (self.w / 4.0)
 
-    @property
+    @functools.cached_property
     def xi_angle(self) -> float:
         """Ξ (4.47)."""
         l = 2.0 * self.disturbance_bound / self.sigma_min_w0
         v0 = 0.5 * l * l * self.gamma_inverse_sum
         return math.atan(math.sqrt(self.c2 / self.c1) * v0 ** (1.0 / self.w))
 
-    @property
+    @functools.cached_property
     def decay_rate(self) -> float:
         """−Ȧ = √(c₁c₂)/w."""
         return math.sqrt(self.c1 * self.c2) / self.w
 
-    @property
+    @functools.cached_property
     def zero_time(self) -> float:
         """The time at which A(t) and ξ(t) reach 0."""
         return self.xi_angle / self.decay_rate
@@ -309,9 +341,12 @@ class KoopmanErrorBound:
 class DisturbanceEstimator(Estimator):
     """An estimator of an additive disturbance d(x) (4.28): ``disturbance(x)`` = d̂(x) and a bound.
 
-    ``bound(t, x)`` = (ξ, ξ̇) with ‖d(x) − d̂(x)‖∞ ≤ ξ, or None when the method gives none (the
+    ``bound(t, x)`` = (ξ, ξ̇) with ‖d(x) − d̂(x)‖∞ ≤ ξ when :attr:`has_error_bound`, else None (the
     data-driven baselines).
     """
+
+    #: True when :meth:`bound` returns ξ(t) (the robust filters need it)
+    has_error_bound = False
 
     _lift_cache: tuple[bytes, LiftedState] | None = None
 
@@ -367,6 +402,7 @@ class KoopmanGeneratorEstimator(DisturbanceEstimator):
     """
 
     name = "koopman-fxts"
+    has_error_bound = True
 
     def __init__(
         self,
@@ -394,8 +430,8 @@ class KoopmanGeneratorEstimator(DisturbanceEstimator):
         if G.shape != (N * N,):
             raise ConfigError(f"Γ must be a scalar or its {N * N} diagonal entries, got shape {G.shape}")
         self.law = FixedTimeKoopmanLaw(float(a), float(b), float(w), G.reshape((N, N), order="F"), integration, int(substeps))
-        if rate not in RATE_SOURCES[:2]:
-            raise ConfigError(f"rate must be one of {RATE_SOURCES[:2]}, got {rate!r}")
+        if rate not in RATE_SOURCES:
+            raise ConfigError(f"rate must be one of {RATE_SOURCES}, got {rate!r}")
         if bound_form not in BOUND_FORMS:
             raise ConfigError(f"bound_form must be one of {BOUND_FORMS}, got {bound_form!r}")
         if not disturbance_bound > 0:
@@ -408,7 +444,9 @@ class KoopmanGeneratorEstimator(DisturbanceEstimator):
         self._L = np.zeros((N, N))
         self._u_last = np.zeros(spec.model.control_dim)
         self.error_bound_model: KoopmanErrorBound | None = None
-        self._sigma_prev: tuple[float, float] | None = None
+        # (τ, σ_max(W)) at the latest and at the previous time bound() was asked about
+        self._sigma_now: tuple[float, float] | None = None
+        self._sigma_before: tuple[float, float] | None = None
 
     @property
     def settling_time(self) -> float:
@@ -431,28 +469,36 @@ class KoopmanGeneratorEstimator(DisturbanceEstimator):
         lifted = self.lift(x)
         self.error_bound_model = KoopmanErrorBound(
             self.law.a, self.law.b, self.law.w, self.gamma_max, self._gamma_inverse_sum, self.C,
-            sigma_min_w0=float(np.linalg.norm(lifted.psi)) / lifted.sigma_max, k_v=1.0 if self.bound_form == "printed" else self.k_v,
+            sigma_min_w0=lifted.psi_norm / lifted.sigma_max, k_v=1.0 if self.bound_form == "printed" else self.k_v,
         )
-        self._sigma_prev = None
+        self._sigma_now = self._sigma_before = None
 
     def update(self, m: Measurement) -> None:
         x, xdot = read_rate(m, self.rate_source, self.sensor)
-        psi = self.basis.values(x)
-        target = self.basis.jacobian(x) @ xdot
-        self._L = self.law.step(self._L, psi, target, m.dt)
+        lifted = self.lift(x)  # without noise x is the state the filter just lifted (a cache hit)
+        self._L = self.law.step(self._L, lifted.psi, lifted.jacobian @ xdot, m.dt)  # target ∂ψ/∂x·ẋ (4.40)
         self._u_last = np.asarray(m.u, dtype=float).copy()
 
     def sigma_max_w(self, x: np.ndarray) -> float:
         """σ_max(W(x)) = ‖ψ(x)‖/σ_min(∂ψ/∂x) (4.45)."""
         lifted = self.lift(x)
-        return float(np.linalg.norm(lifted.psi)) / lifted.sigma_min
+        return lifted.psi_norm / lifted.sigma_min
+
+    def disturbance_error_bound(self, t: float, x: np.ndarray) -> float:
+        """ξ(t) (4.43) at x alone (an observer's read: the backward difference of :meth:`bound` is untouched)."""
+        return self.error_bound_model.value(float(t) - self._t0, self.sigma_max_w(x))
 
     def bound(self, t, x):
-        """(ξ(t), ξ̇(t)) of (4.43), (4.52); σ̇_max(W) by a backward difference (Remark 4.1)."""
+        """(ξ(t), ξ̇(t)) of (4.43), (4.52); σ̇_max(W) by a backward difference (Remark 4.1).
+
+        The difference is taken against the σ_max(W) of the last *earlier* time asked about, so
+        asking again at the same t (an observer reading ξ before the filter does) changes nothing.
+        """
         sigma = self.sigma_max_w(x)
         tau = float(t) - self._t0
-        prev = self._sigma_prev
-        sigma_rate = (sigma - prev[1]) / (tau - prev[0]) if prev is not None and tau > prev[0] else 0.0
-        self._sigma_prev = (tau, sigma)
+        if self._sigma_now is None or tau > self._sigma_now[0]:
+            self._sigma_before, self._sigma_now = self._sigma_now, (tau, sigma)
+        before = self._sigma_before
+        sigma_rate = (sigma - before[1]) / (tau - before[0]) if before is not None else 0.0
         model = self.error_bound_model
         return model.value(tau, sigma), model.rate(tau, sigma, sigma_rate)
