@@ -128,13 +128,23 @@ def _cmd_train(args) -> int:
     from agents.sb3 import train
 
     from safe_envs.config import load_yaml
+    from safe_envs.errors import ConfigError
 
     # the overrides themselves (not the file's path) go into training.json, so `run --model` can rebuild the env
     env_kwargs = load_yaml(args.config) if args.config else {}
-    path = train(args.env_id, args.filter, args.algo, args.timesteps, args.seed, args.out, env_kwargs=env_kwargs)
-    print(f"trained {args.algo} on {args.env_id} behind filter '{args.filter}' for {args.timesteps} steps")
-    print(f"wrote {path}, {Path(args.out) / 'monitor.monitor.csv'}, {Path(args.out) / 'training.png'}")
-    print(f"evaluate: safe-envs run {args.env_id} --filter {args.filter} --agent sb3 --model {path}")
+    hyperparams = load_yaml(args.hyperparams) if args.hyperparams else {}
+    if not isinstance(hyperparams, dict):
+        raise ConfigError(f"--hyperparams {args.hyperparams} must hold a mapping of {args.algo} keyword arguments")
+    run = train(args.env_id, args.filter, args.algo, args.timesteps, args.seed, args.out, env_kwargs=env_kwargs,
+                algorithm_options=hyperparams, n_envs=args.n_envs, vec_env=args.vec_env)
+    print(f"trained {args.algo} on {args.env_id} behind filter '{args.filter}' for {args.timesteps} steps "
+          f"({args.n_envs} envs, {run.vec_env} vec env) in {run.seconds:.1f} s: {args.timesteps / run.seconds:.0f} steps/s, "
+          f"{run.episodes} episodes finished")
+    print("wrote " + ", ".join(str(p) for p in run.written))
+    if run.figure is None:
+        print(f"no episode finished in {args.timesteps} steps, so {run.monitor} holds no episode and no training.png was drawn: "
+              "train longer or shorten the episodes (--config with a smaller horizon or larger dt)")
+    print(f"evaluate: safe-envs run {args.env_id} --filter {args.filter} --agent sb3 --model {run.model}")
     return 0
 
 
@@ -149,6 +159,8 @@ def _cmd_reproduce(args) -> int:
         workers=args.workers,
         quick=args.quick,
         config_path=args.config,
+        backend=args.backend,
+        scheduler=args.scheduler,
     )
     print(result.table)
     out = Path(args.out) if args.out else Path("results") / (f"{args.study}-quick" if args.quick else args.study)
@@ -197,14 +209,22 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--timesteps", type=int, default=10_000, help="environment steps of training")
     train.add_argument("--seed", type=int, default=0, help="seed of the env and the algorithm")
     train.add_argument("--config", default=None, help="YAML file overriding the env's default_config() (default: none, the thesis values)")
-    train.add_argument("--out", default="runs/train", help="output folder (model.zip, monitor, training.json)")
+    train.add_argument("--out", default="runs/train", help="output folder (model.zip, monitor.csv, training.json, training.png)")
+    train.add_argument("--n-envs", type=int, default=1, help="envs stepped together (K); on a native vector env the filter is batched")
+    train.add_argument("--vec-env", default="auto", choices=("auto", "native", "dummy", "subproc"),
+                       help="how K envs run: native vector env + batched filter, or SB3's DummyVecEnv/SubprocVecEnv of "
+                            "filtered single envs; auto: native where the env and filter have it, else dummy")
+    train.add_argument("--hyperparams", default=None, help="YAML mapping of keyword arguments for the SB3 algorithm (default: none)")
     train.set_defaults(fn=_cmd_train)
 
     rep = sub.add_parser("reproduce", help="reproduce a thesis study", **fmt)
     rep.add_argument("study", help="study name (see `safe-envs list`)")
     rep.add_argument("--trials", type=int, default=None, help="trials per row (default: the study config's `trials`)")
     rep.add_argument("--seed", type=int, default=None, help="root seed of the trials (default: the study config's `seed`)")
-    rep.add_argument("--workers", type=int, default=1, help="parallel worker processes (≥ 1)")
+    rep.add_argument("--workers", type=int, default=1, help="parallel worker processes (≥ 1) of the loky backend")
+    rep.add_argument("--backend", default="loky", choices=("loky", "dask"),
+                     help="where trials run: loky (processes on this machine) or dask (tasks on a running Dask cluster, the 'dask' extra)")
+    rep.add_argument("--scheduler", default=None, help="address of the Dask scheduler for --backend dask, e.g. tcp://10.0.0.5:8786")
     rep.add_argument("--out", default=None, help="output folder (default: results/<study>/, results/<study>-quick/ with --quick)")
     rep.add_argument("--quick", action="store_true", help="a small run for smoke tests (the config's `quick` block)")
     rep.add_argument("--config", default=None, help="study YAML (default: configs/STUDY.yaml)")

@@ -4,8 +4,9 @@ A study is a function ``run(ctx: StudyContext) -> StudyResult``. This module giv
 
 * :class:`TrialStore` — per-trial records appended to ``DIR/trials.jsonl`` as they finish, so a
   killed run resumes without losing or repeating trials;
-* :func:`run_trials` — runs the missing trials (in parallel through joblib with ``--workers``),
-  with a tqdm progress bar, appending each record as it arrives;
+* :func:`run_trials` — runs the missing trials (in parallel through joblib/loky with ``--workers``,
+  or as tasks on a Dask cluster with ``--backend dask``), with a tqdm progress bar, appending each
+  record as it arrives;
 * :func:`format_table` — a plain-text table shaped like the thesis's;
 * :func:`reproduce` — loads ``configs/STUDY.yaml``, runs the study, prints its table and writes
   ``DIR/results.json`` = {"study", "trials", "seed", "elapsed_s", "rows"} (ARCHITECTURE.md).
@@ -13,6 +14,9 @@ A study is a function ``run(ctx: StudyContext) -> StudyResult``. This module giv
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import functools
 import hashlib
 import json
 import math
@@ -27,7 +31,7 @@ import numpy as np
 
 from safe_envs.config import configs_dir, load_yaml, merge_config
 from safe_envs.config_schema import Rule, validate_config
-from safe_envs.errors import ConfigError
+from safe_envs.errors import ConfigError, UnknownNameError
 from safe_envs.registry import Registry
 
 #: study name → its ``run(ctx) -> StudyResult`` (``safe-envs reproduce NAME``)
@@ -173,6 +177,39 @@ def _json_default(obj):
     raise TypeError(f"not JSON serializable: {type(obj).__name__}")
 
 
+#: where trials run: ``loky`` (this machine, ``--workers`` processes) or ``dask`` (a cluster, ``--scheduler``)
+BACKENDS = ("loky", "dask")
+
+#: the Dask backend of the :func:`reproduce` call in progress (None: loky/serial by ``workers``); a
+#: context variable so that every study's ``run_trials`` call follows ``--backend`` without each study
+#: threading it through
+_ACTIVE_BACKEND: contextvars.ContextVar = contextvars.ContextVar("safe_envs_trial_backend", default=None)
+
+
+@contextlib.contextmanager
+def trial_backend(backend: str = "loky", scheduler: str | None = None, workers: int = 1):
+    """Run the enclosed studies' trials on ``backend``: ``"loky"`` (nothing changes: ``workers``
+    processes here) or ``"dask"`` (tasks on the cluster whose scheduler is at ``scheduler``)."""
+    if backend not in BACKENDS:
+        raise UnknownNameError(f"unknown backend {backend!r}; available: {', '.join(BACKENDS)}")
+    if backend == "loky":
+        if scheduler is not None:
+            raise ConfigError("--scheduler is the address of a Dask scheduler: use it with --backend dask")
+        yield None
+        return
+    if workers != 1:
+        raise ConfigError("--workers sets this machine's loky processes; with --backend dask the cluster's workers run the trials (drop --workers)")
+    from safe_envs.app.studies.dask_backend import DaskBackend
+
+    dask = DaskBackend(scheduler)
+    token = _ACTIVE_BACKEND.set(dask)
+    try:
+        yield dask
+    finally:
+        _ACTIVE_BACKEND.reset(token)
+        dask.close()
+
+
 def run_trials(
     keys: Sequence[dict],
     trial_fn: Callable[[dict], dict],
@@ -183,15 +220,21 @@ def run_trials(
 ) -> list[dict]:
     """Run ``trial_fn(key) -> result`` for every key not yet in ``store``; return all records in key order.
 
-    ``trial_fn`` must be a module-level function (joblib pickles it for worker processes). Each
-    record is ``{"key": key, **result}``.
+    ``trial_fn`` must be a module-level function (joblib and Dask pickle it for worker processes).
+    Each record is ``{"key": key, **result}``. Under :func:`trial_backend` ``"dask"`` the trials run
+    on the cluster and ``workers`` is not used.
     """
     from tqdm.auto import tqdm
 
     todo = [k for k in keys if not store.has(k)]
     if todo:
         bar = tqdm(total=len(keys), initial=len(keys) - len(todo), desc=desc, unit=unit)
-        if workers > 1:
+        dask = _ACTIVE_BACKEND.get()
+        if dask is not None:
+            for record in dask.map_unordered(functools.partial(_keyed, trial_fn), todo):
+                store.append(record)
+                bar.update(1)
+        elif workers > 1:
             with _workers_stopped_on_signal():
                 from joblib import Parallel, delayed
 
@@ -313,8 +356,11 @@ def reproduce(
     quick: bool = False,
     config_path: str | Path | None = None,
     overrides: dict | None = None,
+    backend: str = "loky",
+    scheduler: str | None = None,
 ) -> StudyResult:
-    """Run study ``name`` and write ``out_dir/results.json``; returns the result."""
+    """Run study ``name`` and write ``out_dir/results.json``; returns the result. ``backend``:
+    ``"loky"`` (``workers`` processes here) or ``"dask"`` (tasks on the cluster at ``scheduler``)."""
     run = STUDIES.load(name)
     if trials is not None:
         _check_count(trials, "--trials", 1)
@@ -336,7 +382,8 @@ def reproduce(
         fingerprint=config_fingerprint(config, seed),
     )
     start = time.perf_counter()
-    result: StudyResult = run(ctx)
+    with trial_backend(backend, scheduler, workers):
+        result: StudyResult = run(ctx)
     elapsed = time.perf_counter() - start
     payload = {"study": name, "trials": int(result.trials), "seed": seed, "elapsed_s": elapsed, "rows": result.rows}
     payload.update(result.extra)
