@@ -25,9 +25,11 @@ def test_sb3_env_checker_accepts_filtered_env():
 
 
 def test_train_save_load_and_evaluate_behind_the_filter(tmp_path):
-    path = train(ENV, "blr", "PPO", timesteps=128, seed=0, out=tmp_path, env_kwargs=SMALL, algorithm_options=PPO_SMALL)
-    assert path.exists() and (tmp_path / "training.png").exists()
-    header = (tmp_path / "monitor.monitor.csv").read_text().splitlines()[1]
+    run = train(ENV, "blr", "PPO", timesteps=128, seed=0, out=tmp_path, env_kwargs=SMALL, algorithm_options=PPO_SMALL)
+    path = run.model
+    assert path.exists() and run.figure == tmp_path / "training.png" and run.figure.exists()
+    assert run.episodes == 2 and run.vec_env == "dummy"  # blr's batched form needs relaxation=None, clf=None
+    header = (tmp_path / "monitor.csv").read_text().splitlines()[1]
     assert all(k in header for k in EPISODE_KEYS)
     assert json.loads((tmp_path / "training.json").read_text())["env_kwargs"] == SMALL
 
