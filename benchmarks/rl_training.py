@@ -6,7 +6,8 @@
 Candidates: {native vector env + batched filter, native bare} and {SB3 DummyVecEnv of filtered
 single envs, of bare single envs}. Each round trains one fresh PPO model per candidate for the same
 number of steps, the candidates interleaved, so a slow spell of a shared machine hits every
-candidate of that round; the table gives per candidate the median over rounds of the wall and the
+candidate of that round (after one short untimed run of each, which pays the imports and first
+calls); the table gives per candidate the median over rounds of the wall and the
 process CPU time per step and the steps per second, and the filter's share of a training step,
 (t_filtered − t_bare) / t_filtered, from the medians of the same vec-env kind.
 """
@@ -48,6 +49,8 @@ def main(argv: list[str] | None = None) -> None:
     env_kwargs = load_yaml(args.config) if args.config else {}
     candidates = [(kind, name) for kind in ("native", "dummy") for name in (args.filter, "none")]
     times: dict[tuple[str, str], list[tuple[float, float]]] = {c: [] for c in candidates}
+    for kind, name in candidates:  # warm-up, untimed: imports, plan building, torch's first calls
+        measure(args.env_id, name, kind, args.n_envs, 64 * args.n_envs, env_kwargs, seed=0)
     for r in range(args.rounds):
         for kind, name in candidates:
             times[(kind, name)].append(measure(args.env_id, name, kind, args.n_envs, args.timesteps, env_kwargs, seed=r))

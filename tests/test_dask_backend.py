@@ -97,3 +97,14 @@ def test_unreachable_scheduler_is_a_named_error(tmp_path, monkeypatch):
 def test_unknown_backend_is_a_named_error(tmp_path):
     with pytest.raises(UnknownNameError, match="loky, dask"):
         reproduce("stochastic-robot", out_dir=tmp_path, quick=True, backend="ray")
+
+
+def _needs_a_missing_module(key):
+    raise ModuleNotFoundError("No module named 'safe_envs_missing'", name="safe_envs_missing")
+
+
+def test_a_cluster_without_the_package_is_a_named_error(tmp_path, scheduler):
+    from safe_envs.app.studies.base import TrialStore, run_trials, trial_backend
+
+    with trial_backend("dask", scheduler), pytest.raises(ConfigError, match="cannot import 'safe_envs_missing'.*same safe-envs"):
+        run_trials([{"i": 0}], _needs_a_missing_module, TrialStore(tmp_path / "t.jsonl"))

@@ -7,8 +7,9 @@ the runner appends it to ``trials.jsonl`` at once — a killed or disconnected r
 a loky run does. Records do not depend on the backend: every trial draws from its own seed in its
 key (``trial_seed``), never from where or in which order it ran.
 
-Workers must import the same safe-envs (``pip install -e ".[dask]"`` on every worker machine, or
-the same ``PYTHONPATH``); a trial's exception is raised here, as with loky.
+The scheduler (it unpickles the tasks) and every worker must import the same safe-envs
+(``pip install -e ".[dask]"`` on each machine, or the same ``PYTHONPATH``); if one cannot, the run
+stops with a :class:`ConfigError` saying so. Any other exception of a trial is raised here, as with loky.
 
 Requires the optional ``dask`` extra (``dask[distributed]``).
 """
@@ -31,6 +32,17 @@ def _distributed():
             "--backend dask needs the 'dask' extra: pip install -e '.[dask]' (dask[distributed])"
         ) from exc
     return distributed
+
+
+def _missing_module(exc: BaseException) -> str | None:
+    """The module a scheduler or worker failed to import, if that is what ``exc`` (or its cause) says."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, ModuleNotFoundError):
+            return exc.name
+        exc = exc.__cause__ or exc.__context__
+    return None
 
 
 class DaskBackend:
@@ -61,7 +73,17 @@ class DaskBackend:
         pending = set(futures)
         try:
             for future in distributed.as_completed(futures, loop=self.client.loop):
-                result = future.result()  # a trial's exception is raised here, as with loky
+                try:
+                    result = future.result()  # a trial's exception is raised here, as with loky
+                except Exception as exc:
+                    missing = _missing_module(exc)
+                    if missing is None:
+                        raise
+                    raise ConfigError(
+                        f"the Dask cluster at {self.address} cannot import {missing!r}: install the same safe-envs "
+                        "on the scheduler and on every worker (pip install -e '.[dask]', or start them with the same "
+                        f"PYTHONPATH) — {type(exc).__name__}: {exc}"
+                    ) from exc
                 pending.discard(future)
                 future.release()  # the record lives on in the store; free the worker's copy
                 yield result
