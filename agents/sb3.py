@@ -267,7 +267,7 @@ def plot_learning_curves(monitors: dict[str, Path], path: Path, title: str = "",
     for ax in axes[0]:
         ax.set_xlabel("environment steps")
         if any(label for label in runs):
-            ax.legend(fontsize=8)
+            ax.legend(fontsize=8, loc="center right")  # a fixed place: "best" is slow (and warns) on long runs
     if title:
         fig.suptitle(title)
     return save_figure(fig, path)

@@ -224,7 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--workers", type=int, default=1, help="parallel worker processes (≥ 1) of the loky backend")
     rep.add_argument("--backend", default="loky", choices=("loky", "dask"),
                      help="where trials run: loky (processes on this machine) or dask (tasks on a running Dask cluster, the 'dask' extra)")
-    rep.add_argument("--scheduler", default=None, help="address of the Dask scheduler for --backend dask, e.g. tcp://10.0.0.5:8786")
+    rep.add_argument("--scheduler", default=None, help="address of the Dask scheduler for --backend dask, e.g. tcp://10.0.0.5:8786 (default: none)")
     rep.add_argument("--out", default=None, help="output folder (default: results/<study>/, results/<study>-quick/ with --quick)")
     rep.add_argument("--quick", action="store_true", help="a small run for smoke tests (the config's `quick` block)")
     rep.add_argument("--config", default=None, help="study YAML (default: configs/STUDY.yaml)")
