@@ -255,19 +255,20 @@ def plot_learning_curves(monitors: dict[str, Path], path: Path, title: str = "",
     if not runs:
         return None
     fig, axes = new_figure(1, 2, size=(10, 3.5))
+    panels = ((axes[0][0], "r", "lower right"), (axes[0][1], "episode_cost", "center right"))
     for k, (label, cols) in enumerate(runs.items()):
         color = f"C{k}" if label else None
-        for ax, key in ((axes[0][0], "r"), (axes[0][1], "episode_cost")):
+        for ax, key, _ in panels:
             line = ax.plot(cols["steps"], cols[key], lw=0.5, alpha=0.3, color=color)[0]
             w = min(window, len(cols[key]))
             mean = np.convolve(cols[key], np.ones(w) / w, mode="valid")
             ax.plot(cols["steps"][w - 1:], mean, lw=1.8, color=line.get_color(), label=label or None)
     axes[0][0].set_title("episode return")
     axes[0][1].set_title("episode cost (steps with some h < 0)")
-    for ax in axes[0]:
+    for ax, _, place in panels:
         ax.set_xlabel("environment steps")
         if any(label for label in runs):
-            ax.legend(fontsize=8, loc="center right")  # a fixed place: "best" is slow (and warns) on long runs
+            ax.legend(fontsize=8, loc=place)  # a fixed place: "best" is slow (and warns) on long runs
     if title:
         fig.suptitle(title)
     return save_figure(fig, path)
