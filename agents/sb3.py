@@ -170,6 +170,7 @@ class TrainingRun:
     episodes: int
     vec_env: str
     seconds: float
+    steps: int  # environment steps taken: ``timesteps`` rounded up to whole rollouts (PPO, A2C)
 
     @property
     def written(self) -> list[Path]:
@@ -221,7 +222,7 @@ def train(
     )
     episodes = len(read_monitor(monitor)["r"])
     figure = plot_training(monitor, out / "training.png", title=f"{algorithm} on {env_id} behind '{filter_name}'") if episodes else None
-    return TrainingRun(out / "model.zip", monitor, figure, episodes, built.kind, seconds)
+    return TrainingRun(out / "model.zip", monitor, figure, episodes, built.kind, seconds, int(model.num_timesteps))
 
 
 def read_monitor(monitor_csv: Path) -> dict[str, np.ndarray]:

@@ -137,8 +137,8 @@ def _cmd_train(args) -> int:
         raise ConfigError(f"--hyperparams {args.hyperparams} must hold a mapping of {args.algo} keyword arguments")
     run = train(args.env_id, args.filter, args.algo, args.timesteps, args.seed, args.out, env_kwargs=env_kwargs,
                 algorithm_options=hyperparams, n_envs=args.n_envs, vec_env=args.vec_env)
-    print(f"trained {args.algo} on {args.env_id} behind filter '{args.filter}' for {args.timesteps} steps "
-          f"({args.n_envs} envs, {run.vec_env} vec env) in {run.seconds:.1f} s: {args.timesteps / run.seconds:.0f} steps/s, "
+    print(f"trained {args.algo} on {args.env_id} behind filter '{args.filter}' for {run.steps} steps "
+          f"({args.n_envs} envs, {run.vec_env} vec env) in {run.seconds:.1f} s: {run.steps / run.seconds:.0f} steps/s, "
           f"{run.episodes} episodes finished")
     print("wrote " + ", ".join(str(p) for p in run.written))
     if run.figure is None:
