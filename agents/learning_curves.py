@@ -26,7 +26,7 @@ def summarize(run: Path, window: int) -> dict:
         raise ConfigError(f"{run / 'monitor.csv'} holds no finished episode")
     first, last = slice(0, window), slice(-window, None)
     return {
-        "episodes": int(len(cols["r"])),
+        "episodes": len(cols["r"]),
         "steps": int(cols["steps"][-1]),
         **{f"{name}_{part}": float(np.mean(cols[key][s])) for name, key in (("return", "r"), ("cost", "episode_cost"),
            ("interventions", "episode_interventions")) for part, s in (("first", first), ("last", last))},

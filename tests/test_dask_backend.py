@@ -57,7 +57,7 @@ def test_dask_run_resumes_from_the_stored_records(tmp_path, scheduler):
 
 
 def test_cli_runs_a_study_on_the_cluster(tmp_path, scheduler, capsys, monkeypatch):
-    import safe_envs.app.studies.base as base
+    from safe_envs.app.studies import base
 
     # the CLI has no --override: hand its reproduce() call the small configuration
     real = base.reproduce
@@ -91,7 +91,7 @@ def test_dask_without_the_extra_is_a_named_error(tmp_path, monkeypatch):
 
 def test_unreachable_scheduler_is_a_named_error(tmp_path, monkeypatch):
     pytest.importorskip("distributed")
-    import safe_envs.app.studies.dask_backend as dask_backend
+    from safe_envs.app.studies import dask_backend
 
     monkeypatch.setattr(dask_backend, "CONNECT_TIMEOUT_S", 1.0)
     with pytest.raises(ConfigError, match="cannot connect to the Dask scheduler"):

@@ -114,6 +114,6 @@ def test_core_imports_and_train_fails_clearly_without_torch_or_sb3():
         "env = make_filter(gym.make('safe_envs/StochasticRobot-v0'), 's-cbf'); env.reset(seed=0); env.step(env.action_space.sample())\n"
         "sys.exit(safe_envs.app.cli.main(['train', 'safe_envs/StochasticRobot-v0', '--timesteps', '8']))\n"
     )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2, proc.stderr
     assert "'rl' extra" in proc.stderr and "Traceback" not in proc.stderr
