@@ -14,10 +14,6 @@ from safe_envs.app.cli import main
 from safe_envs.app.studies.base import reproduce
 from safe_envs.errors import ConfigError, UnknownNameError
 
-# the study's Fig 5.2 legend uses loc="best", which matplotlib warns about when placing it takes over a
-# second — on a loaded machine it does (a timing warning, not a fault of the backend under test)
-pytestmark = pytest.mark.filterwarnings('ignore:Creating legend with loc="best" can be slow:UserWarning')
-
 #: the stochastic-robot quick run, made small: 3 chunks of 40 trials per row, T = 0.2 s (200 steps)
 SMALL = {"env": {"horizon": 0.2}, "quick": {"trials": 120, "chunk": 40, "figure_paths": 2}}
 
