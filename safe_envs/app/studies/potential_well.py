@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from safe_envs.app.plotting import new_figure, save_figure
-from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, format_table, run_trials
+from safe_envs.app.studies.base import StudyContext, StudyResult, format_table, run_trials
 from safe_envs.app.studies.consolidated_runs import feasibility, make_filtered, record_run, save_run
 
 ENV_ID = "safe_envs/PotentialWell-v0"
@@ -89,7 +89,7 @@ def run(ctx: StudyContext) -> StudyResult:
         for v in variants for th in cfg["thetas"] for g in cfg["gammas"]
     ]
     fn = functools.partial(run_one, env_overrides=cfg.get("env", {}), variants=variants, traj_dir=str(traj_dir), abort_box=float(cfg["abort_box"]))
-    records = run_trials(keys, fn, TrialStore(ctx.out_dir / "trials.jsonl"), workers=ctx.workers, desc="potential-well")
+    records = run_trials(keys, fn, ctx.trial_store("trials.jsonl"), workers=ctx.workers, desc="potential-well")
     rows = [{**r["key"], **{k: v for k, v in r.items() if k != "key"}} for r in records]
     for r in rows:
         r["trial"] = f"{r['variant']} γ={r['gamma']} θ={'π' if r['theta'] else '0'}"

@@ -14,7 +14,7 @@ import functools
 import numpy as np
 
 from safe_envs.app.plotting import new_figure, save_figure
-from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, format_table, run_trials
+from safe_envs.app.studies.base import StudyContext, StudyResult, format_table, run_trials
 from safe_envs.app.studies.consolidated_runs import feasibility, make_filtered, record_run, save_run
 
 ENV_ID = "safe_envs/BicycleReachAvoid-v0"
@@ -110,7 +110,7 @@ def run(ctx: StudyContext) -> StudyResult:
     controllers = {c["label"]: c for c in cfg["controllers"]}
     keys = [{"label": label, "seed": ctx.seed} for label in controllers]
     fn = functools.partial(run_one, controllers=controllers, env_overrides=cfg.get("env", {}), traj_dir=str(traj_dir))
-    records = run_trials(keys, fn, TrialStore(ctx.out_dir / "trials.jsonl"), workers=ctx.workers, desc="reach-avoid")
+    records = run_trials(keys, fn, ctx.trial_store("trials.jsonl"), workers=ctx.workers, desc="reach-avoid")
     rows = [{**r["key"], **{k: v for k, v in r.items() if k != "key"}} for r in records]
     names = [k[len("min_"):] for k in rows[0] if k.startswith("min_h")]
     table = format_table(

@@ -31,7 +31,7 @@ import numpy as np
 
 from safe_envs.errors import ConfigError
 from safe_envs.app.plotting import new_figure, save_figure
-from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, format_table, proportion_ci95, run_trials
+from safe_envs.app.studies.base import StudyContext, StudyResult, format_table, proportion_ci95, run_trials
 
 ENV_ID = "safe_envs/Warehouse-v0"
 KINDS = ("speed", "corridor", "rff_robot", "rff_agent")
@@ -170,7 +170,7 @@ def run(ctx: StudyContext) -> StudyResult:
     keys = [dict(scene, variant=v["label"]) for v in variants for scene in scenes]
     options = dict(filter_name=cfg["filter"], env_overrides=cfg.get("env", {}),
                    variant_options={v["label"]: {"env": v.get("env", {}), "filter_options": v.get("filter_options", {})} for v in variants})
-    records = run_trials(keys, functools.partial(run_one, **options), TrialStore(ctx.out_dir / "trials.jsonl"), workers=ctx.workers, desc="warehouse")
+    records = run_trials(keys, functools.partial(run_one, **options), ctx.trial_store("trials.jsonl"), workers=ctx.workers, desc="warehouse")
     rows = []
     for v in variants:
         sub = [r for r in records if r["key"]["variant"] == v["label"]]
