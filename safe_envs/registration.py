@@ -15,12 +15,12 @@ GYM_ENVS: tuple[tuple[str, str, str | None], ...] = (
     ("ShootTheGap-v0", "safe_envs.scenarios.shoot_the_gap:ShootTheGapEnv", "safe_envs.vector.shoot_the_gap:ShootTheGapVectorEnv"),
     ("Intersection-v0", "safe_envs.scenarios.intersection:IntersectionEnv", None),
     ("StochasticRobot-v0", "safe_envs.scenarios.stochastic_robot:StochasticRobotEnv", "safe_envs.vector.stochastic_robot:StochasticRobotVectorEnv"),
-    ("PotentialWell-v0", "safe_envs.scenarios.potential_well:PotentialWellEnv", None),
+    ("PotentialWell-v0", "safe_envs.scenarios.potential_well:PotentialWellEnv", "safe_envs.vector.potential_well:PotentialWellVectorEnv"),
     ("BicycleReachAvoid-v0", "safe_envs.scenarios.bicycle_reach_avoid:BicycleReachAvoidEnv", None),
     ("HighwayMerge-v0", "safe_envs.scenarios.highway_merge:HighwayMergeEnv", None),
     ("QuadrotorLemniscate-v0", "safe_envs.scenarios.quadrotor:QuadrotorLemniscateEnv", None),
     ("Warehouse-v0", "safe_envs.scenarios.warehouse:WarehouseEnv", None),
-    ("DoubleIntegratorLemniscate-v0", "safe_envs.scenarios.double_integrator:DoubleIntegratorLemniscateEnv", None),
+    ("DoubleIntegratorLemniscate-v0", "safe_envs.scenarios.double_integrator:DoubleIntegratorLemniscateEnv", "safe_envs.vector.double_integrator:DoubleIntegratorLemniscateVectorEnv"),
 )
 
 #: (name, PettingZoo ParallelEnv factory) — multi-agent scenarios, registered when pettingzoo is installed

@@ -34,6 +34,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
+from safe_envs.dynamics.integrators import euler_step
 from safe_envs.env import SafeControlEnv, validate_action
 from safe_envs.errors import ConfigError
 
@@ -74,6 +75,8 @@ class NativeVectorEnv(gym.vector.VectorEnv, abc.ABC):
         self.steps = np.zeros(self.num_envs, dtype=np.int64)
         self.pending_reset = np.zeros(self.num_envs, dtype=bool)
         self._generators: list[np.random.Generator] | None = None
+        #: (N, n) the true ẋ of every sub-env at the start of the last step (see :meth:`_integrate`)
+        self.state_derivative: np.ndarray | None = None
 
     # ------------------------------------------------------------------ batched views
     @property
@@ -202,6 +205,15 @@ class NativeVectorEnv(gym.vector.VectorEnv, abc.ABC):
         return info
 
     # ------------------------------------------------------------------ shared helpers
+    def _integrate(self, derivative, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """One step of the template's integrator (Euler or RK4) on stacked states, with a batched
+        ``derivative(x, u)``; also stores ẋ at the step start in ``state_derivative`` (N, n), as the
+        single env does (forward Euler is x + dt·ẋ: the same float operations)."""
+        self.state_derivative = derivative(x, u)
+        if self.template._integrator is euler_step:
+            return x + self.dt * self.state_derivative
+        return self.template._integrator(derivative, x, u, self.dt)
+
     def _at_unique_steps(self, steps: np.ndarray, value_at_time) -> np.ndarray:
         """value_at_time(k·dt) for every sub-env's step count k, evaluated once per distinct k on floats
         (so a time-only signal — a reference — carries the single env's exact float arithmetic)."""
