@@ -15,6 +15,7 @@ import numpy as np
 from safe_envs.errors import ConfigError
 from wrappers.cbf import FixedTimeCLF, KnownParameters, RelaxedCBF, WorstCaseParameters, ZeroingCBF, parse_class_k
 from wrappers.cbf.exponential import ExponentialCBF
+from wrappers.cbf.exponential_batched import BatchedExponentialCBF
 from wrappers.cbf.zeroing_batched import BatchedZeroingCBF
 from wrappers.plan import FilterPlan, QPOptions, qp_option_defaults, resolve_plan_options
 
@@ -115,13 +116,15 @@ def plan_cbf(env: gym.Env, **options: Any) -> FilterPlan:
     opts = resolve_plan_options(target, "cbf", cbf_defaults(), options, groups=CBF_FACT_GROUPS)
     treatment = parameter_treatment(target, opts["parameters"], opts["nominal_theta"])
     if batched:
-        return qp_plan("cbf", [batched_cbf_condition(opts, treatment)], opts)
+        return qp_plan("cbf", [batched_cbf_condition(opts, treatment, target.unwrapped.safety_spec)], opts)
     return qp_plan("cbf", cbf_conditions(opts, treatment, target.unwrapped.safety_spec), opts)
 
 
-def batched_cbf_condition(opts: dict, treatment) -> BatchedZeroingCBF:
-    """The hard rows (2.4) only: the relaxed rows (3.60e) and the FxT-CLF row (3.60d) add decision
-    variables (δ_i, the CLF slack) beyond the two the batched QP enumerates."""
+def batched_cbf_condition(opts: dict, treatment, spec, name: str = "cbf"):
+    """The hard rows only — (2.4) on relative-degree-1 constraints, or the exponential rows on
+    relative-degree-2 ones (one kind per filter: the batched front-end takes one condition). The
+    relaxed rows (3.60e) and the FxT-CLF row (3.60d) add decision variables (δ_i, the CLF slack)
+    beyond the controls the batched QP enumerates."""
     extra = [key for key in ("relaxation", "clf") if opts[key] is not None]
     if extra:
         raise ConfigError(
@@ -130,7 +133,21 @@ def batched_cbf_condition(opts: dict, treatment) -> BatchedZeroingCBF:
             + ", ".join(f"{key}=None" for key in extra)
             + ", or filter each sub-env of a sync vector env"
         )
-    return BatchedZeroingCBF(opts["constraints"], parse_class_k(opts["alpha"]), parameters=treatment)
+    names = list(spec.names if opts["constraints"] is None else opts["constraints"])
+    second = [n for n in names if spec.constraint(n).relative_degree == 2]
+    if not second:
+        return BatchedZeroingCBF(opts["constraints"], parse_class_k(opts["alpha"]), parameters=treatment)
+    if len(second) < len(names):
+        raise ConfigError(
+            f"'{name}': the batched filter takes one kind of row; constraints {second} have relative degree 2 and "
+            f"{[n for n in names if n not in second]} relative degree 1: choose one kind with constraints=[...]"
+        )
+    if opts["l0"] is None or opts["l1"] is None:
+        raise ConfigError(
+            f"'{name}': constraints {second} have relative degree 2, where the standard row (2.4) has L_g h = 0: "
+            f"give the exponential CBF gains l0, l1 (the scenario publishes none)"
+        )
+    return BatchedExponentialCBF(second, opts["l0"], opts["l1"])
 
 
 def plan_blr(env: gym.Env, **options: Any) -> FilterPlan:
@@ -150,5 +167,5 @@ def plan_blr(env: gym.Env, **options: Any) -> FilterPlan:
     opts = resolve_plan_options(target, "blr", defaults, options, groups=CBF_FACT_GROUPS)
     treatment = parameter_treatment(target, opts["parameters"], opts["nominal_theta"])
     if batched:
-        return qp_plan("blr", [batched_cbf_condition(opts, treatment)], opts)
+        return qp_plan("blr", [batched_cbf_condition(opts, treatment, spec, "blr")], opts)
     return qp_plan("blr", cbf_conditions(opts, treatment, spec, "blr"), opts)
