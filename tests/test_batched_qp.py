@@ -73,8 +73,8 @@ def test_infinite_bounds_parallel_rows_and_bad_data():
 
 
 def test_shapes_are_checked():
-    with pytest.raises(BatchedQPShapeError, match="n ≤ 2"):
-        solve_rows_box_batch(np.ones(3), np.zeros((1, 3)), np.zeros((1, 1, 3)), np.zeros((1, 1)), -np.ones(3), np.ones(3))
+    with pytest.raises(BatchedQPShapeError, match="n ≥ 1"):
+        solve_rows_box_batch(np.ones(1), np.zeros(3), np.zeros((1, 1, 3)), np.zeros((1, 1)), -np.ones(3), np.ones(3))
     with pytest.raises(BatchedQPShapeError, match="A of shape"):
         solve_rows_box_batch(np.ones(2), np.zeros((4, 2)), np.zeros((4, 1, 2)), np.zeros((4, 2)), -np.ones(2), np.ones(2))
     with pytest.raises(BatchedQPShapeError, match="positive"):

@@ -6,7 +6,8 @@ Each step every sub-env's QP is
 
 With one row (k = 1) :func:`wrappers.qp.solve_one_row_box_batch` solves it in closed form for the
 whole batch (any number of controls); with several rows :func:`wrappers.qp.batched.solve_rows_box_batch`
-solves it exactly by active-set enumeration (at most two controls). The rows come from a batched
+solves it exactly by active-set enumeration (a case split for two controls, KKT working sets of
+:mod:`wrappers.qp.batched_kkt` for more). The rows come from a batched
 condition: (5.6) or (5.12)–(5.13) (:mod:`wrappers.cbf.stochastic_batched`, one row) or the standard
 CBF rows (2.4) (:mod:`wrappers.cbf.zeroing_batched`, one row per constraint), each built on the same
 row functions as its single-env condition, so a batched step equals N single-env filter steps.
@@ -42,7 +43,7 @@ from safe_envs.errors import ConfigError
 from wrappers.diagnostics import EpisodeTotals, intervened, safety_info
 from wrappers.fallback import InfeasibleQPError
 from wrappers.qp import make_solver, solve_one_row_box_batch
-from wrappers.qp.batched import MAX_VARIABLES, solve_rows_box_batch
+from wrappers.qp.batched import solve_rows_box_batch
 
 BATCH_FALLBACKS = ("relax", "nominal", "zero", "raise")
 
@@ -89,11 +90,6 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         self._label = labels[0]
         #: row labels of a multi-row condition; None for one row (closed-form path)
         self.labels: tuple[str, ...] | None = labels if len(labels) > 1 else None
-        if self.labels is not None and m > MAX_VARIABLES:
-            raise ConfigError(
-                f"the batched multi-row QP enumerates active sets for at most {MAX_VARIABLES} controls; "
-                f"{type(base).__name__} has {m}: use one row, or filter each sub-env of a sync vector env"
-            )
         self._relax_solver = make_solver("daqp") if self.labels is not None else None
         self.totals = EpisodeTotals(n)
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from wrappers.qp.batched_kkt import solve_qp_box_batch
 from wrappers.qp.closed_form import solve_one_row_box_batch
 
 FEASIBILITY_RTOL = 1e-9
@@ -35,6 +36,7 @@ PARALLEL_RTOL = 1e-12
 """Two lines count as parallel (no intersection candidate) when |det| ≤ PARALLEL_RTOL·‖aᵢ‖‖aⱼ‖."""
 
 MAX_VARIABLES = 2
+"""The case split below is for n ≤ 2; more variables go to :func:`wrappers.qp.batched_kkt.solve_qp_box_batch`."""
 
 BLOCK_PROBLEMS = 1 << 16
 """Problems solved per block (bounds the temporary arrays)."""
@@ -55,15 +57,17 @@ def _broadcast(v, batch: int, n: int, what: str) -> np.ndarray:
 def solve_rows_box_batch(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
     """The exact minimizers of B QPs ½(u−u_nom)ᵀdiag(d)(u−u_nom) s.t. A u ≥ b, lb ≤ u ≤ ub.
 
-    Shapes: ``u_nom`` (B, n) with n ≤ 2; ``A`` (B, m, n); ``b`` (B, m); ``d``, ``lb``, ``ub`` (n,) or
+    Shapes: ``u_nom`` (B, n) (n > 2 is solved by :func:`wrappers.qp.batched_kkt.solve_qp_box_batch`); ``A`` (B, m, n); ``b`` (B, m); ``d``, ``lb``, ``ub`` (n,) or
     (B, n); d > 0. Infinite bounds are allowed; m = 0 is allowed (the box projection). Returns
     ``(u, feasible)``: u (B, n), NaN where ``feasible`` (B,) is False (no point meets every
     constraint within :data:`FEASIBILITY_RTOL`, lb > ub, or non-finite data). The batch is processed
     in blocks of :data:`BLOCK_PROBLEMS` (the candidate checks hold K·M entries per problem).
     """
     u_nom = np.asarray(u_nom, dtype=np.float64)
-    if u_nom.ndim != 2 or not 1 <= u_nom.shape[1] <= MAX_VARIABLES:
-        raise BatchedQPShapeError(f"u_nom must have shape (B, n) with 1 ≤ n ≤ {MAX_VARIABLES}, got {u_nom.shape}")
+    if u_nom.ndim == 2 and u_nom.shape[1] > MAX_VARIABLES:
+        return solve_qp_box_batch(d, u_nom, A, b, lb, ub)
+    if u_nom.ndim != 2 or u_nom.shape[1] < 1:
+        raise BatchedQPShapeError(f"u_nom must have shape (B, n) with n ≥ 1, got {u_nom.shape}")
     batch, n = u_nom.shape
     A = np.asarray(A, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
