@@ -19,7 +19,7 @@ import numpy as np
 
 from safe_envs.errors import ConfigError
 from wrappers.cbf.class_k import ClassK, Linear
-from wrappers.cbf.uncertainty import ParameterTreatment
+from wrappers.cbf.uncertainty import KnownParameters, ParameterTreatment
 
 
 class BatchedZeroingCBF:
@@ -52,6 +52,10 @@ class BatchedZeroingCBF:
             )
         self.model = spec.model
         self.labels = tuple(f"{self.name}:{c.name}" for c in self._constraints)
+        #: KnownParameters with θ̂ = 0 makes φ_h = ∇h·Δ·θ̂ exactly 0: no regressor evaluation then
+        self._parametric = self.parameters is not None and not (
+            isinstance(self.parameters, KnownParameters) and not np.any(self.parameters.theta)
+        )
 
     def reset(self, mask: np.ndarray, t: np.ndarray, x: np.ndarray) -> None:
         """Stateless."""
@@ -65,9 +69,18 @@ class BatchedZeroingCBF:
             drift = drift + np.stack(
                 [c.time_derivative(t, x) if c.time_varying else np.zeros(len(x)) for c in self._constraints], axis=1
             )
-        if self.parameters is not None:
-            drift = drift + self.parameters.terms(None, np.einsum("nkj,njp->nkp", grads, self.model.regressor(x)), lower=True)
-        return np.einsum("nkj,njm->nkm", grads, g), -(drift + self.alpha(h)), h
+        if self._parametric:
+            drift = drift + self.parameters.terms(None, _contract(grads, self.model.regressor(x)), lower=True)
+        return _contract(grads, g), -(drift + self.alpha(h)), h
 
     def observe(self, stepped: np.ndarray, dt: float, u: np.ndarray) -> None:
         """Stateless."""
+
+
+def _contract(grads: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Σ_j grads[:, :, j]·M[:, j, :]: (N, k, n) with (N, n, p) → (N, k, p). A sum over the few state
+    coordinates of broadcast products runs over the batch; numpy's einsum for these shapes is ≈ 4× slower."""
+    out = grads[:, :, 0, None] * M[:, None, 0, :]
+    for j in range(1, grads.shape[2]):
+        out += grads[:, :, j, None] * M[:, None, j, :]
+    return out

@@ -16,10 +16,12 @@ not yet solved — each is an enumeration of candidate active sets, vectorized o
    solved exactly by :func:`wrappers.qp.solve_one_row_box_batch` (every bound active or not);
 3. (n = 2) two linearly independent rows i, j active: u* is the intersection of their lines.
 
-In each case every feasible candidate is the optimum (case 1, 2) or costs at least as much (case 3,
-whose candidates include u*), so the feasible candidate of least cost is u*; a problem with no
-feasible candidate in any case is infeasible. For m rows that is at most 1 + m + m(m−1)/2
-candidates, each checked against the m rows (and, in case 3, the box).
+A feasible candidate of case 1 or 2 is u* (it minimizes a relaxation), so a problem leaves the
+batch at its first one; a one-row relaxation that is infeasible proves the problem infeasible, so it
+leaves too. In case 3 every feasible candidate costs at least as much as u* (which is among them),
+so the feasible candidate of least cost is u*; a problem with no feasible candidate in any case is
+infeasible. For m rows that is at most 1 + m + m(m−1)/2 candidates, each checked against the m rows
+(and, in case 3, the box).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from wrappers.qp.batched_kkt import solve_qp_box_batch
-from wrappers.qp.closed_form import solve_one_row_box_batch
+from wrappers.qp.closed_form import solve_one_row_box_columns
 
 FEASIBILITY_RTOL = 1e-9
 """A candidate meets constraint i when aᵢ·u ≥ bᵢ − FEASIBILITY_RTOL·(1 + |bᵢ| + |aᵢ·u|)."""
@@ -46,22 +48,28 @@ class BatchedQPShapeError(ValueError):
     """The batch's arrays have inconsistent shapes, or n exceeds :data:`MAX_VARIABLES`."""
 
 
-def _broadcast(v, batch: int, n: int, what: str) -> np.ndarray:
+def _columns(v, batch: int, n: int, what: str) -> np.ndarray:
+    """d, lb or ub as a coordinate-major (n, 1) array when it is the same for every problem (given as
+    (n,) or as a broadcast view), else (n, B)."""
     v = np.asarray(v, dtype=np.float64)
-    try:
-        return np.broadcast_to(v, (batch, n))
-    except ValueError:
-        raise BatchedQPShapeError(f"{what} must have shape ({n},) or ({batch}, {n}), got {v.shape}") from None
+    if v.shape == (n,):
+        return v[:, None]
+    if v.shape != (batch, n):
+        raise BatchedQPShapeError(f"{what} must have shape ({n},) or ({batch}, {n}), got {v.shape}")
+    if batch == 1 or v.strides[0] == 0:
+        return np.ascontiguousarray(v[0])[:, None]
+    return np.ascontiguousarray(v.T)
 
 
 def solve_rows_box_batch(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
     """The exact minimizers of B QPs ½(u−u_nom)ᵀdiag(d)(u−u_nom) s.t. A u ≥ b, lb ≤ u ≤ ub.
 
-    Shapes: ``u_nom`` (B, n) (n > 2 is solved by :func:`wrappers.qp.batched_kkt.solve_qp_box_batch`); ``A`` (B, m, n); ``b`` (B, m); ``d``, ``lb``, ``ub`` (n,) or
-    (B, n); d > 0. Infinite bounds are allowed; m = 0 is allowed (the box projection). Returns
-    ``(u, feasible)``: u (B, n), NaN where ``feasible`` (B,) is False (no point meets every
-    constraint within :data:`FEASIBILITY_RTOL`, lb > ub, or non-finite data). The batch is processed
-    in blocks of :data:`BLOCK_PROBLEMS` (the candidate checks hold K·M entries per problem).
+    Shapes: ``u_nom`` (B, n) (n > 2 is solved by :func:`wrappers.qp.batched_kkt.solve_qp_box_batch`);
+    ``A`` (B, m, n); ``b`` (B, m); ``d``, ``lb``, ``ub`` (n,) or (B, n); d > 0. Infinite bounds are
+    allowed; m = 0 is allowed (the box projection). Returns ``(u, feasible)``: u (B, n), NaN where
+    ``feasible`` (B,) is False (no point meets every constraint within :data:`FEASIBILITY_RTOL`,
+    lb > ub, or non-finite data). The work runs on coordinate-major copies — (m, n, B), (n, B) — so
+    that every numpy inner loop runs over the batch, in blocks of :data:`BLOCK_PROBLEMS`.
     """
     u_nom = np.asarray(u_nom, dtype=np.float64)
     if u_nom.ndim == 2 and u_nom.shape[1] > MAX_VARIABLES:
@@ -73,82 +81,105 @@ def solve_rows_box_batch(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray
     b = np.asarray(b, dtype=np.float64)
     if A.ndim != 3 or A.shape[0] != batch or A.shape[2] != n or b.shape != A.shape[:2]:
         raise BatchedQPShapeError(f"expected A of shape ({batch}, m, {n}) and b of shape ({batch}, m), got {A.shape} and {b.shape}")
-    d, lb, ub = (_broadcast(v, batch, n, what) for v, what in ((d, "d"), (lb, "lb"), (ub, "ub")))
+    d, lb, ub = (_columns(v, batch, n, what) for v, what in ((d, "d"), (lb, "lb"), (ub, "ub")))
     if np.any(~(d > 0)):
         raise BatchedQPShapeError("every weight d must be positive")
-    u = np.empty((batch, n))
+    A_c = np.ascontiguousarray(A.transpose(1, 2, 0))
+    b_c = np.ascontiguousarray(b.T)
+    u_c = np.ascontiguousarray(u_nom.T)
+    u = np.empty((n, batch))
     feasible = np.empty(batch, dtype=bool)
     for start in range(0, batch, BLOCK_PROBLEMS):
         block = slice(start, start + BLOCK_PROBLEMS)
-        u[block], feasible[block] = _solve_block(d[block], u_nom[block], A[block], b[block], lb[block], ub[block])
-    return u, feasible
+        u[:, block], feasible[block] = _solve_block(*(_take(v, block) for v in (d, u_c, A_c, b_c, lb, ub)))
+    return np.ascontiguousarray(u.T), feasible
 
 
-def _meets_rows(A: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """(B,) mask: u meets every row a_i·u ≥ b_i within :data:`FEASIBILITY_RTOL` (non-finite u never does)."""
-    lhs = sum(A[:, :, j] * u[:, j : j + 1] for j in range(u.shape[1]))
+def _take(v: np.ndarray, columns) -> np.ndarray:
+    """The problems ``columns`` (a slice or indices) of a coordinate-major array (…, B), kept C-ordered
+    (``v[:, idx]`` would return the transposed layout, and every later inner loop would stride); an
+    (…, 1) array is shared by every problem."""
+    if v.shape[-1] == 1:
+        return v
+    if isinstance(columns, slice):
+        return v[..., columns]
+    return np.take(v, columns, axis=-1)
+
+
+def _row_values(A: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(m, R): a_i·u for every row (A (m, n, R)) at u (n, R)."""
+    lhs = A[:, 0] * u[0]
+    for j in range(1, u.shape[0]):
+        lhs += A[:, j] * u[j]
+    return lhs
+
+
+def _meets_rows(A: np.ndarray, b: np.ndarray, u: np.ndarray, lhs: np.ndarray | None = None) -> np.ndarray:
+    """(R,) mask: u (n, R) meets every row a_i·u ≥ b_i (A (m, n, R), b (m, R)) within
+    :data:`FEASIBILITY_RTOL`; non-finite u never does. ``lhs``: the row values if already known."""
+    lhs = _row_values(A, u) if lhs is None else lhs
     ok = lhs >= b - FEASIBILITY_RTOL * (1.0 + np.abs(b) + np.abs(lhs))
-    return ok.all(axis=1) & np.isfinite(u).all(axis=1)
-
-
-def _cost(d: np.ndarray, u: np.ndarray, u_nom: np.ndarray) -> np.ndarray:
-    return (d * (u - u_nom) ** 2).sum(axis=1)
-
-
-class _Best:
-    """The least-cost feasible candidate so far of each problem of a subset."""
-
-    def __init__(self, size: int, n: int) -> None:
-        self.u = np.full((size, n), np.nan)
-        self.cost = np.full(size, np.inf)
-
-    def offer(self, u: np.ndarray, feasible: np.ndarray, cost: np.ndarray) -> None:
-        better = feasible & (cost < self.cost)
-        self.u[better] = u[better]
-        self.cost[better] = cost[better]
-
-    @property
-    def found(self) -> np.ndarray:
-        return np.isfinite(self.cost)
+    return ok.all(axis=0) & np.isfinite(u).all(axis=0)
 
 
 def _solve_block(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`solve_rows_box_batch` on validated arrays of one block: the three cases of the module docstring."""
-    batch, n = u_nom.shape
-    m = A.shape[1]
-    data_ok = np.isfinite(u_nom).all(axis=1) & np.isfinite(A).all(axis=(1, 2)) & np.isfinite(b).all(axis=1) & (lb <= ub).all(axis=1)
-    u = np.full((batch, n), np.nan)
+    """:func:`solve_rows_box_batch` on coordinate-major arrays of one block: the three cases of the
+    module docstring, each on the problems the earlier ones left open."""
+    n, batch = u_nom.shape
+    m = A.shape[0]
+    data_ok = np.isfinite(u_nom).all(axis=0) & np.isfinite(A).all(axis=(0, 1)) & np.isfinite(b).all(axis=0) & (lb <= ub).all(axis=0)
+    u = np.full((n, batch), np.nan)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         clipped = np.minimum(np.maximum(u_nom, lb), ub)
-        solved = data_ok & _meets_rows(A, b, clipped)
-        u[solved] = clipped[solved]
-        rest = np.flatnonzero(data_ok & ~solved)
-        if rest.size and m:
-            dr, ur, Ar, br, lr, hr = d[rest], u_nom[rest], A[rest], b[rest], lb[rest], ub[rest]
-            best = _Best(rest.size, n)
-            for i in range(m):
-                x, ok = solve_one_row_box_batch(dr, ur, Ar[:, i], br[:, i], lr, hr)
-                best.offer(x, ok & _meets_rows(Ar, br, x), _cost(dr, x, ur))
-            if n == 2 and m >= 2 and not best.found.all():
-                pending = np.flatnonzero(~best.found)
-                pairs = _Best(pending.size, n)
-                Ap, bp, lp, hp, dp, up = Ar[pending], br[pending], lr[pending], hr[pending], dr[pending], ur[pending]
-                for i, j in zip(*np.triu_indices(m, k=1)):
-                    x = _intersection(Ap[:, i], bp[:, i], Ap[:, j], bp[:, j])
-                    inside = (x >= lp - FEASIBILITY_RTOL * (1.0 + np.abs(lp))).all(axis=1) & (x <= hp + FEASIBILITY_RTOL * (1.0 + np.abs(hp))).all(axis=1)
-                    pairs.offer(x, inside & _meets_rows(Ap, bp, x), _cost(dp, x, up))
-                best.u[pending], best.cost[pending] = pairs.u, pairs.cost
-            u[rest] = best.u
-            solved[rest] = best.found
+        at_clip = _row_values(A, clipped)
+        solved = data_ok & _meets_rows(A, b, clipped, at_clip)
+        u[:, solved] = clipped[:, solved]
+        open_ = data_ok & ~solved
+        # case 2: a feasible minimizer of a one-row relaxation is u*; an infeasible relaxation proves
+        # the problem infeasible — either way the problem leaves the open set. A row met exactly at
+        # clip(u_nom) has clip(u_nom) as its relaxation's minimizer, which failed case 1: skip it.
+        violated = at_clip < b
+        for i in range(m):
+            rest = np.flatnonzero(open_ & violated[i])
+            if not rest.size:
+                continue
+            dr, ur, Ar, br, lr, hr = (_take(v, rest) for v in (d, u_nom, A, b, lb, ub))
+            x, ok = solve_one_row_box_columns(dr, ur, Ar[i], br[i], lr, hr)
+            good = ok & _meets_rows(Ar, br, x)
+            u[:, rest[good]] = x[:, good]
+            solved[rest[good]] = True
+            open_[rest[~ok | good]] = False
+        rest = np.flatnonzero(open_)
+        if n == 2 and m >= 2 and rest.size:
+            x, found = _best_intersection(*(_take(v, rest) for v in (d, u_nom, A, b, lb, ub)))
+            u[:, rest[found]] = x[:, found]
+            solved[rest[found]] = True
     # a candidate may sit outside the box by the feasibility tolerance: the returned point never does
     u = np.minimum(np.maximum(u, lb), ub)
-    u[~solved] = np.nan
+    u[:, ~solved] = np.nan
     return u, solved
 
 
+def _best_intersection(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
+    """Case 3 (n = 2): the feasible intersection of two rows' lines of least cost, per problem."""
+    m, _, count = A.shape
+    best = np.full((2, count), np.nan)
+    cost = np.full(count, np.inf)
+    lo_tol = lb - FEASIBILITY_RTOL * (1.0 + np.abs(lb))
+    hi_tol = ub + FEASIBILITY_RTOL * (1.0 + np.abs(ub))
+    for i, j in zip(*np.triu_indices(m, k=1)):
+        x = _intersection(A[i], b[i], A[j], b[j])
+        inside = ((x >= lo_tol) & (x <= hi_tol)).all(axis=0)
+        c = (d * (x - u_nom) ** 2).sum(axis=0)
+        better = inside & _meets_rows(A, b, x) & (c < cost)
+        best[:, better] = x[:, better]
+        cost[better] = c[better]
+    return best, np.isfinite(cost)
+
+
 def _intersection(ai: np.ndarray, bi: np.ndarray, aj: np.ndarray, bj: np.ndarray) -> np.ndarray:
-    """The point where the lines a_i·u = b_i and a_j·u = b_j meet (NaN where they are parallel)."""
-    det = ai[:, 0] * aj[:, 1] - ai[:, 1] * aj[:, 0]
-    scale = np.hypot(ai[:, 0], ai[:, 1]) * np.hypot(aj[:, 0], aj[:, 1])
+    """(2, R): the points where the lines a_i·u = b_i and a_j·u = b_j meet (NaN where they are parallel)."""
+    det = ai[0] * aj[1] - ai[1] * aj[0]
+    scale = np.hypot(ai[0], ai[1]) * np.hypot(aj[0], aj[1])
     det = np.where(np.abs(det) > PARALLEL_RTOL * scale, det, np.nan)
-    return np.stack([(bi * aj[:, 1] - bj * ai[:, 1]) / det, (ai[:, 0] * bj - aj[:, 0] * bi) / det], axis=1)
+    return np.stack([(bi * aj[1] - bj * ai[1]) / det, (ai[0] * bj - aj[0] * bi) / det])

@@ -169,9 +169,15 @@ def solve_one_row_box_batch(d, x_u, a, b, lb, ub) -> tuple[np.ndarray, np.ndarra
     # Work coordinate-major, arrays of shape (n, B): with n as small as 2, the natural (B, n) layout
     # would make every numpy inner loop n long; this way they run over the batch.
     d, x_u, a = (np.ascontiguousarray(v.T) for v in (d, x_u, a))
-    lb = _coordinate_major(lb, batch, n)
-    ub = _coordinate_major(ub, batch, n)
+    x, feasible = solve_one_row_box_columns(d, x_u, a, b, _coordinate_major(lb, batch, n), _coordinate_major(ub, batch, n))
+    return np.ascontiguousarray(x.T), feasible
 
+
+def solve_one_row_box_columns(d, x_u, a, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`solve_one_row_box_batch` on coordinate-major arrays, without checks: d, x_u, a (n, B);
+    b (B,); lb, ub (n, B) or (n, 1). Returns x (n, B) (NaN columns where infeasible) and feasible (B,)
+    (the batched multi-row solver calls this on its own coordinate-major data)."""
+    n, batch = x_u.shape
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         x0 = np.minimum(np.maximum(x_u, lb), ub)
         g0 = (a * x0).sum(axis=0)
@@ -212,7 +218,7 @@ def solve_one_row_box_batch(d, x_u, a, b, lb, ub) -> tuple[np.ndarray, np.ndarra
         x = np.minimum(np.maximum(x_u + lam * r, lb), ub)
         feasible &= np.isfinite(x).all(axis=0)
     x[:, ~feasible] = np.nan
-    return np.ascontiguousarray(x.T), feasible
+    return x, feasible
 
 
 def _coordinate_major(bound, batch: int, n: int) -> np.ndarray:
