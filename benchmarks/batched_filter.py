@@ -8,19 +8,20 @@ All figures come from one run on the same states. Two problems on ``ShootTheGap-
   the exact active-set enumeration of :mod:`wrappers.qp.batched`; the single filter uses DAQP.
 
 States: uniform in [−1, 3] × [−3, 1] outside every ellipse; nominal inputs uniform in [−4, 4]²
-(so both the rows and the box bind). For each batch size B ∈ {1, 10³, 10⁵} we time
+(so both the rows and the box bind). For each batch size B ∈ {1, 10³, 10⁴, 10⁵} we time
 
 * ``batched``: :meth:`wrappers.vector_filter.VectorSafetyFilter.filter` on the B states (rows from the
-  spec, the batch solve, fallback) — µs per state; ``batched_qp``: its solve alone;
+  spec, the batch solve, fallback) — µs per state; ``batched_qp``: the batch solve alone, on the
+  filter's rows;
 * ``single``: :meth:`wrappers.filter.SafetyFilter.filter` (the compiled single-env step) in a Python
   loop — µs per state (on at most 2000 of the states: a loop's cost per state does not depend on B);
 * ``cbfpy_qpax`` / ``cbfpy_elastiqp``: cbfpy's ``CBF.safety_filter``, ``jax.jit(jax.vmap(...))``
   (jit only at B = 1), float64, with its default qpax backend on the hard QP (``relax_qp=False``)
   and its elastiqp backend (always l1-relaxed; default penalties), when cbfpy is installed.
 
-Agreement: max |u − u_batched| over the states every candidate calls feasible. Each figure is the
-best of at least ``ROUNDS`` timed passes, more for short passes (as many as fit in 0.5 s, at most
-200), after a warm-up pass (which includes jit compilation).
+Agreement: max |u − u_batched| over the states both candidates call feasible. Timing: :class:`Timer`
+(candidates interleaved round-robin; per candidate the best wall time and the best process CPU time;
+columns ``name`` and ``name_cpu``, µs per state).
 Run ``python benchmarks/batched_filter.py`` (``--quick``: B ≤ 10³, one round).
 """
 
@@ -29,7 +30,7 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
-from time import perf_counter
+from time import perf_counter, process_time
 
 os.environ.setdefault("JAX_ENABLE_X64", "True")
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -43,6 +44,8 @@ if __name__ == "__main__":
 
 import safe_envs  # noqa: F401
 from wrappers import make_filter
+from wrappers.qp import solve_one_row_box_batch
+from wrappers.qp.batched import solve_rows_box_batch
 
 ENV_ID = "safe_envs/ShootTheGap-v0"
 CASES = {
@@ -51,6 +54,7 @@ CASES = {
 }
 PLAIN = {"relaxation": None, "clf": None}
 SINGLE_LOOP_MAX = 2000
+SIZES = (1, 1000, 10_000, 100_000)
 ROUNDS = 3
 MIN_SECONDS = 0.5
 MAX_PASSES = 200
@@ -66,34 +70,49 @@ def _states(config: dict, batch: int, rng: np.random.Generator) -> tuple[np.ndar
     return out[:batch], rng.uniform(-4.0, 4.0, (batch, 2))
 
 
-def _best(fn, rounds: int) -> float:
-    """Best time of at least ``rounds`` passes, and of as many as fit in ``MIN_SECONDS`` (at most
-    ``MAX_PASSES``): on a shared VM a short pass is often preempted, the best pass is not."""
-    fn()
-    times = []
-    while len(times) < rounds or (sum(times) < MIN_SECONDS and len(times) < MAX_PASSES):
-        start = perf_counter()
-        fn()
-        times.append(perf_counter() - start)
-    return min(times)
+class Timer:
+    """Interleaved timing of several candidates on one problem set: each round runs every candidate once
+    (a round-robin, so a burst of load on the shared VM hits all of them alike). Per candidate it keeps the
+    best wall time (``perf_counter``) and the best process CPU time (``process_time``: what the pass cost
+    this process, whatever else the VM ran) over at least ``rounds`` passes, more while a candidate's
+    passes sum to less than ``MIN_SECONDS`` (at most ``MAX_PASSES``). A warm-up pass (which includes jit
+    compilation) comes first."""
+
+    def __init__(self, rounds: int) -> None:
+        self.rounds = rounds
+
+    def run(self, candidates: dict) -> dict[str, tuple[float, float]]:
+        for fn in candidates.values():
+            fn()
+        wall = {name: [] for name in candidates}
+        cpu = {name: [] for name in candidates}
+        pending = set(candidates)
+        while pending:
+            for name in list(pending):
+                start, start_cpu = perf_counter(), process_time()
+                candidates[name]()
+                cpu[name].append(process_time() - start_cpu)
+                wall[name].append(perf_counter() - start)
+                passes = len(wall[name])
+                if passes >= self.rounds and (sum(wall[name]) >= MIN_SECONDS or passes >= MAX_PASSES):
+                    pending.discard(name)
+        return {name: (min(wall[name]), min(cpu[name])) for name in candidates}
 
 
-def _ours(config, options, z, u_nom, rounds):
+def _ours(config, options, z, u_nom):
+    """Candidates ``batched`` (rows + solve + fallback), ``batched_qp`` (the solve alone, on the rows the
+    filter built) and ``single`` (the compiled single filter in a loop over ≤ SINGLE_LOOP_MAX states),
+    with a function returning their answers for the agreement columns."""
     batch = len(z)
     venv = make_filter(gym.make_vec(ENV_ID, num_envs=batch, vectorization_mode="vector_entry_point", config=config), "cbf", **PLAIN, **options)
     venv.reset(seed=0)
     t = np.zeros(batch)
-    solve = []
-
-    def batched():
-        venv.filter(t, z, u_nom)
-
-    def batched_qp():
-        solve.append(venv.filter(t, z, u_nom)[-1])
-
-    per_state = _best(batched, rounds) / batch
-    _best(batched_qp, rounds)
-    u, feasible = venv.filter(t, z, u_nom)[:2]
+    a, b, _ = venv.rows(t, z)
+    if venv.labels is None:
+        a, b = a[:, 0], b[:, 0]
+        solve = lambda: solve_one_row_box_batch(venv._d, u_nom, a, b, venv._lo, venv._hi)  # noqa: E731
+    else:
+        solve = lambda: solve_rows_box_batch(venv._d, u_nom, a, b, venv._lo, venv._hi)  # noqa: E731
     single = make_filter(gym.make(ENV_ID, config=config), "cbf", **PLAIN, **options)
     single.reset(seed=0)
     k = min(batch, SINGLE_LOOP_MAX)
@@ -103,18 +122,19 @@ def _ours(config, options, z, u_nom, rounds):
         results.clear()
         results.extend(single.filter(0.0, z[i], u_nom[i]) for i in range(k))
 
-    single_per_state = _best(loop, rounds) / k
-    u_single = np.array([r[0] for r in results])
-    ok_single = np.array([r[1]["status"] == "optimal" for r in results])
-    both = feasible[:k] & ok_single
-    return {
-        "batched": 1e6 * per_state,
-        "batched_qp": 1e6 * min(solve) / batch,
-        "single": 1e6 * single_per_state,
-        "status_agree": float(np.mean(feasible[:k] == ok_single)),
-        "max_diff_single": float(np.max(np.abs(u_single[both] - u[:k][both]))) if both.any() else float("nan"),
-        "feasible": float(feasible.mean()),
-    }, u, feasible
+    def answers():
+        u, feasible = venv.filter(t, z, u_nom)[:2]
+        loop()
+        u_single = np.array([r[0] for r in results])
+        ok_single = np.array([r[1]["status"] == "optimal" for r in results])
+        both = feasible[:k] & ok_single
+        return u, feasible, {
+            "status_agree": float(np.mean(feasible[:k] == ok_single)),
+            "max_diff_single": float(np.max(np.abs(u_single[both] - u[:k][both]))) if both.any() else float("nan"),
+            "feasible": float(feasible.mean()),
+        }
+
+    return {"batched": lambda: venv.filter(t, z, u_nom), "batched_qp": solve, "single": loop}, {"single": k}, answers
 
 
 def _cbfpy_filter(config, options, backend):
@@ -153,17 +173,22 @@ def _jax_runner(jax, fn, z, u_nom, batched: bool):
     return lambda: jitted(zz, uu).block_until_ready()
 
 
-def _cbfpy(config, options, z, u_nom, u_ref, feasible, rounds):
-    out = {}
+def _cbfpy(config, options, z, u_nom):
+    """Candidates ``cbfpy_qpax`` and ``cbfpy_elastiqp`` (jit, and vmap for B > 1), and their answers."""
+    batch = len(z)
+    runs = {}
     for backend in ("qpax", "elastiqp"):
         jax, fn = _cbfpy_filter(config, options, backend)
-        batch = len(z)
-        run = _jax_runner(jax, fn, z[0] if batch == 1 else z, u_nom[0] if batch == 1 else u_nom, batched=batch > 1)
-        per_state = _best(run, rounds) / batch
-        u = np.asarray(run()).reshape(batch, 2)
-        out[f"cbfpy_{backend}"] = 1e6 * per_state
-        out[f"max_diff_{backend}"] = float(np.max(np.abs(u[feasible] - u_ref[feasible]))) if feasible.any() else float("nan")
-    return out
+        runs[f"cbfpy_{backend}"] = _jax_runner(jax, fn, z[0] if batch == 1 else z, u_nom[0] if batch == 1 else u_nom, batched=batch > 1)
+
+    def answers(u_ref, feasible):
+        out = {}
+        for name, run in runs.items():
+            u = np.asarray(run()).reshape(batch, 2)
+            out[f"max_diff_{name[6:]}"] = float(np.max(np.abs(u[feasible] - u_ref[feasible]))) if feasible.any() else float("nan")
+        return out
+
+    return runs, answers
 
 
 def main(quick: bool = False) -> dict:
@@ -173,17 +198,29 @@ def main(quick: bool = False) -> dict:
         have_cbfpy = True
     except ImportError:
         have_cbfpy = False
-    sizes = (1, 1000) if quick else (1, 1000, 100_000)
-    rounds = 1 if quick else ROUNDS
+    sizes = (1, 1000) if quick else SIZES
+    timer = Timer(1 if quick else ROUNDS)
     rng = np.random.default_rng(0)
     table = {}
+    print(f"load average at start: {Path('/proc/loadavg').read_text().split()[:3] if Path('/proc/loadavg').exists() else 'n/a'}")
     for case, (config, options) in CASES.items():
         z_all, u_all = _states(config, max(sizes), rng)
         for batch in sizes:
             z, u_nom = z_all[:batch], u_all[:batch]
-            row, u, feasible = _ours(config, options, z, u_nom, rounds)
+            candidates, states, answers = _ours(config, options, z, u_nom)
             if have_cbfpy:
-                row.update(_cbfpy(config, options, z, u_nom, u, feasible, rounds))
+                jax_candidates, jax_answers = _cbfpy(config, options, z, u_nom)
+                candidates.update(jax_candidates)
+            times = timer.run(candidates)
+            row = {}
+            for name, (wall, cpu) in times.items():
+                per = states.get(name, batch)
+                row[name] = 1e6 * wall / per
+                row[f"{name}_cpu"] = 1e6 * cpu / per
+            u, feasible, agreement = answers()
+            row.update(agreement)
+            if have_cbfpy:
+                row.update(jax_answers(u, feasible))
             table[(case, batch)] = row
             cells = "  ".join(f"{k} {v:.4g}" for k, v in row.items())
             print(f"{case:5s} B={batch:<6d} {cells}", flush=True)

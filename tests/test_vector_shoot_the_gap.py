@@ -46,11 +46,14 @@ def test_vector_env_bit_identical_to_single_envs(config, rng):
 
 
 @pytest.mark.parametrize("name", ["cbf", "blr"])
-def test_make_filter_gives_the_batched_cbf_and_explains_the_qp_limit(name):
-    venv = _venv(2)
-    with pytest.raises(ConfigError, match="relaxation=None, clf=None"):
-        make_filter(venv, name)
-    assert isinstance(make_filter(_venv(2), name, **PLAIN), VectorSafetyFilter)
+def test_make_filter_gives_the_batched_thesis_qp_or_the_hard_rows(name):
+    """By default the scenario's thesis QP (3.60): relaxed rows (3.60e) with δ_i and the FxT-CLF row with δ₀."""
+    thesis = make_filter(_venv(2), name)
+    assert isinstance(thesis, VectorSafetyFilter)
+    assert [type(c).__name__ for c in thesis.conditions] == ["BatchedRelaxedCBF", "BatchedFixedTimeCLF"]
+    assert thesis.labels == ("rcbf:obstacle_1", "rcbf:obstacle_2", "clf:V")
+    hard = make_filter(_venv(2), name, **PLAIN)
+    assert [type(c).__name__ for c in hard.conditions] == ["BatchedZeroingCBF"]
 
 
 @pytest.mark.parametrize(
@@ -60,12 +63,17 @@ def test_make_filter_gives_the_batched_cbf_and_explains_the_qp_limit(name):
         ("cbf", {"alpha": "linear:5.0", "control_weights": [1.0, 3.0]}),
         ("cbf", {"parameters": "worst_case", "constraints": ["obstacle_1"]}),
         ("blr", {"alpha": "linear:50.0"}),
+        ("cbf", {"relaxation": None}),  # (2.4) + the FxT-CLF row (3.60d): 3 decision variables
+        ("cbf", {"clf": None, "relaxation": {"delta_min": 1.0, "weight": 10.0}}),  # (3.60e) alone: 4 variables
+        ("cbf", {"control_weights": [1.0, 3.0]}),  # the thesis QP (3.60): 5 variables
+        ("blr", {}),  # the BLR baseline's QP (3.60) with worst-case φ_h, φ_V
     ],
 )
 def test_batched_cbf_matches_the_single_filter(name, options):
     config = {"horizon": 0.03, "initial_state_noise": 0.4}
     n = 4
-    venv = make_filter(_venv(n, **config), name, **PLAIN, **options)
+    options = {**PLAIN, **options}
+    venv = make_filter(_venv(n, **config), name, **options)
     obs, _ = venv.reset(seed=3)
     states, u_safe, status = [obs], [], []
     for _ in range(venv.unwrapped.max_steps):
@@ -75,7 +83,7 @@ def test_batched_cbf_matches_the_single_filter(name, options):
         status.append(info["safety"]["status"])
     states, u_safe, status = np.asarray(states), np.asarray(u_safe), np.asarray(status)
     for i in range(n):
-        env = make_filter(gym.make(ENV_ID, config=config), name, **PLAIN, **options)
+        env = make_filter(gym.make(ENV_ID, config=config), name, **options)
         o, _ = env.reset(seed=3 + i)
         xs, us, st = [o], [], []
         for _ in range(env.unwrapped.max_steps):
@@ -129,3 +137,21 @@ def test_infeasible_rows_fall_back_like_the_single_filter():
     venv.reset(seed=0)
     with pytest.raises(InfeasibleQPError):
         venv.step(np.ones((2, 2)))
+
+
+def test_thesis_qp_relax_fallback_is_the_single_filters():
+    """At an ellipse centre the relaxed row reads −δ ≥ 0 with δ ≥ δ_min: infeasible. The relax fallback
+    softens the safety-critical rows only (the CLF row keeps δ₀), as the single filter does."""
+    config = {"initial_state": [1.0, -6.0], "horizon": 0.01}
+    venv = make_filter(_venv(3, **config), "cbf")
+    venv.reset(seed=0)
+    _, _, _, _, info = venv.step(np.full((3, 2), 1.0))
+    single = make_filter(gym.make(ENV_ID, config=config), "cbf")
+    single.reset(seed=0)
+    _, _, _, _, one = single.step(np.full(2, 1.0))
+    assert one["safety"]["status"] == "infeasible" and (info["safety"]["status"] == "infeasible").all()
+    np.testing.assert_allclose(info["safety"]["u_safe"], np.tile(one["safety"]["u_safe"], (3, 1)), atol=1e-8)
+    for label in ("rcbf:obstacle_1", "rcbf:obstacle_2", "clf:V"):
+        np.testing.assert_allclose(info["safety"]["conditions"][label]["slack"], one["safety"]["conditions"][label]["slack"], atol=1e-6)
+    assert np.all(info["safety"]["conditions"]["rcbf:obstacle_1"]["slack"] > 0.5)
+    assert np.all(info["safety"]["conditions"]["clf:V"]["slack"] == 0.0)

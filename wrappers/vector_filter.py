@@ -2,19 +2,28 @@
 
 Each step every sub-env's QP is
 
-    min ½(u − u_nom)ᵀW(u − u_nom)   s.t.   A u ≥ b  (k rows),   u_min ≤ u ≤ u_max      (thesis (2.7), (5.8), W diagonal)
+    min ½(u − u_nom)ᵀW(u − u_nom) + Σ_j ½w_j(z_j − z̄_j)²   s.t.   A_u u + A_z z ≥ b  (k rows),
+        u_min ≤ u ≤ u_max,  z_min ≤ z ≤ z_max                                   (thesis (2.7), (3.60), (5.8), W diagonal)
 
-With one row (k = 1) :func:`wrappers.qp.solve_one_row_box_batch` solves it in closed form for the
-whole batch (any number of controls); with several rows :func:`wrappers.qp.batched.solve_rows_box_batch`
+with z the conditions' extra variables (none for the hard rows; δ_i of the relaxed rows (3.60e), δ₀ of
+the FxT-CLF row (3.60d)).
+
+With one row and no z, :func:`wrappers.qp.solve_one_row_box_batch` solves it in closed form for the
+whole batch (any number of controls); with several rows or some z :func:`wrappers.qp.batched.solve_rows_box_batch`
 solves it exactly by active-set enumeration (a case split for two controls, KKT working sets of
-:mod:`wrappers.qp.batched_kkt` for more). The rows come from a batched
-condition: (5.6) or (5.12)–(5.13) (:mod:`wrappers.cbf.stochastic_batched`, one row) or the standard
-CBF rows (2.4) (:mod:`wrappers.cbf.zeroing_batched`, one row per constraint), each built on the same
-row functions as its single-env condition, so a batched step equals N single-env filter steps.
+:mod:`wrappers.qp.batched_kkt` for more). The rows come from batched
+conditions: (5.6) or (5.12)–(5.13) (:mod:`wrappers.cbf.stochastic_batched`, one row), the standard
+CBF rows (2.4) or the relaxed rows (3.60e) (:mod:`wrappers.cbf.zeroing_batched`, one row per
+constraint), the exponential rows (:mod:`wrappers.cbf.exponential_batched`) or the FxT-CLF row (3.60d)
+(:mod:`wrappers.cbf.clf_batched`), each built on the same row functions as its single-env condition, so
+a batched step equals N single-env filter steps.
 
 A batched condition has ``bind(spec, num_envs)``, ``reset(mask, t, x)``, ``observe(stepped, dt, u)``
 and ``row(t, x, f, g)`` returning ``(a, b, values)``: a (N, m), b (N,), values (N,) for one row
-(``label`` names it), or a (N, k, m), b (N, k), values (N, k) for k rows (``labels`` names them).
+(``label`` names it), or a (N, k, m), b (N, k), values (N, k) for k rows (``labels`` names them). A
+condition with extra variables also has ``extra_variables()`` (DecisionVariables, as the single
+condition's) and its ``row`` returns ``(a_u, a_z, b, values)`` with a_z (N, k, e). A condition with
+``safety_critical = False`` (the CLF row) gets no slack in the relax fallback, as in the single filter.
 
 The vector env must expose ``state`` (N, n), ``t`` (N,), ``safety_spec``, ``dt``, ``config``,
 ``pending_reset`` (sub-envs the next step resets, NEXT_STEP autoreset), ``check_actions``,
@@ -49,12 +58,18 @@ BATCH_FALLBACKS = ("relax", "nominal", "zero", "raise")
 
 
 class VectorSafetyFilter(gym.vector.VectorWrapper):
-    """Minimally modify every sub-env's nominal action so that its CBF rows hold (exact batch QP)."""
+    """Minimally modify every sub-env's nominal action so that its CBF rows hold (exact batch QP).
+
+    ``conditions``: one batched condition or a sequence of them (e.g. the relaxed rows (3.60e) and the
+    FxT-CLF row (3.60d)); their rows stack in order, and their extra variables (δ_i, δ₀) follow the
+    controls in the decision vector [u; z], each with its own bounds and cost ½w(z − z̄)² (as
+    :class:`wrappers.layout.QPLayout` lays out the single filter's QP).
+    """
 
     def __init__(
         self,
         env: gym.vector.VectorEnv,
-        condition,
+        conditions,
         *,
         control_weights=None,
         fallback: str = "relax",
@@ -71,7 +86,9 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
             raise ConfigError(f"batched fallback must be one of {BATCH_FALLBACKS}, got {fallback!r}")
         self.base = base
         self.spec_ = base.safety_spec
-        self.condition = condition
+        self.conditions = tuple(conditions) if isinstance(conditions, (list, tuple)) else (conditions,)
+        if not self.conditions:
+            raise ConfigError("VectorSafetyFilter needs at least one batched condition")
         self.name = name
         self.fallback = fallback
         self.relax_weight = float(relax_weight)
@@ -81,44 +98,93 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         if w.shape != (m,) or np.any(w <= 0):
             raise ConfigError(f"control_weights must be {m} positive numbers, got {control_weights}")
         self._w = w
-        self._d = np.broadcast_to(w, (n, m))
+        self._d_u = np.broadcast_to(w, (n, m))
         self._lo, self._hi = self.spec_.input_bounds.lower, self.spec_.input_bounds.upper
-        condition.bind(self.spec_, n)
-        labels = tuple(condition.labels) if hasattr(condition, "labels") else (condition.label,)
-        #: a multi-row condition that binds to a single row takes the one-row closed form too
-        self._squeeze = hasattr(condition, "labels") and len(labels) == 1
+        labels, hard = [], []
+        for condition in self.conditions:
+            condition.bind(self.spec_, n)
+            own = tuple(condition.labels) if hasattr(condition, "labels") else (condition.label,)
+            labels += own
+            hard += [getattr(condition, "safety_critical", True)] * len(own)
+        self._extras = tuple(v for c in self.conditions for v in (c.extra_variables() if hasattr(c, "extra_variables") else ()))
+        #: one row and no extra variable: the closed form of the one-row-plus-box QP
+        self._one_row = len(labels) == 1 and not self._extras
         self._label = labels[0]
-        #: row labels of a multi-row condition; None for one row (closed-form path)
-        self.labels: tuple[str, ...] | None = labels if len(labels) > 1 else None
-        self._relax_solver = make_solver("daqp") if self.labels is not None else None
+        #: row labels when the QP has several rows or extra variables; None on the closed-form path
+        self.labels: tuple[str, ...] | None = None if self._one_row else tuple(labels)
+        self._hard = np.array(hard, dtype=bool)
+        extras = self._extras
+        self._d = np.concatenate([w, [v.weight for v in extras]])
+        self._lb = np.concatenate([self._lo, [v.lower for v in extras]])
+        self._ub = np.concatenate([self._hi, [v.upper for v in extras]])
+        self._z_target = np.array([v.target for v in extras], dtype=float)
+        self._relax_solver = None if self._one_row else make_solver("daqp")
         self.totals = EpisodeTotals(n)
+
+    @property
+    def condition(self):
+        """The filter's batched condition, when it has exactly one (the stochastic filters' η, etc.)."""
+        if len(self.conditions) != 1:
+            raise AttributeError(f"{self.name} has {len(self.conditions)} batched conditions; read .conditions")
+        return self.conditions[0]
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         mask = np.ones(self.base.num_envs, dtype=bool)
         if options and "reset_mask" in options:
             mask = np.asarray(options["reset_mask"], dtype=bool)
-        self.condition.reset(mask, self.base.t, self.base.state)
+        for condition in self.conditions:
+            condition.reset(mask, self.base.t, self.base.state)
         self.totals.reset(mask)
         return obs, info
 
-    def filter(self, t: np.ndarray, x: np.ndarray, u_nominal: np.ndarray):
-        """Safe controls (N, m), feasibility mask, the rows (a, b), their diagnostic values, the
-        fallback's slacks (N, k) or None, and the solve time."""
+    def rows(self, t: np.ndarray, x: np.ndarray):
+        """Every condition's rows at the stacked states, over the decision vector [u; z]:
+        a (N, K, m + e), b (N, K), values (N, K)."""
         model = self.spec_.model
-        a, b, values = self.condition.row(t, x, model.f(x), model.g(x))
-        if self._squeeze:
-            a, b, values = a[:, 0], b[:, 0], values[:, 0]
+        f, g = model.f(x), model.g(x)
+        parts = [condition.row(t, x, f, g) for condition in self.conditions]
+        if len(parts) == 1 and not self._extras:
+            a, b, values = parts[0]
+            return (a[:, None], b[:, None], values[:, None]) if a.ndim == 2 else (a, b, values)
+        m = self._w.size
+        num, total = len(x), self._hard.size
+        a = np.zeros((num, total, m + len(self._extras)))
+        b = np.empty((num, total))
+        values = np.empty((num, total))
+        r = e = 0
+        for part in parts:
+            a_u, a_z, b_i, v_i = part if len(part) == 4 else (part[0], None, part[1], part[2])
+            if a_u.ndim == 2:  # a one-row condition
+                a_u, b_i, v_i = a_u[:, None], b_i[:, None], v_i[:, None]
+                a_z = None if a_z is None else a_z[:, None]
+            k = b_i.shape[1]
+            a[:, r : r + k, :m] = a_u
+            if a_z is not None:
+                a[:, r : r + k, m + e : m + e + a_z.shape[2]] = a_z
+                e += a_z.shape[2]
+            b[:, r : r + k], values[:, r : r + k] = b_i, v_i
+            r += k
+        return a, b, values
+
+    def filter(self, t: np.ndarray, x: np.ndarray, u_nominal: np.ndarray):
+        """Safe controls (N, m), feasibility mask, the rows (a, b) over [u; z], their diagnostic values,
+        the decision vectors z (N, m + e) of the QP (NaN where infeasible), the fallback's slacks (N, K)
+        or None, and the solve time."""
+        a, b, values = self.rows(t, x)
         start = time.perf_counter()
-        if self.labels is None:
-            u, feasible = solve_one_row_box_batch(self._d, u_nominal, a, b, self._lo, self._hi)
+        if self._one_row:
+            u, feasible = solve_one_row_box_batch(self._d_u, u_nominal, a[:, 0], b[:, 0], self._lo, self._hi)
+            z = u
         else:
-            u, feasible = solve_rows_box_batch(self._d, u_nominal, a, b, self._lo, self._hi)
+            z_nom = np.concatenate([u_nominal, np.broadcast_to(self._z_target, (len(x), self._z_target.size))], axis=1)
+            z, feasible = solve_rows_box_batch(self._d, z_nom, a, b, self._lb, self._ub)
+            u = z[:, : self._w.size].copy()
         elapsed = time.perf_counter() - start
         slack = None
         if not feasible.all():
             u, slack = self._fallback(u, feasible, u_nominal, a, b)
-        return u, feasible, a, b, values, slack, elapsed
+        return u, feasible, a, b, values, z, slack, elapsed
 
     def _fallback(self, u, feasible, u_nominal, a, b):
         bad = ~feasible
@@ -127,7 +193,8 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         clipped = np.minimum(np.maximum(u_nominal, self._lo), self._hi)
         zero = np.broadcast_to(np.minimum(np.maximum(0.0, self._lo), self._hi), u.shape)
         slack = None
-        if self.fallback == "relax" and self.labels is None:
+        if self.fallback == "relax" and self._one_row:
+            a = a[:, 0]
             best = np.where(a > 0, self._hi, np.where(a < 0, self._lo, clipped))
         elif self.fallback == "relax":
             best, slack = self._relaxed(bad, u_nominal, a, b, zero)
@@ -139,30 +206,38 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         return u, slack
 
     def _relaxed(self, bad, u_nominal, a, b, zero):
-        """The single-env relax fallback for the infeasible sub-envs: min ½(u−u_nom)ᵀW(u−u_nom) + ½·w·‖s‖²
-        s.t. A u + s ≥ b, s ≥ 0, u in the box (daqp, one problem each); "zero" where even that fails."""
+        """The single-env relax fallback for the infeasible sub-envs: every safety-critical row gets a
+        slack s ≥ 0 penalized by ½·w·‖s‖², the objective and bounds of [u; z] unchanged (daqp, one
+        problem each); "zero" where even that fails."""
         num, k = b.shape
+        n = self._d.size
         m = self._w.size
+        hard = np.flatnonzero(self._hard)
+        ns = hard.size
         best = np.array(zero)
         slack = np.full((num, k), np.nan)
-        P = np.zeros((m + k, m + k))
-        P[:m, :m] = np.diag(self._w)
-        P[m:, m:] = np.eye(k) * self.relax_weight
-        lb = np.concatenate([self._lo, np.zeros(k)])
-        ub = np.concatenate([self._hi, np.full(k, np.inf)])
+        P = np.zeros((n + ns, n + ns))
+        P[:n, :n] = np.diag(self._d)
+        P[n:, n:] = np.eye(ns) * self.relax_weight
+        lb = np.concatenate([self._lb, np.zeros(ns)])
+        ub = np.concatenate([self._ub, np.full(ns, np.inf)])
+        soft = np.zeros((k, ns))
+        soft[hard, np.arange(ns)] = 1.0
+        q_z = -self._d[m:] * self._z_target
         for i in np.flatnonzero(bad):
-            A2 = np.hstack([a[i], np.eye(k)])
-            q = np.concatenate([-self._w * u_nominal[i], np.zeros(k)])
-            sol = self._relax_solver.solve(P, q, A2, b[i], lb, ub)
+            q = np.concatenate([-self._w * u_nominal[i], q_z, np.zeros(ns)])
+            sol = self._relax_solver.solve(P, q, np.hstack([a[i], soft]), b[i], lb, ub)
             if sol.status == "optimal":
-                best[i], slack[i] = sol.x[:m], sol.x[m:]
+                best[i] = sol.x[:m]
+                slack[i] = 0.0
+                slack[i, hard] = sol.x[n:]
         return best, slack
 
-    def _conditions_info(self, a, b, u, values, feasible, slack) -> dict[str, dict[str, Any]]:
+    def _conditions_info(self, a, b, z, values, feasible, slack) -> dict[str, dict[str, Any]]:
         if self.labels is None:
-            residual = np.einsum("ij,ij->i", a, u) - b
-            return {self._label: {"value": values, "residual": np.where(feasible, residual, np.nan), "slack": None}}
-        residual = np.einsum("ikj,ij->ik", a, u) - b
+            residual = np.einsum("ij,ij->i", a[:, 0], z) - b[:, 0]
+            return {self._label: {"value": values[:, 0], "residual": np.where(feasible, residual, np.nan), "slack": None}}
+        residual = np.einsum("ikj,ij->ik", a, z) - b
         residual = np.where(feasible[:, None], residual, np.nan)
         return {
             label: {"value": values[:, r], "residual": residual[:, r], "slack": None if slack is None else slack[:, r]}
@@ -175,13 +250,15 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         resetting = base.pending_reset.copy()
         stepped = ~resetting
         x, t = base.state, base.t
-        u, feasible, a, b, values, slack, elapsed = self.filter(t, x, u_nom)
+        u, feasible, a, b, values, z, slack, elapsed = self.filter(t, x, u_nom)
         clipped = np.minimum(np.maximum(u_nom, self._lo), self._hi)
         u[resetting] = clipped[resetting]
         obs, reward, terminated, truncated, info = self.env.step(base.control_to_action(u))
-        self.condition.observe(stepped, base.dt, u)
+        for condition in self.conditions:
+            condition.observe(stepped, base.dt, u)
         if resetting.any():
-            self.condition.reset(resetting, base.t, base.state)
+            for condition in self.conditions:
+                condition.reset(resetting, base.t, base.state)
             self.totals.reset(resetting)
         changed = stepped & intervened(u, clipped)
         infeasible = stepped & ~feasible
@@ -193,7 +270,7 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
             np.where(feasible | resetting, "optimal", "infeasible"),
             np.where(infeasible, self.fallback, None) if infeasible.any() else np.full(base.num_envs, None, dtype=object),
             elapsed if self.record_timing else None,
-            self._conditions_info(a, b, u, values, feasible, slack),
+            self._conditions_info(a, b, z, values, feasible, slack),
         )
         info["_safety"] = np.ones(base.num_envs, dtype=bool)
         done = terminated | truncated
@@ -215,9 +292,9 @@ def make_vector_filter(env: gym.vector.VectorEnv, name: str, **options: Any) -> 
             f"wrappers=[lambda env: make_filter(env, {name!r})] to gymnasium.make_vec"
         )
     plan = make_plan(env, name, **options)
-    if len(plan.conditions) != 1 or not hasattr(plan.conditions[0], "row"):
+    if not plan.conditions or not all(hasattr(c, "row") for c in plan.conditions):
         raise ConfigError(
-            f"filter {name!r} has no batched form (a batched filter is one batched condition per sub-env: cbf, s-cbf, ra-cbf); "
+            f"filter {name!r} has no batched form (batched conditions exist for cbf, blr, s-cbf, ra-cbf); "
             f"to filter each sub-env of a sync/async vector env instead, pass "
             f"wrappers=[lambda env: make_filter(env, {name!r})] to gymnasium.make_vec"
         )
@@ -230,7 +307,7 @@ def make_vector_filter(env: gym.vector.VectorEnv, name: str, **options: Any) -> 
         )
     return VectorSafetyFilter(
         env,
-        plan.conditions[0],
+        plan.conditions,
         control_weights=qp.control_weights,
         fallback=qp.fallback,
         relax_weight=qp.relax_weight,

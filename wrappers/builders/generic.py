@@ -16,7 +16,8 @@ from safe_envs.errors import ConfigError
 from wrappers.cbf import FixedTimeCLF, KnownParameters, RelaxedCBF, WorstCaseParameters, ZeroingCBF, parse_class_k
 from wrappers.cbf.exponential import ExponentialCBF
 from wrappers.cbf.exponential_batched import BatchedExponentialCBF
-from wrappers.cbf.zeroing_batched import BatchedZeroingCBF
+from wrappers.cbf.clf_batched import BatchedFixedTimeCLF
+from wrappers.cbf.zeroing_batched import BatchedRelaxedCBF, BatchedZeroingCBF
 from wrappers.plan import FilterPlan, QPOptions, qp_option_defaults, resolve_plan_options
 
 
@@ -109,50 +110,50 @@ def plan_none(env: gym.Env, **options: Any) -> FilterPlan:
 
 def plan_cbf(env: gym.Env, **options: Any) -> FilterPlan:
     """Standard CBF-QP on the nominal model (θ̂ = nominal_theta, default 0); on a native vector env the
-    batched rows (2.4) of :class:`~wrappers.cbf.zeroing_batched.BatchedZeroingCBF`."""
+    batched conditions of :func:`batched_cbf_conditions`."""
     from wrappers.builders.stochastic import batch_template  # stochastic builds on this module
 
     target, batched = batch_template(env)
     opts = resolve_plan_options(target, "cbf", cbf_defaults(), options, groups=CBF_FACT_GROUPS)
     treatment = parameter_treatment(target, opts["parameters"], opts["nominal_theta"])
     if batched:
-        return qp_plan("cbf", [batched_cbf_condition(opts, treatment, target.unwrapped.safety_spec)], opts)
+        return qp_plan("cbf", batched_cbf_conditions(opts, treatment, target.unwrapped.safety_spec), opts)
     return qp_plan("cbf", cbf_conditions(opts, treatment, target.unwrapped.safety_spec), opts)
 
 
-def batched_cbf_condition(opts: dict, treatment, spec, name: str = "cbf"):
-    """The hard rows only — (2.4) on relative-degree-1 constraints, or the exponential rows on
-    relative-degree-2 ones (one kind per filter: the batched front-end takes one condition). The
-    relaxed rows (3.60e) and the FxT-CLF row (3.60d) add decision variables (δ_i, the CLF slack)
-    beyond the controls the batched QP enumerates."""
-    extra = [key for key in ("relaxation", "clf") if opts[key] is not None]
-    if extra:
-        raise ConfigError(
-            f"the batched cbf filter solves the hard CBF rows (2.4) only (at most 2 decision variables); "
-            f"{extra} add decision variables (relaxed rows (3.60e) / FxT-CLF row (3.60d)): pass "
-            + ", ".join(f"{key}=None" for key in extra)
-            + ", or filter each sub-env of a sync vector env"
-        )
+def batched_cbf_conditions(opts: dict, treatment, spec, name: str = "cbf") -> list:
+    """The batched conditions of the cbf / blr plan, as :func:`cbf_conditions` builds the single ones:
+    (2.4) — or the relaxed rows (3.60e) with ``relaxation`` — on relative-degree-1 constraints, or the
+    exponential rows on relative-degree-2 ones (one kind per filter), and the FxT-CLF row (3.60d) with
+    ``clf``."""
     names = list(spec.names if opts["constraints"] is None else opts["constraints"])
     second = [n for n in names if spec.constraint(n).relative_degree == 2]
-    if not second:
-        return BatchedZeroingCBF(opts["constraints"], parse_class_k(opts["alpha"]), parameters=treatment)
-    if len(second) < len(names):
+    if second and len(second) < len(names):
         raise ConfigError(
-            f"'{name}': the batched filter takes one kind of row; constraints {second} have relative degree 2 and "
+            f"'{name}': the batched filter takes one kind of CBF row; constraints {second} have relative degree 2 and "
             f"{[n for n in names if n not in second]} relative degree 1: choose one kind with constraints=[...]"
         )
-    if opts["l0"] is None or opts["l1"] is None:
-        raise ConfigError(
-            f"'{name}': constraints {second} have relative degree 2, where the standard row (2.4) has L_g h = 0: "
-            f"give the exponential CBF gains l0, l1 (the scenario publishes none)"
-        )
-    return BatchedExponentialCBF(second, opts["l0"], opts["l1"])
+    if second:
+        if opts["l0"] is None or opts["l1"] is None:
+            raise ConfigError(
+                f"'{name}': constraints {second} have relative degree 2, where the standard row (2.4) has L_g h = 0: "
+                f"give the exponential CBF gains l0, l1 (the scenario publishes none)"
+            )
+        conditions = [BatchedExponentialCBF(second, opts["l0"], opts["l1"])]
+    elif opts["relaxation"] is not None:
+        relax = required_block(opts["relaxation"], ("delta_min", "weight"), "relaxation")
+        conditions = [BatchedRelaxedCBF(opts["constraints"], relax["delta_min"], relax["weight"], parameters=treatment)]
+    else:
+        conditions = [BatchedZeroingCBF(opts["constraints"], parse_class_k(opts["alpha"]), parameters=treatment)]
+    if opts["clf"] is not None:
+        clf = required_block(opts["clf"], ("settling_time", "mu", "weight"), "clf")
+        conditions.append(BatchedFixedTimeCLF(clf["settling_time"], clf["mu"], clf["weight"], parameters=treatment))
+    return conditions
 
 
 def plan_blr(env: gym.Env, **options: Any) -> FilterPlan:
     """Purely robust CBF-QP: φ_h = min over Θ, φ_V = max over Θ (Black et al. [189], "BLR" of §3.4.1);
-    on a native vector env the batched hard rows (2.4) with the worst-case φ_h."""
+    on a native vector env the same rows batched (:func:`batched_cbf_conditions`) with the worst-case φ_h."""
     from wrappers.builders.stochastic import batch_template  # stochastic builds on this module
 
     target, batched = batch_template(env)
@@ -167,5 +168,5 @@ def plan_blr(env: gym.Env, **options: Any) -> FilterPlan:
     opts = resolve_plan_options(target, "blr", defaults, options, groups=CBF_FACT_GROUPS)
     treatment = parameter_treatment(target, opts["parameters"], opts["nominal_theta"])
     if batched:
-        return qp_plan("blr", [batched_cbf_condition(opts, treatment, spec, "blr")], opts)
+        return qp_plan("blr", batched_cbf_conditions(opts, treatment, spec, "blr"), opts)
     return qp_plan("blr", cbf_conditions(opts, treatment, spec, "blr"), opts)
