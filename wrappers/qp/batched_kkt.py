@@ -14,9 +14,11 @@ gradients), hence on at most n constraints. So for every working set W of k ≤ 
 
     λ_W = (C_W D⁻¹ C_Wᵀ)⁻¹ (c_W − C_W z_nom),      z_W = z_nom + D⁻¹ C_Wᵀ λ_W         (equality-constrained minimizer)
 
-and z_W is the minimizer iff λ_W ≥ 0 and z_W meets every constraint. The working sets are tried by
-size (k = 0, 1, …, n), all sets of one size at once over the problems not yet solved; a problem with
-no KKT working set is infeasible. Sets whose Gram matrix C_W D⁻¹ C_Wᵀ is singular (dependent
+and z_W is the minimizer iff λ_W ≥ 0 and z_W meets every constraint. First a few guessed working
+sets per problem (the moves of a dual active-set method, :func:`_guessed_working_sets`) are checked — in a
+filter they solve almost every problem —, then the working sets are enumerated by size (k = 0, 1, …,
+n), all sets of one size at once over the problems not yet solved; a problem with no KKT working set
+is infeasible (so the guesses change the speed, never the answer). Sets whose Gram matrix C_W D⁻¹ C_Wᵀ is singular (dependent
 gradients, e.g. a bound pair z_j ≥ lb_j, −z_j ≥ −ub_j) are skipped. The number of sets is
 Σ_{k≤n} C(p, k): cheap for the few variables of a filter QP (n = 3, m = 3: 1 + 9 + 33 + 63), the
 reason :func:`wrappers.qp.batched.solve_rows_box_batch` keeps its faster case split for n ≤ 2.
@@ -40,6 +42,20 @@ SINGULAR_RTOL = 1e-12
 MAX_VARIABLES = 6
 """Beyond this many variables the number of working sets (Σ C(p, k)) makes enumeration the wrong tool."""
 
+GUESS_ROUNDS = 3
+"""Rounds per variable of guessed working sets tried before the enumeration (:func:`_guessed_working_sets`)."""
+
+GUESS_BLOCK = 1 << 13
+"""Problems per block of the first pass (its temporaries hold p² entries per problem)."""
+
+RIDGE_RTOL = 1e-13
+"""Relative ridge on a guessed working set's Gram matrix (the guesses verify complementarity instead)."""
+
+ACTIVE_RTOL = 1e-12
+"""A guessed working constraint must hold with equality to this relative tolerance: far tighter than
+the feasibility tolerance, so that a system the ridge solved inexactly (an ill-conditioned working
+set) is left to the enumeration's exact solves."""
+
 BLOCK_ENTRIES = 1 << 21
 """Floats per temporary (problems × working sets × k × n): bounds the memory of one block."""
 
@@ -56,9 +72,11 @@ def _broadcast(v, batch: int, n: int, what: str) -> np.ndarray:
         raise BatchedKKTShapeError(f"{what} must have shape ({n},) or ({batch}, {n}), got {v.shape}") from None
 
 
-def working_sets(m: int, n: int, k: int) -> np.ndarray:
-    """(K, k) indices into the p = m + 2n constraints of every size-k set without a bound pair of one variable."""
-    sets = [w for w in combinations(range(m + 2 * n), k) if not any(m + j in w and m + n + j in w for j in range(n))]
+def working_sets(m: int, n: int, k: int, never: frozenset[int] = frozenset()) -> np.ndarray:
+    """(K, k) indices into the p = m + 2n constraints of every size-k set without a bound pair of one
+    variable and without the constraints ``never`` (bounds infinite for every problem)."""
+    allowed = [i for i in range(m + 2 * n) if i not in never]
+    sets = [w for w in combinations(allowed, k) if not any(m + j in w and m + n + j in w for j in range(n))]
     return np.array(sets, dtype=np.int64).reshape(len(sets), k)
 
 
@@ -81,14 +99,20 @@ def solve_qp_box_batch(d, z_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
     if np.any(~(d > 0)):
         raise BatchedKKTShapeError("every weight d must be positive")
     m = A.shape[1]
-    sets = [working_sets(m, n, k) for k in range(1, n + 1)]
+    never = frozenset([m + j for j in range(n) if np.all(np.isneginf(lb[:, j]))] + [m + n + j for j in range(n) if np.all(np.isposinf(ub[:, j]))])
+    sets = [working_sets(m, n, k, never) for k in range(1, n + 1)]
     widest = max((len(s) * (k * k + k * n + n + m + 2 * n) for k, s in enumerate(sets, start=1)), default=1)
     block = max(1, BLOCK_ENTRIES // max(widest, 1))
-    z = np.empty((batch, n))
-    feasible = np.empty(batch, dtype=bool)
-    for start in range(0, batch, block):
-        part = slice(start, start + block)
-        z[part], feasible[part] = _solve_block(d[part], z_nom[part], A[part], b[part], lb[part], ub[part], sets)
+    z = np.full((batch, n), np.nan)
+    feasible = np.zeros(batch, dtype=bool)
+    undecided = np.zeros(batch, dtype=bool)
+    for start in range(0, batch, GUESS_BLOCK):
+        part = slice(start, start + GUESS_BLOCK)
+        z[part], feasible[part], undecided[part] = _first_pass(d[part], z_nom[part], A[part], b[part], lb[part], ub[part])
+    rest = np.flatnonzero(undecided)
+    for start in range(0, rest.size, block):
+        part = rest[start : start + block]
+        z[part], feasible[part] = _enumerate(d[part], z_nom[part], A[part], b[part], lb[part], ub[part], sets)
     return z, feasible
 
 
@@ -99,20 +123,49 @@ def _meets(C: np.ndarray, c: np.ndarray, z: np.ndarray) -> np.ndarray:
     return (lhs >= c - slack).all(axis=-1) & np.isfinite(z).all(axis=-1)
 
 
-def _solve_block(d, z_nom, A, b, lb, ub, sets) -> tuple[np.ndarray, np.ndarray]:
-    batch, n = z_nom.shape
+def _constraints(A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
+    """All p = m + 2n constraints as C z ≥ c: the rows, z ≥ lb, −z ≥ −ub (−∞ for an infinite bound)."""
+    batch, _, n = A.shape
     eye = np.broadcast_to(np.eye(n), (batch, n, n))
-    C = np.concatenate([A, eye, -eye], axis=1)  # (B, p, n)
-    c = np.concatenate([b, lb, -ub], axis=1)  # (B, p); −∞ for an infinite bound
+    return np.concatenate([A, eye, -eye], axis=1), np.concatenate([b, lb, -ub], axis=1)
+
+
+def _first_pass(d, z_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The data check, the unconstrained minimizer (k = 0) and the guessed working sets of one block:
+    (z, solved, undecided — the problems the enumeration must settle)."""
+    batch, n = z_nom.shape
+    C, c = _constraints(A, b, lb, ub)
     data_ok = np.isfinite(z_nom).all(axis=1) & np.isfinite(A).all(axis=(1, 2)) & np.isfinite(b).all(axis=1) & (lb <= ub).all(axis=1)
     data_ok &= ~np.isnan(lb).any(axis=1) & ~np.isnan(ub).any(axis=1)
     z = np.full((batch, n), np.nan)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        solved = data_ok & _meets(C, c, z_nom)  # k = 0: the unconstrained minimizer is feasible
+        solved = data_ok & _meets(C, c, z_nom)
         z[solved] = z_nom[solved]
-        inv_d = 1.0 / d
+        rest = np.flatnonzero(data_ok & ~solved)
+        if rest.size:
+            hit, z_hit = _guessed_working_sets(C[rest], c[rest], z_nom[rest], 1.0 / d[rest])
+            z[rest[hit]] = z_hit
+            solved[rest[hit]] = True
+    return _into_box(z, solved, lb, ub), solved, data_ok & ~solved
+
+
+def _into_box(z, solved, lb, ub) -> np.ndarray:
+    """A KKT point may sit outside the box by the feasibility tolerance: the returned point never does."""
+    z = np.minimum(np.maximum(z, lb), ub)
+    z[~solved] = np.nan
+    return z
+
+
+def _enumerate(d, z_nom, A, b, lb, ub, sets) -> tuple[np.ndarray, np.ndarray]:
+    """Every working set of every size, in turn, on the problems of one block no earlier set solved."""
+    batch, n = z_nom.shape
+    C, c = _constraints(A, b, lb, ub)
+    z = np.full((batch, n), np.nan)
+    solved = np.zeros(batch, dtype=bool)
+    inv_d = 1.0 / d
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for W in sets:
-            rest = np.flatnonzero(data_ok & ~solved)
+            rest = np.flatnonzero(~solved)
             if not rest.size:
                 break
             k = W.shape[1]
@@ -134,7 +187,56 @@ def _solve_block(d, z_nom, A, b, lb, ub, sets) -> tuple[np.ndarray, np.ndarray]:
             hit = rest[found]
             z[hit] = cand[found, first[found]]
             solved[hit] = True
-    # a KKT point may sit outside the box by the feasibility tolerance: the returned point never does
-    z = np.minimum(np.maximum(z, lb), ub)
-    z[~solved] = np.nan
-    return z, solved
+    return _into_box(z, solved, lb, ub), solved
+
+
+def _guessed_working_sets(C, c, z_nom, inv_d) -> tuple[np.ndarray, np.ndarray]:
+    """Shortcut before the enumeration: per problem a sequence of guessed working sets (a mask over its
+    p constraints), each checked against the KKT conditions exactly as an enumerated one. Round 1
+    takes the bounds z_nom violates (its point is clip(z_nom)); each later round drops the working
+    constraint of most negative multiplier if there is one, else adds the constraint most violated
+    (relative to its norm) at the last point — the moves of a dual active-set method, without its step
+    lengths and so without its convergence guarantee. The guesses only decide which problems the
+    enumeration still needs: a problem leaves here only with a verified KKT point. Returns (mask of the
+    problems solved, their points)."""
+    count, p, n = C.shape
+    m = p - 2 * n
+    gram = np.einsum("rin,rn,rjn->rij", C, inv_d, C)
+    norms = np.sqrt(np.einsum("rii->ri", gram))
+    residual = c - np.einsum("rin,rn->ri", C, z_nom)  # > 0: violated at z_nom
+    finite = np.isfinite(c)
+    working = (residual > 0.0) & finite
+    working[:, :m] = False
+    eye = np.eye(p)
+    solved = np.zeros(count, dtype=bool)
+    z = np.full((count, n), np.nan)
+    live = np.arange(count)  # the problems still open, compressed every round
+    for _ in range(GUESS_ROUNDS * n):
+        W, G, Cl, cl = working[live], gram[live], C[live], c[live]
+        # a tiny ridge on the working block keeps every system regular; a wrong answer it might give is
+        # caught below, where the working constraints must hold with equality (complementarity)
+        ridge = np.where(W, RIDGE_RTOL * (1.0 + np.einsum("rii->ri", G)), 0.0)
+        g = np.where(W[:, :, None] & W[:, None, :], G, eye) + ridge[:, :, None] * eye
+        lam = np.linalg.solve(g, np.where(W, residual[live], 0.0)[..., None])[..., 0]
+        point = z_nom[live] + inv_d[live] * np.einsum("rin,ri->rn", Cl, lam)
+        lhs = np.einsum("rin,rn->ri", Cl, point)
+        scale = 1.0 + np.abs(lam).max(axis=-1)
+        tight = np.abs(lhs - cl) <= ACTIVE_RTOL * (1.0 + np.abs(np.where(finite[live], cl, 0.0)) + np.abs(lhs))
+        kkt = (lam >= -MULTIPLIER_RTOL * scale[:, None]).all(axis=-1) & (tight | ~W).all(axis=-1) & _meets(Cl, cl, point)
+        z[live[kkt]] = point[kkt]
+        solved[live[kkt]] = True
+        keep = ~kkt
+        live, W, lam, lhs, cl, scale = live[keep], W[keep], lam[keep], lhs[keep], cl[keep], scale[keep]
+        if not live.size:
+            break
+        rows = np.arange(live.size)
+        lam_w = np.where(W, lam, np.inf)
+        drop = lam_w.argmin(axis=1)
+        negative = lam_w[rows, drop] < -MULTIPLIER_RTOL * scale
+        violation = np.where(finite[live] & ~W, (cl - lhs) / norms[live], -np.inf)
+        add = violation.argmax(axis=1)
+        W[rows[negative], drop[negative]] = False
+        grow = ~negative & (violation[rows, add] > 0.0)
+        W[rows[grow], add[grow]] = True
+        working[live] = W
+    return solved, z[solved]
