@@ -5,7 +5,10 @@ All figures come from one run on the same states. Two problems on ``ShootTheGap-
 
 * ``1-row`` — one ellipse (``obstacle_1``): the batched filter takes the closed-form one-row path;
 * ``3-row`` — three ellipses (``ellipse_centers`` (1, −6), (1, 4), (3, −1)): the batched filter takes
-  the exact active-set enumeration of :mod:`wrappers.qp.batched`; the single filter uses DAQP.
+  the exact active-set enumeration of :mod:`wrappers.qp.batched`; the single filter uses DAQP;
+* ``3.60`` — the scenario's thesis QP (3.60) on its two ellipses: relaxed rows (3.60e) with δ₁, δ₂ and
+  the FxT-CLF row (3.60d) with δ₀, five decision variables (the KKT working sets of
+  :mod:`wrappers.qp.batched_kkt`); ours only (cbfpy has no such QP to compare with).
 
 States: uniform in [−1, 3] × [−3, 1] outside every ellipse; nominal inputs uniform in [−4, 4]²
 (so both the rows and the box bind). For each batch size B ∈ {1, 10³, 10⁴, 10⁵} we time
@@ -48,11 +51,13 @@ from wrappers.qp import solve_one_row_box_batch
 from wrappers.qp.batched import solve_rows_box_batch
 
 ENV_ID = "safe_envs/ShootTheGap-v0"
-CASES = {
-    "1-row": ({}, {"constraints": ["obstacle_1"]}),
-    "3-row": ({"ellipse_centers": [[1.0, -6.0], [1.0, 4.0], [3.0, -1.0]]}, {}),
-}
 PLAIN = {"relaxation": None, "clf": None}
+#: case: (env config, filter options, whether cbfpy has the same QP)
+CASES = {
+    "1-row": ({}, {**PLAIN, "constraints": ["obstacle_1"]}, True),
+    "3-row": ({"ellipse_centers": [[1.0, -6.0], [1.0, 4.0], [3.0, -1.0]]}, PLAIN, True),
+    "3.60": ({}, {}, False),
+}
 SINGLE_LOOP_MAX = 2000
 SIZES = (1, 1000, 10_000, 100_000)
 ROUNDS = 3
@@ -104,16 +109,17 @@ def _ours(config, options, z, u_nom):
     filter built) and ``single`` (the compiled single filter in a loop over ≤ SINGLE_LOOP_MAX states),
     with a function returning their answers for the agreement columns."""
     batch = len(z)
-    venv = make_filter(gym.make_vec(ENV_ID, num_envs=batch, vectorization_mode="vector_entry_point", config=config), "cbf", **PLAIN, **options)
+    venv = make_filter(gym.make_vec(ENV_ID, num_envs=batch, vectorization_mode="vector_entry_point", config=config), "cbf", **options)
     venv.reset(seed=0)
     t = np.zeros(batch)
     a, b, _ = venv.rows(t, z)
     if venv.labels is None:
         a, b = a[:, 0], b[:, 0]
-        solve = lambda: solve_one_row_box_batch(venv._d, u_nom, a, b, venv._lo, venv._hi)  # noqa: E731
+        solve = lambda: solve_one_row_box_batch(venv._d_u, u_nom, a, b, venv._lo, venv._hi)  # noqa: E731
     else:
-        solve = lambda: solve_rows_box_batch(venv._d, u_nom, a, b, venv._lo, venv._hi)  # noqa: E731
-    single = make_filter(gym.make(ENV_ID, config=config), "cbf", **PLAIN, **options)
+        z_nom = np.concatenate([u_nom, np.broadcast_to(venv._z_target, (batch, venv._z_target.size))], axis=1)
+        solve = lambda: solve_rows_box_batch(venv._d, z_nom, a, b, venv._lb, venv._ub)  # noqa: E731
+    single = make_filter(gym.make(ENV_ID, config=config), "cbf", **options)
     single.reset(seed=0)
     k = min(batch, SINGLE_LOOP_MAX)
     results = []
@@ -203,12 +209,13 @@ def main(quick: bool = False) -> dict:
     rng = np.random.default_rng(0)
     table = {}
     print(f"load average at start: {Path('/proc/loadavg').read_text().split()[:3] if Path('/proc/loadavg').exists() else 'n/a'}")
-    for case, (config, options) in CASES.items():
+    for case, (config, options, comparable) in CASES.items():
         z_all, u_all = _states(config, max(sizes), rng)
         for batch in sizes:
             z, u_nom = z_all[:batch], u_all[:batch]
             candidates, states, answers = _ours(config, options, z, u_nom)
-            if have_cbfpy:
+            with_cbfpy = have_cbfpy and comparable
+            if with_cbfpy:
                 jax_candidates, jax_answers = _cbfpy(config, options, z, u_nom)
                 candidates.update(jax_candidates)
             times = timer.run(candidates)
@@ -219,7 +226,7 @@ def main(quick: bool = False) -> dict:
                 row[f"{name}_cpu"] = 1e6 * cpu / per
             u, feasible, agreement = answers()
             row.update(agreement)
-            if have_cbfpy:
+            if with_cbfpy:
                 row.update(jax_answers(u, feasible))
             table[(case, batch)] = row
             cells = "  ".join(f"{k} {v:.4g}" for k, v in row.items())

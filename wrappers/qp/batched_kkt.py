@@ -48,14 +48,6 @@ GUESS_ROUNDS = 3
 GUESS_BLOCK = 1 << 13
 """Problems per block of the first pass (its temporaries hold p² entries per problem)."""
 
-RIDGE_RTOL = 1e-13
-"""Relative ridge on a guessed working set's Gram matrix (the guesses verify complementarity instead)."""
-
-ACTIVE_RTOL = 1e-12
-"""A guessed working constraint must hold with equality to this relative tolerance: far tighter than
-the feasibility tolerance, so that a system the ridge solved inexactly (an ill-conditioned working
-set) is left to the enumeration's exact solves."""
-
 BLOCK_ENTRIES = 1 << 21
 """Floats per temporary (problems × working sets × k × n): bounds the memory of one block."""
 
@@ -196,8 +188,9 @@ def _guessed_working_sets(C, c, z_nom, inv_d) -> tuple[np.ndarray, np.ndarray]:
     takes the bounds z_nom violates (its point is clip(z_nom)); each later round drops the working
     constraint of most negative multiplier if there is one, else adds the constraint most violated
     (relative to its norm) at the last point — the moves of a dual active-set method, without its step
-    lengths and so without its convergence guarantee. The guesses only decide which problems the
-    enumeration still needs: a problem leaves here only with a verified KKT point. Returns (mask of the
+    lengths and so without its convergence guarantee. A guess is accepted by the enumeration's own test
+    (a regular Gram matrix, λ ≥ 0, every constraint met), so the guesses only decide which problems the
+    enumeration still needs. Returns (mask of the
     problems solved, their points)."""
     count, p, n = C.shape
     m = p - 2 * n
@@ -213,16 +206,15 @@ def _guessed_working_sets(C, c, z_nom, inv_d) -> tuple[np.ndarray, np.ndarray]:
     live = np.arange(count)  # the problems still open, compressed every round
     for _ in range(GUESS_ROUNDS * n):
         W, G, Cl, cl = working[live], gram[live], C[live], c[live]
-        # a tiny ridge on the working block keeps every system regular; a wrong answer it might give is
-        # caught below, where the working constraints must hold with equality (complementarity)
-        ridge = np.where(W, RIDGE_RTOL * (1.0 + np.einsum("rii->ri", G)), 0.0)
-        g = np.where(W[:, :, None] & W[:, None, :], G, eye) + ridge[:, :, None] * eye
+        g = np.where(W[:, :, None] & W[:, None, :], G, eye)
+        diag = np.where(W, np.einsum("rii->ri", G), 1.0).prod(axis=-1)
+        regular = np.abs(np.linalg.det(g)) > SINGULAR_RTOL * diag  # the enumeration's test of a working set
+        g[~regular] = eye
         lam = np.linalg.solve(g, np.where(W, residual[live], 0.0)[..., None])[..., 0]
         point = z_nom[live] + inv_d[live] * np.einsum("rin,ri->rn", Cl, lam)
         lhs = np.einsum("rin,rn->ri", Cl, point)
         scale = 1.0 + np.abs(lam).max(axis=-1)
-        tight = np.abs(lhs - cl) <= ACTIVE_RTOL * (1.0 + np.abs(np.where(finite[live], cl, 0.0)) + np.abs(lhs))
-        kkt = (lam >= -MULTIPLIER_RTOL * scale[:, None]).all(axis=-1) & (tight | ~W).all(axis=-1) & _meets(Cl, cl, point)
+        kkt = regular & (lam >= -MULTIPLIER_RTOL * scale[:, None]).all(axis=-1) & _meets(Cl, cl, point)
         z[live[kkt]] = point[kkt]
         solved[live[kkt]] = True
         keep = ~kkt
