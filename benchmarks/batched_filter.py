@@ -113,12 +113,12 @@ def _ours(config, options, z, u_nom):
     venv.reset(seed=0)
     t = np.zeros(batch)
     a, b, _ = venv.rows(t, z)
-    if venv.labels is None:
-        a, b = a[:, 0], b[:, 0]
-        solve = lambda: solve_one_row_box_batch(venv._d_u, u_nom, a, b, venv._lo, venv._hi)  # noqa: E731
-    else:
-        z_nom = np.concatenate([u_nom, np.broadcast_to(venv._z_target, (batch, venv._z_target.size))], axis=1)
-        solve = lambda: solve_rows_box_batch(venv._d, z_nom, a, b, venv._lb, venv._ub)  # noqa: E731
+    z_nom = np.concatenate([u_nom, np.broadcast_to(venv._z_target, (batch, venv._z_target.size))], axis=1)
+
+    def solve():
+        if venv.labels is None:
+            return solve_one_row_box_batch(venv._d_u, u_nom, a[:, 0], b[:, 0], venv._lo, venv._hi)
+        return solve_rows_box_batch(venv._d, z_nom, a, b, venv._lb, venv._ub)
     single = make_filter(gym.make(ENV_ID, config=config), "cbf", **options)
     single.reset(seed=0)
     k = min(batch, SINGLE_LOOP_MAX)

@@ -6,7 +6,11 @@ import pytest
 
 from wrappers.qp import make_solver
 from wrappers.qp.batched import solve_rows_box_batch
-from wrappers.qp.batched_kkt import BatchedKKTShapeError, solve_qp_box_batch, working_sets
+from wrappers.qp.batched_kkt import (
+    BatchedKKTShapeError,
+    solve_qp_box_batch,
+    working_sets,
+)
 
 
 def _random_problems(rng, batch, n, m, free_last=False):

@@ -54,7 +54,7 @@ def test_batched_filter_matches_single_filters(env_id, config, options, nominal,
     states, u_safe, status = _rollout(venv, nominal, steps, 5)
     for i in range(n):
         single = make_filter(gym.make(env_id, config=config), "cbf", **options)
-        xs, us, st = _rollout(single, lambda o, k: nominal(np.repeat(o, n, axis=0), k)[i : i + 1], steps, 5 + i)
+        xs, us, st = _rollout(single, lambda o, k, i=i: nominal(np.repeat(o, n, axis=0), k)[i : i + 1], steps, 5 + i)
         np.testing.assert_array_equal(st, status[:, i])
         np.testing.assert_allclose(us.reshape(u_safe[:, i].shape), u_safe[:, i], atol=1e-9, rtol=0)
         np.testing.assert_allclose(xs, states[:, i], atol=1e-10, rtol=0)

@@ -6,7 +6,6 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import safe_envs  # noqa: F401  (registers the ids)
-from safe_envs.errors import ConfigError
 from safe_envs.vector.shoot_the_gap import ShootTheGapVectorEnv
 from wrappers import make_filter
 from wrappers.fallback import InfeasibleQPError

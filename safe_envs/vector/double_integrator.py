@@ -21,7 +21,10 @@ from __future__ import annotations
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from safe_envs.scenarios.double_integrator import DoubleIntegratorLemniscateEnv, SensorReading
+from safe_envs.scenarios.double_integrator import (
+    DoubleIntegratorLemniscateEnv,
+    SensorReading,
+)
 from safe_envs.vector.base import NativeVectorEnv
 
 

@@ -16,7 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from safe_envs.scenarios.stochastic_robot import StochasticRobotEnv, draw_scene, goal_distance, plant_step
+from safe_envs.scenarios.stochastic_robot import (
+    StochasticRobotEnv,
+    draw_scene,
+    goal_distance,
+    plant_step,
+)
 from safe_envs.vector.base import NativeVectorEnv
 
 #: noise prefetched per block, in float64 entries over all sub-envs: 32 MB, reused block after block (a

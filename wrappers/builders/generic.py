@@ -14,9 +14,9 @@ import numpy as np
 
 from safe_envs.errors import ConfigError
 from wrappers.cbf import FixedTimeCLF, KnownParameters, RelaxedCBF, WorstCaseParameters, ZeroingCBF, parse_class_k
+from wrappers.cbf.clf_batched import BatchedFixedTimeCLF
 from wrappers.cbf.exponential import ExponentialCBF
 from wrappers.cbf.exponential_batched import BatchedExponentialCBF
-from wrappers.cbf.clf_batched import BatchedFixedTimeCLF
 from wrappers.cbf.zeroing_batched import BatchedRelaxedCBF, BatchedZeroingCBF
 from wrappers.plan import FilterPlan, QPOptions, qp_option_defaults, resolve_plan_options
 
