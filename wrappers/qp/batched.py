@@ -1,4 +1,5 @@
-"""Exact batched solution of B small multi-row QPs (n ≤ 2 decision variables) by active-set enumeration.
+"""Exact batched solution of B small multi-row QPs (n ≤ 2 decision variables) by active-set enumeration
+(more variables: :mod:`wrappers.qp.batched_kkt`).
 
 Every problem of the batch is the safety-filter QP of thesis (2.7) restricted to its hard rows and a
 diagonal weight:
@@ -13,7 +14,9 @@ not yet solved — each is an enumeration of candidate active sets, vectorized o
 1. R = ∅: u* = clip(u_nom, lb, ub) (the box-only relaxation);
 2. R ∋ one row i whose multiplier alone carries the rows' KKT force (always so when |R| = 1, and
    when the active rows are parallel, n ≤ 2): u* solves the one-row-plus-box relaxation of row i,
-   solved exactly by :func:`wrappers.qp.solve_one_row_box_batch` (every bound active or not);
+   solved exactly by the closed form :func:`wrappers.qp.closed_form.solve_one_row_box_columns` (every
+   bound active or not); only rows violated at clip(u_nom) can be that row (a row met there has
+   clip(u_nom) as its relaxation's minimizer, which case 1 rejected);
 3. (n = 2) two linearly independent rows i, j active: u* is the intersection of their lines.
 
 A feasible candidate of case 1 or 2 is u* (it minimizes a relaxation), so a problem leaves the
@@ -45,7 +48,7 @@ BLOCK_PROBLEMS = 1 << 16
 
 
 class BatchedQPShapeError(ValueError):
-    """The batch's arrays have inconsistent shapes, or n exceeds :data:`MAX_VARIABLES`."""
+    """The batch's arrays have inconsistent shapes, or a weight is not positive."""
 
 
 def _columns(v, batch: int, n: int, what: str) -> np.ndarray:
