@@ -90,8 +90,8 @@ def _filtered_single_env(env_id: str, filter_name: str, env_kwargs: dict | None,
 
 #: how ``train`` runs K envs: ``native`` — our vector env (+ the batched filter) behind
 #: :class:`agents.sb3_vec.NativeVecEnv`; ``dummy`` / ``subproc`` — SB3's DummyVecEnv /
-#: SubprocVecEnv of K filtered single envs; ``auto`` — native when the env has a vector entry point
-#: and the filter a batched form on it, else dummy
+#: SubprocVecEnv of K filtered single envs; ``auto`` — for K > 1 native when the env has a vector
+#: entry point and the filter a batched form on it, else dummy
 VEC_ENVS = ("auto", "native", "dummy", "subproc")
 
 
@@ -122,7 +122,10 @@ def make_training_vec_env(
     if vec_env not in VEC_ENVS:
         raise UnknownNameError(f"unknown vec env kind {vec_env!r}; available: {', '.join(VEC_ENVS)}")
     kind, note, venv = vec_env, "", None
-    if vec_env in ("auto", "native"):
+    if vec_env == "auto" and n_envs == 1:
+        # a batch of one is pure array overhead next to the single filter's compiled step (docs/scale.md)
+        kind, note = "dummy", "one env: DummyVecEnv of one filtered single env (faster than a batch of one)"
+    elif vec_env in ("auto", "native"):
         try:
             venv = _native_vec_env(env_id, filter_name, int(n_envs), env_kwargs, filter_options)
             kind = "native"

@@ -28,7 +28,7 @@ def test_train_save_load_and_evaluate_behind_the_filter(tmp_path):
     run = train(ENV, "blr", "PPO", timesteps=128, seed=0, out=tmp_path, env_kwargs=SMALL, algorithm_options=PPO_SMALL)
     path = run.model
     assert path.exists() and run.figure == tmp_path / "training.png" and run.figure.exists()
-    assert run.episodes == 2 and run.vec_env == "dummy"  # blr's batched form needs relaxation=None, clf=None
+    assert run.episodes == 2 and run.vec_env == "dummy"  # one env: auto takes the single filter
     header = (tmp_path / "monitor.csv").read_text().splitlines()[1]
     assert all(k in header for k in EPISODE_KEYS)
     assert json.loads((tmp_path / "training.json").read_text())["env_kwargs"] == SMALL

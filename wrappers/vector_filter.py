@@ -291,13 +291,16 @@ def make_vector_filter(env: gym.vector.VectorEnv, name: str, **options: Any) -> 
             f"{type(env.unwrapped).__name__}; to filter each sub-env of a sync/async vector env instead, pass "
             f"wrappers=[lambda env: make_filter(env, {name!r})] to gymnasium.make_vec"
         )
-    plan = make_plan(env, name, **options)
+    per_sub_env = (
+        f"to filter each sub-env of a sync/async vector env instead, pass "
+        f"wrappers=[lambda env: make_filter(env, {name!r})] to gymnasium.make_vec"
+    )
+    try:
+        plan = make_plan(env, name, **options)
+    except ConfigError as exc:
+        raise ConfigError(f"filter {name!r} has no batched form on {type(env.unwrapped).__name__} ({exc}); {per_sub_env}") from exc
     if not plan.conditions or not all(hasattr(c, "row") for c in plan.conditions):
-        raise ConfigError(
-            f"filter {name!r} has no batched form (batched conditions exist for cbf, blr, s-cbf, ra-cbf); "
-            f"to filter each sub-env of a sync/async vector env instead, pass "
-            f"wrappers=[lambda env: make_filter(env, {name!r})] to gymnasium.make_vec"
-        )
+        raise ConfigError(f"filter {name!r} has no batched form on {type(env.unwrapped).__name__}; {per_sub_env}")
     qp = plan.qp
     unsupported = [k for k in ("solver_options", "free_controls") if getattr(qp, k)]
     if unsupported or qp.solver not in ("auto", "closed-form"):
