@@ -122,16 +122,17 @@ class SourceBuilder:
         return "math.nan" if math.isnan(value) else ("math.inf" if value > 0 else "-math.inf")
 
 
-def _owner(cls: type, name: str) -> type:
-    return next(k for k in cls.__mro__ if name in k.__dict__)
+def _owner(cls: type, name: str) -> type | None:
+    return next((k for k in cls.__mro__ if name in k.__dict__), None)
 
 
 def publishes(obj: Any, published: str, *restated: str) -> bool:
     """Whether ``obj``'s ``published`` method (an ``expression``, ``lie_rows``) may stand in for the
     ``restated`` methods it rewrites as source: it must be defined in the same class as each of
     them or in a subclass. A subclass that overrides ``value`` but inherits ``expression`` would
-    otherwise have its parent's formula compiled; such objects are called, not inlined.
+    otherwise have its parent's formula compiled; such objects are called, not inlined. An object
+    without a ``published`` method (e.g. a plain callable rate) publishes nothing.
     """
     cls = type(obj)
     owner = _owner(cls, published)
-    return all(issubclass(owner, _owner(cls, name)) for name in restated)
+    return owner is not None and all(issubclass(owner, _owner(cls, name)) for name in restated)

@@ -20,6 +20,7 @@ from wrappers.filter import SafetyFilter, find_filter
 from wrappers.plan import FilterPlan, QPOptions
 
 STG = "safe_envs/ShootTheGap-v0"
+SR = "safe_envs/StochasticRobot-v0"
 ONE_ROW = {"constraints": ["obstacle_1"], "relaxation": None, "clf": None, "nominal_theta": [-1.0, 1.0]}
 
 CASES = [
@@ -41,8 +42,16 @@ CASES = [
     (STG, {}, "robust-adaptive-cbf", {"relaxation": None, "alpha": "linear:3", "estimator_options": {"error_bound": "continuous"}}),
     (STG, {}, "lop", {"parameters": "estimate"}),
     (STG, {}, "lsm", {}),
+    # rows on derived functions: TAY's saturated barrier h_a, the stochastic barrier B = φ(h) with
+    # the S-CBF's Itô term (5.3), the RA-CBF's stateful rate −α(h(I_L)) reporting h (5.12)–(5.13)
+    (STG, {}, "tay", {}),
+    (SR, {}, "s-cbf", {}),
+    (SR, {}, "s-cbf", {"barrier": "exponential:0.5"}),
+    (SR, {}, "ra-cbf", {}),
+    (SR, {}, "ra-cbf", {"levels": [0.75, 1.0]}),
 ]
-ADAPTIVE = CASES[-5:]
+ADAPTIVE = CASES[-10:-5]
+DERIVED = CASES[-5:]
 
 
 def _pair(env_id, env_kwargs, name, options):
@@ -101,7 +110,9 @@ def test_compiled_step_matches_general_path_on_random_states(case, rng):
 
 
 @pytest.mark.parametrize(
-    "case", CASES[:4] + CASES[9:10] + ADAPTIVE, ids=["blr", "blr-rank-deficient", "cbf", "one-row", "composite", "bla", "pro", "racbf", "lop", "lsm"]
+    "case",
+    CASES[:4] + CASES[9:10] + ADAPTIVE + DERIVED,
+    ids=["blr", "blr-rank-deficient", "cbf", "one-row", "composite", "bla", "pro", "racbf", "lop", "lsm", "tay", "s-cbf", "s-cbf-exp", "ra-cbf", "ra-cbf-levels"],
 )
 def test_compiled_step_matches_general_path_along_closed_loop_runs(case, rng):
     """Consecutive similar QPs (the persistent DAQP model's warm start) and, for the adaptive filters,

@@ -160,6 +160,13 @@ class LieRow:
     ``shift`` (optional) replaces φ by φ − s(t) throughout, value and ∂φ/∂t alike: it returns
     (s(t), ṡ(t)) — the shrunk barrier h_r = h − ½ηᵀΓ⁻¹η of the robust-adaptive CBF (3.10), (3.51).
 
+    ``term`` (optional) is one more state-dependent drift term E(t, x) inside the parentheses,
+    after T and before κ — the Itô correction ½Tr(σᵀ∂²φ/∂x²σ) of the generator (5.3) in the S-CBF
+    row (5.6); it is called with the state as an array and returns a float.
+
+    ``reported`` (optional) maps φ to the row's diagnostic value when that is not φ itself — the
+    RA-CBF row (5.12) on B reports h(I_L) of (5.13).
+
     A condition that states its rows this way (:meth:`Condition.lie_rows`) lets the filter compile
     its whole step into one fused function (:mod:`wrappers.compiled_step`).
     """
@@ -171,6 +178,8 @@ class LieRow:
     z_coefficients: tuple[tuple[int, float | None], ...]
     label: str
     shift: "Callable[[float], tuple[float, float]] | None" = None
+    term: "Callable[[float, np.ndarray], float] | None" = None
+    reported: "Callable[[float], float] | None" = None
 
 
 @dataclass(frozen=True)

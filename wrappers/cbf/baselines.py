@@ -23,8 +23,10 @@ from typing import Sequence
 
 import numpy as np
 
+from safe_envs.constraints import ScalarFunction
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, StepContext, relaxation_gains
+from safe_envs.expressions import SourceContext, publishes
+from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext, relaxation_gains
 from wrappers.cbf.uncertainty import ParameterTreatment
 
 
@@ -34,6 +36,57 @@ def _bind(spec, names):
     if not constraints:
         raise ConfigError("the condition needs at least one constraint")
     return constraints
+
+
+class SaturatedBarrier(ScalarFunction):
+    """TAY's saturated barrier h_a = α_a² − (h − α_a)² for h < α_a, else α_a² (docs/sources.md §3.6), as a
+    function of (t, x) with ∂h_a/∂x = 2(α_a − h)·∂h/∂x (or 0) and ∂h_a/∂t = 2(α_a − h)·∂h/∂t (or 0).
+
+    The float forms (:meth:`evaluate`, :meth:`expression`) perform the operations of
+    :meth:`AdaptiveBarrierCBF.rows` in the same order, so the compiled step reproduces its rows.
+    """
+
+    def __init__(self, constraint, alpha_a: float) -> None:
+        self.constraint, self.alpha_a = constraint, float(alpha_a)
+        self.name, self.time_varying = constraint.name, constraint.time_varying
+
+    def _saturate(self, h: float) -> tuple[float, float]:
+        """(h_a, ∂h_a/∂h) at one value of h."""
+        a = self.alpha_a
+        return (a * a - (h - a) ** 2, 2.0 * (a - h)) if h < a else (a * a, 0.0)
+
+    def _saturate_array(self, t, x) -> tuple[np.ndarray, np.ndarray]:
+        a = self.alpha_a
+        h = np.asarray(self.constraint.value(t, x), dtype=float)
+        below = h < a
+        return np.where(below, a * a - (h - a) ** 2, a * a), np.where(below, 2.0 * (a - h), 0.0)
+
+    def value(self, t, x):
+        return self._saturate_array(t, x)[0]
+
+    def grad(self, t, x):
+        return self._saturate_array(t, x)[1][..., None] * self.constraint.grad(t, x)
+
+    def time_derivative(self, t, x):
+        if not self.time_varying:
+            return super().time_derivative(t, x)
+        return self._saturate_array(t, x)[1] * self.constraint.time_derivative(t, x)
+
+    def evaluate(self, t: float, x: list[float]) -> tuple[float, list[float], float]:
+        h, grad, dt = self.constraint.evaluate(t, x)
+        value, slope = self._saturate(h)
+        return value, [slope * gi for gi in grad], (slope * dt if self.time_varying else 0.0)
+
+    def expression(self, x: list[str], code: SourceContext) -> tuple[str, list[str], str] | None:
+        inner = self.constraint.expression(x, code) if publishes(self.constraint, "expression", "value", "grad", "time_derivative") else None
+        if inner is None:
+            return None
+        a = code.constant(self.alpha_a)
+        h = code.once(("saturated-h", id(self)), inner[0])
+        value = code.once(("saturated-value", id(self)), f"({a} * {a} - ({h} - {a}) ** 2 if {h} < {a} else {a} * {a})")
+        slope = code.once(("saturated-slope", id(self)), f"(2.0 * ({a} - {h}) if {h} < {a} else 0.0)")
+        scaled = [e if e == "0.0" else f"{slope} * ({e})" for e in inner[1]]
+        return value, scaled, (f"{slope} * ({inner[2]})" if self.time_varying and inner[2] != "0.0" else "0.0")
 
 
 class AdaptiveBarrierCBF(Condition):
@@ -73,6 +126,12 @@ class AdaptiveBarrierCBF(Condition):
             b[i] = -(grad @ ctx.f + dt_term + self.parameters.term(ctx, grad @ Delta, lower=True))
             vals[i] = ha
         return ConditionRows(lg, np.zeros((k, 0)), b, tuple(f"{self.name}:{c.name}" for c in self._constraints), vals)
+
+    def lie_rows(self):
+        """The rows above as LieRows on :class:`SaturatedBarrier` (no class-K term)."""
+        return tuple(
+            LieRow(SaturatedBarrier(c, self.alpha_a), 1.0, self.parameters, None, (), f"{self.name}:{c.name}") for c in self._constraints
+        )
 
 
 class DisturbanceRobustCBF(Condition):

@@ -34,14 +34,17 @@ Two inconsistencies of the printed thesis are resolved here, each a named option
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
 from scipy.special import erfc, erfcinv, erfinv
 
+from safe_envs.constraints import ScalarFunction
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import Condition, ConditionRows, Measurement, StepContext
+from safe_envs.expressions import SourceContext, publishes
+from wrappers.cbf.base import Condition, ConditionRows, LieRow, Measurement, StepContext
 from wrappers.cbf.class_k import ClassK, Linear, parse_class_k
 
 SCALE_CONVENTIONS = ("thesis", "brownian")
@@ -54,13 +57,16 @@ class RiskSpecificationError(ConfigError):
 
 
 # ---------------------------------------------------------------------------------------- barrier
-class StochasticBarrier:
+class StochasticBarrier(ScalarFunction):
     """B(t, x) = φ(h(t, x)) for a spec constraint h, with exact derivatives (chain rule):
 
     ∂B/∂x = φ'(h)∂h/∂x,   ∂²B/∂x² = φ''(h)(∂h/∂x)(∂h/∂x)ᵀ + φ'(h)∂²h/∂x²,   ∂B/∂t = φ'(h)∂h/∂t,
 
     φ(h) = 1 − h (``complement``) or φ(h) = e^{−k h} (``exponential``). Both map h > 0 to B < 1 and
     h = 0 to B = 1, so S = {B < 1} (5.4) is the constraint's safe set.
+
+    :meth:`evaluate` and :meth:`expression` restate value, grad and time_derivative on floats for
+    the compiled filter step, with the same floating-point operations as the array methods.
     """
 
     def __init__(self, constraint, kind: str = "complement", gain: float = 1.0) -> None:
@@ -103,6 +109,34 @@ class StochasticBarrier:
         _, d1, _ = self._phi(self.constraint.value(t, x))
         return d1 * self.constraint.time_derivative(t, x)
 
+    def evaluate(self, t: float, x: list[float]) -> tuple[float, list[float], float]:
+        """(B, ∂B/∂x, ∂B/∂t) on floats from the constraint's own ``evaluate`` (the chain rule above)."""
+        h, grad, dt = self.constraint.evaluate(t, x)
+        if self.kind == "complement":
+            return 1.0 - h, [-gi for gi in grad], (-dt if self.time_varying else 0.0)
+        b = math.exp(-self.gain * h)
+        d1 = -self.gain * b
+        return b, [d1 * gi for gi in grad], (d1 * dt if self.time_varying else 0.0)
+
+    def expression(self, x: list[str], code: SourceContext) -> tuple[str, list[str], str] | None:
+        """(B, ∂B/∂x, ∂B/∂t) as source over the constraint's published expression (None without one)."""
+        inner = self.constraint.expression(x, code) if publishes(self.constraint, "expression", "value", "grad", "time_derivative") else None
+        if inner is None:
+            return None
+        h = code.once(("stochastic-barrier", id(self)), inner[0])
+        if self.kind == "complement":
+            value, d1 = f"1.0 - {h}", "-1.0"
+        else:
+            value = code.once(("stochastic-barrier-exp", id(self)), f"math.exp({code.constant(-self.gain)} * {h})")
+            d1 = code.once(("stochastic-barrier-slope", id(self)), f"{code.constant(-self.gain)} * {value}")
+
+        def times_slope(e: str) -> str:
+            if e == "0.0":
+                return e
+            return f"-({e})" if d1 == "-1.0" else f"{d1} * ({e})"
+
+        return value, [times_slope(e) for e in inner[1]], (times_slope(inner[2]) if self.time_varying else "0.0")
+
 
 def parse_barrier(constraint, spec: Any) -> StochasticBarrier:
     """``"complement"``, ``"exponential"``, ``"exponential:0.25"`` or ``{"kind": ..., "gain": ...}``."""
@@ -128,9 +162,24 @@ def generator_terms(barrier: StochasticBarrier, t, x, f, g, sigma):
     lg = np.einsum("...i,...ij->...j", grad, g)
     if sigma is None:
         return drift, lg, None, None
-    trace = 0.5 * np.einsum("...ij,...ik,...kj->...", sigma, barrier.hessian(t, x), sigma)
+    trace = ito_correction(barrier, t, x, sigma)
     lsigma = np.einsum("...i,...ij->...j", grad, sigma)
     return drift, lg, trace, lsigma
+
+
+def ito_correction(barrier: StochasticBarrier, t, x, sigma):
+    """The Itô term ½Tr(σᵀ ∂²B/∂x² σ) of the generator (5.3); batched over x."""
+    return 0.5 * np.einsum("...ij,...ik,...kj->...", sigma, barrier.hessian(t, x), sigma)
+
+
+class ItoCorrection:
+    """E(t, x) = ½Tr(σ(x)ᵀ ∂²B/∂x² σ(x)) (5.3) at one state: the :class:`~wrappers.cbf.base.LieRow` term of the S-CBF row."""
+
+    def __init__(self, barrier: StochasticBarrier, model) -> None:
+        self.barrier, self.model = barrier, model
+
+    def __call__(self, t: float, x: np.ndarray) -> float:
+        return float(ito_correction(self.barrier, t, x, self.model.diffusion(x)))
 
 
 def generator(barrier: StochasticBarrier, model, t, x, u) -> np.ndarray:
@@ -427,6 +476,37 @@ class StochasticCBF(Condition):
             values=np.array([float(p[2]) for p in parts]),
         )
 
+    def lie_rows(self):
+        """(5.6) as a Lyapunov-sign row on B: −L_g B·u ≥ ∂B/∂t + L_f B + ½Tr(σᵀ∂²B/∂x²σ) + αB − β."""
+        rate = AffineRate(self.alpha, self.beta)
+        return tuple(
+            LieRow(bar, -1.0, None, rate, (), f"{self.name}:{bar.name}", term=ItoCorrection(bar, self._model)) for bar in self.barriers
+        )
+
+
+class AffineRate:
+    """κ(B) = α·B − β, the right-hand side −(−αB + β) of the S-CBF row (5.6) as a LieRow rate."""
+
+    def __init__(self, alpha: float, beta: float) -> None:
+        self.alpha, self.beta = float(alpha), float(beta)
+
+    def __call__(self, b: float) -> float:
+        return self.alpha * b - self.beta
+
+    def expression(self, b: str, code: SourceContext) -> str:
+        return f"{code.constant(self.alpha)} * {b} - {code.constant(self.beta)}"
+
+
+class RiskAwareRate:
+    """κ(B) = −α(h(I_L)) of the RA-CBF row (5.12) as a LieRow rate: it reads the condition's current
+    I_L, γ and margins (:meth:`RiskAwareCBF.level_value`) at each call."""
+
+    def __init__(self, condition: "RiskAwareCBF") -> None:
+        self.condition = condition
+
+    def __call__(self, b: float) -> float:
+        return -self.condition.alpha(self.condition.level_value(b))
+
 
 class RiskAwareParameters:
     """The specification of an RA-CBF (5.12)–(5.13), shared by the single-env and batched conditions.
@@ -531,3 +611,16 @@ class RiskAwareCBF(RiskAwareParameters, Condition):
             values=np.array([float(h)]),
             extra={"drift_integral": self.drift_integral, "gamma": self._gamma_now},
         )
+
+    def level_value(self, b: float) -> float:
+        """h = μ_i − γ − (√2η_iT)·erf⁻¹(1 − ρ_{d,i}) − I_L (5.13) at B = b, i the level the state occupies
+        (the same operations as :func:`racbf_row`, on floats)."""
+        if self._margins is None:
+            raise RuntimeError("RiskAwareCBF: reset() must run before rows() when gamma is taken from B(x₀)")
+        levels = self.levels
+        i = min(bisect_right(levels, b), len(levels) - 1)
+        return levels[i] - self._gamma_now - float(self._margins[i]) - self.drift_integral
+
+    def lie_rows(self):
+        """(5.12) as a Lyapunov-sign row on B: −L_g B·u ≥ ∂B/∂t + L_f B − α(h(I_L)), reporting h(I_L)."""
+        return (LieRow(self.barrier, -1.0, None, RiskAwareRate(self), (), f"{self.name}:{self.barrier.name}", reported=self.level_value),)
