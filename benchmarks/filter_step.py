@@ -26,13 +26,26 @@ once per round, in turn, and each figure is the median over rounds of its per-ca
   a naive implementation pays for the solve alone;
 * ``wrapped_step``: the full filtered env step.
 
-Printed ratios: filter_step / floor (target ≤ 2), qpsolvers_clarabel / filter_step (target ≥ 50),
+Printed ratios: filter_step / (floor + interface) (target ≤ 1.5, issue 17's decision, which
+replaces the old filter_step / floor ≤ 2), qpsolvers_clarabel / filter_step (target ≥ 50),
 wrapped_step / env_step. Then the whole filtered env step of the Chapter 3 filters (estimator
-update included), compiled against the general path. Run ``python benchmarks/filter_step.py``.
+update included), compiled against the general path.
+
+Last, **every compiled filter** (:func:`measure_every_compiled`): each (env, filter) pair whose
+default single-env step is compiled (the table of :mod:`safe_envs.app.filter_paths`), on states of
+a closed-loop run with random nominal inputs, keeping the states whose QP the compiled step
+certifies (the others go to the general path and its fallback, which is not what is measured).
+Per pair, interleaved in one run: the filter step, its solver floor on the same QPs (as above; for
+no rows the clipped nominal on floats), the interface alone for its number of rows, and the
+general path; the check is filter / (floor + interface) ≤ 1.5.
+Run ``python benchmarks/filter_step.py`` (``--every`` for only the last part).
 """
 
 from __future__ import annotations
 
+import copy
+import os
+import resource
 import statistics
 import sys
 from pathlib import Path
@@ -188,7 +201,107 @@ def measure_adaptive_steps(steps: int = 300) -> dict:
     return {name: {kind: medians[(name, kind)] for kind in ("compiled", "general")} for name in ADAPTIVE_FILTERS}
 
 
+RATIO_TARGET = 1.5
+EVERY_STATES = 200
+
+
+def _nominal_sampler(bounds, rng):
+    """Uniform nominal inputs over 1.2 × the input box (±1 where a bound is infinite): some outside 𝒰."""
+    lo = np.where(np.isfinite(bounds.lower), bounds.lower, -1.0)
+    hi = np.where(np.isfinite(bounds.upper), bounds.upper, 1.0)
+    mid, half = 0.5 * (lo + hi), 0.6 * (hi - lo)
+    return lambda: rng.uniform(mid - half, mid + half)
+
+
+def _certified_samples(env, states: int) -> list[tuple]:
+    """(t, x, u_nom) along a closed-loop run (reset on termination) whose QP the compiled step certifies."""
+    rng = np.random.default_rng(0)
+    sample = _nominal_sampler(env.unwrapped.safety_spec.input_bounds, rng)
+    env.reset(seed=0)
+    recorded = []
+    for _ in range(states):
+        u_nom = sample()
+        recorded.append((env.target.t, env.target.state.copy(), u_nom))
+        if any(env.step(env.actions.to_action(u_nom))[2:4]):
+            env.reset(seed=len(recorded))
+    return [s for s in recorded if env.compiled_step.step(s[0], s[1], s[2]) is not None]
+
+
+def _floor(qps: list[tuple], one_row_closed_form: bool) -> tuple:
+    """(name, candidates) of the bare solver on the prebuilt QPs (as in :func:`_case`)."""
+    rows = int(qps[0][2].shape[0])
+    if rows == 0:
+        clip = lambda x_u, lo, hi: [min(max(v, a), b) for v, a, b in zip(x_u, lo, hi)]  # noqa: E731
+        return "clip on floats", {"floor": (clip, [((-q / np.diag(P)).tolist(), lb.tolist(), ub.tolist()) for P, q, A, b, lb, ub in qps])}
+    if rows == 1 and one_row_closed_form:
+        floats = [(np.diag(P).tolist(), (-q / np.diag(P)).tolist(), A[0].tolist(), float(b[0]), lb.tolist(), ub.tolist()) for P, q, A, b, lb, ub in qps]
+        return "closed form on floats", {"floor": (solve_one_row_box, floats)}
+    daqp_args = [(P, q, A, np.concatenate([ub, np.full(len(b), np.inf)]), np.concatenate([lb, b])) for P, q, A, b, lb, ub in qps]
+    return "daqp", {"daqp_solve": (daqp.solve, daqp_args), "daqp_model": (_persistent_daqp(daqp_args[0]), daqp_args)}
+
+
+def measure_every_compiled(states: int = EVERY_STATES) -> list[dict]:
+    """filter / (floor + interface) for every (env, filter) pair whose default step is compiled."""
+    from safe_envs.app.filter_paths import gym_paths
+
+    out = []
+    for pair in gym_paths():
+        if pair.path != "compiled":
+            continue
+        env_id = f"safe_envs/{pair.env}"
+        env = make_filter(gym.make(env_id, disable_env_checker=True), pair.filter)
+        samples = _certified_samples(env, states)
+        row = {"env": pair.env, "filter": pair.filter, "certified": len(samples), "states": states}
+        if not samples:
+            out.append(row)
+            continue
+        general = copy.deepcopy(env)  # same estimator and condition states (I_L, γ, θ̂) as the compiled filter
+        general.compiled_step = None
+        qps = [env.build_qp(t, x, u)[0] for t, x, u in samples]
+        rows = int(qps[0][2].shape[0])
+        floor_name, floor = _floor(qps, env.plan.qp.solver != "daqp")
+        candidates = {"filter": (env.filter, samples), "interface": (_interface(rows), samples), "general": (general.filter, samples), **floor}
+        medians = _interleaved(candidates)
+        floor_us = min(medians[k] for k in floor)
+        if floor_name == "daqp":
+            floor_name = "daqp.Model update+solve" if medians["daqp_model"] <= medians["daqp_solve"] else "daqp.solve"
+        row.update(
+            variables=int(qps[0][0].shape[0]), rows=rows, floor_name=floor_name, filter_us=medians["filter"], floor_us=floor_us,
+            interface_us=medians["interface"], general_us=medians["general"],
+            ratio=medians["filter"] / (floor_us + medians["interface"]),
+        )
+        out.append(row)
+    return out
+
+
+def print_every_compiled() -> None:
+    start = resource.getrusage(resource.RUSAGE_SELF)
+    wall = perf_counter()
+    results = measure_every_compiled()
+    print(f"\nEvery compiled filter (µs, medians over {ROUNDS} interleaved rounds of the certified states of {EVERY_STATES}):")
+    print(f"{'env':30s} {'filter':20s} {'vars':>4s} {'rows':>4s} {'cert.':>5s} {'filter':>7s} {'floor':>6s} {'iface':>6s} {'general':>8s}  filter/(floor+iface)")
+    met = 0
+    for r in results:
+        if "ratio" not in r:
+            print(f"{r['env']:30s} {r['filter']:20s} no certified state among {r['states']}: every step takes the general path")
+            continue
+        ok = r["ratio"] <= RATIO_TARGET
+        met += ok
+        print(
+            f"{r['env']:30s} {r['filter']:20s} {r['variables']:4d} {r['rows']:4d} {r['certified']:5d} {r['filter_us']:7.1f} {r['floor_us']:6.1f} "
+            f"{r['interface_us']:6.1f} {r['general_us']:8.1f}  {r['ratio']:.2f}x {'ok' if ok else 'NOT MET'} ({r['floor_name']})"
+        )
+    measured = sum("ratio" in r for r in results)
+    end = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = end.ru_utime - start.ru_utime + end.ru_stime - start.ru_stime
+    print(f"target filter/(floor+interface) <= {RATIO_TARGET}x: met by {met} of {measured} measured pairs")
+    print(f"wall {perf_counter() - wall:.1f} s, CPU {cpu:.1f} s, load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+
+
 def main() -> None:
+    if "--every" in sys.argv[1:]:
+        print_every_compiled()
+        return
     results = measure_filter_step()
     print(
         f"{'case':12s} {'vars':>4s} {'rows':>4s} {'env step':>9s} {'filter':>7s} {'general':>8s} {'our solve':>9s} "
@@ -199,16 +312,18 @@ def main() -> None:
             f"{name:12s} {r['variables']:4d} {r['rows']:4d} {r['env_step']:9.1f} {r['filter_step']:7.1f} {r['general_step']:8.1f} "
             f"{r['our_solve']:9.1f} {r['floor']:6.1f} {r['qpsolvers_clarabel']:18.1f}   "
             f"filter/floor = {r['filter_step'] / r['floor']:.1f}x ({r['floor_name']}), "
+            f"filter/(floor+interface) = {r['filter_step'] / (r['floor'] + r['interface']):.2f}x, "
             f"clarabel/filter = {r['qpsolvers_clarabel'] / r['filter_step']:.0f}x, "
             f"wrapped/bare step = {r['wrapped_step'] / r['env_step']:.1f}x"
         )
         floors = f"daqp.solve {r['daqp_solve']:.1f}, daqp.Model update+solve {r['daqp_model']:.1f}; " if "daqp_solve" in r else ""
         print(f"{'':12s} {floors}interface alone (numpy <-> floats, timer, info dict) {r['interface']:.1f}")
     print("(all µs, medians; filter = SafetyFilter.filter() on its compiled step; general = compile_step=False)")
-    print("targets: filter/floor <= 2x, clarabel/filter >= 50x")
+    print(f"targets: filter/(floor+interface) <= {RATIO_TARGET}x, clarabel/filter >= 50x")
     print("\nChapter 3 filters, whole filtered env step incl. the estimator update (µs, medians):")
     for name, r in measure_adaptive_steps().items():
         print(f"{name:20s} compiled {r['compiled']:7.1f}   general {r['general']:7.1f}   {r['general'] / r['compiled']:.1f}x")
+    print_every_compiled()
 
 
 if __name__ == "__main__":

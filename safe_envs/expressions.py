@@ -29,6 +29,7 @@ class SourceContext(Protocol):
 
 
 _ASSIGNMENT = re.compile(r"^\s*([A-Za-z_]\w*) = (.*)$")
+_UNPACKING = re.compile(r"^\s*((?:[\w\s,()]+ = )+)(.*)$")  # (a, b), c = ... and chained a, = b = ...
 _NAME = re.compile(r"[A-Za-z_]\w*")
 
 
@@ -77,13 +78,14 @@ class SourceBuilder:
         self.lines.append("    " + line)
 
     def function(self, signature: str) -> str:
-        """The function's source, without assignments nobody reads (e.g. Δ(x) when θ̂ = 0)."""
+        """The function's source, without assignments nobody reads (e.g. Δ(x) when θ̂ = 0, or f and g
+        of a filter without rows); a line unpacking a call is dropped when none of its targets is read."""
         used: set[str] = set()
         kept = []
         for line in reversed(self.lines):
-            assignment = _ASSIGNMENT.match(line)
-            if assignment and assignment.group(1) not in used:
-                continue
+            assignment = _ASSIGNMENT.match(line) or _UNPACKING.match(line)
+            if assignment and not used.intersection(_NAME.findall(assignment.group(1))):
+                continue  # no target is read later: drop the line (its right side has no side effect we need)
             used.update(_NAME.findall(assignment.group(2) if assignment else line))
             kept.append(line)
         return f"def {signature}:\n" + "\n".join(reversed(kept)) + "\n"

@@ -75,23 +75,31 @@ class CompiledFilterStep:
     ) -> "CompiledFilterStep | None":
         """The compiled step of ``conditions`` on ``layout``, or None when a condition, treatment or the
         solver has no compiled form."""
-        if solver not in COMPILED_SOLVERS:
+        rows = cls.compilable_rows(layout, conditions, solver)
+        if isinstance(rows, str):
             return None
+        return cls(layout, rows, solver, solver_options, record_timing)
+
+    @staticmethod
+    def compilable_rows(layout: "QPLayout", conditions: "tuple[Condition, ...]", solver: str) -> list[tuple[int, LieRow]] | str:
+        """The (offset, LieRow) pairs to compile, or why the filter keeps the general path."""
+        if solver not in COMPILED_SOLVERS:
+            return f"solver {solver!r} (compiled: {', '.join(COMPILED_SOLVERS)})"
         rows = []
         for cond, offset in zip(conditions, layout.offsets):
             lie = cond.lie_rows() if publishes(cond, "lie_rows", "rows") else None
             if lie is None:
-                return None
+                return f"{type(cond).__name__} has no LieRow form"
             rows.extend((offset, row) for row in lie)
         for _, row in rows:
             params = row.parameters
             if params is not None and (
                 not publishes(params, "expression", "term", "terms") or params.expression(["c"], True, SourceBuilder()) is None
             ):
-                return None
+                return f"parameter treatment {type(params).__name__} has no expression"
         if solver == "closed-form" and len(rows) > 1:
-            return None  # the general path raises ClosedFormNotApplicable, as it should
-        return cls(layout, rows, solver, solver_options, record_timing)
+            return "closed-form solver on several rows"  # the general path raises ClosedFormNotApplicable, as it should
+        return rows
 
     # ------------------------------------------------------------------ code generation
     def _generate(self, src: SourceBuilder, layout: "QPLayout", rows: list[tuple[int, LieRow]], closed_form: bool) -> str:

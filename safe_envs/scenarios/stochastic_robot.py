@@ -72,6 +72,9 @@ class StochasticSingleIntegrator(ControlAffineModel):
     def diffusion(self, x):
         return np.broadcast_to(self._sigma_matrix, np.shape(x)[:-1] + (2, 2))
 
+    def expressions(self, x, code):
+        return ["0.0", "0.0"], [["1.0", "0.0"], ["0.0", "1.0"]]
+
 
 class DiscInterior(Constraint):
     """Inside a disc: h(x) = 1 − ‖p − c‖²/R² ≥ 0 with p = x[indices] (Example 5.1 with B = 1 − h)."""
@@ -100,6 +103,15 @@ class DiscInterior(Constraint):
         for i in self.indices:
             out[..., i, i] = -2.0 / self.radius**2
         return out
+
+    def expression(self, x, code):
+        """h and ∂h/∂x as source, with the operations of :meth:`value` and :meth:`grad` in their order."""
+        r2 = code.constant(self.radius**2)
+        d = [f"({x[i]} - {code.constant(c)})" for i, c in zip(self.indices, self.center.tolist())]
+        grad = ["0.0"] * len(x)
+        for i, di in zip(self.indices, d):
+            grad[i] = f"-2.0 * {di} / {r2}"
+        return f"1.0 - ({' + '.join(f'{di} * {di}' for di in d)}) / {r2}", grad, "0.0"
 
     def noise_gain_sup(self, sigma: np.ndarray, level: float) -> float:
         """sup ‖∂h/∂x·σ‖ over {x : 1 − h(x) < level} for a constant σ (n × q): the η of (5.14) in closed form.
