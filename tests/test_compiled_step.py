@@ -45,13 +45,14 @@ CASES = [
     # rows on derived functions: TAY's saturated barrier h_a, the stochastic barrier B = φ(h) with
     # the S-CBF's Itô term (5.3), the RA-CBF's stateful rate −α(h(I_L)) reporting h (5.12)–(5.13)
     (STG, {}, "tay", {}),
+    (STG, {}, "zha", {}),
     (SR, {}, "s-cbf", {}),
     (SR, {}, "s-cbf", {"barrier": "exponential:0.5"}),
     (SR, {}, "ra-cbf", {}),
     (SR, {}, "ra-cbf", {"levels": [0.75, 1.0]}),
 ]
-ADAPTIVE = CASES[-10:-5]
-DERIVED = CASES[-5:]
+ADAPTIVE = CASES[-11:-6]
+DERIVED = CASES[-6:]
 
 
 def _pair(env_id, env_kwargs, name, options):
@@ -112,7 +113,7 @@ def test_compiled_step_matches_general_path_on_random_states(case, rng):
 @pytest.mark.parametrize(
     "case",
     CASES[:4] + CASES[9:10] + ADAPTIVE + DERIVED,
-    ids=["blr", "blr-rank-deficient", "cbf", "one-row", "composite", "bla", "pro", "racbf", "lop", "lsm", "tay", "s-cbf", "s-cbf-exp", "ra-cbf", "ra-cbf-levels"],
+    ids=["blr", "blr-rank-deficient", "cbf", "one-row", "composite", "bla", "pro", "racbf", "lop", "lsm", "tay", "zha", "s-cbf", "s-cbf-exp", "ra-cbf", "ra-cbf-levels"],
 )
 def test_compiled_step_matches_general_path_along_closed_loop_runs(case, rng):
     """Consecutive similar QPs (the persistent DAQP model's warm start) and, for the adaptive filters,
@@ -147,8 +148,8 @@ def test_non_finite_data_goes_to_the_general_path():
 
 
 def test_filters_without_a_compiled_form_stay_general():
-    env = gym.make(STG, disable_env_checker=True)
-    assert make_filter(env, "zha").compiled_step is None  # disturbance-observer rows have no LieRow form
+    consolidated = make_filter(gym.make("safe_envs/PotentialWell-v0", disable_env_checker=True), "c-cbf")
+    assert consolidated.compiled_step is None  # the consolidated CBF's rows have no LieRow form
     high_order = make_filter(gym.make(STG, disable_env_checker=True), "pro", high_order={"k0": 1.0, "k1": 2.0})
     assert high_order.compiled_step is None  # Remark 3.7 rows need ∂f/∂x and ∂²h/∂x²
     assert make_filter(gym.make(STG, disable_env_checker=True), "blr", solver="clarabel").compiled_step is None
@@ -305,3 +306,28 @@ def test_subclasses_that_override_the_math_are_not_inlined_with_their_parents_so
         _assert_same(compiled.filter(0.0, x, u_nom), general.filter(0.0, x, u_nom))
 
     assert SafetyFilter(gym.make(STG, disable_env_checker=True), FilterPlan("cbf", (Doubled(parameters=theta),))).compiled_step is None
+
+
+def test_the_filter_path_table_in_the_docs_is_current():
+    """docs/developing.md holds the output of ``python -m safe_envs.app.filter_paths``: regenerate it
+    there after giving a filter a compiled or batched form."""
+    from pathlib import Path
+
+    from safe_envs.app.filter_paths import markdown_table
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "developing.md").read_text()
+    start, end = "<!-- filter-paths:start -->\n", "<!-- filter-paths:end -->"
+    documented = text[text.index(start) + len(start) : text.index(end)]
+    assert documented == markdown_table()
+
+
+def test_the_filter_path_table_names_why_a_filter_stays_general():
+    from safe_envs.app.filter_paths import gym_paths
+
+    paths = {(p.env, p.filter): p for p in gym_paths()}
+    assert paths[("StochasticRobot-v0", "s-cbf")].path == "compiled" and paths[("StochasticRobot-v0", "s-cbf")].batched
+    assert paths[("ShootTheGap-v0", "tay")].path == "compiled"
+    assert paths[("ShootTheGap-v0", "zha")].path == "compiled"
+    c_cbf = paths[("PotentialWell-v0", "c-cbf")]
+    assert c_cbf.path == "general" and "ConsolidatedCBF" in c_cbf.reason
+    assert paths[("DoubleIntegratorLemniscate-v0", "e-cbf")].path == "general"

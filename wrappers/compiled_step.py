@@ -142,7 +142,7 @@ class CompiledFilterStep:
                 cs = [src.let(f"c{r}_{k}", linear_combination(grad, col)) for k, col in enumerate(D_columns)]
                 drift.append(row.parameters.expression(cs, row.sign > 0, src))
             if row.term is not None:
-                drift.append(src.let(f"e{r}", f"{src.bind(f'term_{r}', row.term)}(t, x)"))
+                drift.append(src.let(f"e{r}", f"{src.bind(f'term_{r}', row.term)}(t, x, [{', '.join(grad)}])"))
             if row.kappa is not None:
                 inline = row.kappa.expression(v, src) if publishes(row.kappa, "expression", "__call__") else None
                 drift.append(inline or f"{src.bind(f'kappa_{r}', row.kappa)}({v})")

@@ -160,9 +160,10 @@ class LieRow:
     ``shift`` (optional) replaces φ by φ − s(t) throughout, value and ∂φ/∂t alike: it returns
     (s(t), ṡ(t)) — the shrunk barrier h_r = h − ½ηᵀΓ⁻¹η of the robust-adaptive CBF (3.10), (3.51).
 
-    ``term`` (optional) is one more state-dependent drift term E(t, x) inside the parentheses,
-    after T and before κ — the Itô correction ½Tr(σᵀ∂²φ/∂x²σ) of the generator (5.3) in the S-CBF
-    row (5.6); it is called with the state as an array and returns a float.
+    ``term`` (optional) is one more state-dependent drift term E(t, x, ∂φ/∂x) inside the
+    parentheses, after T and before κ — the Itô correction ½Tr(σᵀ∂²φ/∂x²σ) of the generator (5.3)
+    in the S-CBF row (5.6), ZHA's disturbance terms ∂φ/∂x·d̂ ∓ ‖∂φ/∂x‖γ; it is called with the state
+    as an array and the gradient as a list of floats and returns a float.
 
     ``reported`` (optional) maps φ to the row's diagnostic value when that is not φ itself — the
     RA-CBF row (5.12) on B reports h(I_L) of (5.13).
@@ -178,7 +179,7 @@ class LieRow:
     z_coefficients: tuple[tuple[int, float | None], ...]
     label: str
     shift: "Callable[[float], tuple[float, float]] | None" = None
-    term: "Callable[[float, np.ndarray], float] | None" = None
+    term: "Callable[[float, np.ndarray, list[float]], float] | None" = None
     reported: "Callable[[float], float] | None" = None
 
 

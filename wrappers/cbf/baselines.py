@@ -163,6 +163,38 @@ class DisturbanceRobustCBF(Condition):
             lg[i] = grad @ ctx.g
         return ConditionRows(lg, np.diag(h), -drift, tuple(f"{self.name}:{c.name}" for c in self._constraints), h)
 
+    def lie_rows(self):
+        """The relaxed rows above as LieRows: z coefficient h (δ_i·h), the d̂ and γ terms as the row's term."""
+        term = DisturbanceTerm(self.estimator, -1.0)
+        return tuple(LieRow(c, 1.0, None, None, ((i, None),), f"{self.name}:{c.name}", term=term) for i, c in enumerate(self._constraints))
+
+
+class DisturbanceTerm:
+    """E(t, x, ∂φ/∂x) = ∂φ/∂x·d̂ + s·‖∂φ/∂x‖γ(t, x) of ZHA's rows (module docstring), with the same
+    numpy operations as their :meth:`rows`; s = −1 for the barrier rows, ±1 (``clf_sign``) for the CLF."""
+
+    def __init__(self, estimator, sign: float) -> None:
+        self.estimator, self.sign = estimator, float(sign)
+
+    def __call__(self, t: float, x: np.ndarray, grad: list[float]) -> float:
+        est, g = self.estimator, np.array(grad)
+        return float(g @ est.d_hat + self.sign * np.linalg.norm(g) * est.disturbance_bound(t, x))
+
+
+class ZhaRate:
+    """κ(V) = c(V₊^{1−1/μ} + V₊^{1+1/μ}) of ZHA's FxT-CLF row (module docstring), V₊ = max(V, 0)."""
+
+    def __init__(self, c: float, mu: float) -> None:
+        self.c, self.mu = float(c), float(mu)
+
+    def __call__(self, V: float) -> float:
+        Vp = max(V, 0.0)
+        return self.c * (Vp ** (1.0 - 1.0 / self.mu) + Vp ** (1.0 + 1.0 / self.mu))
+
+    def expression(self, V: str, code: SourceContext) -> str:
+        c, mu, Vp = code.constant, self.mu, f"max({V}, 0.0)"
+        return f"{c(self.c)} * ({Vp} ** {c(1.0 - 1.0 / mu)} + {Vp} ** {c(1.0 + 1.0 / mu)})"
+
 
 class DisturbanceRobustCLF(Condition):
     """ZHA's FxT-CLF row (3.60d) with d̂ and ±‖∂V/∂x‖γ (module docstring); c₁ = c₂ = πμ/(2T)."""
@@ -196,9 +228,13 @@ class DisturbanceRobustCLF(Condition):
         gam = est.disturbance_bound(ctx.t, ctx.x)
         dt_term = V_fn.time_derivative(ctx.t, ctx.x) if V_fn.time_varying else 0.0
         drift = grad @ ctx.f + dt_term + grad @ est.d_hat + self.sign * np.linalg.norm(grad) * gam
-        Vp = max(V, 0.0)
-        rate = self.c * (Vp ** (1.0 - 1.0 / self.mu) + Vp ** (1.0 + 1.0 / self.mu))
+        rate = ZhaRate(self.c, self.mu)(V)
         return ConditionRows(-(grad @ ctx.g)[None, :], np.ones((1, 1)), np.array([drift + rate]), (f"{self.name}:{V_fn.name}",), np.array([V]))
+
+    def lie_rows(self):
+        """The row above as a Lyapunov-sign LieRow with δ₀ (coefficient 1), the d̂ and γ terms as its term."""
+        term = DisturbanceTerm(self.estimator, self.sign)
+        return (LieRow(self._V, -1.0, None, ZhaRate(self.c, self.mu), ((0, 1.0),), f"{self.name}:{self._V.name}", term=term),)
 
 
 class SoftenedInputBounds(Condition):

@@ -178,7 +178,7 @@ class ItoCorrection:
     def __init__(self, barrier: StochasticBarrier, model) -> None:
         self.barrier, self.model = barrier, model
 
-    def __call__(self, t: float, x: np.ndarray) -> float:
+    def __call__(self, t: float, x: np.ndarray, grad: list[float]) -> float:
         return float(ito_correction(self.barrier, t, x, self.model.diffusion(x)))
 
 
