@@ -156,6 +156,18 @@ def test_filters_without_a_compiled_form_stay_general():
     assert make_filter(gym.make("safe_envs/Intersection-v0", disable_env_checker=True), "cbf").compiled_step is None
 
 
+def test_rows_too_dense_for_float_code_keep_the_general_path():
+    """The warehouse's 45-state model and pair constraints publish no expressions: the rows would be
+    dense float code (thousands of products), slower than numpy; the filter keeps the general path."""
+    from wrappers.compiled_step import MAX_PRODUCTS
+
+    env = make_filter(gym.make("safe_envs/Warehouse-v0", disable_env_checker=True), "cbf")
+    assert env.compiled_step is None
+    qp = env.plan.qp
+    reason = CompiledFilterStep.build_or_reason(env.layout, env.conditions, qp.solver, dict(qp.solver_options), False)
+    assert isinstance(reason, str) and reason.startswith("dense rows") and int(reason.split()[2]) > MAX_PRODUCTS
+
+
 def test_compiled_source_is_kept_and_the_option_is_recorded():
     env = make_filter(gym.make(STG, disable_env_checker=True), "blr")
     assert env.compiled_step.source.startswith("def step(t, x, u_nominal):")

@@ -45,6 +45,13 @@ COMPILED_SOLVERS = ("auto", "closed-form", "daqp")
 
 _DAQP_OPTIMAL = 1
 
+MAX_PRODUCTS = 2000
+"""Largest number of float products a generated step may hold. Rows over a model and constraints that
+publish no expressions are dense (every ∂h/∂xᵢ·g_ij written out): for the warehouse's 45 states,
+6 inputs and 27 rows that is 7777 products, and CPython's float arithmetic is then slower than the
+general path's numpy matmuls (benchmarks/filter_step.py measured the compiled step at 13× the general
+path there). Above this count the filter keeps the general path."""
+
 
 class CompiledFilterStep:
     """``step(t, x, u_nominal) -> (u, info["safety"]) | None`` for one QP layout (module docstring)."""
@@ -75,10 +82,22 @@ class CompiledFilterStep:
     ) -> "CompiledFilterStep | None":
         """The compiled step of ``conditions`` on ``layout``, or None when a condition, treatment or the
         solver has no compiled form."""
+        compiled = cls.build_or_reason(layout, conditions, solver, solver_options, record_timing)
+        return None if isinstance(compiled, str) else compiled
+
+    @classmethod
+    def build_or_reason(
+        cls, layout: "QPLayout", conditions: "tuple[Condition, ...]", solver: str, solver_options: dict | None, record_timing: bool
+    ) -> "CompiledFilterStep | str":
+        """:meth:`build`, or why the filter keeps the general path."""
         rows = cls.compilable_rows(layout, conditions, solver)
         if isinstance(rows, str):
-            return None
-        return cls(layout, rows, solver, solver_options, record_timing)
+            return rows
+        compiled = cls(layout, rows, solver, solver_options, record_timing)
+        products = compiled.source.count(" * ")
+        if products > MAX_PRODUCTS:
+            return f"dense rows: {products} float products > {MAX_PRODUCTS} (numpy is faster)"
+        return compiled
 
     @staticmethod
     def compilable_rows(layout: "QPLayout", conditions: "tuple[Condition, ...]", solver: str) -> list[tuple[int, LieRow]] | str:

@@ -4,8 +4,8 @@ For each (env, filter name) pair where ``make_filter`` accepts the name:
 
 * a Gymnasium env gets a :class:`~wrappers.filter.SafetyFilter`; its step is ``compiled`` when
   :mod:`wrappers.compiled_step` generated one for it, else ``general`` with the reason
-  (:meth:`~wrappers.compiled_step.CompiledFilterStep.compilable_rows`: the first condition without a
-  LieRow form, a treatment without an expression, or the solver);
+  (:meth:`~wrappers.compiled_step.CompiledFilterStep.build_or_reason`: the first condition without a
+  LieRow form, a treatment without an expression, the solver, or rows too dense for float code);
 * a native vector env (``vectorization_mode="vector_entry_point"``) gets the ``batched`` filter of
   :mod:`wrappers.vector_filter` where the plan has a batched condition;
 * a PettingZoo env gets one SafetyFilter per agent; its path is reported over the agents.
@@ -42,7 +42,8 @@ class FilterPath:
 def _single(filter_env) -> tuple[str, str]:
     if filter_env.compiled_step is not None:
         return "compiled", ""
-    why = CompiledFilterStep.compilable_rows(filter_env.layout, filter_env.conditions, filter_env.plan.qp.solver)
+    qp = filter_env.plan.qp
+    why = CompiledFilterStep.build_or_reason(filter_env.layout, filter_env.conditions, qp.solver, dict(qp.solver_options), False)
     return "general", why if isinstance(why, str) else "compile_step=False"
 
 
