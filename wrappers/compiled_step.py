@@ -161,7 +161,8 @@ class CompiledFilterStep:
                 cs = [src.let(f"c{r}_{k}", linear_combination(grad, col)) for k, col in enumerate(D_columns)]
                 drift.append(row.parameters.expression(cs, row.sign > 0, src))
             if row.term is not None:
-                drift.append(src.let(f"e{r}", f"{src.bind(f'term_{r}', row.term)}(t, x, [{', '.join(grad)}])"))
+                inline = row.term.expression(xs, grad, src) if publishes(row.term, "expression", "__call__") else None
+                drift.append(src.let(f"e{r}", inline or f"{src.bind(f'term_{r}', row.term)}(t, x, [{', '.join(grad)}])"))
             if row.kappa is not None:
                 inline = row.kappa.expression(v, src) if publishes(row.kappa, "expression", "__call__") else None
                 drift.append(inline or f"{src.bind(f'kappa_{r}', row.kappa)}({v})")
@@ -174,7 +175,10 @@ class CompiledFilterStep:
                 coefficients[offset + index] = v if coefficient is None else c(coefficient)
             entries.append(coefficients)
             b_terms.append(src.let(f"b{r}", negate(p) if row.sign > 0 else p))
-            values.append(v if row.reported is None else src.let(f"r{r}", f"{src.bind(f'reported_{r}', row.reported)}({v})"))
+            if row.reported is not None:
+                inline = row.reported.expression(v, src) if publishes(row.reported, "expression", "__call__") else None
+                v = src.let(f"r{r}", inline or f"{src.bind(f'reported_{r}', row.reported)}({v})")
+            values.append(v)
 
         x_u = [un[j] for j in free] + [c(v.target) for ex in layout.extras for v in ex]
         checked = [e for e in b_terms + [a for row in entries for a in row] + x_u if not is_literal(e)]

@@ -79,6 +79,9 @@ class StochasticSingleIntegrator(ControlAffineModel):
 class DiscInterior(Constraint):
     """Inside a disc: h(x) = 1 − ‖p − c‖²/R² ≥ 0 with p = x[indices] (Example 5.1 with B = 1 − h)."""
 
+    #: ∂²h/∂x² does not depend on x (the S-CBF's Itô term (5.3) is then a constant for a constant σ)
+    constant_hessian = True
+
     def __init__(self, name: str, center, radius: float, indices=(0, 1)) -> None:
         if not radius > 0:
             raise ConfigError(f"disc radius must be positive, got {radius}")

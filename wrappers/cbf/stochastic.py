@@ -79,6 +79,8 @@ class StochasticBarrier(ScalarFunction):
         self.gain = float(gain)
         self.name = constraint.name
         self.time_varying = constraint.time_varying
+        #: ∂²B/∂x² is constant when φ'' = 0 (complement) and the constraint says its Hessian is
+        self.constant_hessian = kind == "complement" and bool(getattr(constraint, "constant_hessian", False))
 
     def _phi(self, h):
         """(φ, φ', φ'') at h."""
@@ -173,13 +175,25 @@ def ito_correction(barrier: StochasticBarrier, t, x, sigma):
 
 
 class ItoCorrection:
-    """E(t, x) = ½Tr(σ(x)ᵀ ∂²B/∂x² σ(x)) (5.3) at one state: the :class:`~wrappers.cbf.base.LieRow` term of the S-CBF row."""
+    """E(t, x) = ½Tr(σ(x)ᵀ ∂²B/∂x² σ(x)) (5.3) at one state: the :class:`~wrappers.cbf.base.LieRow` term of the S-CBF row.
+
+    With a constant σ (``model.constant_diffusion``) and a constant ∂²B/∂x² (``barrier.constant_hessian``)
+    E is one number, computed once by the same :func:`ito_correction` and inlined as a literal."""
 
     def __init__(self, barrier: StochasticBarrier, model) -> None:
         self.barrier, self.model = barrier, model
+        self.constant = None
+        if getattr(model, "constant_diffusion", False) and barrier.constant_hessian:
+            x0 = np.zeros(model.state_dim)
+            self.constant = float(ito_correction(barrier, 0.0, x0, model.diffusion(x0)))
 
     def __call__(self, t: float, x: np.ndarray, grad: list[float]) -> float:
+        if self.constant is not None:
+            return self.constant
         return float(ito_correction(self.barrier, t, x, self.model.diffusion(x)))
+
+    def expression(self, x: list[str], grad: list[str], code: SourceContext) -> str | None:
+        return None if self.constant is None else code.constant(self.constant)
 
 
 def generator(barrier: StochasticBarrier, model, t, x, u) -> np.ndarray:
@@ -497,15 +511,36 @@ class AffineRate:
         return f"{code.constant(self.alpha)} * {b} - {code.constant(self.beta)}"
 
 
-class RiskAwareRate:
-    """κ(B) = −α(h(I_L)) of the RA-CBF row (5.12) as a LieRow rate: it reads the condition's current
-    I_L, γ and margins (:meth:`RiskAwareCBF.level_value`) at each call."""
+class RiskAwareLevel:
+    """h(I_L) of (5.13) at B (:meth:`RiskAwareCBF.level_value`, which reads the condition's current I_L,
+    γ and margins): the RA-CBF row's diagnostic value; its source is one call per step, shared with
+    :class:`RiskAwareRate`."""
 
     def __init__(self, condition: "RiskAwareCBF") -> None:
         self.condition = condition
 
     def __call__(self, b: float) -> float:
-        return -self.condition.alpha(self.condition.level_value(b))
+        return self.condition.level_value(b)
+
+    def expression(self, b: str, code: SourceContext) -> str:
+        return code.once(("ra-cbf-level", id(self.condition)), f"{code.bind('level_value', self.condition.level_value)}({b})")
+
+
+class RiskAwareRate:
+    """κ(B) = −α(h(I_L)) of the RA-CBF row (5.12) as a LieRow rate (α inlined where it publishes its source)."""
+
+    def __init__(self, condition: "RiskAwareCBF") -> None:
+        self.condition = condition
+        self.level = RiskAwareLevel(condition)
+
+    def __call__(self, b: float) -> float:
+        return -self.condition.alpha(self.level(b))
+
+    def expression(self, b: str, code: SourceContext) -> str:
+        h, alpha = self.level.expression(b, code), self.condition.alpha
+        inline = alpha.expression(h, code) if publishes(alpha, "expression", "__call__") else None
+        call = inline or f"{code.bind('alpha', alpha)}({h})"
+        return f"-({call})"
 
 
 class RiskAwareParameters:
@@ -623,4 +658,5 @@ class RiskAwareCBF(RiskAwareParameters, Condition):
 
     def lie_rows(self):
         """(5.12) as a Lyapunov-sign row on B: −L_g B·u ≥ ∂B/∂t + L_f B − α(h(I_L)), reporting h(I_L)."""
-        return (LieRow(self.barrier, -1.0, None, RiskAwareRate(self), (), f"{self.name}:{self.barrier.name}", reported=self.level_value),)
+        rate = RiskAwareRate(self)
+        return (LieRow(self.barrier, -1.0, None, rate, (), f"{self.name}:{self.barrier.name}", reported=rate.level),)
