@@ -162,7 +162,8 @@ class CompiledFilterStep:
                 drift.append(row.parameters.expression(cs, row.sign > 0, src))
             if row.term is not None:
                 inline = row.term.expression(xs, grad, src) if publishes(row.term, "expression", "__call__") else None
-                drift.append(src.let(f"e{r}", inline or f"{src.bind(f'term_{r}', row.term)}(t, x, [{', '.join(grad)}])"))
+                # an inlined term joins the row's sum as written (its own association), a call as one value
+                drift.append(inline or src.let(f"e{r}", f"{src.bind(f'term_{r}', row.term)}(t, x, [{', '.join(grad)}])"))
             if row.kappa is not None:
                 inline = row.kappa.expression(v, src) if publishes(row.kappa, "expression", "__call__") else None
                 drift.append(inline or f"{src.bind(f'kappa_{r}', row.kappa)}({v})")

@@ -180,6 +180,18 @@ class DisturbanceTerm:
         est, g = self.estimator, np.array(grad)
         return float(g @ est.d_hat + self.sign * np.linalg.norm(g) * est.disturbance_bound(t, x))
 
+    def expression(self, x: list[str], grad: list[str], code: SourceContext) -> str:
+        """The term as source: d̂ and γ(t, x) read once per step for all rows; written without outer
+        parentheses so that the row's sum associates as in :meth:`DisturbanceRobustCBF.rows`
+        ((drift + ∂φ/∂x·d̂) ∓ ‖∂φ/∂x‖γ)."""
+        est = self.estimator
+        gamma = code.once(("zha-bound", id(est)), f"{code.bind('disturbance_bound', est.disturbance_bound)}(t, x)")
+        d_hat = code.once(("zha-d-hat", id(est)), f"{code.bind('zha_estimator', est)}.d_hat.tolist()")
+        nonzero = [(i, g) for i, g in enumerate(grad) if g != "0.0"]
+        dot = " + ".join(f"{g} * {d_hat}[{i}]" for i, g in nonzero) or "0.0"
+        norm = f"math.sqrt({' + '.join(f'{g} * {g}' for _, g in nonzero) or '0.0'})"
+        return f"({dot}) + {code.constant(self.sign)} * {norm} * {gamma}"
+
 
 class ZhaRate:
     """κ(V) = c(V₊^{1−1/μ} + V₊^{1+1/μ}) of ZHA's FxT-CLF row (module docstring), V₊ = max(V, 0)."""
