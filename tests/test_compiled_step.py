@@ -343,3 +343,27 @@ def test_the_filter_path_table_names_why_a_filter_stays_general():
     c_cbf = paths[("PotentialWell-v0", "c-cbf")]
     assert c_cbf.path == "general" and "ConsolidatedCBF" in c_cbf.reason
     assert paths[("DoubleIntegratorLemniscate-v0", "e-cbf")].path == "general"
+
+
+def test_derived_barriers_have_exact_derivatives_and_float_forms(rng):
+    """TAY's saturated barrier h_a and the stochastic barrier B = φ(h): ∂/∂x against central
+    differences (batched array methods), and evaluate() equal to the array methods."""
+    from safe_envs.testing import constraint_derivative_errors
+    from wrappers.cbf.baselines import SaturatedBarrier
+    from wrappers.cbf.stochastic import StochasticBarrier
+
+    stg = gym.make(STG, disable_env_checker=True).unwrapped.safety_spec.constraint("obstacle_1")
+    disc = gym.make(SR, disable_env_checker=True).unwrapped.safety_spec.constraints[0]
+    functions = [SaturatedBarrier(stg, 1.3), StochasticBarrier(disc, "complement"), StochasticBarrier(disc, "exponential", 0.5)]
+    for _ in range(30):
+        x = rng.uniform(-2.0, 2.0, 2)
+        for fn in functions:
+            errors = constraint_derivative_errors(fn, 0.0, x, hessian=False)
+            assert errors["grad"] < 1e-6, (fn, x)
+            value, grad, dt = fn.evaluate(0.0, x.tolist())
+            # math.exp (floats) and np.exp (arrays) may differ in the last bit: equal to round-off
+            assert value == pytest.approx(float(fn.value(0.0, x)), rel=1e-14) and dt == 0.0
+            np.testing.assert_allclose(grad, fn.grad(0.0, x), rtol=1e-14, atol=0.0)
+    batch = rng.uniform(-2.0, 2.0, (5, 2))
+    for fn in functions:
+        assert fn.value(0.0, batch).shape == (5,) and fn.grad(0.0, batch).shape == (5, 2)
