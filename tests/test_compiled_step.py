@@ -325,12 +325,11 @@ def test_the_filter_path_table_in_the_docs_is_current():
     there after giving a filter a compiled or batched form."""
     from pathlib import Path
 
-    from safe_envs.app.filter_paths import markdown_table
+    from safe_envs.app.filter_paths import END, START, markdown_table
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "developing.md").read_text()
-    start, end = "<!-- filter-paths:start -->\n", "<!-- filter-paths:end -->"
-    documented = text[text.index(start) + len(start) : text.index(end)]
-    assert documented == markdown_table()
+    documented = text[text.index(START) + len(START) : text.index(END)]
+    assert documented == markdown_table(), "regenerate: python -m safe_envs.app.filter_paths --write docs/developing.md"
 
 
 def test_the_filter_path_table_names_why_a_filter_stays_general():

@@ -11,7 +11,8 @@ For each (env, filter name) pair where ``make_filter`` accepts the name:
 * a PettingZoo env gets one SafetyFilter per agent; its path is reported over the agents.
 
 ``python -m safe_envs.app.filter_paths`` prints the Markdown table that docs/developing.md holds
-(a test regenerates it and fails while the two differ).
+(a test regenerates it and fails while the two differ); ``--write docs/developing.md`` replaces the
+table between the file's ``filter-paths`` markers.
 """
 
 from __future__ import annotations
@@ -103,5 +104,25 @@ def markdown_table(paths: list[FilterPath] | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
+START, END = "<!-- filter-paths:start -->\n", "<!-- filter-paths:end -->"
+
+
+def write_table(path: str) -> None:
+    """Replace the table between the START and END markers of the Markdown file ``path``."""
+    from pathlib import Path
+
+    doc = Path(path)
+    text = doc.read_text()
+    if START not in text or END not in text:
+        raise ConfigError(f"{path} has no {START.strip()} … {END} markers")
+    head, rest = text.split(START, 1)
+    doc.write_text(head + START + markdown_table() + END + rest.split(END, 1)[1])
+
+
 if __name__ == "__main__":
-    print(markdown_table(), end="")
+    import sys
+
+    if sys.argv[1:2] == ["--write"] and len(sys.argv) == 3:
+        write_table(sys.argv[2])
+    else:
+        print(markdown_table(), end="")
