@@ -29,6 +29,7 @@ class SourceContext(Protocol):
 
 
 _ASSIGNMENT = re.compile(r"^\s*([A-Za-z_]\w*) = (.*)$")
+_UNPACKING = re.compile(r"^\s*((?:[\w\s,()]+ = )+)(.*)$")  # (a, b), c = ... and chained a, = b = ...
 _NAME = re.compile(r"[A-Za-z_]\w*")
 
 
@@ -77,13 +78,14 @@ class SourceBuilder:
         self.lines.append("    " + line)
 
     def function(self, signature: str) -> str:
-        """The function's source, without assignments nobody reads (e.g. Δ(x) when θ̂ = 0)."""
+        """The function's source, without assignments nobody reads (e.g. Δ(x) when θ̂ = 0, or f and g
+        of a filter without rows); a line unpacking a call is dropped when none of its targets is read."""
         used: set[str] = set()
         kept = []
         for line in reversed(self.lines):
-            assignment = _ASSIGNMENT.match(line)
-            if assignment and assignment.group(1) not in used:
-                continue
+            assignment = _ASSIGNMENT.match(line) or _UNPACKING.match(line)
+            if assignment and not used.intersection(_NAME.findall(assignment.group(1))):
+                continue  # no target is read later: drop the line (its right side has no side effect we need)
             used.update(_NAME.findall(assignment.group(2) if assignment else line))
             kept.append(line)
         return f"def {signature}:\n" + "\n".join(reversed(kept)) + "\n"
@@ -122,16 +124,17 @@ class SourceBuilder:
         return "math.nan" if math.isnan(value) else ("math.inf" if value > 0 else "-math.inf")
 
 
-def _owner(cls: type, name: str) -> type:
-    return next(k for k in cls.__mro__ if name in k.__dict__)
+def _owner(cls: type, name: str) -> type | None:
+    return next((k for k in cls.__mro__ if name in k.__dict__), None)
 
 
 def publishes(obj: Any, published: str, *restated: str) -> bool:
     """Whether ``obj``'s ``published`` method (an ``expression``, ``lie_rows``) may stand in for the
     ``restated`` methods it rewrites as source: it must be defined in the same class as each of
     them or in a subclass. A subclass that overrides ``value`` but inherits ``expression`` would
-    otherwise have its parent's formula compiled; such objects are called, not inlined.
+    otherwise have its parent's formula compiled; such objects are called, not inlined. An object
+    without a ``published`` method (e.g. a plain callable rate) publishes nothing.
     """
     cls = type(obj)
     owner = _owner(cls, published)
-    return all(issubclass(owner, _owner(cls, name)) for name in restated)
+    return owner is not None and all(issubclass(owner, _owner(cls, name)) for name in restated)

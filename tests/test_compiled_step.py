@@ -20,6 +20,7 @@ from wrappers.filter import SafetyFilter, find_filter
 from wrappers.plan import FilterPlan, QPOptions
 
 STG = "safe_envs/ShootTheGap-v0"
+SR = "safe_envs/StochasticRobot-v0"
 ONE_ROW = {"constraints": ["obstacle_1"], "relaxation": None, "clf": None, "nominal_theta": [-1.0, 1.0]}
 
 CASES = [
@@ -41,8 +42,17 @@ CASES = [
     (STG, {}, "robust-adaptive-cbf", {"relaxation": None, "alpha": "linear:3", "estimator_options": {"error_bound": "continuous"}}),
     (STG, {}, "lop", {"parameters": "estimate"}),
     (STG, {}, "lsm", {}),
+    # rows on derived functions: TAY's saturated barrier h_a, the stochastic barrier B = φ(h) with
+    # the S-CBF's Itô term (5.3), the RA-CBF's stateful rate −α(h(I_L)) reporting h (5.12)–(5.13)
+    (STG, {}, "tay", {}),
+    (STG, {}, "zha", {}),
+    (SR, {}, "s-cbf", {}),
+    (SR, {}, "s-cbf", {"barrier": "exponential:0.5"}),
+    (SR, {}, "ra-cbf", {}),
+    (SR, {}, "ra-cbf", {"levels": [0.75, 1.0]}),
 ]
-ADAPTIVE = CASES[-5:]
+ADAPTIVE = CASES[-11:-6]
+DERIVED = CASES[-6:]
 
 
 def _pair(env_id, env_kwargs, name, options):
@@ -101,7 +111,9 @@ def test_compiled_step_matches_general_path_on_random_states(case, rng):
 
 
 @pytest.mark.parametrize(
-    "case", CASES[:4] + CASES[9:10] + ADAPTIVE, ids=["blr", "blr-rank-deficient", "cbf", "one-row", "composite", "bla", "pro", "racbf", "lop", "lsm"]
+    "case",
+    CASES[:4] + CASES[9:10] + ADAPTIVE + DERIVED,
+    ids=["blr", "blr-rank-deficient", "cbf", "one-row", "composite", "bla", "pro", "racbf", "lop", "lsm", "tay", "zha", "s-cbf", "s-cbf-exp", "ra-cbf", "ra-cbf-levels"],
 )
 def test_compiled_step_matches_general_path_along_closed_loop_runs(case, rng):
     """Consecutive similar QPs (the persistent DAQP model's warm start) and, for the adaptive filters,
@@ -136,12 +148,24 @@ def test_non_finite_data_goes_to_the_general_path():
 
 
 def test_filters_without_a_compiled_form_stay_general():
-    env = gym.make(STG, disable_env_checker=True)
-    assert make_filter(env, "zha").compiled_step is None  # disturbance-observer rows have no LieRow form
+    consolidated = make_filter(gym.make("safe_envs/PotentialWell-v0", disable_env_checker=True), "c-cbf")
+    assert consolidated.compiled_step is None  # the consolidated CBF's rows have no LieRow form
     high_order = make_filter(gym.make(STG, disable_env_checker=True), "pro", high_order={"k0": 1.0, "k1": 2.0})
     assert high_order.compiled_step is None  # Remark 3.7 rows need ∂f/∂x and ∂²h/∂x²
     assert make_filter(gym.make(STG, disable_env_checker=True), "blr", solver="clarabel").compiled_step is None
     assert make_filter(gym.make("safe_envs/Intersection-v0", disable_env_checker=True), "cbf").compiled_step is None
+
+
+def test_rows_too_dense_for_float_code_keep_the_general_path():
+    """The warehouse's 45-state model and pair constraints publish no expressions: the rows would be
+    dense float code (thousands of products), slower than numpy; the filter keeps the general path."""
+    from wrappers.compiled_step import MAX_PRODUCTS
+
+    env = make_filter(gym.make("safe_envs/Warehouse-v0", disable_env_checker=True), "cbf")
+    assert env.compiled_step is None
+    qp = env.plan.qp
+    reason = CompiledFilterStep.build_or_reason(env.layout, env.conditions, qp.solver, dict(qp.solver_options), False)
+    assert isinstance(reason, str) and reason.startswith("dense rows") and int(reason.split()[2]) > MAX_PRODUCTS
 
 
 def test_compiled_source_is_kept_and_the_option_is_recorded():
@@ -294,3 +318,51 @@ def test_subclasses_that_override_the_math_are_not_inlined_with_their_parents_so
         _assert_same(compiled.filter(0.0, x, u_nom), general.filter(0.0, x, u_nom))
 
     assert SafetyFilter(gym.make(STG, disable_env_checker=True), FilterPlan("cbf", (Doubled(parameters=theta),))).compiled_step is None
+
+
+def test_the_filter_path_table_in_the_docs_is_current():
+    """docs/developing.md holds the output of ``python -m safe_envs.app.filter_paths``: regenerate it
+    there after giving a filter a compiled or batched form."""
+    from pathlib import Path
+
+    from safe_envs.app.filter_paths import END, START, markdown_table
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "developing.md").read_text()
+    documented = text[text.index(START) + len(START) : text.index(END)]
+    assert documented == markdown_table(), "regenerate: python -m safe_envs.app.filter_paths --write docs/developing.md"
+
+
+def test_the_filter_path_table_names_why_a_filter_stays_general():
+    from safe_envs.app.filter_paths import gym_paths
+
+    paths = {(p.env, p.filter): p for p in gym_paths()}
+    assert paths[("StochasticRobot-v0", "s-cbf")].path == "compiled" and paths[("StochasticRobot-v0", "s-cbf")].batched
+    assert paths[("ShootTheGap-v0", "tay")].path == "compiled"
+    assert paths[("ShootTheGap-v0", "zha")].path == "compiled"
+    c_cbf = paths[("PotentialWell-v0", "c-cbf")]
+    assert c_cbf.path == "general" and "ConsolidatedCBF" in c_cbf.reason
+    assert paths[("DoubleIntegratorLemniscate-v0", "e-cbf")].path == "general"
+
+
+def test_derived_barriers_have_exact_derivatives_and_float_forms(rng):
+    """TAY's saturated barrier h_a and the stochastic barrier B = φ(h): ∂/∂x against central
+    differences (batched array methods), and evaluate() equal to the array methods."""
+    from safe_envs.testing import constraint_derivative_errors
+    from wrappers.cbf.baselines import SaturatedBarrier
+    from wrappers.cbf.stochastic import StochasticBarrier
+
+    stg = gym.make(STG, disable_env_checker=True).unwrapped.safety_spec.constraint("obstacle_1")
+    disc = gym.make(SR, disable_env_checker=True).unwrapped.safety_spec.constraints[0]
+    functions = [SaturatedBarrier(stg, 1.3), StochasticBarrier(disc, "complement"), StochasticBarrier(disc, "exponential", 0.5)]
+    for _ in range(30):
+        x = rng.uniform(-2.0, 2.0, 2)
+        for fn in functions:
+            errors = constraint_derivative_errors(fn, 0.0, x, hessian=False)
+            assert errors["grad"] < 1e-6, (fn, x)
+            value, grad, dt = fn.evaluate(0.0, x.tolist())
+            # math.exp (floats) and np.exp (arrays) may differ in the last bit: equal to round-off
+            assert value == pytest.approx(float(fn.value(0.0, x)), rel=1e-14) and dt == 0.0
+            np.testing.assert_allclose(grad, fn.grad(0.0, x), rtol=1e-14, atol=0.0)
+    batch = rng.uniform(-2.0, 2.0, (5, 2))
+    for fn in functions:
+        assert fn.value(0.0, batch).shape == (5,) and fn.grad(0.0, batch).shape == (5, 2)

@@ -45,6 +45,13 @@ COMPILED_SOLVERS = ("auto", "closed-form", "daqp")
 
 _DAQP_OPTIMAL = 1
 
+MAX_PRODUCTS = 2000
+"""Largest number of float products a generated step may hold. Rows over a model and constraints that
+publish no expressions are dense (every ∂h/∂xᵢ·g_ij written out): for the warehouse's 45 states,
+6 inputs and 27 rows that is 7777 products, and CPython's float arithmetic is then slower than the
+general path's numpy matmuls (benchmarks/filter_step.py measured the compiled step at 13× the general
+path there). Above this count the filter keeps the general path."""
+
 
 class CompiledFilterStep:
     """``step(t, x, u_nominal) -> (u, info["safety"]) | None`` for one QP layout (module docstring)."""
@@ -75,23 +82,43 @@ class CompiledFilterStep:
     ) -> "CompiledFilterStep | None":
         """The compiled step of ``conditions`` on ``layout``, or None when a condition, treatment or the
         solver has no compiled form."""
+        compiled = cls.build_or_reason(layout, conditions, solver, solver_options, record_timing)
+        return None if isinstance(compiled, str) else compiled
+
+    @classmethod
+    def build_or_reason(
+        cls, layout: "QPLayout", conditions: "tuple[Condition, ...]", solver: str, solver_options: dict | None, record_timing: bool
+    ) -> "CompiledFilterStep | str":
+        """:meth:`build`, or why the filter keeps the general path."""
+        rows = cls.compilable_rows(layout, conditions, solver)
+        if isinstance(rows, str):
+            return rows
+        compiled = cls(layout, rows, solver, solver_options, record_timing)
+        products = compiled.source.count(" * ")
+        if products > MAX_PRODUCTS:
+            return f"dense rows: {products} float products > {MAX_PRODUCTS} (numpy is faster)"
+        return compiled
+
+    @staticmethod
+    def compilable_rows(layout: "QPLayout", conditions: "tuple[Condition, ...]", solver: str) -> list[tuple[int, LieRow]] | str:
+        """The (offset, LieRow) pairs to compile, or why the filter keeps the general path."""
         if solver not in COMPILED_SOLVERS:
-            return None
+            return f"solver {solver!r} (compiled: {', '.join(COMPILED_SOLVERS)})"
         rows = []
         for cond, offset in zip(conditions, layout.offsets):
             lie = cond.lie_rows() if publishes(cond, "lie_rows", "rows") else None
             if lie is None:
-                return None
+                return f"{type(cond).__name__} has no LieRow form"
             rows.extend((offset, row) for row in lie)
         for _, row in rows:
             params = row.parameters
             if params is not None and (
                 not publishes(params, "expression", "term", "terms") or params.expression(["c"], True, SourceBuilder()) is None
             ):
-                return None
+                return f"parameter treatment {type(params).__name__} has no expression"
         if solver == "closed-form" and len(rows) > 1:
-            return None  # the general path raises ClosedFormNotApplicable, as it should
-        return cls(layout, rows, solver, solver_options, record_timing)
+            return "closed-form solver on several rows"  # the general path raises ClosedFormNotApplicable, as it should
+        return rows
 
     # ------------------------------------------------------------------ code generation
     def _generate(self, src: SourceBuilder, layout: "QPLayout", rows: list[tuple[int, LieRow]], closed_form: bool) -> str:
@@ -133,6 +160,10 @@ class CompiledFilterStep:
             if row.parameters is not None:
                 cs = [src.let(f"c{r}_{k}", linear_combination(grad, col)) for k, col in enumerate(D_columns)]
                 drift.append(row.parameters.expression(cs, row.sign > 0, src))
+            if row.term is not None:
+                inline = row.term.expression(xs, grad, src) if publishes(row.term, "expression", "__call__") else None
+                # an inlined term joins the row's sum as written (its own association), a call as one value
+                drift.append(inline or src.let(f"e{r}", f"{src.bind(f'term_{r}', row.term)}(t, x, [{', '.join(grad)}])"))
             if row.kappa is not None:
                 inline = row.kappa.expression(v, src) if publishes(row.kappa, "expression", "__call__") else None
                 drift.append(inline or f"{src.bind(f'kappa_{r}', row.kappa)}({v})")
@@ -145,6 +176,9 @@ class CompiledFilterStep:
                 coefficients[offset + index] = v if coefficient is None else c(coefficient)
             entries.append(coefficients)
             b_terms.append(src.let(f"b{r}", negate(p) if row.sign > 0 else p))
+            if row.reported is not None:
+                inline = row.reported.expression(v, src) if publishes(row.reported, "expression", "__call__") else None
+                v = src.let(f"r{r}", inline or f"{src.bind(f'reported_{r}', row.reported)}({v})")
             values.append(v)
 
         x_u = [un[j] for j in free] + [c(v.target) for ex in layout.extras for v in ex]

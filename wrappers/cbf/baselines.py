@@ -23,8 +23,10 @@ from typing import Sequence
 
 import numpy as np
 
+from safe_envs.constraints import ScalarFunction
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, StepContext, relaxation_gains
+from safe_envs.expressions import SourceContext, publishes
+from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext, relaxation_gains
 from wrappers.cbf.uncertainty import ParameterTreatment
 
 
@@ -34,6 +36,57 @@ def _bind(spec, names):
     if not constraints:
         raise ConfigError("the condition needs at least one constraint")
     return constraints
+
+
+class SaturatedBarrier(ScalarFunction):
+    """TAY's saturated barrier h_a = α_a² − (h − α_a)² for h < α_a, else α_a² (docs/sources.md §3.6), as a
+    function of (t, x) with ∂h_a/∂x = 2(α_a − h)·∂h/∂x (or 0) and ∂h_a/∂t = 2(α_a − h)·∂h/∂t (or 0).
+
+    The float forms (:meth:`evaluate`, :meth:`expression`) perform the operations of
+    :meth:`AdaptiveBarrierCBF.rows` in the same order, so the compiled step reproduces its rows.
+    """
+
+    def __init__(self, constraint, alpha_a: float) -> None:
+        self.constraint, self.alpha_a = constraint, float(alpha_a)
+        self.name, self.time_varying = constraint.name, constraint.time_varying
+
+    def _saturate(self, h: float) -> tuple[float, float]:
+        """(h_a, ∂h_a/∂h) at one value of h."""
+        a = self.alpha_a
+        return (a * a - (h - a) ** 2, 2.0 * (a - h)) if h < a else (a * a, 0.0)
+
+    def _saturate_array(self, t, x) -> tuple[np.ndarray, np.ndarray]:
+        a = self.alpha_a
+        h = np.asarray(self.constraint.value(t, x), dtype=float)
+        below = h < a
+        return np.where(below, a * a - (h - a) ** 2, a * a), np.where(below, 2.0 * (a - h), 0.0)
+
+    def value(self, t, x):
+        return self._saturate_array(t, x)[0]
+
+    def grad(self, t, x):
+        return self._saturate_array(t, x)[1][..., None] * self.constraint.grad(t, x)
+
+    def time_derivative(self, t, x):
+        if not self.time_varying:
+            return super().time_derivative(t, x)
+        return self._saturate_array(t, x)[1] * self.constraint.time_derivative(t, x)
+
+    def evaluate(self, t: float, x: list[float]) -> tuple[float, list[float], float]:
+        h, grad, dt = self.constraint.evaluate(t, x)
+        value, slope = self._saturate(h)
+        return value, [slope * gi for gi in grad], (slope * dt if self.time_varying else 0.0)
+
+    def expression(self, x: list[str], code: SourceContext) -> tuple[str, list[str], str] | None:
+        inner = self.constraint.expression(x, code) if publishes(self.constraint, "expression", "value", "grad", "time_derivative") else None
+        if inner is None:
+            return None
+        a = code.constant(self.alpha_a)
+        h = code.once(("saturated-h", id(self)), inner[0])
+        value = code.once(("saturated-value", id(self)), f"({a} * {a} - ({h} - {a}) ** 2 if {h} < {a} else {a} * {a})")
+        slope = code.once(("saturated-slope", id(self)), f"(2.0 * ({a} - {h}) if {h} < {a} else 0.0)")
+        scaled = [e if e == "0.0" else f"{slope} * ({e})" for e in inner[1]]
+        return value, scaled, (f"{slope} * ({inner[2]})" if self.time_varying and inner[2] != "0.0" else "0.0")
 
 
 class AdaptiveBarrierCBF(Condition):
@@ -74,6 +127,12 @@ class AdaptiveBarrierCBF(Condition):
             vals[i] = ha
         return ConditionRows(lg, np.zeros((k, 0)), b, tuple(f"{self.name}:{c.name}" for c in self._constraints), vals)
 
+    def lie_rows(self):
+        """The rows above as LieRows on :class:`SaturatedBarrier` (no class-K term)."""
+        return tuple(
+            LieRow(SaturatedBarrier(c, self.alpha_a), 1.0, self.parameters, None, (), f"{self.name}:{c.name}") for c in self._constraints
+        )
+
 
 class DisturbanceRobustCBF(Condition):
     """ZHA's relaxed robust barrier rows with d̂ and γ(t) (module docstring)."""
@@ -103,6 +162,50 @@ class DisturbanceRobustCBF(Condition):
             drift[i] = grad @ ctx.f + dt_term + grad @ est.d_hat - np.linalg.norm(grad) * gam
             lg[i] = grad @ ctx.g
         return ConditionRows(lg, np.diag(h), -drift, tuple(f"{self.name}:{c.name}" for c in self._constraints), h)
+
+    def lie_rows(self):
+        """The relaxed rows above as LieRows: z coefficient h (δ_i·h), the d̂ and γ terms as the row's term."""
+        term = DisturbanceTerm(self.estimator, -1.0)
+        return tuple(LieRow(c, 1.0, None, None, ((i, None),), f"{self.name}:{c.name}", term=term) for i, c in enumerate(self._constraints))
+
+
+class DisturbanceTerm:
+    """E(t, x, ∂φ/∂x) = ∂φ/∂x·d̂ + s·‖∂φ/∂x‖γ(t, x) of ZHA's rows (module docstring), with the same
+    numpy operations as their :meth:`rows`; s = −1 for the barrier rows, ±1 (``clf_sign``) for the CLF."""
+
+    def __init__(self, estimator, sign: float) -> None:
+        self.estimator, self.sign = estimator, float(sign)
+
+    def __call__(self, t: float, x: np.ndarray, grad: list[float]) -> float:
+        est, g = self.estimator, np.array(grad)
+        return float(g @ est.d_hat + self.sign * np.linalg.norm(g) * est.disturbance_bound(t, x))
+
+    def expression(self, x: list[str], grad: list[str], code: SourceContext) -> str:
+        """The term as source: d̂ and γ(t, x) read once per step for all rows; written without outer
+        parentheses so that the row's sum associates as in :meth:`DisturbanceRobustCBF.rows`
+        ((drift + ∂φ/∂x·d̂) ∓ ‖∂φ/∂x‖γ)."""
+        est = self.estimator
+        gamma = code.once(("zha-bound", id(est)), f"{code.bind('disturbance_bound', est.disturbance_bound)}(t, x)")
+        d_hat = code.once(("zha-d-hat", id(est)), f"{code.bind('zha_estimator', est)}.d_hat.tolist()")
+        nonzero = [(i, g) for i, g in enumerate(grad) if g != "0.0"]
+        dot = " + ".join(f"{g} * {d_hat}[{i}]" for i, g in nonzero) or "0.0"
+        norm = f"math.sqrt({' + '.join(f'{g} * {g}' for _, g in nonzero) or '0.0'})"
+        return f"({dot}) + {code.constant(self.sign)} * {norm} * {gamma}"
+
+
+class ZhaRate:
+    """κ(V) = c(V₊^{1−1/μ} + V₊^{1+1/μ}) of ZHA's FxT-CLF row (module docstring), V₊ = max(V, 0)."""
+
+    def __init__(self, c: float, mu: float) -> None:
+        self.c, self.mu = float(c), float(mu)
+
+    def __call__(self, V: float) -> float:
+        Vp = max(V, 0.0)
+        return self.c * (Vp ** (1.0 - 1.0 / self.mu) + Vp ** (1.0 + 1.0 / self.mu))
+
+    def expression(self, V: str, code: SourceContext) -> str:
+        c, mu, Vp = code.constant, self.mu, f"max({V}, 0.0)"
+        return f"{c(self.c)} * ({Vp} ** {c(1.0 - 1.0 / mu)} + {Vp} ** {c(1.0 + 1.0 / mu)})"
 
 
 class DisturbanceRobustCLF(Condition):
@@ -137,9 +240,13 @@ class DisturbanceRobustCLF(Condition):
         gam = est.disturbance_bound(ctx.t, ctx.x)
         dt_term = V_fn.time_derivative(ctx.t, ctx.x) if V_fn.time_varying else 0.0
         drift = grad @ ctx.f + dt_term + grad @ est.d_hat + self.sign * np.linalg.norm(grad) * gam
-        Vp = max(V, 0.0)
-        rate = self.c * (Vp ** (1.0 - 1.0 / self.mu) + Vp ** (1.0 + 1.0 / self.mu))
+        rate = ZhaRate(self.c, self.mu)(V)
         return ConditionRows(-(grad @ ctx.g)[None, :], np.ones((1, 1)), np.array([drift + rate]), (f"{self.name}:{V_fn.name}",), np.array([V]))
+
+    def lie_rows(self):
+        """The row above as a Lyapunov-sign LieRow with δ₀ (coefficient 1), the d̂ and γ terms as its term."""
+        term = DisturbanceTerm(self.estimator, self.sign)
+        return (LieRow(self._V, -1.0, None, ZhaRate(self.c, self.mu), ((0, 1.0),), f"{self.name}:{self._V.name}", term=term),)
 
 
 class SoftenedInputBounds(Condition):
