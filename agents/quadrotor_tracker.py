@@ -86,7 +86,7 @@ class QuadrotorTracker(Policy):
         return self.att_end + (self.att_start - self.att_end) * math.exp(-self.att_decay * (t - self.att_switch))
 
     def act(self, x, t):
-        x = [float(v) for v in x]
+        x = x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]
         ref = self.env.reference
         if self._t_switch is None and ref.switched(x):
             self._t_switch = float(t)
@@ -103,7 +103,7 @@ class QuadrotorTracker(Policy):
         acc = [a_ref[i] + 2.0 * z * wn * (v_ref[i] - vel[i]) + wn * wn * (p_ref[i] - x[i]) for i in range(3)]
         if self.feedforward and self.estimator is not None:
             cd = self.estimator.theta_hat
-            d = self.model.drag_floats(x, self.model.wind)
+            d = self.model.drag_floats(x, self.model.wind_floats)
             body = (d[0] * cd[0], d[1] * cd[1], d[2] * cd[2])
             for i in range(3):
                 acc[i] -= R[i][0] * body[0] + R[i][1] * body[1] + R[i][2] * body[2]

@@ -13,7 +13,8 @@ from safe_envs.dynamics.quadrotor import QuadrotorModel, rotation_matrix, rotati
 from safe_envs.errors import ConfigError
 from safe_envs.testing import numerical_jacobian, relative_error
 from wrappers import make_filter
-from wrappers.estimators.state_predictor import FrozenEstimate, StatePredictorEstimator, robust_fixed_time_bound
+from wrappers.estimators.robust_fixed_time import robust_fxts_bounds
+from wrappers.estimators.state_predictor import FrozenEstimate, StatePredictorEstimator
 
 ENV_ID = "safe_envs/QuadrotorLemniscate-v0"
 
@@ -261,14 +262,26 @@ def test_high_order_filters_keep_both_constraints_over_random_starts_and_inputs(
 
 
 def test_theorem_4_1_quantities():
-    b = robust_fixed_time_bound(a=5.0, b=5.0, mu=5.0, k_v=0.19 * math.sqrt(2 * 63.16), upsilon=0.1, lam_max=63.16, sigma_min=0.19)
+    """Theorem 4.1 (4.17)–(4.21) through the one implementation (robust_fixed_time.py), as the SP
+    estimator asks for it (k_V with λ_min(Γ), radius of D from λ_max(Γ))."""
     e = 0.4
     kv = 0.19 * math.sqrt(2 * 63.16)
-    assert b.Y == pytest.approx(2 * kv**2 * 5 / (5 * kv ** (1 + e) + 2**e * 5 * kv ** (1 - e)))
-    assert b.global_region and b.T > 0 and b.radius == pytest.approx(math.sqrt(2 * 63.16))
-    assert b.gamma_required == pytest.approx(2 * (0.1 / 0.19) ** 2)
-    large = robust_fixed_time_bound(5.0, 5.0, 5.0, kv, upsilon=10 * b.Y, lam_max=63.16, sigma_min=0.19)
-    assert not large.global_region and large.T == pytest.approx(5.0 * 0.5 / (0.5 * math.sqrt(large.alpha1 * large.alpha2)))
+    b = robust_fxts_bounds(5.0, 5.0, 5.0, 0.19, 63.16, 0.1, gamma_min=63.16)
+    assert b.critical_perturbation == pytest.approx(2 * kv**2 * 5 / (5 * kv ** (1 + e) + 2**e * 5 * kv ** (1 - e)))
+    assert b.global_attraction and b.settling_time > 0 and b.radius == pytest.approx(math.sqrt(2 * 63.16))
+    assert b.gamma_min_required == pytest.approx(2 * (0.1 / 0.19) ** 2)
+    large = robust_fxts_bounds(5.0, 5.0, 5.0, 0.19, 63.16, 10 * b.critical_perturbation)
+    assert not large.global_attraction
+    assert large.settling_time == pytest.approx(5.0 * 0.5 / (0.5 * math.sqrt(large.alpha1 * large.alpha2)))
+    # k_V uses λ_min when given: a smaller λ_min gives a smaller Y
+    assert robust_fxts_bounds(5.0, 5.0, 5.0, 0.19, 63.16, 0.1, gamma_min=30.0).critical_perturbation < b.critical_perturbation
+    with pytest.raises(ConfigError):
+        robust_fxts_bounds(5.0, 5.0, 5.0, 0.19, 63.16, 0.1, gamma_min=70.0)
+    env = _env(horizon=0.01)
+    est = StatePredictorEstimator(env.unwrapped.safety_spec)
+    env.reset(seed=0)
+    est.reset(0.0, env.unwrapped.state)
+    assert est.robust_bound(0.1) == robust_fxts_bounds(5.0, 5.0, 5.0, 0.19, est.gamma_diag.max(), 0.1, gamma_min=est.gamma_diag.min())
 
 
 @pytest.mark.parametrize("options", [{}, {"adaptation": "none"}])

@@ -19,7 +19,8 @@ v_r = Rᵀv_w − v_q (the thesis's "R v_w" with its R the inertial-to-body map,
 
 g(χ) is constant: F enters ẇ with −1/M and the torques enter ω̇ with 1/J. All array methods are
 batched over a leading axis; the single-state path runs on floats (the plant is stepped 150 000
-times per run).
+times per run), and f and Δ_a at one state are kept in a one-entry memo: per step the plant, the
+compiled filter step, the estimator and the tracker all evaluate them at the same state.
 """
 
 from __future__ import annotations
@@ -83,14 +84,28 @@ class QuadrotorModel(ControlAffineModel):
         self.gravity = float(gravity)
         self.k_delta = float(k_delta)
         self.wind = np.asarray(wind, dtype=float)
+        #: v_w as a tuple of floats (the float path's argument)
+        self.wind_floats = tuple(self.wind.tolist())
         self._g = np.zeros((12, 4))
         self._g[5, 0] = -1.0 / self.mass
         self._g[9, 1], self._g[10, 2], self._g[11, 3] = 1.0 / self.jx, 1.0 / self.jy, 1.0 / self.jz
+        self._g_rows = tuple(tuple(row) for row in self._g.tolist())
+        self._drift_memo: tuple[tuple, list[float]] = ((), [])
+        self._drag_memo: tuple[tuple, tuple, list[float]] = ((), (), [])
 
     # ----------------------------------------------------------------------------- floats
     def drift_floats(self, x) -> list[float]:
-        """f(χ) at one state, on Python floats."""
-        _, _, _, u, v, w, phi, th, psi, p, q, r = (float(s) for s in x)
+        """f(χ) at one state (an array or a list of 12 floats), on Python floats (a new list)."""
+        xs = x.tolist() if isinstance(x, np.ndarray) else x
+        key = tuple(xs)
+        if key == self._drift_memo[0]:
+            return list(self._drift_memo[1])
+        out = self._drift([float(s) for s in xs])
+        self._drift_memo = (key, out)
+        return list(out)
+
+    def _drift(self, xs: list[float]) -> list[float]:
+        _, _, _, u, v, w, phi, th, psi, p, q, r = xs
         sf, cf, st, ct, sp, cp = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi), math.cos(psi)
         g = self.gravity
         tt = st / ct
@@ -111,7 +126,8 @@ class QuadrotorModel(ControlAffineModel):
 
     def relative_wind_floats(self, x, wind) -> list[float]:
         """v_r = Rᵀv_w − v_q at one state for an inertial wind ``wind`` (3 floats)."""
-        _, _, _, u, v, w, phi, th, psi = (float(s) for s in x[:9])
+        xs = x.tolist() if isinstance(x, np.ndarray) else x
+        u, v, w, phi, th, psi = (float(s) for s in xs[3:9])
         sf, cf, st, ct, sp, cp = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi), math.cos(psi)
         a, b, c = (float(s) for s in wind)
         return [
@@ -121,10 +137,17 @@ class QuadrotorModel(ControlAffineModel):
         ]
 
     def drag_floats(self, x, wind) -> list[float]:
-        """Diagonal of Δ_a(χ) = K_Δ‖v_r‖/M·diag(v_r) at one state for inertial wind ``wind``."""
-        vr = self.relative_wind_floats(x, wind)
+        """Diagonal of Δ_a(χ) = K_Δ‖v_r‖/M·diag(v_r) at one state for inertial wind ``wind`` (a new list)."""
+        xs = x.tolist() if isinstance(x, np.ndarray) else x
+        key, wkey = tuple(xs), tuple(wind)
+        memo = self._drag_memo
+        if key == memo[0] and wkey == memo[1]:
+            return list(memo[2])
+        vr = self.relative_wind_floats(xs, wkey)
         k = self.k_delta * math.sqrt(vr[0] * vr[0] + vr[1] * vr[1] + vr[2] * vr[2]) / self.mass
-        return [k * vr[0], k * vr[1], k * vr[2]]
+        out = [k * vr[0], k * vr[1], k * vr[2]]
+        self._drag_memo = (key, wkey, out)
+        return list(out)
 
     # ----------------------------------------------------------------------------- arrays
     def f(self, x):
@@ -200,36 +223,61 @@ class QuadrotorModel(ControlAffineModel):
         return J
 
     def _jacobian_floats(self, x: list[float]) -> list[list[float]]:
-        """∂f/∂χ at one state on floats: the same entries as the array path (the HO rows call it every step)."""
-        _, _, _, u, v, w, phi, th, psi, p, q, r = x
-        sf, cf, st, ct, sp, cp = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi), math.cos(psi)
-        J = [[0.0] * 12 for _ in range(12)]
-        R = (
-            (ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp),
-            (ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp),
-            (st, -sf * ct, -cf * ct),
-        )
-        d_phi = ((0.0, cf * st * cp + sf * sp, -sf * st * cp + cf * sp), (0.0, cf * st * sp - sf * cp, -sf * st * sp - cf * cp), (0.0, -cf * ct, sf * ct))
-        d_th = ((-st * cp, sf * ct * cp, cf * ct * cp), (-st * sp, sf * ct * sp, cf * ct * sp), (ct, sf * st, cf * st))
-        d_psi = ((-ct * sp, -sf * st * sp - cf * cp, -cf * st * sp + sf * cp), (ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp), (0.0, 0.0, 0.0))
-        for i in range(3):
-            J[i][3], J[i][4], J[i][5] = R[i]
-            for k, dR in enumerate((d_phi, d_th, d_psi)):
-                J[i][6 + k] = dR[i][0] * u + dR[i][1] * v + dR[i][2] * w
-        J[3][4], J[3][5], J[4][3], J[4][5], J[5][3], J[5][4] = r, -q, -r, p, q, -p
-        J[3][10], J[3][11], J[4][9], J[4][11], J[5][9], J[5][10] = -w, v, w, -u, -v, u
-        g = self.gravity
-        J[3][7] = -g * ct
-        J[4][6], J[4][7] = g * ct * cf, -g * st * sf
-        J[5][6], J[5][7] = -g * ct * sf, -g * st * cf
-        tt, sec2 = st / ct, 1.0 / (ct * ct)
-        J[6][6], J[6][7] = cf * tt * q - sf * tt * r, (sf * q + cf * r) * sec2
-        J[6][9], J[6][10], J[6][11] = 1.0, sf * tt, cf * tt
-        J[7][6], J[7][10], J[7][11] = -sf * q - cf * r, cf, -sf
-        J[8][6], J[8][7] = (cf * q - sf * r) / ct, (sf * q + cf * r) * st * sec2
-        J[8][10], J[8][11] = sf / ct, cf / ct
-        a, b, c = (self.jy - self.jz) / self.jx, (self.jz - self.jx) / self.jy, (self.jx - self.jy) / self.jz
-        J[9][10], J[9][11], J[10][9], J[10][11], J[11][9], J[11][10] = a * r, a * q, b * r, b * p, c * q, c * p
+        """∂f/∂χ at one state on floats: the same entries as the array path."""
+        return self.drift_jacobian_rows_floats(x, range(12))
+
+    def drift_jacobian_rows_floats(self, x, rows) -> list[list[float]]:
+        """The rows ``rows`` of ∂f/∂χ (3.61) at one state, on floats, each a list of 12.
+
+        The Remark 3.7 rows need ∂(L_f h)/∂χ = (∂²h/∂χ²)f + (∂f/∂χ)ᵀ∂h/∂χ, i.e. only the rows of ∂f/∂χ
+        where ∂h/∂χ is nonzero (z for the altitude barrier, φ and θ for the tilt barrier); the rows
+        come in the groups of (3.61) (position, velocity, Euler angles, rates), built on demand."""
+        xs = x.tolist() if isinstance(x, np.ndarray) else x
+        _, _, _, u, v, w, phi, th, psi, p, q, r = (float(s) for s in xs)
+        sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
+        groups: dict[int, list[list[float]]] = {}
+        out = []
+        for i in rows:
+            k = i // 3
+            if k not in groups:
+                groups[k] = self._jacobian_group(k, u, v, w, sf, cf, st, ct, psi, p, q, r)
+            out.append(groups[k][i % 3])
+        return out
+
+    def _jacobian_group(self, k: int, u, v, w, sf, cf, st, ct, psi, p, q, r) -> list[list[float]]:
+        """Rows 3k … 3k + 2 of ∂f/∂χ (k = 0 position, 1 velocity, 2 Euler angles, 3 rates)."""
+        J = [[0.0] * 12 for _ in range(3)]
+        if k == 0:  # ṗ = R v_q: ∂/∂v_q = R, ∂/∂(φ, θ, ψ) = (∂R/∂·) v_q
+            sp, cp = math.sin(psi), math.cos(psi)
+            R = (
+                (ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp),
+                (ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp),
+                (st, -sf * ct, -cf * ct),
+            )
+            d_phi = ((0.0, cf * st * cp + sf * sp, -sf * st * cp + cf * sp), (0.0, cf * st * sp - sf * cp, -sf * st * sp - cf * cp), (0.0, -cf * ct, sf * ct))
+            d_th = ((-st * cp, sf * ct * cp, cf * ct * cp), (-st * sp, sf * ct * sp, cf * ct * sp), (ct, sf * st, cf * st))
+            d_psi = ((-ct * sp, -sf * st * sp - cf * cp, -cf * st * sp + sf * cp), (ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp), (0.0, 0.0, 0.0))
+            for i in range(3):
+                J[i][3], J[i][4], J[i][5] = R[i]
+                for m, dR in enumerate((d_phi, d_th, d_psi)):
+                    J[i][6 + m] = dR[i][0] * u + dR[i][1] * v + dR[i][2] * w
+        elif k == 1:  # v̇_q = v_q × ω + gravity: ∂/∂v_q = −[ω]×, ∂/∂ω = [v_q]×
+            g = self.gravity
+            J[0][4], J[0][5], J[1][3], J[1][5], J[2][3], J[2][4] = r, -q, -r, p, q, -p
+            J[0][10], J[0][11], J[1][9], J[1][11], J[2][9], J[2][10] = -w, v, w, -u, -v, u
+            J[0][7] = -g * ct
+            J[1][6], J[1][7] = g * ct * cf, -g * st * sf
+            J[2][6], J[2][7] = -g * ct * sf, -g * st * cf
+        elif k == 2:  # Euler-angle rates T(φ, θ)ω
+            tt, sec2 = st / ct, 1.0 / (ct * ct)
+            J[0][6], J[0][7] = cf * tt * q - sf * tt * r, (sf * q + cf * r) * sec2
+            J[0][9], J[0][10], J[0][11] = 1.0, sf * tt, cf * tt
+            J[1][6], J[1][10], J[1][11] = -sf * q - cf * r, cf, -sf
+            J[2][6], J[2][7] = (cf * q - sf * r) / ct, (sf * q + cf * r) * st * sec2
+            J[2][10], J[2][11] = sf / ct, cf / ct
+        else:  # gyroscopic terms of ω̇
+            a, b, c = (self.jy - self.jz) / self.jx, (self.jz - self.jx) / self.jy, (self.jx - self.jy) / self.jz
+            J[0][10], J[0][11], J[1][9], J[1][11], J[2][9], J[2][10] = a * r, a * q, b * r, b * p, c * q, c * p
         return J
 
     def relative_wind(self, x, wind=None) -> np.ndarray:
@@ -252,7 +300,7 @@ class QuadrotorModel(ControlAffineModel):
         x = np.asarray(x, dtype=float)
         if x.ndim == 1:
             out = np.zeros((12, 3))
-            d = self.drag_floats(x, self.wind)
+            d = self.drag_floats(x, self.wind_floats)
             out[3, 0], out[4, 1], out[5, 2] = d
             return out
         return self.drag_regressor(x)
@@ -260,9 +308,9 @@ class QuadrotorModel(ControlAffineModel):
     def evaluate(self, x):
         """(f, g) at one state as lists of floats: the compiled filter step and the estimators call
         this (one call on floats; the model publishes no source expressions)."""
-        return self.drift_floats(x), self._g.tolist()
+        return self.drift_floats(x), self._g_rows
 
     def evaluate_regressor(self, x):
         out = [[0.0, 0.0, 0.0] for _ in range(12)]
-        out[3][0], out[4][1], out[5][2] = self.drag_floats(x, self.wind)
+        out[3][0], out[4][1], out[5][2] = self.drag_floats(x, self.wind_floats)
         return out

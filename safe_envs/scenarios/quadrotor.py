@@ -71,6 +71,14 @@ class AltitudeBand(Constraint):
         out[..., self.index, self.index] = -self.power * (self.power - 1) * s ** (self.power - 2) / self.half_width**2
         return out
 
+    def sparse_derivatives_floats(self, x) -> tuple[float, list[tuple[int, float]], list[tuple[int, int, float]]]:
+        """(h, the nonzero entries (i, ∂h/∂χ_i), the nonzero entries (i, j, ∂²h/∂χ_i∂χ_j)) of (3.63) at one
+        state on floats: h = 1 − s^n, ∂h/∂z = −n s^{n−1}/p_z, ∂²h/∂z² = −n(n−1)s^{n−2}/p_z², s = (z − c_z)/p_z."""
+        n, pz = self.power, self.half_width
+        s = (float(x[self.index]) - self.center) / pz
+        i = self.index
+        return 1.0 - s**n, [(i, -n * s ** (n - 1) / pz)], [(i, i, -n * (n - 1) * s ** (n - 2) / (pz * pz))]
+
     def expression(self, x: list[str], code: SourceContext):
         c, pz = code.constant(self.center), code.constant(self.half_width)
         s = f"(({x[self.index]} - {c}) / {pz})"
@@ -110,6 +118,18 @@ class TiltLimit(Constraint):
         out[..., self.j, self.j] = -np.cos(a) * np.cos(b)
         out[..., self.i, self.j] = out[..., self.j, self.i] = np.sin(a) * np.sin(b)
         return out
+
+    def sparse_derivatives_floats(self, x) -> tuple[float, list[tuple[int, float]], list[tuple[int, int, float]]]:
+        """(h, nonzero ∂h/∂χ entries, nonzero ∂²h/∂χ² entries) of (3.64) at one state on floats:
+        ∂h/∂φ = −sφcθ, ∂h/∂θ = −cφsθ, ∂²h/∂φ² = ∂²h/∂θ² = −cφcθ, ∂²h/∂φ∂θ = sφsθ."""
+        a, b = float(x[self.i]), float(x[self.j])
+        sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
+        i, j = self.i, self.j
+        return (
+            ca * cb - self.cos_alpha,
+            [(i, -sa * cb), (j, -ca * sb)],
+            [(i, i, -ca * cb), (j, j, -ca * cb), (i, j, sa * sb), (j, i, sa * sb)],
+        )
 
     def expression(self, x: list[str], code: SourceContext):
         a, b = x[self.i], x[self.j]

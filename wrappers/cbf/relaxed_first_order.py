@@ -21,7 +21,7 @@ import numpy as np
 
 from safe_envs.errors import ConfigError
 from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext
-from wrappers.cbf.robust_adaptive import ErrorBoxParameters
+from wrappers.cbf.robust_adaptive import ErrorBoxParameters, continuous_error_bound
 from wrappers.cbf.uncertainty import ParameterTreatment
 from wrappers.estimators.fixed_time import AssumptionError
 
@@ -46,7 +46,6 @@ class RelaxedFirstOrderCBF(Condition):
         self.constraint_names = constraint_names
         self.delta_min, self.weight = float(delta_min), float(weight)
         self.parameters = parameters if parameters is not None else ErrorBoxParameters(estimator)
-        self._shift_memo: tuple[float, tuple[float, float]] | None = None
 
     def bind(self, spec) -> None:
         if not spec.model.has_regressor:
@@ -60,28 +59,24 @@ class RelaxedFirstOrderCBF(Condition):
         return tuple(DecisionVariable(f"delta:{c.name}", lower=self.delta_min, upper=np.inf, weight=self.weight) for c in self._constraints)
 
     def _shift(self, t: float) -> tuple[float, float]:
-        """(½ηᵀΓ⁻¹η, ηᵀΓ⁻¹η̇) (3.10), (3.55); computed once per time t (every row asks for it)."""
-        if self._shift_memo is not None and self._shift_memo[0] == t:
-            return self._shift_memo[1]
+        """(½ηᵀΓ⁻¹η, ηᵀΓ⁻¹η̇) (3.10), (3.55)."""
         est = self.estimator
-        if hasattr(est, "error_bound_model"):  # η(t)·1 of Corollary 3.2: a scalar bound
-            bound, trace = est.error_bound_model(), float(np.sum(1.0 / np.diag(est.gamma)))
+        bound = continuous_error_bound(est)
+        if bound is not None:  # η(t)·1 of Corollary 3.2: a scalar bound
+            trace = float(np.sum(1.0 / np.diag(est.gamma)))
             eta = bound.eta(t)
-            value = (0.5 * trace * eta * eta, trace * eta * bound.eta_rate(t))
-        else:
-            ginv = 1.0 / np.diag(est.gamma)
-            eta, eta_dot = est.error_bound(t), est.error_bound_rate(t)
-            value = (0.5 * float(np.sum(ginv * eta * eta)), float(np.sum(ginv * eta * eta_dot)))
-        self._shift_memo = (t, value)
-        return value
+            return 0.5 * trace * eta * eta, trace * eta * bound.eta_rate(t)
+        ginv = 1.0 / np.diag(est.gamma)
+        eta, eta_dot = est.error_bound(t), est.error_bound_rate(t)
+        return 0.5 * float(np.sum(ginv * eta * eta)), float(np.sum(ginv * eta * eta_dot))
 
     def lie_rows(self):
+        shift = self._shift  # one bound method for all rows: the compiled step calls it once per step
         return tuple(
-            LieRow(c, 1.0, self.parameters, None, ((i, None),), f"{self.name}:{c.name}", self._shift) for i, c in enumerate(self._constraints)
+            LieRow(c, 1.0, self.parameters, None, ((i, None),), f"{self.name}:{c.name}", shift) for i, c in enumerate(self._constraints)
         )
 
     def reset(self, t, x):
-        self._shift_memo = None
         shrink, _ = self._shift(t)
         for c in self._constraints:
             h = float(c.value(t, x))

@@ -25,7 +25,15 @@ and the row is ḧ_r + k₁ḣ_r + k₀h_r ≥ 0 with ∂(L_f h)/∂x·Δθ* rep
 It needs ∂f/∂x and ∂²h/∂x². Why it keeps h_r ≥ 0: write s² + k₁s + k₀ = (s + λ₁)(s + λ₂) with real
 roots λ₁ ≥ λ₂ > 0 (k₁² ≥ 4k₀; complex roots let h_r oscillate through zero, so they are refused) and
 ψ = ḣ_r + λ₁h_r. The row is ψ̇ + λ₂ψ ≥ 0, so ψ(0) ≥ 0 gives ψ ≥ 0, i.e. ḣ_r ≥ −λ₁h_r, and h_r(0) ≥ 0
-gives h_r ≥ 0. Both premises, h_r(x₀) ≥ 0 and ψ(x₀) ≥ 0, are checked at reset.
+gives h_r ≥ 0. Both premises, h_r(x₀) ≥ 0 and ψ(x₀) ≥ 0, are checked at reset. A Remark 3.7 row
+reports ψ as its diagnostic value (the function it keeps ≥ 0).
+
+Compiled form: ψ̇ + λ₂ψ ≥ 0 is the first-order row of φ = L_f h + λ₁h shifted by s(t)
+(:mod:`wrappers.cbf.second_order`), which :meth:`RobustAdaptiveCBF.lie_rows` states for constraints
+that publish their derivatives on floats (``sparse_derivatives_floats``, e.g. the quadrotor's
+altitude and tilt barriers) on a model with ``drift_jacobian_rows_floats``; for those the premise
+∂h/∂x·g = ∂h/∂x·Δ = 0 is structural and checked at reset. Other relative-degree-2 constraints take
+the general path, which checks it every step.
 """
 
 from __future__ import annotations
@@ -37,6 +45,7 @@ import numpy as np
 from safe_envs.errors import ConfigError
 from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext, relaxation_gains
 from wrappers.cbf.class_k import ClassK, Linear
+from wrappers.cbf.second_order import DriftDerivative
 from wrappers.cbf.uncertainty import ParameterTreatment, box_extremum
 from wrappers.estimators.fixed_time import AssumptionError
 
@@ -44,6 +53,16 @@ from wrappers.estimators.fixed_time import AssumptionError
 def project_onto_box(theta: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     """P_Θ of (3.53) for a box Θ: the Euclidean projection, i.e. componentwise clipping."""
     return np.minimum(np.maximum(theta, lower), upper)
+
+
+def continuous_error_bound(estimator):
+    """The estimator's :class:`~wrappers.estimators.fixed_time.FixedTimeErrorBound` when its error bound
+    is that scalar η(t)·1 of Corollaries 3.1/3.2 (then float arithmetic suffices), else None."""
+    if not hasattr(estimator, "error_bound_model"):
+        return None
+    if getattr(estimator, "error_bound_kind", "continuous") != "continuous":
+        return None
+    return estimator.error_bound_model()
 
 
 def _estimator_box(estimator) -> tuple[np.ndarray, np.ndarray]:
@@ -89,8 +108,13 @@ class ErrorBoxParameters(ParameterTreatment):
         return box_extremum(c, [f"{box}[0][{i}]" for i in k], [f"{box}[1][{i}]" for i in k], lower)
 
     def _interval_floats(self, t: float) -> tuple[list[float], list[float]]:
-        a, b = self.interval(t)
-        return a.tolist(), b.tolist()
+        """:meth:`interval` on floats (the compiled step calls it every step): the same arithmetic."""
+        est = self.estimator
+        lo, hi = est.lower.tolist(), est.upper.tolist()
+        theta, eta = est.theta_hat.tolist(), est.error_bound(t).tolist()
+        a = [min(max(th - e, l), u) for th, e, l, u in zip(theta, eta, lo, hi)]
+        b = [min(max(th + e, l), u) for th, e, l, u in zip(theta, eta, lo, hi)]
+        return a, b
 
     def __repr__(self) -> str:
         return f"ErrorBoxParameters({self.estimator.name})"
@@ -160,8 +184,9 @@ class RobustAdaptiveCBF(Condition):
                     f"high_order needs real roots of s² + k1·s + k0 (k1² ≥ 4·k0), got k1={self.k1}, k0={self.k0}: "
                     "with complex roots ḧ_r + k1ḣ_r + k0h_r ≥ 0 lets h_r oscillate below zero"
                 )
-            #: the larger root λ₁ of s² + k₁s + k₀; the row keeps ψ = ḣ_r + λ₁h_r ≥ 0 (module docstring)
-            self.lambda1 = 0.5 * (self.k1 + np.sqrt(disc))
+            #: the roots λ₁ ≥ λ₂ of s² + k₁s + k₀; the row keeps ψ = ḣ_r + λ₁h_r ≥ 0 (module docstring)
+            self.lambda1 = 0.5 * (self.k1 + float(np.sqrt(disc)))
+            self.lambda2 = 0.5 * (self.k1 - float(np.sqrt(disc)))
         self.high_order = high_order is not None
         self.parameters = parameters if parameters is not None else ErrorBoxParameters(estimator)
 
@@ -193,6 +218,12 @@ class RobustAdaptiveCBF(Condition):
     def _shrink(self, t: float) -> tuple[float, float, float]:
         """½ηᵀΓ⁻¹η, its rate ηᵀΓ⁻¹η̇ (3.55) and (for high_order) its second derivative."""
         est = self.estimator
+        bound = continuous_error_bound(est)
+        if bound is not None:  # η(t)·1: Tr(Γ⁻¹) times scalars, on floats
+            trace = float(np.sum(1.0 / np.diag(est.gamma)))
+            eta, eta_dot = bound.eta(t), bound.eta_rate(t)
+            accel = trace * (eta_dot * eta_dot + eta * bound.eta_accel(t)) if self.high_order else 0.0
+            return 0.5 * trace * eta * eta, trace * eta * eta_dot, accel
         ginv = 1.0 / np.diag(est.gamma)
         eta, eta_dot = est.error_bound(t), est.error_bound_rate(t)
         shrink = 0.5 * float(np.sum(ginv * eta * eta))
@@ -205,14 +236,29 @@ class RobustAdaptiveCBF(Condition):
         shrink, rate, _ = self._shrink(t)
         return shrink, rate
 
+    def _second_order_shift(self, t: float) -> tuple[float, float]:
+        """(s, ṡ) of the compiled Remark 3.7 row: s = ηᵀΓ⁻¹η̇ + ½λ₁ηᵀΓ⁻¹η, so that φ − s = ψ
+        (:mod:`wrappers.cbf.second_order`)."""
+        shrink, rate, accel = self._shrink(t)
+        return rate + self.lambda1 * shrink, accel + self.lambda1 * rate
+
+    def _compiles_second_order(self, c) -> bool:
+        return hasattr(c, "sparse_derivatives_floats") and hasattr(self._spec.model, "drift_jacobian_rows_floats")
+
     def lie_rows(self):
-        if self.high_order:  # Remark 3.7 rows need ∂f/∂x and ∂²h/∂x²: the general path
-            return None
-        shift, kappa = self._shift, (None if self.relaxed else self.alpha)
-        return tuple(
-            LieRow(c, 1.0, self.parameters, kappa, ((i, None),) if self.relaxed else (), f"{self.name}:{c.name}", shift)
-            for i, c in enumerate(self._constraints)
-        )
+        kappa = None if self.relaxed else self.alpha
+        shift, shift2 = self._shift, self._second_order_shift
+        rows = []
+        for i, c in enumerate(self._constraints):
+            label = f"{self.name}:{c.name}"
+            if c.relative_degree == 2:
+                if not self._compiles_second_order(c):  # the general path (module docstring)
+                    return None
+                phi = DriftDerivative(c, self._spec.model, self.lambda1)
+                rows.append(LieRow(phi, 1.0, self.parameters, Linear(self.lambda2), (), label, shift2))
+            else:
+                rows.append(LieRow(c, 1.0, self.parameters, kappa, ((i, None),) if self.relaxed else (), label, shift))
+        return tuple(rows)
 
     def reset(self, t, x):
         shrink, shrink_rate, _ = self._shrink(t)
@@ -247,7 +293,7 @@ class RobustAdaptiveCBF(Condition):
             h = float(c.value(ctx.t, ctx.x))
             h_r[i] = h - shrink
             if c.relative_degree == 2:
-                drift[i], lg[i] = self._second_order_terms(ctx, c, grad, Delta, h_r[i], shrink_rate, shrink_accel)
+                drift[i], lg[i], h_r[i] = self._second_order_terms(ctx, c, grad, Delta, h_r[i], shrink_rate, shrink_accel)
                 continue
             dh = grad @ ctx.f + (c.time_derivative(ctx.t, ctx.x) if c.time_varying else 0.0)
             drift[i] = dh + self.parameters.term(ctx, grad @ Delta, lower=True) - shrink_rate
@@ -262,7 +308,8 @@ class RobustAdaptiveCBF(Condition):
         return ConditionRows(A_u=lg, A_z=np.zeros((k, 0)), b=b, labels=labels, values=h_r)
 
     def _second_order_terms(self, ctx, c, grad, Delta, h_r, shrink_rate, shrink_accel):
-        """Remark 3.7: drift and L_gL_f h of  ḧ_r + k₁ḣ_r + k₀h_r ≥ 0  (θ enters only at the second derivative)."""
+        """Remark 3.7: drift and L_gL_f h of  ḧ_r + k₁ḣ_r + k₀h_r ≥ 0  (θ enters only at the second
+        derivative), and the row's value ψ = ḣ_r + λ₁h_r."""
         self._check_second_order(c, grad, ctx.g, Delta)
         H = c.hessian(ctx.t, ctx.x)
         J = ctx.drift_jacobian()
@@ -271,7 +318,7 @@ class RobustAdaptiveCBF(Condition):
         lf2_h = float(d_lf_h @ ctx.f)
         nu2 = self.parameters.term(ctx, d_lf_h @ Delta, lower=True)
         drift = lf2_h + nu2 - shrink_accel + self.k1 * (lf_h - shrink_rate) + self.k0 * h_r
-        return drift, d_lf_h @ ctx.g
+        return drift, d_lf_h @ ctx.g, lf_h - shrink_rate + self.lambda1 * h_r
 
     @staticmethod
     def _check_second_order(c, grad, g, Delta) -> None:

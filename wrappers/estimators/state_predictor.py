@@ -7,7 +7,10 @@ its settling-time bounds (3.33) and Theorem 4.1 (4.16)–(4.21), and the frozen 
   k_Γ = 2 (= 63.16·I at χ₀ = 0, the λ_min(Γ) of §4.4.1), σ̲(M) ≥ 0.19 after T_w (§4.4.1) and the
   warm-up T_w = 0.1 s added to (3.33) (§3.4.2.2, Remark 3.5). It is
   :class:`~wrappers.estimators.fixed_time.RegressionFixedTimeEstimator` with scheme "predictor"
-  and these defaults, plus :meth:`StatePredictorEstimator.robust_bound` (Theorem 4.1).
+  and these defaults, with its update on floats, the error bound η(t) of Corollary 3.2 (3.48)
+  (``error_bound="continuous"``, the thesis's; ``"sampled"`` is the project's bound for the
+  Euler-stepped loop) and :meth:`StatePredictorEstimator.robust_bound` (Theorem 4.1, computed by
+  :func:`~wrappers.estimators.robust_fixed_time.robust_fxts_bounds`).
 * :class:`FrozenEstimate` — no adaptation (Ċ_d = 0, the thesis's "0-CW"): Ĉ_d stays at θ̂(0) and
   the error bound stays at its initial value (the width of Θ, ``error_bound="box"``) or at 0
   (``"none"``: a purely robust filter that treats the uncertainty only through its parameter
@@ -17,7 +20,6 @@ its settling-time bounds (3.33) and Theorem 4.1 (4.16)–(4.21), and the frozen 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -25,58 +27,8 @@ import numpy as np
 from safe_envs.errors import ConfigError
 from safe_envs.spec import SafetySpec
 from wrappers.cbf.base import Measurement
-from wrappers.estimators.fixed_time import AssumptionError, DiagonalGainEstimator, RegressionFixedTimeEstimator, smallest_nonzero_singular_value
-
-
-@dataclass(frozen=True)
-class RobustFixedTimeBound:
-    """Theorem 4.1 for law (3.35) under a disturbance δ of the regression (‖δ‖ ≤ Υ).
-
-    ``Y`` (4.21), the regime (``Upsilon < Y``: D₀ = ℝᵖ), the settling-time bound ``T`` (4.17) to the
-    neighbourhood D = {V ≤ 1}, V = ½θ̃_RᵀΓ⁻¹θ̃_R, i.e. ‖θ̃_R‖∞ ≤ ``radius`` = √(2λ_max(Γ)) inside D,
-    and the gain premise λ_min(Γ) ≥ 2(Υ/σ̲)² (``gamma_required``).
-    """
-
-    upsilon: float
-    Y: float
-    T: float
-    radius: float
-    gamma_required: float
-    alpha1: float
-    alpha2: float
-    alpha3: float
-
-    @property
-    def global_region(self) -> bool:
-        """Υ < Y: D₀ = ℝᵖ (4.16)."""
-        return self.upsilon < self.Y
-
-
-def robust_fixed_time_bound(a: float, b: float, mu: float, k_v: float, upsilon: float, lam_max: float, sigma_min: float, k: float = 0.5) -> RobustFixedTimeBound:
-    """Theorem 4.1's quantities (4.16)–(4.21) for gains a, b, μ, k_V (3.34) and disturbance bound Υ.
-
-        α₁ = 2^{−2/μ} a k_V^{2+2/μ}, α₂ = 2^{2/μ} b k_V^{2−2/μ},                   (4.18), (4.19)
-        α₃ = aΥk_V^{1+2/μ} + 2^{2/μ} bΥk_V^{1−2/μ},                               (4.20)
-        Y = 2k_V²√(ab)/(a k_V^{1+2/μ} + 2^{2/μ} b k_V^{1−2/μ})                    (4.21)
-        T ≤ μ/(α₁k₁)(π/2 − atan k₂)  (Υ < Y),   μk/((1 − k)√(α₁α₂))  (Υ ≥ Y)   (4.17)
-    with k₁, k₂ of (4.11)–(4.12) for c₁ = α₁, c₂ = α₂, c₃ = α₃; ``k`` ∈ (0, 1) is the free constant
-    of the Υ ≥ Y branch.
-    """
-    if not (a > 0 and b > 0 and mu > 2 and k_v > 0 and upsilon >= 0 and 0 < k < 1):
-        raise AssumptionError(f"Theorem 4.1 needs a, b, k_V > 0, μ > 2, Υ ≥ 0, 0 < k < 1; got {a}, {b}, {mu}, {k_v}, {upsilon}, {k}")
-    e = 2.0 / mu
-    a1 = 2.0 ** (-e) * a * k_v ** (2.0 + e)
-    a2 = 2.0**e * b * k_v ** (2.0 - e)
-    a3 = a * upsilon * k_v ** (1.0 + e) + 2.0**e * b * upsilon * k_v ** (1.0 - e)
-    Y = 2.0 * k_v**2 * math.sqrt(a * b) / (a * k_v ** (1.0 + e) + 2.0**e * b * k_v ** (1.0 - e))
-    if upsilon < Y:
-        disc = 4.0 * a1 * a2 - a3 * a3
-        k1 = math.sqrt(disc / (4.0 * a1 * a1))
-        k2 = (2.0 * a1 - a3) / math.sqrt(disc)
-        T = mu / (a1 * k1) * (math.pi / 2.0 - math.atan(k2))
-    else:
-        T = mu * k / ((1.0 - k) * math.sqrt(a1 * a2))
-    return RobustFixedTimeBound(upsilon, Y, T, math.sqrt(2.0 * lam_max), 2.0 * (upsilon / sigma_min) ** 2, a1, a2, a3)
+from wrappers.estimators.fixed_time import DiagonalGainEstimator, RegressionFixedTimeEstimator, smallest_nonzero_singular_value
+from wrappers.estimators.robust_fixed_time import RobustFxTSBounds, robust_fxts_bounds
 
 
 class StatePredictorEstimator(RegressionFixedTimeEstimator):
@@ -100,10 +52,11 @@ class StatePredictorEstimator(RegressionFixedTimeEstimator):
         project: bool = True,
         cap_error_bound: bool = True,
         warmup: float = 0.1,
+        error_bound: str = "continuous",
     ) -> None:
         if theta0 is None:
             theta0 = np.zeros(spec.model.param_dim) if spec.model.has_regressor else None
-        super().__init__(spec, "predictor", a, b, mu, sigma_min, k_e, gamma, k_gamma, theta0, project, cap_error_bound, warmup)
+        super().__init__(spec, "predictor", a, b, mu, sigma_min, k_e, gamma, k_gamma, theta0, project, cap_error_bound, warmup, error_bound)
         self.name = "sp"
 
     def reset(self, t, x):
@@ -111,6 +64,11 @@ class StatePredictorEstimator(RegressionFixedTimeEstimator):
         self._z = [float(v) for v in x]
         self._W = [[0.0] * self.p for _ in range(len(self._z))]
         self._gamma_list = self.gamma_diag.tolist()
+        self._lower, self._upper = self.lower.tolist(), self.upper.tolist()
+        if self.error_bound_kind != "sampled":
+            self._sampled = None  # only the sampled bound needs the per-step SVD of its recursion
+        #: the σ̲(M) premise is checked on [t₀ + T_w, T]; T (3.33) + T_w is fixed once Γ is
+        self._check_until = self.settling_time_bound
 
     @property
     def predicted_state(self) -> np.ndarray:
@@ -123,47 +81,66 @@ class StatePredictorEstimator(RegressionFixedTimeEstimator):
         return np.array(self._W)
 
     def update(self, m: Measurement) -> None:
-        """One Euler step of (3.26), (3.27) and (3.35) with M = W, v = e = χ − z, on floats
-        (the same arithmetic as the parent's array update; 150 000 steps per study run)."""
+        """One Euler step of (3.35), (3.27), (3.26) with M = W, v = e = χ − z, on floats, in the
+        order of the parent's array update (it runs 150 000 times per study run):
+
+            θ̂⁺ = P_Θ(θ̂ + Δt·(ΓWᵀe)·s),  s = a‖e‖^{2/μ} + b‖e‖^{−2/μ}                   (3.35)
+            W⁺ = W + Δt(−k_eW + Δ(χ))                                                   (3.27)
+            z⁺ = z + Δt(f + g u + Δ(χ)θ̂ + k_e e) + W⁺(θ̂⁺ − θ̂)                          (3.26)
+
+        (z is fed the increment θ̂ actually made, after the projection, so that e = Wθ̃ holds at
+        every sample when the plant is Euler-stepped: the premise of the sampled bound.)"""
         model = self.spec.model
         x = m.x.tolist()
         u = m.u.tolist()
         W, z, p, n = self._W, self._z, self.p, len(self._z)
-        if self.t0 + self.warmup <= m.t <= self.settling_time_bound and smallest_nonzero_singular_value(np.array(W)) < self.sigma_min:
+        if self.t0 + self.warmup <= m.t <= self._check_until and smallest_nonzero_singular_value(np.array(W)) < self.sigma_min:
             self._violate("sigma_min", m.t)
         e = [x[i] - z[i] for i in range(n)]
         ne = math.sqrt(sum(v * v for v in e))
-        rate = [0.0] * p
+        wte = [0.0] * p
+        s = 0.0
         if ne > 0.0:
             ex = 2.0 / self.mu
-            scale = self.a * ne**ex + self.b / ne**ex
+            s = self.a * ne**ex + self.b / ne**ex
             for i in range(n):
-                if e[i] != 0.0:
-                    Wi, ei = W[i], e[i]
+                ei = e[i]
+                if ei != 0.0:
+                    Wi = W[i]
                     for j in range(p):
-                        rate[j] += Wi[j] * ei
-            rate = [self._gamma_list[j] * scale * rate[j] for j in range(p)]
+                        wte[j] += Wi[j] * ei
+        gam, dt = self._gamma_list, m.dt
+        theta_dot = [gam[j] * wte[j] * s for j in range(p)]
+        before = self._theta.tolist()
+        unclipped = [before[j] + dt * theta_dot[j] for j in range(p)]
+        after = [min(max(unclipped[j], self._lower[j]), self._upper[j]) for j in range(p)] if self.project else unclipped
+        if self._sampled is not None:
+            self._sampled.advance(np.array(W), dt * s, np.array(e), projected=after != unclipped)
+        step = [after[j] - before[j] for j in range(p)]
         f, g = model.evaluate(x)
         D = model.evaluate_regressor(x)
-        theta = self._theta.tolist()
-        dt, ke, m_u = m.dt, self.k_e, len(u)
+        ke, m_u = self.k_e, len(u)
         for i in range(n):
-            zdot = f[i] + ke * e[i]
+            drift = f[i]
             gi = g[i]
             for k in range(m_u):
                 if gi[k] != 0.0:
-                    zdot += gi[k] * u[k]
+                    drift += gi[k] * u[k]
             Di, Wi = D[i], W[i]
+            corr = 0.0
             for j in range(p):
                 if Di[j] != 0.0 or Wi[j] != 0.0:
-                    zdot += Di[j] * theta[j] + Wi[j] * rate[j]
+                    drift += Di[j] * before[j]
                     Wi[j] += dt * (-ke * Wi[j] + Di[j])
-            z[i] += dt * zdot
-        self._advance(np.array(rate), dt)
+                    corr += Wi[j] * step[j]
+            z[i] = (z[i] + dt * (drift + ke * e[i])) + corr
+        self._theta = np.array(after)
 
-    def robust_bound(self, upsilon: float, k: float = 0.5) -> RobustFixedTimeBound:
-        """Theorem 4.1 at this estimator's gains for the disturbance bound Υ (time T excludes T_w)."""
-        return robust_fixed_time_bound(self.a, self.b, self.mu, self.k_v, upsilon, float(np.max(self.gamma_diag)), self.sigma_min, k)
+    def robust_bound(self, upsilon: float, k: float = 0.5) -> RobustFxTSBounds:
+        """Theorem 4.1 at this estimator's gains for the disturbance bound Υ (its time T excludes T_w);
+        k_V with λ_min(Γ), as :attr:`k_v`."""
+        gam = self.gamma_diag
+        return robust_fxts_bounds(self.a, self.b, self.mu, self.sigma_min, float(np.max(gam)), upsilon, k, gamma_min=float(np.min(gam)))
 
 
 ERROR_BOUNDS = ("box", "none")

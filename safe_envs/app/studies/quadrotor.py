@@ -141,14 +141,14 @@ def run_one(key: dict, runs: dict, env_overrides: dict, traj_dir: str, settle_to
         else:
             upsilon = float(sim["d"].max()) / est.k_e
             robust = est.robust_bound(upsilon)
-            bound = warm + robust.T
+            bound = warm + robust.settling_time
             V = 0.5 * np.sum((sim["theta"] - truth) ** 2 / est.gamma_diag, axis=1)
             inside = _settle_time(sim["t"], V, 1.0)
             result.update(
                 bound_kind="Thm 4.1 (4.17) + T_w",
                 upsilon=upsilon,
-                Y=robust.Y,
-                global_region=robust.global_region,
+                Y=robust.critical_perturbation,
+                global_region=robust.global_attraction,
                 gamma_required=2.0 * (upsilon / sigma_run) ** 2 if sigma_run else None,
                 neighbourhood_radius=robust.radius,
                 settled_before_bound=bool(inside is not None and inside <= bound),
