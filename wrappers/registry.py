@@ -44,7 +44,7 @@ for _name, _target, _description in (
 ):
     FILTERS.register(_name, f"wrappers.builders.{_target}", _description)
 FILTERS.register("sp-cbf", "wrappers.builders.quadrotor:plan_sp_cbf", "quadrotor controller (3.62) with the state-predictor FxT estimator (3.26)-(3.35) [structure: thesis | cascaded-hocbf; adaptation: sp | none = 0-CW]")
-FILTERS.register("robust-cbf", "wrappers.builders.quadrotor:plan_robust_cbf", "robust CBF (4.30) in high-order form: drag worst case over Θ, no adaptation")
+FILTERS.register("robust-cbf", "wrappers.builders.quadrotor:plan_robust_cbf", "robust CBF (4.30) in high-order form: drag worst case over Θ, gust bound C(χ) under gusts, no adaptation")
 
 #: estimator name → class; ``fixed`` are the arguments the name fixes, ``robust_adaptive`` whether
 #: ``robust-adaptive-cbf`` may use it (an estimate θ̂ with an error box), ``used_by`` its filters

@@ -75,6 +75,11 @@ class GustField:
         self.phases = rng.uniform(0.0, 2.0 * math.pi, size=n)
 
     @property
+    def component_bounds(self) -> np.ndarray:
+        """sup over (t, p) of |v_G,c| ≤ Σ_k |A√(2/N) a_k,c| per component c (|cos| ≤ 1; a sure bound)."""
+        return np.sum(np.abs(self.weights), axis=0)
+
+    @property
     def speed_bound(self) -> float:
         """sup over (t, p) of ‖v_G‖ ≤ Σ_k ‖A√(2/N) a_k‖ (the triangle inequality; a sure bound)."""
         return float(np.sum(np.linalg.norm(self.weights, axis=1)))

@@ -149,6 +149,21 @@ class QuadrotorModel(ControlAffineModel):
         self._drag_memo = (key, wkey, out)
         return list(out)
 
+    def gust_drag_bound_floats(self, x, gust_speed: float, drag_max) -> list[float]:
+        """Componentwise bound C(χ) on the gust part d_a of (4.54) for ‖v_G‖ ≤ ``gust_speed`` = G and
+        C_d ≤ ``drag_max`` (componentwise, C_d ≥ 0), at one state.
+
+        With b = v_r (the constant-wind relative velocity) and a = v_r* = b + δ, δ = Rᵀv_G, ‖δ‖ = ‖v_G‖ ≤ G:
+            d_a,i = (K_Δ/M)·C_d,i·(‖a‖a_i − ‖b‖b_i) = (K_Δ/M)·C_d,i·(‖a‖δ_i + (‖a‖ − ‖b‖)b_i),
+        and |δ_i| ≤ ‖δ‖, ‖a‖ ≤ ‖b‖ + G, |‖a‖ − ‖b‖| ≤ ‖δ‖ give
+            |d_a,i| ≤ (K_Δ/M)·C̄_d,i·G·(‖v_r‖ + G + |v_r,i|) =: C_i(χ),
+        a bound of the realized disturbance that the controller can evaluate (v_r uses the known v_w).
+        """
+        vr = self.relative_wind_floats(x, self.wind_floats)
+        nv = math.sqrt(vr[0] * vr[0] + vr[1] * vr[1] + vr[2] * vr[2])
+        G, k = float(gust_speed), self.k_delta / self.mass
+        return [k * float(drag_max[i]) * G * (nv + G + abs(vr[i])) for i in range(3)]
+
     # ----------------------------------------------------------------------------- arrays
     def f(self, x):
         x = np.asarray(x, dtype=float)

@@ -262,6 +262,25 @@ class QuadrotorLemniscateEnv(SafeControlEnv):
             return [0.0, 0.0, 0.0]
         return self.gust_field.velocity(t, np.asarray(x[0:3], dtype=float)).tolist()
 
+    def gust_speed_bound(self) -> float | None:
+        """A sure bound G ≥ ‖v_G(t, p)‖ for this episode's gust field: ‖(Σ_k |w_k,c|)_c‖ (the norm of
+        :attr:`GustField.component_bounds`); None for constant wind. What (4.28) assumes the robust
+        controller is told (‖d‖ ≤ C), not a value of the field."""
+        if self.gust_field is None:
+            return None
+        return float(np.linalg.norm(self.gust_field.component_bounds))
+
+    def gust_disturbance_bound(self, x) -> np.ndarray:
+        """Componentwise bound on the unmodelled disturbance [0; d_a; 0] of (4.54) at χ = ``x``
+        (:meth:`QuadrotorModel.gust_drag_bound_floats` with G = :meth:`gust_speed_bound` and C̄_d the
+        upper corner of Θ); zeros for constant wind."""
+        out = np.zeros(12)
+        G = self.gust_speed_bound()
+        if G is not None:
+            upper = self.safety_spec.parameter_bounds.upper
+            out[3:6] = self.safety_spec.model.gust_drag_bound_floats(x, G, upper)
+        return out
+
     def plant_derivative(self, x, u):
         """χ̇ of (3.61) with the true C_d, plus the gust disturbance d_a of (4.54) for wind="gusts"."""
         model = self.safety_spec.model

@@ -16,7 +16,11 @@
 
 ``robust-cbf`` — the robust CBF (4.30) without adaptation: the unknown drag Δ(χ)C_d is bounded by its
 worst case over Θ in HO rows (h has relative degree 2, so a first-order row (4.30) would not see u);
-no shrink. The gust part of d (4.54) is not bounded by this filter (docs/quadrotor.md §Controllers).
+no shrink. ``gust_bound`` bounds the gust part d_a of (4.54) componentwise by
+C(χ) (:meth:`~safe_envs.dynamics.quadrotor.QuadrotorModel.gust_drag_bound_floats`) and adds (4.30)'s
+−|∂(L_f h)/∂χ|·C to each row: ``"field"`` (default) with the episode's sure gust-speed bound G
+(:meth:`~safe_envs.scenarios.quadrotor.QuadrotorLemniscateEnv.gust_speed_bound`; nothing under
+constant wind), a number G [m/s], or ``"none"``.
 
 Both apply to any env with a parametric regressor Δ(x) and a box Θ; otherwise a ConfigError says why.
 """
@@ -24,6 +28,8 @@ Both apply to any env with a parametric regressor Δ(x) and a box Θ; otherwise 
 from __future__ import annotations
 
 from typing import Any
+
+import numpy as np
 
 from safe_envs.config import merge_config
 from safe_envs.errors import ConfigError
@@ -81,13 +87,43 @@ def plan_sp_cbf(env: Any, **options: Any) -> FilterPlan:
     return FilterPlan("sp-cbf", (cond,), estimators=(estimator,), qp=QPOptions.from_options(opts))
 
 
+def _gust_bound(env: Any, spec, option):
+    """x ↦ C(x) for ``robust-cbf.gust_bound`` (module docstring), or None when there is nothing to bound."""
+    base = env.unwrapped
+    if option == "none":
+        return None
+    if not hasattr(base, "gust_disturbance_bound"):
+        if option == "field":
+            return None  # an env without gusts: no unmodelled disturbance to bound
+        raise ConfigError(f"robust-cbf.gust_bound = {option!r} needs an env with a gust model; {type(base).__name__} has none")
+    if option == "field":
+        return None if base.config["wind"] != "gusts" else base.gust_disturbance_bound
+    if isinstance(option, bool) or not isinstance(option, (int, float)) or not option >= 0:
+        raise ConfigError(f"robust-cbf.gust_bound must be 'field', 'none' or a speed G ≥ 0 [m/s], got {option!r}")
+    model, upper, G = spec.model, spec.parameter_bounds.upper, float(option)
+
+    def bound(x):
+        out = np.zeros(model.state_dim)
+        out[3:6] = model.gust_drag_bound_floats(x, G, upper)
+        return out
+
+    return bound
+
+
 def plan_robust_cbf(env: Any, **options: Any) -> FilterPlan:
-    """Robust CBF (4.30) in HO form: worst case of the drag over Θ, no adaptation, no shrink."""
-    defaults = {**qp_option_defaults(), "high_order": dict(_HIGH_ORDER), "constraints": None}
+    """Robust CBF (4.30) in HO form: worst case of the drag over Θ and (``gust_bound``) of the gust
+    disturbance, no adaptation, no shrink."""
+    defaults = {**qp_option_defaults(), "high_order": dict(_HIGH_ORDER), "constraints": None, "gust_bound": "field"}
     opts = resolve_plan_options(env, "robust-cbf", defaults, options)
     spec = _spec_with_uncertainty(env, "robust-cbf")
     gains = merge_config(_HIGH_ORDER, opts["high_order"], where="robust-cbf.high_order")
     frozen = FrozenEstimate(spec, gamma=1.0, error_bound="none")
     bounds = spec.parameter_bounds
-    cond = RobustAdaptiveCBF(frozen, opts["constraints"], high_order=gains, parameters=WorstCaseParameters(bounds.lower, bounds.upper))
+    cond = RobustAdaptiveCBF(
+        frozen,
+        opts["constraints"],
+        high_order=gains,
+        parameters=WorstCaseParameters(bounds.lower, bounds.upper),
+        disturbance_bound=_gust_bound(env, spec, opts["gust_bound"]),
+    )
     return FilterPlan("robust-cbf", (cond,), estimators=(frozen,), qp=QPOptions.from_options(opts))

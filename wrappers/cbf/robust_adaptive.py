@@ -28,6 +28,12 @@ roots λ₁ ≥ λ₂ > 0 (k₁² ≥ 4k₀; complex roots let h_r oscillate thr
 gives h_r ≥ 0. Both premises, h_r(x₀) ≥ 0 and ψ(x₀) ≥ 0, are checked at reset. A Remark 3.7 row
 reports ψ as its diagnostic value (the function it keeps ≥ 0).
 
+Unmodelled disturbance (``disturbance_bound``, robust CBF (4.30)): for ẋ = … + d(t, x) with a known
+componentwise bound |d_j| ≤ C_j(x), each row adds the worst case of L_d: −Σ_j|∂h/∂x_j|·C_j (b_c of
+(4.30), with a state-dependent C — its proof needs |L_d h| ≤ b_c only pointwise), and a Remark 3.7
+row −Σ_j|∂(L_f h)/∂x_j|·C_j (d must not enter ḣ: ∂h/∂x_j·C_j = 0, checked). These rows take the
+general path.
+
 Compiled form: ψ̇ + λ₂ψ ≥ 0 is the first-order row of φ = L_f h + λ₁h shifted by s(t)
 (:mod:`wrappers.cbf.second_order`), which :meth:`RobustAdaptiveCBF.lie_rows` states for constraints
 that publish their derivatives on floats (``sparse_derivatives_floats``, e.g. the quadrotor's
@@ -146,6 +152,7 @@ class RobustAdaptiveCBF(Condition):
     ``estimator`` provides ``theta_hat``, ``gamma`` (diagonal Γ), ``error_bound(t)``,
     ``error_bound_rate(t)`` (and ``error_bound_accel(t)`` for ``high_order``) and its box
     ``lower``/``upper``. ``parameters`` defaults to :class:`ErrorBoxParameters` (3.53).
+    ``disturbance_bound`` (x ↦ C(x)) adds the robust term of (4.30) for an unmodelled disturbance.
 
     At every reset the premise x₀ ∈ S_r (h(x₀) ≥ ½η(0)ᵀΓ⁻¹η(0), (3.9)) is checked and an
     :class:`~wrappers.estimators.fixed_time.AssumptionError` raised if it fails.
@@ -161,8 +168,11 @@ class RobustAdaptiveCBF(Condition):
         relaxation: dict | None = None,
         high_order: dict | None = None,
         parameters: ParameterTreatment | None = None,
+        disturbance_bound=None,
     ) -> None:
         self.estimator = estimator
+        #: x ↦ C(x) ≥ 0 (n,), |d_j| ≤ C_j for an unmodelled disturbance d (module docstring), or None
+        self.disturbance_bound = disturbance_bound
         self.constraint_names = constraint_names
         self.alpha = alpha if alpha is not None else Linear(1.0)
         if relaxation is not None:
@@ -207,6 +217,10 @@ class RobustAdaptiveCBF(Condition):
             if c.relative_degree > 2:
                 raise ConfigError(f"constraint {c.name!r} has relative degree {c.relative_degree} > 2, which this condition does not treat")
         self._spec = spec
+        #: ∂(L_f h)/∂x on floats (DriftDerivative with λ = 0) for the constraints that publish their derivatives
+        self._lf_floats = {
+            c.name: DriftDerivative(c, spec.model, 0.0) for c in self._constraints if c.relative_degree == 2 and self._compiles_second_order(c)
+        }
 
     def extra_variables(self):
         if not self.relaxed:
@@ -246,6 +260,8 @@ class RobustAdaptiveCBF(Condition):
         return hasattr(c, "sparse_derivatives_floats") and hasattr(self._spec.model, "drift_jacobian_rows_floats")
 
     def lie_rows(self):
+        if self.disturbance_bound is not None:  # its |∂h/∂x|·C term has no LieRow form: the general path
+            return None
         kappa = None if self.relaxed else self.alpha
         shift, shift2 = self._shift, self._second_order_shift
         rows = []
@@ -284,6 +300,7 @@ class RobustAdaptiveCBF(Condition):
     def rows(self, ctx: StepContext) -> ConditionRows:
         shrink, shrink_rate, shrink_accel = self._shrink(ctx.t)
         Delta = ctx.regressor
+        bound_d = None if self.disturbance_bound is None else np.asarray(self.disturbance_bound(ctx.x), dtype=float)
         k = len(self._constraints)
         h_r = np.empty(k)
         drift = np.empty(k)
@@ -293,10 +310,12 @@ class RobustAdaptiveCBF(Condition):
             h = float(c.value(ctx.t, ctx.x))
             h_r[i] = h - shrink
             if c.relative_degree == 2:
-                drift[i], lg[i], h_r[i] = self._second_order_terms(ctx, c, grad, Delta, h_r[i], shrink_rate, shrink_accel)
+                drift[i], lg[i], h_r[i] = self._second_order_terms(ctx, c, grad, Delta, h_r[i], shrink_rate, shrink_accel, bound_d)
                 continue
             dh = grad @ ctx.f + (c.time_derivative(ctx.t, ctx.x) if c.time_varying else 0.0)
             drift[i] = dh + self.parameters.term(ctx, grad @ Delta, lower=True) - shrink_rate
+            if bound_d is not None:
+                drift[i] -= float(np.abs(grad) @ bound_d)  # b_c of (4.30)
             lg[i] = grad @ ctx.g
         labels = tuple(f"{self.name}:{c.name}" for c in self._constraints)
         second = np.array([c.relative_degree == 2 for c in self._constraints])
@@ -307,17 +326,22 @@ class RobustAdaptiveCBF(Condition):
         b = -(drift + np.where(second, 0.0, self.alpha(h_r)))
         return ConditionRows(A_u=lg, A_z=np.zeros((k, 0)), b=b, labels=labels, values=h_r)
 
-    def _second_order_terms(self, ctx, c, grad, Delta, h_r, shrink_rate, shrink_accel):
+    def _second_order_terms(self, ctx, c, grad, Delta, h_r, shrink_rate, shrink_accel, bound_d=None):
         """Remark 3.7: drift and L_gL_f h of  ḧ_r + k₁ḣ_r + k₀h_r ≥ 0  (θ enters only at the second
         derivative), and the row's value ψ = ḣ_r + λ₁h_r."""
         self._check_second_order(c, grad, ctx.g, Delta)
-        H = c.hessian(ctx.t, ctx.x)
-        J = ctx.drift_jacobian()
         lf_h = float(grad @ ctx.f)
-        d_lf_h = ctx.f @ H + grad @ J  # ∂(L_f h)/∂x
+        if c.name in self._lf_floats:  # closed forms on floats (module docstring, compiled form)
+            d_lf_h = np.array(self._lf_floats[c.name].evaluate(ctx.t, ctx.x.tolist())[1])
+        else:
+            d_lf_h = ctx.f @ c.hessian(ctx.t, ctx.x) + grad @ ctx.drift_jacobian()  # ∂(L_f h)/∂x
         lf2_h = float(d_lf_h @ ctx.f)
         nu2 = self.parameters.term(ctx, d_lf_h @ Delta, lower=True)
         drift = lf2_h + nu2 - shrink_accel + self.k1 * (lf_h - shrink_rate) + self.k0 * h_r
+        if bound_d is not None:
+            if float(np.abs(grad) @ bound_d) > 0.0:
+                raise AssumptionError(f"the disturbance bound of {c.name!r} enters ḣ (∂h/∂x_j·C_j ≠ 0), which the Remark 3.7 row treats as known")
+            drift -= float(np.abs(d_lf_h) @ bound_d)  # (4.30)'s b_c at the second derivative
         return drift, d_lf_h @ ctx.g, lf_h - shrink_rate + self.lambda1 * h_r
 
     @staticmethod
