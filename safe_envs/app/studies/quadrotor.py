@@ -44,7 +44,7 @@ def _make(run_cfg: dict, env_overrides: dict):
 
 def simulate(env, agent, seed: int, sigma_every: int = 100) -> dict:
     """The closed loop; per step (index 0 = initial): t, χ, u, h₁, h₂, Ĉ_d, η, tracking error,
-    the gust disturbance ‖d‖ and (every ``sigma_every`` steps) σ̲(W) of the SP estimator."""
+    the gust disturbance ‖d‖ (gust runs only) and (every ``sigma_every`` steps) σ̲(W) of the SP estimator."""
     from wrappers.estimators.fixed_time import smallest_nonzero_singular_value
     from wrappers.filter import find_filter
 
@@ -54,7 +54,8 @@ def simulate(env, agent, seed: int, sigma_every: int = 100) -> dict:
     _, info = env.reset(seed=seed)
     agent.reset()
     model = base.safety_spec.model
-    rec = {k: [] for k in ("t", "x", "u", "h1", "h2", "theta", "eta", "err", "tracking", "d", "sigma_t", "sigma", "status")}
+    gusts = base.config["wind"] == "gusts"
+    rec = {k: [] for k in ("t", "x", "u", "h1", "h2", "theta", "eta", "err", "tracking", "d", "d_ratio", "sigma_t", "sigma", "status")}
 
     def log(info, u):
         rec["t"].append(base.t)
@@ -78,9 +79,13 @@ def simulate(env, agent, seed: int, sigma_every: int = 100) -> dict:
         u = info["safety"]["u_safe"]
         rec["u"].append(u)
         rec["status"].append(info["safety"]["status"])
-        # the gust disturbance d = χ̇_true − (f + g u + Δ C_d*) on the velocity rows (scoring only)
-        known = model.f(x) + model.g(x) @ u + model.regressor(x) @ base.drag_true
-        rec["d"].append(float(np.linalg.norm(base.state_derivative - known)))
+        # the gust disturbance d = χ̇_true − (f + g u + Δ C_d*) (scoring only; identically 0 for constant wind)
+        if gusts:
+            known = model.f(x) + model.g(x) @ u + model.regressor(x) @ base.drag_true
+            d = base.state_derivative - known
+            rec["d"].append(float(np.linalg.norm(d)))
+            # against the a-priori bound C(χ) of robust-cbf's gust_bound (docs/quadrotor.md §Gusts)
+            rec["d_ratio"].append(float(np.max(np.abs(d[3:6]) / base.gust_disturbance_bound(x)[3:6])))
         if est is not None and hasattr(est, "regressor_filter") and k % sigma_every == 0:
             rec["sigma_t"].append(base.t)
             rec["sigma"].append(smallest_nonzero_singular_value(est.regressor_filter))
@@ -123,6 +128,8 @@ def run_one(key: dict, runs: dict, env_overrides: dict, traj_dir: str, settle_to
         "infeasible_steps": int(sum(s != "optimal" for s in sim["status"])),
         "adaptive": bool(est is not None and hasattr(est, "settling_time_bound")),
     }
+    if len(sim["d_ratio"]):
+        result["gust_bound_ratio"] = float(sim["d_ratio"].max())  # max_t,i |d_a,i|/C_i(χ) ≤ 1
     truth = base.drag_true
     bound = None
     if result["adaptive"]:
