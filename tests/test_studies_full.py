@@ -20,6 +20,7 @@ pytestmark = pytest.mark.slow
         ("stochastic-robot", {"cbf", "theoretical_rho", "measured_rho", "measured_rho_ci95", "alpha", "beta", "gamma", "eta"}),
         ("potential-well", {"variant", "gamma", "theta", "min_h1", "min_h2", "feasible", "tracking_rms", "max_b"}),
         ("reach-avoid", {"label", "filter", "reached_goal", "min_h1", "min_h8", "feasible_steps", "first_infeasible_t"}),
+        ("quadrotor", {"label", "controller", "wind", "min_h1", "min_h2", "rms_tracking_error", "feasible", "infeasible_steps", "safe"}),
     ],
 )
 def test_full_study(study, keys, tmp_path):

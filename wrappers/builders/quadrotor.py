@@ -10,7 +10,11 @@
   rows on the shrunk h_r (Remark 3.7, :class:`~wrappers.cbf.robust_adaptive.RobustAdaptiveCBF`
   with ``high_order`` = {k1, k0}); the code solved a thrust QP for h₁ and then a torque QP for
   h₂. Here both rows sit in one QP: h₁'s row involves only F and h₂'s only τ, so with the
-  separable cost ½‖u − u_nom‖² the one QP is the cascade (minus the code's extra |τ| ≤ 0.17F rows).
+  separable cost ½‖u − u_nom‖² the one QP is the cascade. ``code`` adds the code's details
+  (:mod:`wrappers.cbf.code_cascade`, docs/sources.md §4.2), each off by default:
+  ``thrust_multiplier`` (the altitude row's k₁ = 1, k₀ = 1e3 with a multiplier a ∈ [1, 1e6], cost
+  1e3·a²), ``attitude_k1_schedule`` (K1 = 2 decaying to 1 after t = 1 s at rate 10) and
+  ``torque_thrust_ratio`` (|τφ|, |τθ| ≤ r·F; the code's r = 0.17).
 * ``adaptation="sp"`` (default) or ``"none"`` — the thesis's 0-CW: Ĉ_d ≡ 0 and η ≡ width of Θ
   (:class:`~wrappers.estimators.state_predictor.FrozenEstimate`), the same rows otherwise.
 
@@ -34,6 +38,7 @@ import numpy as np
 from safe_envs.config import merge_config
 from safe_envs.errors import ConfigError
 from wrappers.builders.adaptive import make_estimator
+from wrappers.cbf.code_cascade import CodeCascadeCBF, TorqueThrustCone
 from wrappers.cbf.relaxed_first_order import RelaxedFirstOrderCBF
 from wrappers.cbf.robust_adaptive import ErrorBoxParameters, RobustAdaptiveCBF
 from wrappers.cbf.uncertainty import WorstCaseParameters
@@ -45,6 +50,12 @@ ADAPTATIONS = ("sp", "none")
 _RELAXATION = {"delta_min": 1.0, "weight": 10.0}
 #: the author's attitude HO gains (K1 = α1 + α0 = 2, K0 = α1α0 = 1): a double root at 1 (docs/quadrotor.md §Controllers)
 _HIGH_ORDER = {"k1": 2.0, "k0": 1.0}
+#: the code's details of the cascade, all off (docs/sources.md §4.2)
+_CODE = {"thrust_multiplier": False, "attitude_k1_schedule": False, "torque_thrust_ratio": None}
+#: the code's thrust row: K1 = 1, K0 = 1e3 on a·h_r, a ∈ [1, 1e6], cost 1e3·a² = ½·2e3·a²
+_CODE_MULTIPLIER = {"k1": 1.0, "k0": 1e3, "lower": 1.0, "upper": 1e6, "weight": 2e3}
+#: the code's attitude K1: 2 until t = 1 s, then decaying towards 1 at rate 10
+_CODE_SCHEDULE = {"k1_end": 1.0, "start": 1.0, "rate": 10.0}
 
 
 def _spec_with_uncertainty(env: Any, name: str):
@@ -59,7 +70,8 @@ def _spec_with_uncertainty(env: Any, name: str):
 
 def plan_sp_cbf(env: Any, **options: Any) -> FilterPlan:
     """(3.62) with the SP estimator (module docstring); options ``structure``, ``adaptation``,
-    ``estimator_options``, ``relaxation``, ``high_order``, ``constraints`` and the QP options."""
+    ``estimator_options``, ``relaxation``, ``high_order``, ``code`` (cascaded-hocbf only),
+    ``constraints`` and the QP options."""
     defaults = {
         **qp_option_defaults(),
         "structure": "thesis",
@@ -67,6 +79,7 @@ def plan_sp_cbf(env: Any, **options: Any) -> FilterPlan:
         "estimator_options": {},
         "relaxation": dict(_RELAXATION),
         "high_order": dict(_HIGH_ORDER),
+        "code": dict(_CODE),
         "constraints": None,
     }
     opts = resolve_plan_options(env, "sp-cbf", defaults, options)
@@ -78,13 +91,40 @@ def plan_sp_cbf(env: Any, **options: Any) -> FilterPlan:
     estimator_name = "sp" if opts["adaptation"] == "sp" else "frozen"
     estimator = make_estimator(estimator_name, spec, opts["estimator_options"], "sp-cbf.estimator_options")
     treatment = ErrorBoxParameters(estimator)
+    code = merge_config(_CODE, opts["code"], where="sp-cbf.code")
     if opts["structure"] == "thesis":
+        if code != _CODE:
+            raise ConfigError("sp-cbf.code (the author's cascade details) applies to structure: cascaded-hocbf only")
         relax = merge_config(_RELAXATION, opts["relaxation"], where="sp-cbf.relaxation")
-        cond = RelaxedFirstOrderCBF(estimator, opts["constraints"], relax["delta_min"], relax["weight"], treatment)
+        conditions = (RelaxedFirstOrderCBF(estimator, opts["constraints"], relax["delta_min"], relax["weight"], treatment),)
     else:
-        gains = merge_config(_HIGH_ORDER, opts["high_order"], where="sp-cbf.high_order")
+        conditions = _cascade_conditions(estimator, opts, code, treatment)
+    return FilterPlan("sp-cbf", conditions, estimators=(estimator,), qp=QPOptions.from_options(opts))
+
+
+def _cascade_conditions(estimator, opts: dict, code: dict, treatment) -> tuple:
+    """The Remark 3.7 rows of ``structure: cascaded-hocbf`` with the selected code details."""
+    gains = merge_config(_HIGH_ORDER, opts["high_order"], where="sp-cbf.high_order")
+    for key in ("thrust_multiplier", "attitude_k1_schedule"):
+        if not isinstance(code[key], bool):
+            raise ConfigError(f"sp-cbf.code.{key} must be true or false, got {code[key]!r}")
+    if code["thrust_multiplier"] or code["attitude_k1_schedule"]:
+        cond = CodeCascadeCBF(
+            estimator,
+            opts["constraints"],
+            high_order=gains,
+            parameters=treatment,
+            multipliers={"altitude": dict(_CODE_MULTIPLIER)} if code["thrust_multiplier"] else None,
+            k1_schedule={"attitude": dict(_CODE_SCHEDULE)} if code["attitude_k1_schedule"] else None,
+        )
+    else:
         cond = RobustAdaptiveCBF(estimator, opts["constraints"], high_order=gains, parameters=treatment)
-    return FilterPlan("sp-cbf", (cond,), estimators=(estimator,), qp=QPOptions.from_options(opts))
+    ratio = code["torque_thrust_ratio"]
+    if ratio is None:
+        return (cond,)
+    if isinstance(ratio, bool) or not isinstance(ratio, (int, float)):
+        raise ConfigError(f"sp-cbf.code.torque_thrust_ratio must be a number (the code's 0.17) or null, got {ratio!r}")
+    return (cond, TorqueThrustCone(float(ratio)))
 
 
 def _gust_bound(env: Any, spec, option):

@@ -331,10 +331,7 @@ class RobustAdaptiveCBF(Condition):
         derivative), and the row's value ψ = ḣ_r + λ₁h_r."""
         self._check_second_order(c, grad, ctx.g, Delta)
         lf_h = float(grad @ ctx.f)
-        if c.name in self._lf_floats:  # closed forms on floats (module docstring, compiled form)
-            d_lf_h = np.array(self._lf_floats[c.name].evaluate(ctx.t, ctx.x.tolist())[1])
-        else:
-            d_lf_h = ctx.f @ c.hessian(ctx.t, ctx.x) + grad @ ctx.drift_jacobian()  # ∂(L_f h)/∂x
+        d_lf_h = self._drift_gradient(ctx, c, grad)
         lf2_h = float(d_lf_h @ ctx.f)
         nu2 = self.parameters.term(ctx, d_lf_h @ Delta, lower=True)
         drift = lf2_h + nu2 - shrink_accel + self.k1 * (lf_h - shrink_rate) + self.k0 * h_r
@@ -343,6 +340,13 @@ class RobustAdaptiveCBF(Condition):
                 raise AssumptionError(f"the disturbance bound of {c.name!r} enters ḣ (∂h/∂x_j·C_j ≠ 0), which the Remark 3.7 row treats as known")
             drift -= float(np.abs(d_lf_h) @ bound_d)  # (4.30)'s b_c at the second derivative
         return drift, d_lf_h @ ctx.g, lf_h - shrink_rate + self.lambda1 * h_r
+
+    def _drift_gradient(self, ctx: StepContext, c, grad: np.ndarray) -> np.ndarray:
+        """∂(L_f h)/∂x = (∂²h/∂x²)f + (∂f/∂x)ᵀ∂h/∂x: closed forms on floats where the constraint
+        publishes them (module docstring, compiled form), else the array methods."""
+        if c.name in self._lf_floats:
+            return np.array(self._lf_floats[c.name].evaluate(ctx.t, ctx.x.tolist())[1])
+        return ctx.f @ c.hessian(ctx.t, ctx.x) + grad @ ctx.drift_jacobian()
 
     @staticmethod
     def _check_second_order(c, grad, g, Delta) -> None:
