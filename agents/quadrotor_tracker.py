@@ -1,5 +1,5 @@
 """The nominal tracker of the quadrotor case study (thesis §3.4.2.2; structure and gains of the
-author's code, docs/quadrotor.md §Tracker), on floats.
+author's code, docs/sources.md §4.3), on floats.
 
 Cascade (R = the body-to-inertial matrix of (3.61), R_ij its entries):
 

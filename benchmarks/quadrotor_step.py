@@ -1,14 +1,19 @@
 """Quadrotor step benchmark: what one closed-loop step of the quadrotor study costs, by part.
 
 All figures come from one run (µs per step, median over ``ROUNDS`` rounds of ``STEPS`` steps each,
-candidates interleaved round by round so that machine load hits them alike):
+candidates interleaved round by round so that machine load hits them alike). Every case first runs
+``WARMUP`` unmeasured steps (0.6 s of flight): the SP estimator checks its σ̲(W) premise on
+[T_w, (3.33) + T_w] = [0.1, 0.44] s with an SVD per step, a window that is 2 % of a 15 s run.
 
 * ``env``: the bare ``QuadrotorLemniscate-v0`` step (plant on floats, constraint values);
 * ``env+tracker``: the same with the ``quadrotor-tracker`` nominal computed each step;
 * ``sp-cbf``: the study's SP-CW step — tracker, the (3.62) QP (compiled step) and the SP estimator;
 * ``0-cw``: ``sp-cbf`` with ``adaptation: none``;
-* ``cascaded``: ``sp-cbf`` with ``structure: cascaded-hocbf`` (Remark 3.7 rows, general path);
-* ``robust-cbf``: the (4.30) baseline (HO rows, general path).
+* ``cascaded``: ``sp-cbf`` with ``structure: cascaded-hocbf`` (Remark 3.7 rows, compiled);
+* ``robust-cbf``: the (4.30) baseline (HO rows, compiled), constant wind;
+* ``sp-wg``: ``sp-cbf`` under gusts;
+* ``rb-wg``: ``robust-cbf`` under gusts with its gust bound (general path; every QP infeasible, so
+  each step also solves the "relax" fallback QP).
 
 Printed: each figure, its ratio to ``env``, and the implied time of one 150 000-step run.
 Run ``python benchmarks/quadrotor_step.py``.
@@ -32,15 +37,18 @@ from wrappers import make_filter  # noqa: E402
 
 STEPS = 1000
 ROUNDS = 5
+WARMUP = 6000
 ENV_ID = "safe_envs/QuadrotorLemniscate-v0"
 
 CASES = {
     "env": None,
-    "env+tracker": ("none", {}),
-    "sp-cbf": ("sp-cbf", {}),
-    "0-cw": ("sp-cbf", {"adaptation": "none"}),
-    "cascaded": ("sp-cbf", {"structure": "cascaded-hocbf"}),
-    "robust-cbf": ("robust-cbf", {}),
+    "env+tracker": ("none", {}, "constant"),
+    "sp-cbf": ("sp-cbf", {}, "constant"),
+    "0-cw": ("sp-cbf", {"adaptation": "none"}, "constant"),
+    "cascaded": ("sp-cbf", {"structure": "cascaded-hocbf"}, "constant"),
+    "robust-cbf": ("robust-cbf", {}, "constant"),
+    "sp-wg": ("sp-cbf", {}, "gusts"),
+    "rb-wg": ("robust-cbf", {}, "gusts"),
 }
 
 
@@ -48,7 +56,7 @@ class _Loop:
     """One case's env (and tracker), stepped ``STEPS`` steps per call from where it stopped."""
 
     def __init__(self, case) -> None:
-        env = gym.make(ENV_ID, disable_env_checker=True, horizon=1e3)
+        env = gym.make(ENV_ID, disable_env_checker=True, horizon=1e3, wind="constant" if case is None else case[2])
         if case is None:
             self.env, self.agent = env, None
         else:
@@ -58,13 +66,16 @@ class _Loop:
         if self.agent is not None:
             self.agent.reset()
         self.hover = [0.71 * 9.81, 0.0, 0.0, 0.0]
+        self.advance(WARMUP)
+
+    def advance(self, steps: int) -> None:
+        base = self.env.unwrapped
+        for _ in range(steps):
+            self.env.step(self.hover if self.agent is None else self.agent.act(base.state, base.t))
 
     def run(self) -> float:
-        base = self.env.unwrapped
         start = perf_counter()
-        for _ in range(STEPS):
-            u = self.hover if self.agent is None else self.agent.act(base.state, base.t)
-            self.env.step(u)
+        self.advance(STEPS)
         return (perf_counter() - start) / STEPS * 1e6
 
 

@@ -15,13 +15,14 @@ Safe set (α = π/2):
     h₂(χ) = cos φ cos θ − cos α                  (3.64)  thrust within α of the vertical
 Both have relative degree 2 (u enters their second derivative only).
 
-Task: the reference of the author's nominal tracker (docs/quadrotor.md §Tracker): climb to z = 2,
+Task: the reference of the author's nominal tracker (docs/sources.md §4.3): climb to z = 2,
 then, from the first time z > 1, the Gerono lemniscate x = A sin(2πf t'), y = A sin(2πf t')cos(2πf t').
 Reward −dt·‖p − p_ref‖; ``info["tracking_error"]`` is the horizontal error ‖p_xy − p_ref,xy‖ (0 before
 the switch, when the horizontal reference is the current position); ``info["tracking"]`` says
 whether the lemniscate has started.
 
-Numbers (AscTec Hummingbird, wind, C_d, Θ, Δt, horizon, actuation limits): docs/quadrotor.md §Parameters.
+Numbers (AscTec Hummingbird, wind, C_d, Θ, Δt, horizon, actuation limits): docs/sources.md §4.1, §4.2;
+docs/quadrotor.md §Parameters lists each with its source.
 """
 
 from __future__ import annotations
@@ -143,7 +144,7 @@ class GeronoLemniscate:
     """The reference of the nominal tracker: hover at altitude ``altitude`` until the first time
     z > ``switch_altitude``, then x = A sin(ωt'), y = A sin(ωt')cos(ωt') = (A/2) sin(2ωt'), ω = 2πf,
     t' = t − t_switch, at that altitude. Before the switch the horizontal reference is the current
-    position (no horizontal correction, only damping) — docs/quadrotor.md §Tracker.
+    position (no horizontal correction, only damping) — docs/sources.md §4.3.
     """
 
     def __init__(self, amplitude: float, frequency: float, altitude: float, switch_altitude: float) -> None:
@@ -187,23 +188,23 @@ class QuadrotorLemniscateEnv(SafeControlEnv):
     def default_config(cls):
         config = super().default_config()
         mass, g = 0.71, 9.81
-        f_max = 4.0 * mass * g  # F_max = 4Mg (docs/quadrotor.md §Parameters)
+        f_max = 4.0 * mass * g  # F_max = 4Mg (docs/sources.md §4.1)
         k1, k2, arm = 0.1, 0.1, 0.17
         config.update(
             {
-                "dt": 1e-4,  # docs/quadrotor.md §Parameters (the author's step)
+                "dt": 1e-4,  # the author's step (docs/sources.md §4.1)
                 "horizon": 15.0,  # s, ibid.
                 "mass": mass,  # kg, AscTec Hummingbird
                 "inertia": [0.00365, 0.00368, 0.00703],  # J_x, J_y, J_z [kg m²]
                 "gravity": g,
-                "k_delta": 0.03,  # K_Δ of the drag regressor (3.61)
-                "wind_velocity": [10.0, -8.0, -5.0],  # v_w, inertial [m/s] (§3.4.2.2 prints it as "v_r")
-                "drag_true": [0.5, 0.9, 0.1],  # C_d*, unknown to the controller
+                "k_delta": 0.03,  # K_Δ of the drag regressor (3.61); docs/sources.md §4.1
+                "wind_velocity": [10.0, -8.0, -5.0],  # v_w, inertial [m/s] (§3.4.2.2 prints it as "v_r"; docs/sources.md §4.1)
+                "drag_true": [0.5, 0.9, 0.1],  # C_d*, unknown to the controller (docs/sources.md §4.1)
                 "drag_bounds": [[0.0, 0.0, 0.0], [2.0, 2.0, 2.0]],  # Θ
                 # actuation: F ∈ [0, 4Mg]; τφ, τθ ≤ arm·F_max/4; τψ ≤ 2k₂·F_max/(4k₁)
                 "thrust_max": f_max,
                 "torque_max": [arm * f_max / 4.0, arm * f_max / 4.0, 2.0 * k2 * f_max / (4.0 * k1)],
-                "altitude_center": 2.25,  # c_z: the author's value, consistent with λ_min(Γ) = 63.16 of §4.4.1 (thesis text: 2.5)
+                "altitude_center": 2.25,  # c_z: the author's value, consistent with λ_min(Γ) = 63.16 of §4.4.1 (thesis text: 2.5); docs/sources.md §4.2
                 "altitude_half_width": 2.5,  # p_z (3.63)
                 "altitude_power": 2,  # n_z (3.63)
                 "tilt_limit": math.pi / 2.0,  # α (3.64)
@@ -212,7 +213,7 @@ class QuadrotorLemniscateEnv(SafeControlEnv):
                 "wind": "constant",  # "constant" (3.61) | "gusts" (4.54)
                 # gust field v_G (docs/quadrotor.md §Gusts): per-component RMS, modes, correlation length/time
                 "gusts": {"amplitude": 2.0, "n_modes": 32, "length_scale": 2.0, "time_scale": 2.0},
-                # reference of the nominal tracker (docs/quadrotor.md §Tracker)
+                # reference of the nominal tracker (docs/sources.md §4.3)
                 "reference": {"amplitude": 3.0, "frequency": 0.1, "altitude": 2.0, "switch_altitude": 1.0},
                 "agent": {"name": "quadrotor-tracker"},
             }

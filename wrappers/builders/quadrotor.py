@@ -48,7 +48,7 @@ from wrappers.plan import FilterPlan, QPOptions, qp_option_defaults, resolve_pla
 STRUCTURES = ("thesis", "cascaded-hocbf")
 ADAPTATIONS = ("sp", "none")
 _RELAXATION = {"delta_min": 1.0, "weight": 10.0}
-#: the author's attitude HO gains (K1 = α1 + α0 = 2, K0 = α1α0 = 1): a double root at 1 (docs/quadrotor.md §Controllers)
+#: the author's attitude HO gains (K1 = α1 + α0 = 2, K0 = α1α0 = 1): a double root at 1 (docs/sources.md §4.2)
 _HIGH_ORDER = {"k1": 2.0, "k0": 1.0}
 #: the code's details of the cascade, all off (docs/sources.md §4.2)
 _CODE = {"thrust_multiplier": False, "attitude_k1_schedule": False, "torque_thrust_ratio": None}
