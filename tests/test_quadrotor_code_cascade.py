@@ -39,7 +39,7 @@ def test_thrust_multiplier_moves_k0_h_r_into_a_decision_variable(rng):
     for x in _states(rng, 20):
         t = float(rng.uniform(0.0, 3.0))
         (_, _, A, b, lb, ub), parts = code.build_qp(t, x, np.zeros(4))
-        (_, _, A0, b0, _, _), parts0 = plain.build_qp(t, x, np.zeros(4))
+        (_, _, A0, b0, _, _), _ = plain.build_qp(t, x, np.zeros(4))
         h_r = parts[0].values[0]
         assert A[0, 4] == pytest.approx(1e3 * h_r) and A[1, 4] == 0.0
         np.testing.assert_allclose(A[:, :4], A0, rtol=1e-12)

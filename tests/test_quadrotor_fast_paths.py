@@ -60,7 +60,7 @@ def test_drift_derivative_against_finite_differences(lam, rng):
             assert dt == 0.0
             assert value == pytest.approx(float(phi.value(0.0, x)), rel=1e-12, abs=1e-12)
             np.testing.assert_allclose(grad, phi.grad(0.0, x), rtol=1e-10, atol=1e-12)
-            fd = numerical_jacobian(lambda y: np.atleast_1d(phi.value(0.0, y)), x)[0]
+            fd = numerical_jacobian(lambda y, fn=phi: np.atleast_1d(fn.value(0.0, y)), x)[0]
             assert relative_error(np.array(grad), fd) < 1e-7, c.name
 
 

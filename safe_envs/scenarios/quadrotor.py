@@ -252,6 +252,7 @@ class QuadrotorLemniscateEnv(SafeControlEnv):
             x0[0:2] += self.np_random.uniform(-noise, noise, size=2)
             x0[2] += self.np_random.uniform(0.0, noise)
             x0[6:8] += self.np_random.uniform(-0.1 * noise, 0.1 * noise, size=2)
+        self._gust_memo: tuple[tuple, list[float]] = ((), [])
         if self.config["wind"] == "gusts":
             self.gust_field = GustField(self.np_random, dim=3, **self.config["gusts"])
         self._t_switch = 0.0 if self.reference.switched(x0) else None
@@ -261,7 +262,10 @@ class QuadrotorLemniscateEnv(SafeControlEnv):
         """v_G(t, p) at the quadrotor's position (zeros for constant wind)."""
         if self.gust_field is None:
             return [0.0, 0.0, 0.0]
-        return self.gust_field.velocity(t, np.asarray(x[0:3], dtype=float)).tolist()
+        key = (float(t), float(x[0]), float(x[1]), float(x[2]))
+        if key != self._gust_memo[0]:  # info at (t + Δt, χ⁺) and the next step's plant ask for the same value
+            self._gust_memo = (key, self.gust_field.velocity(t, np.asarray(x[0:3], dtype=float)).tolist())
+        return list(self._gust_memo[1])
 
     def gust_speed_bound(self) -> float | None:
         """A sure bound G ≥ ‖v_G(t, p)‖ for this episode's gust field: ‖(Σ_k |w_k,c|)_c‖ (the norm of
