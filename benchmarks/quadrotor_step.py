@@ -10,7 +10,9 @@ candidates interleaved round by round so that machine load hits them alike). Eve
 * ``sp-cbf``: the study's SP-CW step — tracker, the (3.62) QP (compiled step) and the SP estimator;
 * ``0-cw``: ``sp-cbf`` with ``adaptation: none``;
 * ``cascaded``: ``sp-cbf`` with ``structure: cascaded-hocbf`` (Remark 3.7 rows, compiled);
-* ``robust-cbf``: the (4.30) baseline (HO rows, compiled), constant wind;
+* ``cascaded-gen``: the same on the general path (``compile_step: false``), the compiled form's reference;
+* ``robust-cbf``: the (4.30) baseline (HO rows, compiled), constant wind — infeasible on most steps
+  of this window, so mostly the general path's "relax" fallback;
 * ``sp-wg``: ``sp-cbf`` under gusts;
 * ``rb-wg``: ``robust-cbf`` under gusts with its gust bound (general path; every QP infeasible, so
   each step also solves the "relax" fallback QP).
@@ -46,6 +48,7 @@ CASES = {
     "sp-cbf": ("sp-cbf", {}, "constant"),
     "0-cw": ("sp-cbf", {"adaptation": "none"}, "constant"),
     "cascaded": ("sp-cbf", {"structure": "cascaded-hocbf"}, "constant"),
+    "cascaded-gen": ("sp-cbf", {"structure": "cascaded-hocbf", "compile_step": False}, "constant"),
     "robust-cbf": ("robust-cbf", {}, "constant"),
     "sp-wg": ("sp-cbf", {}, "gusts"),
     "rb-wg": ("robust-cbf", {}, "gusts"),

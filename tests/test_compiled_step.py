@@ -138,8 +138,10 @@ def test_non_finite_data_goes_to_the_general_path():
 def test_filters_without_a_compiled_form_stay_general():
     env = gym.make(STG, disable_env_checker=True)
     assert make_filter(env, "zha").compiled_step is None  # disturbance-observer rows have no LieRow form
+    # Remark 3.7 rows compile only for relative-degree-2 constraints with float second derivatives (the
+    # quadrotor's; tests/test_quadrotor_fast_paths.py); shoot-the-gap's obstacles have relative degree 1
     high_order = make_filter(gym.make(STG, disable_env_checker=True), "pro", high_order={"k0": 1.0, "k1": 2.0})
-    assert high_order.compiled_step is None  # Remark 3.7 rows need ∂f/∂x and ∂²h/∂x²
+    assert high_order.compiled_step is not None
     assert make_filter(gym.make(STG, disable_env_checker=True), "blr", solver="clarabel").compiled_step is None
     assert make_filter(gym.make("safe_envs/Intersection-v0", disable_env_checker=True), "cbf").compiled_step is None
 
