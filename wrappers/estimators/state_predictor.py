@@ -34,8 +34,11 @@ from wrappers.estimators.robust_fixed_time import RobustFxTSBounds, robust_fxts_
 class StatePredictorEstimator(RegressionFixedTimeEstimator):
     """"SP": law (3.35) on the state predictor (3.26)–(3.32) with the quadrotor's defaults (module docstring).
 
-    ``settling_time_bound`` is (3.33) + T_w; ``error_bound`` the Corollary 3.2 bound η(t) (3.48);
-    :meth:`robust_bound` Theorem 4.1's neighbourhood and time for a given Υ (gust case).
+    ``settling_time_bound`` is (3.33) + T_w; ``error_bound`` the Corollary 3.2 bound η(t) (3.48) by
+    default (``error_bound="sampled"``: the parent's sampled bound); :meth:`robust_bound` Theorem
+    4.1's neighbourhood and time for a given Υ (gust case). The predictor's z and W live on floats:
+    read them as :attr:`predicted_state` and :attr:`regressor_filter` (the parent's array
+    attributes ``z``, ``W`` keep their reset values).
     """
 
     def __init__(
