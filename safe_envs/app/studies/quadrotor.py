@@ -27,7 +27,7 @@ import gymnasium as gym
 import numpy as np
 
 from safe_envs.app.plotting import downsample, new_figure, save_figure
-from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, format_table, run_trials
+from safe_envs.app.studies.base import StudyContext, StudyResult, format_table, run_trials
 
 ENV_ID = "safe_envs/QuadrotorLemniscate-v0"
 
@@ -186,7 +186,7 @@ def run(ctx: StudyContext) -> StudyResult:
     runs = cfg["runs"]
     keys = [{"run": name, "seed": ctx.seed} for name in runs]
     fn = functools.partial(run_one, runs=runs, env_overrides=cfg.get("env", {}), traj_dir=str(traj_dir), settle_tolerance=float(cfg["settle_tolerance"]))
-    records = run_trials(keys, fn, TrialStore(ctx.out_dir / "trials.jsonl"), workers=ctx.workers, desc="quadrotor", unit="run")
+    records = run_trials(keys, fn, ctx.trial_store("trials.jsonl"), workers=ctx.workers, desc="quadrotor", unit="run")
     rows = [{k: v for k, v in r.items() if k != "key"} for r in records]
     table = format_table(
         rows,
