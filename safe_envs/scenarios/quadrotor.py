@@ -15,13 +15,14 @@ Safe set (α = π/2):
     h₂(χ) = cos φ cos θ − cos α                  (3.64)  thrust within α of the vertical
 Both have relative degree 2 (u enters their second derivative only).
 
-Task: the reference of the author's nominal tracker (docs/quadrotor.md §Tracker): climb to z = 2,
+Task: the reference of the author's nominal tracker (docs/sources.md §4.3): climb to z = 2,
 then, from the first time z > 1, the Gerono lemniscate x = A sin(2πf t'), y = A sin(2πf t')cos(2πf t').
 Reward −dt·‖p − p_ref‖; ``info["tracking_error"]`` is the horizontal error ‖p_xy − p_ref,xy‖ (0 before
 the switch, when the horizontal reference is the current position); ``info["tracking"]`` says
 whether the lemniscate has started.
 
-Numbers (AscTec Hummingbird, wind, C_d, Θ, Δt, horizon, actuation limits): docs/quadrotor.md §Parameters.
+Numbers (AscTec Hummingbird, wind, C_d, Θ, Δt, horizon, actuation limits): docs/sources.md §4.1, §4.2;
+docs/quadrotor.md §Parameters lists each with its source.
 """
 
 from __future__ import annotations
@@ -71,6 +72,14 @@ class AltitudeBand(Constraint):
         out[..., self.index, self.index] = -self.power * (self.power - 1) * s ** (self.power - 2) / self.half_width**2
         return out
 
+    def sparse_derivatives_floats(self, x) -> tuple[float, list[tuple[int, float]], list[tuple[int, int, float]]]:
+        """(h, the nonzero entries (i, ∂h/∂χ_i), the nonzero entries (i, j, ∂²h/∂χ_i∂χ_j)) of (3.63) at one
+        state on floats: h = 1 − s^n, ∂h/∂z = −n s^{n−1}/p_z, ∂²h/∂z² = −n(n−1)s^{n−2}/p_z², s = (z − c_z)/p_z."""
+        n, pz = self.power, self.half_width
+        s = (float(x[self.index]) - self.center) / pz
+        i = self.index
+        return 1.0 - s**n, [(i, -n * s ** (n - 1) / pz)], [(i, i, -n * (n - 1) * s ** (n - 2) / (pz * pz))]
+
     def expression(self, x: list[str], code: SourceContext):
         c, pz = code.constant(self.center), code.constant(self.half_width)
         s = f"(({x[self.index]} - {c}) / {pz})"
@@ -111,6 +120,18 @@ class TiltLimit(Constraint):
         out[..., self.i, self.j] = out[..., self.j, self.i] = np.sin(a) * np.sin(b)
         return out
 
+    def sparse_derivatives_floats(self, x) -> tuple[float, list[tuple[int, float]], list[tuple[int, int, float]]]:
+        """(h, nonzero ∂h/∂χ entries, nonzero ∂²h/∂χ² entries) of (3.64) at one state on floats:
+        ∂h/∂φ = −sφcθ, ∂h/∂θ = −cφsθ, ∂²h/∂φ² = ∂²h/∂θ² = −cφcθ, ∂²h/∂φ∂θ = sφsθ."""
+        a, b = float(x[self.i]), float(x[self.j])
+        sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
+        i, j = self.i, self.j
+        return (
+            ca * cb - self.cos_alpha,
+            [(i, -sa * cb), (j, -ca * sb)],
+            [(i, i, -ca * cb), (j, j, -ca * cb), (i, j, sa * sb), (j, i, sa * sb)],
+        )
+
     def expression(self, x: list[str], code: SourceContext):
         a, b = x[self.i], x[self.j]
         grad = ["0.0"] * len(x)
@@ -123,7 +144,7 @@ class GeronoLemniscate:
     """The reference of the nominal tracker: hover at altitude ``altitude`` until the first time
     z > ``switch_altitude``, then x = A sin(ωt'), y = A sin(ωt')cos(ωt') = (A/2) sin(2ωt'), ω = 2πf,
     t' = t − t_switch, at that altitude. Before the switch the horizontal reference is the current
-    position (no horizontal correction, only damping) — docs/quadrotor.md §Tracker.
+    position (no horizontal correction, only damping) — docs/sources.md §4.3.
     """
 
     def __init__(self, amplitude: float, frequency: float, altitude: float, switch_altitude: float) -> None:
@@ -167,23 +188,23 @@ class QuadrotorLemniscateEnv(SafeControlEnv):
     def default_config(cls):
         config = super().default_config()
         mass, g = 0.71, 9.81
-        f_max = 4.0 * mass * g  # F_max = 4Mg (docs/quadrotor.md §Parameters)
+        f_max = 4.0 * mass * g  # F_max = 4Mg (docs/sources.md §4.1)
         k1, k2, arm = 0.1, 0.1, 0.17
         config.update(
             {
-                "dt": 1e-4,  # docs/quadrotor.md §Parameters (the author's step)
+                "dt": 1e-4,  # the author's step (docs/sources.md §4.1)
                 "horizon": 15.0,  # s, ibid.
                 "mass": mass,  # kg, AscTec Hummingbird
                 "inertia": [0.00365, 0.00368, 0.00703],  # J_x, J_y, J_z [kg m²]
                 "gravity": g,
-                "k_delta": 0.03,  # K_Δ of the drag regressor (3.61)
-                "wind_velocity": [10.0, -8.0, -5.0],  # v_w, inertial [m/s] (§3.4.2.2 prints it as "v_r")
-                "drag_true": [0.5, 0.9, 0.1],  # C_d*, unknown to the controller
+                "k_delta": 0.03,  # K_Δ of the drag regressor (3.61); docs/sources.md §4.1
+                "wind_velocity": [10.0, -8.0, -5.0],  # v_w, inertial [m/s] (§3.4.2.2 prints it as "v_r"; docs/sources.md §4.1)
+                "drag_true": [0.5, 0.9, 0.1],  # C_d*, unknown to the controller (docs/sources.md §4.1)
                 "drag_bounds": [[0.0, 0.0, 0.0], [2.0, 2.0, 2.0]],  # Θ
                 # actuation: F ∈ [0, 4Mg]; τφ, τθ ≤ arm·F_max/4; τψ ≤ 2k₂·F_max/(4k₁)
                 "thrust_max": f_max,
                 "torque_max": [arm * f_max / 4.0, arm * f_max / 4.0, 2.0 * k2 * f_max / (4.0 * k1)],
-                "altitude_center": 2.25,  # c_z: the author's value, consistent with λ_min(Γ) = 63.16 of §4.4.1 (thesis text: 2.5)
+                "altitude_center": 2.25,  # c_z: the author's value, consistent with λ_min(Γ) = 63.16 of §4.4.1 (thesis text: 2.5); docs/sources.md §4.2
                 "altitude_half_width": 2.5,  # p_z (3.63)
                 "altitude_power": 2,  # n_z (3.63)
                 "tilt_limit": math.pi / 2.0,  # α (3.64)
@@ -192,7 +213,7 @@ class QuadrotorLemniscateEnv(SafeControlEnv):
                 "wind": "constant",  # "constant" (3.61) | "gusts" (4.54)
                 # gust field v_G (docs/quadrotor.md §Gusts): per-component RMS, modes, correlation length/time
                 "gusts": {"amplitude": 2.0, "n_modes": 32, "length_scale": 2.0, "time_scale": 2.0},
-                # reference of the nominal tracker (docs/quadrotor.md §Tracker)
+                # reference of the nominal tracker (docs/sources.md §4.3)
                 "reference": {"amplitude": 3.0, "frequency": 0.1, "altitude": 2.0, "switch_altitude": 1.0},
                 "agent": {"name": "quadrotor-tracker"},
             }
@@ -231,6 +252,7 @@ class QuadrotorLemniscateEnv(SafeControlEnv):
             x0[0:2] += self.np_random.uniform(-noise, noise, size=2)
             x0[2] += self.np_random.uniform(0.0, noise)
             x0[6:8] += self.np_random.uniform(-0.1 * noise, 0.1 * noise, size=2)
+        self._gust_memo: tuple[tuple, list[float]] = ((), [])
         if self.config["wind"] == "gusts":
             self.gust_field = GustField(self.np_random, dim=3, **self.config["gusts"])
         self._t_switch = 0.0 if self.reference.switched(x0) else None
@@ -240,7 +262,29 @@ class QuadrotorLemniscateEnv(SafeControlEnv):
         """v_G(t, p) at the quadrotor's position (zeros for constant wind)."""
         if self.gust_field is None:
             return [0.0, 0.0, 0.0]
-        return self.gust_field.velocity(t, np.asarray(x[0:3], dtype=float)).tolist()
+        key = (float(t), float(x[0]), float(x[1]), float(x[2]))
+        if key != self._gust_memo[0]:  # info at (t + Δt, χ⁺) and the next step's plant ask for the same value
+            self._gust_memo = (key, self.gust_field.velocity(t, np.asarray(x[0:3], dtype=float)).tolist())
+        return list(self._gust_memo[1])
+
+    def gust_speed_bound(self) -> float | None:
+        """A sure bound G ≥ ‖v_G(t, p)‖ for this episode's gust field: ‖(Σ_k |w_k,c|)_c‖ (the norm of
+        :attr:`GustField.component_bounds`); None for constant wind. What (4.28) assumes the robust
+        controller is told (‖d‖ ≤ C), not a value of the field."""
+        if self.gust_field is None:
+            return None
+        return float(np.linalg.norm(self.gust_field.component_bounds))
+
+    def gust_disturbance_bound(self, x) -> np.ndarray:
+        """Componentwise bound on the unmodelled disturbance [0; d_a; 0] of (4.54) at χ = ``x``
+        (:meth:`QuadrotorModel.gust_drag_bound_floats` with G = :meth:`gust_speed_bound` and C̄_d the
+        upper corner of Θ); zeros for constant wind."""
+        out = np.zeros(12)
+        G = self.gust_speed_bound()
+        if G is not None:
+            upper = self.safety_spec.parameter_bounds.upper
+            out[3:6] = self.safety_spec.model.gust_drag_bound_floats(x, G, upper)
+        return out
 
     def plant_derivative(self, x, u):
         """χ̇ of (3.61) with the true C_d, plus the gust disturbance d_a of (4.54) for wind="gusts"."""
