@@ -50,7 +50,7 @@ def test_idm_acceleration_equals_highway_env(rng):
         follower, leader = theirs.vehicles
         follower.target_speed = v + 1.0
         expected = np.clip(follower.acceleration(follower, leader), -IDMVehicle.ACC_MAX, IDMVehicle.ACC_MAX)
-        assert abs(ours._accelerations()[0] - expected) < 1e-9
+        assert abs(ours._accelerations(np.cos(ours.heading), np.sin(ours.heading))[0] - expected) < 1e-9
 
 
 def _episode(traffic_cls, seed, steps, road):

@@ -12,7 +12,7 @@ so the barrier is an explicit function of (t, z) with exact ∂/∂t. With ξ = 
     h_ej(t, z) = h_τ̂(ξ, ν) + γ(h0),   γ(h0) = 0.1·h0 (§5.3.2; ``Relaxation(mode="constant")``),
     h0 = ‖ξ‖² − d²  (2.13),  h_τ̂ of (2.17)–(2.19),
 
-computed by :func:`safe_envs.constraints.future_focused.relaxed_terms`; the chain rule gives
+computed by :func:`safe_envs.constraints.future_focused.rff_components`; the chain rule gives
 
     ∂h/∂z = ∂h/∂ξ·∂p_e/∂z + ∂h/∂ν·∂ṗ_e/∂z,   ∂h/∂t = −∂h/∂ξ·ṗ_j(t) − ∂h/∂ν·p̈_j.
 """
@@ -24,18 +24,20 @@ from typing import Protocol
 import numpy as np
 
 from safe_envs.constraints.base import Constraint
-from safe_envs.constraints.future_focused import Horizon, Relaxation, relaxed_terms
+from safe_envs.constraints.future_focused import Horizon, Relaxation, rff_components
 
 X, Y, PSI, BETA, V = range(5)
 
 
 class TrafficView(Protocol):
-    """What the barriers read of the traffic: ``t`` and arrays ``positions``, ``velocities``, ``accelerations`` (N, 2)."""
+    """What the barriers read of the traffic: ``t`` and arrays ``positions``, ``velocities``, ``accelerations``
+    (N, 2), and ``version``, changed by every update (cached terms are keyed on it)."""
 
     t: float
     positions: np.ndarray
     velocities: np.ndarray
     accelerations: np.ndarray
+    version: int
 
 
 def planar_velocity(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -55,16 +57,21 @@ def planar_velocity(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 class TrafficBarrierTerms:
-    """The rff-CBF terms against every vehicle at once, for the last (t, z) asked (one batched
-    :func:`relaxed_terms` call serves the value, gradient and ∂/∂t of all N barriers of a step)."""
+    """The rff-CBF terms against every vehicle at once (one batched :func:`rff_components` call serves
+    the values, gradients and ∂/∂t of all N barriers at a (t, z)).
+
+    The last two (t, z, snapshot) asked are kept: a closed-loop step asks at the step's start
+    (the filter's rows), at its end (``info["constraints"]``, then the next step's rows) and again
+    at its start with the new snapshot (the RA-CBF's integrator update), so two entries serve
+    every repeat.
+    """
 
     def __init__(self, traffic: TrafficView, distance: float, horizon: Horizon, relaxation: Relaxation) -> None:
         self.traffic = traffic
         self.distance = float(distance)
         self.horizon = horizon
         self.relaxation = relaxation
-        self._key = None
-        self._terms = None
+        self._cache: dict[tuple, tuple] = {}
 
     def vehicles_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(p_j(t), ṗ_j(t), p̈_j), arrays (N, 2), of the constant-acceleration prediction."""
@@ -74,15 +81,31 @@ class TrafficBarrierTerms:
         return tr.positions + tr.velocities * s + 0.5 * a * s * s, tr.velocities + a * s, a
 
     def terms(self, t, z):
-        """(H, ∂H/∂ξ, ∂H/∂ν, h0, ∂ṗ_e/∂z, ṗ_j(t), p̈_j) with a vehicle axis before the last: H (..., N), ∂H/∂ξ (..., N, 2)."""
+        """(h, ∂h/∂z, ∂h/∂t, h0) of every barrier, vehicle axis last: h (..., N), ∂h/∂z (..., N, 5)."""
         z = np.asarray(z, dtype=float)
-        key = (float(t), self.traffic.t, z.shape, z.tobytes(), self.traffic.positions.tobytes())
-        if key != self._key:
-            p, vj, a = self.vehicles_at(t)
-            vel, J = planar_velocity(z)
-            H, H_xi, H_nu, h0, _ = relaxed_terms(z[..., None, :2] - p, vel[..., None, :] - vj, self.distance, self.horizon, self.relaxation)
-            self._terms, self._key = (H, H_xi, H_nu, h0, J, vj, a), key
-        return self._terms
+        key = (float(t), self.traffic.version, z.shape, z.tobytes())
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = self._evaluate(t, z)
+            if len(self._cache) >= 2:
+                del self._cache[next(iter(self._cache))]  # the older entry
+            self._cache[key] = hit
+        return hit
+
+    def _evaluate(self, t, z: np.ndarray) -> tuple:
+        p, vj, a = self.vehicles_at(t)
+        vel, J = planar_velocity(z)
+        # ξ = p_e − p_j(t), ν = ṗ_e(z) − ṗ_j(t) component by component, vehicle axis last: (..., N)
+        x0, x1 = z[..., None, X] - p[:, 0], z[..., None, Y] - p[:, 1]
+        n0, n1 = vel[..., None, 0] - vj[:, 0], vel[..., None, 1] - vj[:, 1]
+        H, H_xi, H_nu, h0, _ = rff_components(x0, x1, n0, n1, self.distance**2, self.horizon, self.relaxation)
+        # the chain rule of the module docstring; ∂ṗ_e/∂z has no x, y column, so ∂h/∂(x, y) = ∂h/∂ξ
+        grad = np.empty(H.shape + (5,))
+        grad[..., X], grad[..., Y] = H_xi
+        for n in (PSI, BETA, V):
+            grad[..., n] = H_nu[0] * J[..., None, 0, n] + H_nu[1] * J[..., None, 1, n]
+        dh_dt = -(H_xi[0] * vj[:, 0] + H_xi[1] * vj[:, 1]) - (H_nu[0] * a[:, 0] + H_nu[1] * a[:, 1])
+        return H, grad, dh_dt, h0
 
 
 class VehicleCollisionBarrier(Constraint):
@@ -103,13 +126,7 @@ class VehicleCollisionBarrier(Constraint):
         return self.bank.terms(t, x)[3][..., self.index]
 
     def grad(self, t, x):
-        _, H_xi, H_nu, _, J, _, _ = self.bank.terms(t, x)
-        j = self.index
-        out = np.einsum("...k,...kn->...n", H_nu[..., j, :], J)
-        out[..., :2] += H_xi[..., j, :]
-        return out
+        return self.bank.terms(t, x)[1][..., self.index, :].copy()
 
     def time_derivative(self, t, x):
-        _, H_xi, H_nu, _, _, vj, a = self.bank.terms(t, x)
-        j = self.index
-        return -(H_xi[..., j, :] @ vj[j]) - H_nu[..., j, :] @ a[j]
+        return self.bank.terms(t, x)[2][..., self.index]

@@ -61,6 +61,7 @@ class RoadBarrier(Constraint):
         self.highway, self.ramp = highway, ramp
         self.switch_y = float(switch_y)
         self.taus = tuple(float(t) for t in taus)
+        self._cache: dict[tuple, tuple] = {}
 
     def _bands(self, z: np.ndarray):
         """Per state: (y_l, tanθ, a) of the band the ego is on."""
@@ -69,7 +70,19 @@ class RoadBarrier(Constraint):
         return pick(self.highway.offset, self.ramp.offset), pick(self.highway.slope, self.ramp.slope), pick(self.highway.half_height, self.ramp.half_height)
 
     def _terms(self, z):
+        """(h_r, ∂h_r/∂z); the last two states asked are kept (a closed-loop step asks for the value,
+        then the gradient, at its start and end, and again at its start for the RA-CBF's integrator)."""
         z = np.asarray(z, dtype=float)
+        key = (z.shape, z.tobytes())
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = self._evaluate(z)
+            if len(self._cache) >= 2:
+                del self._cache[next(iter(self._cache))]  # the older entry
+            self._cache[key] = hit
+        return hit
+
+    def _evaluate(self, z: np.ndarray):
         offset, slope, a = self._bands(z)
         ydot, dydot = lateral_velocity(z)
         value = np.zeros(z.shape[:-1])
@@ -84,7 +97,7 @@ class RoadBarrier(Constraint):
         return value, grad
 
     def value(self, t, x):
-        return self._terms(x)[0]
+        return self._terms(x)[0].copy()
 
     def grad(self, t, x):
-        return self._terms(x)[1]
+        return self._terms(x)[1].copy()

@@ -69,39 +69,39 @@ class BatchedIDMTraffic:
         self.ego_heading = float(ego_state[2])
         self.ego_speed = float(ego_state[4])
 
-    def _local(self, positions: np.ndarray, lane: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(s, r) of ``positions`` (…, 2) in lanes ``lane`` (broadcast): StraightLane.local_coordinates."""
-        delta = positions - self._start[lane]
-        return np.sum(delta * self._dir[lane], axis=-1), np.sum(delta * self._lat[lane], axis=-1)
+    def _local(self, px: np.ndarray, py: np.ndarray, lane: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(s, r) of the points (px, py) in lanes ``lane`` (broadcast): StraightLane.local_coordinates."""
+        dx, dy = px - self._start[lane, 0], py - self._start[lane, 1]
+        return dx * self._dir[lane, 0] + dy * self._dir[lane, 1], dx * self._lat[lane, 0] + dy * self._lat[lane, 1]
 
     def _closest_lanes(self, positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
         """RoadNetwork.get_closest_lane_index with the heading: argmin |r| + max(s − L, 0) + max(−s, 0) + |wrap(ψ − ψ_lane)|."""
-        k = len(self._length)
-        all_lanes = np.arange(k)[None, :]
-        s, r = self._local(positions[:, None, :], all_lanes)
+        all_lanes = np.arange(len(self._length))[None, :]
+        s, r = self._local(positions[:, 0, None], positions[:, 1, None], all_lanes)
         angle = np.abs(_wrap_to_pi(headings[:, None] - self._heading[None, :]))
         dist = np.abs(r) + np.maximum(s - self._length, 0) + np.maximum(0 - s, 0) + angle
         return np.argmin(dist, axis=1)
 
     # ------------------------------------------------------------------ one step
-    def _steering(self) -> np.ndarray:
-        _, r = self._local(self.position, self.target_lane)
-        v = _not_zero(self.speed)
+    def _steering(self, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """δ of the lane keeping, from the lateral offsets r in the target lanes and the speeds ``not_zero(v)``."""
         heading_command = np.arcsin(np.clip(-P.KP_LATERAL * r / v, -1, 1))
         heading_ref = self._heading[self.target_lane] + np.clip(heading_command, -np.pi / 4, np.pi / 4)
         rate = P.KP_HEADING * _wrap_to_pi(heading_ref - self.heading)
         slip = np.arcsin(np.clip(P.LENGTH / 2 / v * rate, -1, 1))
-        steering = np.clip(np.arctan(2 * np.tan(slip)), -P.MAX_STEERING_ANGLE, P.MAX_STEERING_ANGLE)
-        return np.clip(steering, -P.MAX_STEERING_ANGLE, P.MAX_STEERING_ANGLE)
+        return np.clip(np.arctan(2 * np.tan(slip)), -P.MAX_STEERING_ANGLE, P.MAX_STEERING_ANGLE)
 
-    def _accelerations(self) -> np.ndarray:
+    def _accelerations(self, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
+        """IDM accelerations; ``cos``, ``sin`` of the vehicles' headings."""
         n = len(self.speed)
-        everyone = np.vstack([self.position, self.ego_position[None, :]])  # Road.vehicles order: traffic, then the ego
-        velocity = np.vstack([self.speed[:, None] * np.stack([np.cos(self.heading), np.sin(self.heading)], -1),
-                              self.ego_speed * np.array([[np.cos(self.ego_heading), np.sin(self.ego_heading)]])])
         lane = self.lane
-        s_self, _ = self._local(self.position, lane)
-        s_all, r_all = self._local(everyone[None, :, :], lane[:, None])  # (n, n + 1) in each vehicle's lane
+        # Road.vehicles order: the traffic, then the ego (last column)
+        px = np.append(self.position[:, 0], self.ego_position[0])
+        py = np.append(self.position[:, 1], self.ego_position[1])
+        vx = np.append(self.speed * cos, self.ego_speed * np.cos(self.ego_heading))
+        vy = np.append(self.speed * sin, self.ego_speed * np.sin(self.ego_heading))
+        s_all, r_all = self._local(px[None, :], py[None, :], lane[:, None])  # (n, n + 1) in each vehicle's lane
+        s_self = s_all[np.arange(n), np.arange(n)]
         half = self._width[lane][:, None] / 2 + 1.0
         on_lane = (np.abs(r_all) <= half) & (-Vehicle.LENGTH <= s_all) & (s_all < self._length[lane][:, None] + Vehicle.LENGTH)
         on_lane[np.arange(n), np.arange(n)] = False
@@ -109,26 +109,30 @@ class BatchedIDMTraffic:
         accel = P.COMFORT_ACC_MAX * (1 - np.power(np.maximum(self.speed, 0) / np.abs(_not_zero(self.target_speed)), P.DELTA))
         # the nearest vehicle ahead; among equal s the last in Road.vehicles order (``s_v <= s_front``)
         s_ahead = np.where(ahead, s_all, np.inf)
-        front = s_ahead.shape[1] - 1 - np.argmin(s_ahead[:, ::-1], axis=1)
-        has_front = np.isfinite(s_ahead[np.arange(n), front])
-        d = s_all[np.arange(n), front] - s_self
-        direction = np.stack([np.cos(self.heading), np.sin(self.heading)], -1)
-        rel = velocity[:n] - velocity[front]
-        dv = rel[:, 0] * direction[:, 0] + rel[:, 1] * direction[:, 1]
+        front = n - np.argmin(s_ahead[:, ::-1], axis=1)
+        rows = np.arange(n)
+        has_front = np.isfinite(s_ahead[rows, front])
+        d = s_all[rows, front] - s_self
+        dv = (vx[:n] - vx[front]) * cos + (vy[:n] - vy[front]) * sin
         gap = P.DISTANCE_WANTED + self.speed * self.time_gap + self.speed * dv / (2 * np.sqrt(-P.COMFORT_ACC_MAX * P.COMFORT_ACC_MIN))
         accel = accel - np.where(has_front, P.COMFORT_ACC_MAX * np.power(gap / _not_zero(np.where(has_front, d, 1.0)), 2), 0.0)
         return np.clip(accel, -P.ACC_MAX, P.ACC_MAX)
 
     def step(self, dt: float) -> None:
-        s, _ = self._local(self.position, self.target_lane)
+        s, r = self._local(self.position[:, 0], self.position[:, 1], self.target_lane)
         if np.any(s > self._length[self.target_lane] - Vehicle.LENGTH / 2):
             raise ConfigError("a highway vehicle reached the end of its lane; lengthen the road (MergeRoad.highway_end)")
-        steering = self._steering()
-        accel = self._accelerations()
+        steering = self._steering(r, _not_zero(self.speed))
+        cos, sin = np.cos(self.heading), np.sin(self.heading)
+        accel = self._accelerations(cos, sin)
         accel = np.where(self.speed > Vehicle.MAX_SPEED, np.minimum(accel, Vehicle.MAX_SPEED - self.speed), accel)
         accel = np.where(self.speed < Vehicle.MIN_SPEED, np.maximum(accel, Vehicle.MIN_SPEED - self.speed), accel)
         beta = np.arctan(1 / 2 * np.tan(steering))
-        self.position = self.position + (self.speed[:, None] * np.stack([np.cos(self.heading + beta), np.sin(self.heading + beta)], -1)) * dt
+        course = self.heading + beta
+        position = np.empty_like(self.position)
+        position[:, 0] = self.position[:, 0] + self.speed * np.cos(course) * dt
+        position[:, 1] = self.position[:, 1] + self.speed * np.sin(course) * dt
+        self.position = position
         self.heading = self.heading + self.speed * np.sin(beta) / (Vehicle.LENGTH / 2) * dt
         self.speed = self.speed + accel * dt
         self.acceleration = accel

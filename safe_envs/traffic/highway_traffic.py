@@ -48,13 +48,15 @@ class TrafficSnapshot:
     """The traffic at time ``t``: positions p_j, velocities ṗ_j and accelerations p̈_j, arrays (N, 2).
 
     Barriers read it (``safe_envs.constraints.moving_vehicle``): between snapshots a vehicle is
-    predicted as p_j(t) = p_j + ṗ_j·s + ½p̈_j·s², s = t − ``t``.
+    predicted as p_j(t) = p_j + ṗ_j·s + ½p̈_j·s², s = t − ``t``. ``version`` counts the updates
+    (the barriers key their cached terms on it).
     """
 
     t: float
     positions: np.ndarray
     velocities: np.ndarray
     accelerations: np.ndarray
+    version: int = 0
 
     @classmethod
     def empty(cls, n: int) -> "TrafficSnapshot":
@@ -67,6 +69,7 @@ class TrafficSnapshot:
         self.positions[...] = positions
         self.velocities[...] = velocities
         self.accelerations[...] = accelerations
+        self.version += 1
 
 
 class HighwayTraffic:

@@ -39,6 +39,7 @@ class StackedRiskAwareCBF(Condition):
         self.alpha = self.members[0].alpha
         self._levels = np.asarray(self.members[0].levels, dtype=float)
         self.drift_integral = np.zeros(len(self.members))
+        self._step_start = None  # (t, x, drift, L_g B) of the last rows: the step's start for observe
 
     def bind(self, spec) -> None:
         for m in self.members:
@@ -57,6 +58,7 @@ class StackedRiskAwareCBF(Condition):
         self._gamma = np.array([m._gamma_now for m in self.members], dtype=float)
         self._margins = np.stack([np.asarray(m._margins, dtype=float) for m in self.members])
         self.drift_integral = np.zeros(len(self.members))
+        self._step_start = None
 
     def _barrier_terms(self, t: float, x: np.ndarray, f: np.ndarray, g: np.ndarray):
         """(B, ∂B/∂t + L_f B, L_g B) of every barrier: B = 1 − h or e^{−kh} (chain rule as StochasticBarrier)."""
@@ -69,12 +71,22 @@ class StackedRiskAwareCBF(Condition):
         return B, d1 * (grad @ f + dh_dt), d1[:, None] * (grad @ g)
 
     def observe(self, m: Measurement) -> None:
-        """I_{L,i} += Δt·(∂B_i/∂t + L_f B_i + L_g B_i·u) at the step's start (5.11)."""
-        _, drift, lg = self._barrier_terms(m.t, m.x, self._model.f(m.x), self._model.g(m.x))
+        """I_{L,i} += Δt·(∂B_i/∂t + L_f B_i + L_g B_i·u) at the step's start (5.11).
+
+        The terms are the rows' own when the rows were built at that (t, x) — the barriers as the filter
+        saw them at the step's start (a barrier reading sensed data, like the highway's traffic, is not
+        re-read from data updated during the step); else they are evaluated at (t, x).
+        """
+        start = self._step_start
+        if start is not None and start[0] == m.t and np.array_equal(start[1], m.x):
+            drift, lg = start[2], start[3]
+        else:
+            _, drift, lg = self._barrier_terms(m.t, m.x, self._model.f(m.x), self._model.g(m.x))
         self.drift_integral = self.drift_integral + m.dt * (drift + lg @ m.u)
 
     def rows(self, ctx: StepContext) -> ConditionRows:
         B, drift, lg = self._barrier_terms(ctx.t, ctx.x, ctx.f, ctx.g)
+        self._step_start = (ctx.t, np.array(ctx.x, dtype=float), drift, lg)
         k = len(self._levels)
         level = np.minimum(np.searchsorted(self._levels, B, side="right"), k - 1)
         h = self._levels[level] - self._gamma - self._margins[np.arange(len(B)), level] - self.drift_integral
