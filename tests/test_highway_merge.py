@@ -12,6 +12,8 @@ pytest.importorskip("highway_env")
 
 import safe_envs  # noqa: E402,F401
 from agents import make_agent  # noqa: E402
+from safe_envs.constraints.future_focused import Horizon, Relaxation, rff_components  # noqa: E402
+from safe_envs.constraints.moving_vehicle import rff_hessian  # noqa: E402
 from safe_envs.dynamics.stochastic_bicycle import StochasticBicycle  # noqa: E402
 from safe_envs.errors import ConfigError  # noqa: E402
 from safe_envs.scenarios.highway_merge import drag_noise  # noqa: E402
@@ -99,3 +101,45 @@ def test_bad_config_is_a_named_error():
         _env(conflict_vehicle=11)
     with pytest.raises(ConfigError, match="noise_convention"):
         _env(noise_convention="white")
+
+
+@pytest.mark.parametrize("k", [5.0, 1000.0])
+@pytest.mark.parametrize("relaxation", [Relaxation(0.1, mode="constant"), Relaxation(0.1)])
+def test_rff_hessian_matches_finite_differences_of_its_gradient(k, relaxation):
+    """∂²H/∂w² (w = (ξ, ν)) against central differences of (∂H/∂ξ, ∂H/∂ν), with τ̂* inside (0, τ̄) and outside."""
+    horizon = Horizon(tau_bar=5.0, k=k)
+    rng = np.random.default_rng(3)
+
+    def grad(w):
+        _, h_xi, h_nu, _, _ = rff_components(w[0], w[1], w[2], w[3], 4.0, horizon, relaxation, tanh=math.tanh, maximum=max)
+        return np.array([*h_xi, *h_nu])
+
+    checked = 0
+    while checked < 30:
+        w = rng.normal(size=4) * [20.0, 3.0, 5.0, 1.0]
+        ts = -(w[0] * w[2] + w[1] * w[3]) / (w[2] ** 2 + w[3] ** 2 + horizon.eps)
+        kink = min(abs(ts), abs(ts - horizon.tau_bar))
+        tau = rff_components(*w, 4.0, horizon, relaxation, tanh=math.tanh, maximum=max)[4]
+        if k * kink < 0.5 or (k > 100 and kink < 0.02) or abs(tau - 1.0 - relaxation.floor) < 0.02:
+            continue  # too near a kink of τ̂ or of the relaxation's max for central differences
+        H = rff_hessian(*w, 4.0, horizon, relaxation)
+        np.testing.assert_allclose(H, H.T, atol=1e-12)
+        if relaxation.mode != "constant":  # the author's "kept" rate changes the gradient only, not H
+            np.testing.assert_array_equal(rff_hessian(*w, 4.0, horizon, Relaxation(0.1, saturated_rate="kept")), H)
+        assert relative_error(H, numerical_jacobian(grad, w, 1e-6)) < 1e-5, (w, ts)
+        checked += 1
+
+
+def test_barrier_hessians_at_random_states():
+    """Road (both bands) and collision barriers: the exact Hessian against differences of the gradient."""
+    env = _env()
+    env.reset(seed=2)
+    rng = np.random.default_rng(5)
+    t = env.t + 0.004
+    for _ in range(20):
+        z = np.array([rng.uniform(-100, 10), rng.uniform(-5, 3.5), rng.uniform(-0.1, 0.15), rng.uniform(-0.05, 0.05), rng.uniform(20, 32)])
+        if abs(z[1] + 1.5) < 0.01:
+            continue  # the road barrier switches band at y = −1.5
+        for c in env.safety_spec.constraints:
+            errs = constraint_derivative_errors(c, t, z)
+            assert "hessian" in errs and errs["hessian"] < 1e-6, (c.name, z, errs)

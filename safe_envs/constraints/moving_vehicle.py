@@ -14,7 +14,13 @@ so the barrier is an explicit function of (t, z) with exact ∂/∂t. With ξ = 
 
 computed by :func:`safe_envs.constraints.future_focused.rff_components`; the chain rule gives
 
-    ∂h/∂z = ∂h/∂ξ·∂p_e/∂z + ∂h/∂ν·∂ṗ_e/∂z,   ∂h/∂t = −∂h/∂ξ·ṗ_j(t) − ∂h/∂ν·p̈_j.
+    ∂h/∂z = ∂h/∂ξ·∂p_e/∂z + ∂h/∂ν·∂ṗ_e/∂z,   ∂h/∂t = −∂h/∂ξ·ṗ_j(t) − ∂h/∂ν·p̈_j,
+
+and, with w = (ξ, ν) and D = ∂w/∂z = [P; J] (P = [I₂ 0], J = ∂ṗ_e/∂z),
+
+    ∂²h/∂z² = Dᵀ·∂²h/∂w²·D + Σ_k ∂h/∂ν_k·∂²ṗ_{e,k}/∂z²
+
+(:func:`rff_hessian` gives ∂²h/∂w², needed by the RA-CBF's second-order terms, (5.3)).
 """
 
 from __future__ import annotations
@@ -38,6 +44,94 @@ class TrafficView(Protocol):
     velocities: np.ndarray
     accelerations: np.ndarray
     version: int
+
+
+def rff_hessian(x0, x1, n0, n1, d2: float, horizon: Horizon, relaxation: Relaxation) -> np.ndarray:
+    """∂²H/∂w² of the RFF-CBF H = h_τ̂ + k0·h0 (2.17)–(2.19), (2.23) over w = (ξ, ν), shape (..., 4, 4).
+
+    With r = ξ + τ̂ν (so h_τ̂ = ‖r‖² − d², (2.17)), M = ∂r/∂w at fixed τ̂ = [I τ̂I]:
+    ∂²h_τ̂ = 2MᵀM + 2(Mᵀν∇τ̂ᵀ + ∇τ̂νᵀM) + 2(E_νᵀr∇τ̂ᵀ + ∇τ̂rᵀE_ν) + 2(ν·ν)∇τ̂∇τ̂ᵀ + 2(r·ν)∇²τ̂,
+    ∇τ̂ = τ̂'·∇τ̂*, ∇²τ̂ = τ̂''·∇τ̂*∇τ̂*ᵀ + τ̂'·∇²τ̂* with τ̂* = −a/(b + ε), a = ξ·ν, b = ν·ν (2.19) and
+    τ̂(τ̂*) of (2.18). The relaxation adds k0·∂²h0 (constant k0) and, for k0 = c·max(τ̂ − 1, ε0) where it
+    does not saturate, c·(∇τ̂∇h0ᵀ + ∇h0∇τ̂ᵀ + h0∇²τ̂) (exact off the kink). This is H's own Hessian for either
+    ``saturated_rate``: the author's "kept" rate term is a gradient quirk, not part of H.
+    """
+    x0, x1, n0, n1 = np.broadcast_arrays(*(np.asarray(c, dtype=float) for c in (x0, x1, n0, n1)))
+    shape = x0.shape
+    xi, nu = np.stack([x0, x1], -1), np.stack([n0, n1], -1)
+    a = x0 * n0 + x1 * n1
+    b = n0 * n0 + n1 * n1
+    den = b + horizon.eps
+    ts = -a / den
+    k, tau_bar = horizon.k, horizon.tau_bar
+    th0, thb = np.tanh(k * ts), np.tanh(k * (ts - tau_bar))
+    k0, dk0, ddk0 = 0.5 + 0.5 * th0, 0.5 * k * (1.0 - th0 * th0), -k * k * th0 * (1.0 - th0 * th0)
+    kb, dkb, ddkb = 0.5 + 0.5 * thb, 0.5 * k * (1.0 - thb * thb), -k * k * thb * (1.0 - thb * thb)
+    tb = tau_bar - ts
+    tau = ts * k0 + tb * kb
+    d1 = k0 - kb + ts * dk0 + tb * dkb  # τ̂'(τ̂*)
+    d2t = 2.0 * dk0 - 2.0 * dkb + ts * ddk0 + tb * ddkb  # τ̂''(τ̂*)
+    zero2 = np.zeros(shape + (2,))
+    grad_a = np.concatenate([nu, xi], -1)  # ∇(ξ·ν)
+    grad_b = np.concatenate([zero2, 2.0 * nu], -1)  # ∇(ν·ν)
+    eye2 = np.broadcast_to(np.eye(2), shape + (2, 2))
+    zeros22 = np.zeros(shape + (2, 2))
+    hess_a = np.block([[zeros22, eye2], [eye2, zeros22]])
+    hess_b = np.block([[zeros22, zeros22], [zeros22, 2.0 * eye2]])
+    outer = lambda u, w: u[..., :, None] * w[..., None, :]  # noqa: E731
+    sc = lambda c: np.asarray(c)[..., None]  # noqa: E731
+    grad_ts = -grad_a / sc(den) + sc(a) * grad_b / sc(den * den)
+    hess_ts = (
+        -hess_a / sc(sc(den))
+        + (outer(grad_a, grad_b) + outer(grad_b, grad_a)) / sc(sc(den * den))
+        + sc(sc(a / (den * den))) * hess_b
+        - sc(sc(2.0 * a / den**3)) * outer(grad_b, grad_b)
+    )
+    grad_tau = sc(d1) * grad_ts
+    hess_tau = sc(sc(d2t)) * outer(grad_ts, grad_ts) + sc(sc(d1)) * hess_ts
+    r = xi + sc(tau) * nu
+    M = np.concatenate([eye2, sc(sc(tau)) * eye2], -1)  # (..., 2, 4)
+    Mt_nu = np.concatenate([nu, sc(tau) * nu], -1)
+    E_r = np.concatenate([zero2, r], -1)  # E_νᵀ r
+    r_nu = r[..., 0] * n0 + r[..., 1] * n1
+    hess = (
+        2.0 * np.einsum("...ki,...kj->...ij", M, M)
+        + 2.0 * (outer(Mt_nu, grad_tau) + outer(grad_tau, Mt_nu))
+        + 2.0 * (outer(E_r, grad_tau) + outer(grad_tau, E_r))
+        + 2.0 * sc(sc(b)) * outer(grad_tau, grad_tau)
+        + 2.0 * sc(sc(r_nu)) * hess_tau
+    )
+    hess_h0 = np.block([[2.0 * eye2, zeros22], [zeros22, zeros22]])
+    if relaxation.mode == "constant":
+        return hess + relaxation.gain * hess_h0
+    over = tau - relaxation.offset
+    gain_k0 = relaxation.gain * np.maximum(over, relaxation.floor)
+    active = over > relaxation.floor
+    h0 = x0 * x0 + x1 * x1 - d2
+    grad_h0 = np.concatenate([2.0 * xi, zero2], -1)
+    rate = relaxation.gain * active
+    return hess + sc(sc(gain_k0)) * hess_h0 + sc(sc(rate)) * (outer(grad_tau, grad_h0) + outer(grad_h0, grad_tau) + sc(sc(h0)) * hess_tau)
+
+
+def planar_velocity_hessian(z: np.ndarray) -> np.ndarray:
+    """∂²ṗ_e/∂z² of ṗ_e = (ẋ, ẏ) (5.24), shape (..., 2, 5, 5) (nonzero in the ψ, β, v block)."""
+    psi, beta, v = z[..., PSI], z[..., BETA], z[..., V]
+    c, s, tb = np.cos(psi), np.sin(psi), np.tan(beta)
+    sec2 = 1.0 / np.cos(beta) ** 2
+    H = np.zeros(z.shape[:-1] + (2, 5, 5))
+    # ẋ = v(cosψ − sinψ tanβ)
+    H[..., 0, PSI, PSI] = -v * (c - s * tb)
+    H[..., 0, PSI, BETA] = H[..., 0, BETA, PSI] = -v * c * sec2
+    H[..., 0, PSI, V] = H[..., 0, V, PSI] = -(s + c * tb)
+    H[..., 0, BETA, BETA] = -2.0 * v * s * sec2 * tb
+    H[..., 0, BETA, V] = H[..., 0, V, BETA] = -s * sec2
+    # ẏ = v(sinψ + cosψ tanβ)
+    H[..., 1, PSI, PSI] = -v * (s + c * tb)
+    H[..., 1, PSI, BETA] = H[..., 1, BETA, PSI] = -v * s * sec2
+    H[..., 1, PSI, V] = H[..., 1, V, PSI] = c - s * tb
+    H[..., 1, BETA, BETA] = 2.0 * v * c * sec2 * tb
+    H[..., 1, BETA, V] = H[..., 1, V, BETA] = c * sec2
+    return H
 
 
 def planar_velocity(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -107,6 +201,22 @@ class TrafficBarrierTerms:
         dh_dt = -(H_xi[0] * vj[:, 0] + H_xi[1] * vj[:, 1]) - (H_nu[0] * a[:, 0] + H_nu[1] * a[:, 1])
         return H, grad, dh_dt, h0
 
+    def hessians(self, t, z) -> np.ndarray:
+        """∂²h/∂z² of every barrier, shape (..., N, 5, 5) (module docstring; not cached: off the filter's hot path)."""
+        z = np.asarray(z, dtype=float)
+        p, vj, _ = self.vehicles_at(t)
+        vel, J = planar_velocity(z)
+        x0, x1 = z[..., None, X] - p[:, 0], z[..., None, Y] - p[:, 1]
+        n0, n1 = vel[..., None, 0] - vj[:, 0], vel[..., None, 1] - vj[:, 1]
+        _, _, H_nu, _, _ = rff_components(x0, x1, n0, n1, self.distance**2, self.horizon, self.relaxation)
+        W = rff_hessian(x0, x1, n0, n1, self.distance**2, self.horizon, self.relaxation)  # (..., N, 4, 4)
+        D = np.zeros(z.shape[:-1] + (4, 5))
+        D[..., 0, X] = D[..., 1, Y] = 1.0
+        D[..., 2:, :] = J
+        out = np.einsum("...ai,...jab,...bk->...jik", D, W, D)
+        L = planar_velocity_hessian(z)  # (..., 2, 5, 5)
+        return out + H_nu[0][..., None, None] * L[..., None, 0, :, :] + H_nu[1][..., None, None] * L[..., None, 1, :, :]
+
 
 class VehicleCollisionBarrier(Constraint):
     """h_ej(t, z): the rff-CBF between the ego and traffic vehicle ``index`` (module docstring)."""
@@ -130,3 +240,6 @@ class VehicleCollisionBarrier(Constraint):
 
     def time_derivative(self, t, x):
         return self.bank.terms(t, x)[2][..., self.index]
+
+    def hessian(self, t, x):
+        return self.bank.hessians(t, x)[..., self.index, :, :]

@@ -41,6 +41,20 @@ class LaneBand:
         return np.asarray(y) - self.offset - np.asarray(x) * self.slope
 
 
+def lateral_velocity_hessian(z: np.ndarray) -> np.ndarray:
+    """∂²ẏ/∂z² of ẏ = v(sinψ + cosψ tanβ) (5.24), shape (..., 5, 5) (nonzero in the ψ, β, v block)."""
+    psi, beta, v = z[..., PSI], z[..., BETA], z[..., V]
+    c, s, tb = np.cos(psi), np.sin(psi), np.tan(beta)
+    sec2 = 1.0 / np.cos(beta) ** 2
+    H = np.zeros(z.shape + (5,))
+    H[..., PSI, PSI] = -v * (s + c * tb)
+    H[..., PSI, BETA] = H[..., BETA, PSI] = -v * s * sec2
+    H[..., PSI, V] = H[..., V, PSI] = c - s * tb
+    H[..., BETA, BETA] = 2.0 * v * c * sec2 * tb
+    H[..., BETA, V] = H[..., V, BETA] = c * sec2
+    return H
+
+
 def lateral_velocity(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """ẏ = v(sinψ + cosψ tanβ) of (5.24) and its gradient over z = [x y ψ β v], shape (..., 5)."""
     psi, beta, v = z[..., PSI], z[..., BETA], z[..., V]
@@ -95,6 +109,21 @@ class RoadBarrier(Constraint):
             dd[..., Y] += 1.0
             grad = grad - 2.0 * d[..., None] * dd
         return value, grad
+
+    def hessian(self, t, x):
+        """∂²h_r/∂z² = −2Σ_τ (∇d_τ∇d_τᵀ + d_τ·τ∇²ẏ), d_τ = ŷ(τ) − y_l − x·tanθ (within a band; the switch is a jump)."""
+        z = np.asarray(x, dtype=float)
+        offset, slope, _ = self._bands(z)
+        ydot, dydot = lateral_velocity(z)
+        d2ydot = lateral_velocity_hessian(z)
+        out = np.zeros(z.shape + (5,))
+        for tau in self.taus:
+            d = z[..., Y] + ydot * tau - offset - z[..., X] * slope
+            dd = tau * dydot
+            dd[..., X] -= slope
+            dd[..., Y] += 1.0
+            out = out - 2.0 * (dd[..., :, None] * dd[..., None, :] + (d * tau)[..., None, None] * d2ydot)
+        return out
 
     def value(self, t, x):
         return self._terms(x)[0].copy()
