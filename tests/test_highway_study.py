@@ -56,3 +56,13 @@ def test_quick_study_writes_tables_and_figures(tmp_path):
     assert payload["study"] == "highway-merge" and len(payload["rows"]) == 2
     assert {"specified_rho", "measured_rho", "safe_merges", "collisions", "road_violations"} <= set(payload["rows"][0])
     assert "Table 5.4" in result.table and all(p.exists() for p in result.figures)
+
+
+def test_env_eta_defaults_come_from_the_eta_file():
+    """One home for the measured η_i: HighwayMergeEnv's defaults read configs/highway-merge-eta.yaml."""
+    from safe_envs.config import configs_dir, load_yaml
+    from safe_envs.scenarios.highway_merge import ETA_FILE, HighwayMergeEnv
+
+    written = load_yaml(configs_dir() / ETA_FILE)["env"]["risk"]
+    risk = HighwayMergeEnv.default_config()["risk"]
+    assert all(risk[kind]["eta"] == written[kind]["eta"] for kind in ("road", "collision"))

@@ -32,6 +32,7 @@ the study may substitute :class:`~safe_envs.traffic.batched_idm.BatchedIDMTraffi
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -40,6 +41,7 @@ from gymnasium import spaces
 
 from safe_envs.constraints.future_focused import Horizon, Relaxation
 from safe_envs.constraints.moving_vehicle import TrafficBarrierTerms, VehicleCollisionBarrier
+from safe_envs.config import configs_dir, load_yaml
 from safe_envs.constraints.road_band import RoadBarrier
 from safe_envs.dynamics.stochastic_bicycle import StochasticBicycle
 from safe_envs.env import SafeControlEnv
@@ -48,10 +50,16 @@ from safe_envs.spec import InputBounds, SafetySpec
 from safe_envs.traffic.highway_traffic import HighwayTraffic, TrafficSnapshot
 from safe_envs.traffic.merge_road import MergeRoad
 
-#: η_i of Table 5.3 as measured by ``python -m safe_envs.app.studies.highway_eta --trials 200`` (configs/highway-merge-eta.yaml; docs §η)
-ETA_ROAD = [0.0053991, 0.0118668, 0.0194641, 0.0261118, 0.0342093]
-ETA_COLLISION = [0.00445509, 0.00742285, 0.0100507, 0.0124424, 0.0148712]
+#: the file ``python -m safe_envs.app.studies.highway_eta`` writes (configs/): the one home of the measured η_i (docs §η)
+ETA_FILE = "highway-merge-eta.yaml"
 NOISE_CONVENTIONS = ("euler_maruyama", "per_step")
+
+
+@functools.lru_cache(maxsize=1)
+def measured_eta() -> dict[str, list[float]]:
+    """η_i of Table 5.3 per kind (``road``, ``collision``) as measured, read from configs/:data:`ETA_FILE`."""
+    risk = load_yaml(configs_dir() / ETA_FILE)["env"]["risk"]
+    return {kind: [float(v) for v in risk[kind]["eta"]] for kind in ("road", "collision")}
 
 
 def drag_noise(config: dict, dt: float) -> tuple[float, float]:
@@ -103,8 +111,8 @@ class HighwayMergeEnv(SafeControlEnv):
                 # the cascaded RA-CBF of §5.3.2: ρ_{d,i} of Table 5.5 and η_i of Table 5.3 as we measured it
                 # (``python -m safe_envs.app.studies.highway_eta`` rewrites configs/highway-merge-eta.yaml; docs §η)
                 "risk": {
-                    "road": {"rho_d": [0.001, 0.1, 0.25, 0.5, 0.6], "eta": list(ETA_ROAD)},
-                    "collision": {"rho_d": [0.05, 0.15, 0.4, 0.5, 0.6], "eta": list(ETA_COLLISION)},
+                    "road": {"rho_d": [0.001, 0.1, 0.25, 0.5, 0.6], "eta": measured_eta()["road"]},
+                    "collision": {"rho_d": [0.05, 0.15, 0.4, 0.5, 0.6], "eta": measured_eta()["collision"]},
                 },
                 # B = e^{−h}, μ_i = i/5; the 11 rows computed as one vectorized condition
                 "filter_facts": {"risk_aware": {"barrier": "exponential", "levels": [0.2, 0.4, 0.6, 0.8, 1.0], "stacked": True}},

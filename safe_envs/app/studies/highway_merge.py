@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from safe_envs.app.plotting import new_figure, save_figure
-from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, format_table, proportion_ci95, run_trials
+from safe_envs.app.studies.base import StudyContext, StudyResult, TrialStore, config_fingerprint, format_table, proportion_ci95, run_trials
 from safe_envs.config import configs_dir, load_yaml, merge_config
 
 TRAFFIC_BACKENDS = ("batched", "highway-env")
@@ -149,7 +149,9 @@ def run(ctx: StudyContext) -> StudyResult:
     cfg = dict(ctx.config)
     n = ctx.n_trials(cfg["trials"])
     seeds = trial_seeds(ctx.seed, n)
-    store = TrialStore(ctx.out_dir / "trials.jsonl")
+    # the records belong to this config, seed and η file (η sets every RA-CBF margin)
+    eta = load_yaml(configs_dir() / cfg["eta_config"]) if cfg.get("eta_config") else {}
+    store = TrialStore(ctx.out_dir / "trials.jsonl", config_fingerprint({**cfg, "eta_file": eta}, ctx.seed))
     # trial-major order: a run stopped early holds the same first trials of every configuration
     keys = [{"config": c["name"], "trial": i, "seed": seeds[i]} for i in range(n) for c in cfg["configurations"]]
     records = run_trials(keys, functools.partial(run_trial, cfg=cfg), store, workers=ctx.workers, desc="highway-merge")
