@@ -9,7 +9,8 @@ barriers together. The trials run the scenario's nominal (the merge LQR, unfilte
 property of the model and the visited states, needed before the RA-CBF can be built), with the
 study's traffic backend. γ = max B(z₀) over the trials is written too (Table 5.4 uses it as μ_0).
 The output YAML holds ``env`` — an env config (``risk.road.eta``, ``risk.collision.eta``) that
-``configs/highway-merge.yaml`` loads — and ``gamma``; the command prints Tables 5.3 and 5.4.
+``HighwayMergeEnv.default_config()`` reads and ``configs/highway-merge.yaml`` names — and ``gamma``;
+the command prints Tables 5.3 and 5.4.
 """
 
 from __future__ import annotations
@@ -84,7 +85,8 @@ def main(argv: list[str] | None = None) -> int:
         "# η_i of the highway merge (thesis §5.3.2, Table 5.3) — written by\n"
         f"#   python -m safe_envs.app.studies.highway_eta --trials {args.trials} --seed {args.seed} --traffic {args.traffic}\n"
         "# max ‖L_σB‖ over S_μi = {B < μ_i}, μ_i = i/5, over all nominal trials and times; gamma = max B(z0) (Table 5.4's μ_0).\n"
-        "# `env` is an env config for HighwayMerge-v0 (configs/highway-merge.yaml loads it); docs/highway_merge.md §η.\n"
+        "# `env` is an env config for HighwayMerge-v0: its defaults read it (measured_eta) and configs/highway-merge.yaml\n"
+        "# names it (eta_config); the one home of the measured η (docs/highway_merge.md §η).\n"
     )
     args.out.write_text(header + yaml.safe_dump(config, sort_keys=False))
     from wrappers.cbf.stochastic import level_risk_bounds
