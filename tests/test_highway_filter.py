@@ -22,6 +22,8 @@ def test_ra_cbf_has_11_cascaded_rows_with_table_5_5():
     assert road.levels == (0.2, 0.4, 0.6, 0.8, 1.0) and road.rho_d == (0.001, 0.1, 0.25, 0.5, 0.6)
     assert all(c.rho_d == (0.05, 0.15, 0.4, 0.5, 0.6) for c in collisions)
     assert road.barrier.kind == "exponential" and road.barrier.gain == 1.0  # B = e^{−h}
+    # α(h) = h of (5.12) is the scenario's own (pinned in its filter facts, not the ra-cbf builder's default)
+    assert np.isclose(cond.alpha(np.array([2.0]))[0], 2.0)
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.zeros(2))
     assert len(info["safety"]["conditions"]) == 11

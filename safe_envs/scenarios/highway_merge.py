@@ -114,8 +114,9 @@ class HighwayMergeEnv(SafeControlEnv):
                     "road": {"rho_d": [0.001, 0.1, 0.25, 0.5, 0.6], "eta": measured_eta()["road"]},
                     "collision": {"rho_d": [0.05, 0.15, 0.4, 0.5, 0.6], "eta": measured_eta()["collision"]},
                 },
-                # B = e^{−h}, μ_i = i/5; the 11 rows computed as one vectorized condition
-                "filter_facts": {"risk_aware": {"barrier": "exponential", "levels": [0.2, 0.4, 0.6, 0.8, 1.0], "stacked": True}},
+                # B = e^{−h}, μ_i = i/5; the 11 rows computed as one vectorized condition; α(h) = h in (5.12)
+                # (the thesis gives no α for §5.3.2; pinned here, not left to the ra-cbf builder's default: docs §The filter)
+                "filter_facts": {"risk_aware": {"barrier": "exponential", "levels": [0.2, 0.4, 0.6, 0.8, 1.0], "stacked": True, "alpha": "linear:1.0"}},
                 "agent": {"name": "merge-lqr", "speed": 30.0, "target_lane": 0.0, "q": 100.0, "r": 1.0},
             }
         )
