@@ -41,6 +41,20 @@ class LaneBand:
         return np.asarray(y) - self.offset - np.asarray(x) * self.slope
 
 
+def lateral_velocity_hessian(z: np.ndarray) -> np.ndarray:
+    """∂²ẏ/∂z² of ẏ = v(sinψ + cosψ tanβ) (5.24), shape (..., 5, 5) (nonzero in the ψ, β, v block)."""
+    psi, beta, v = z[..., PSI], z[..., BETA], z[..., V]
+    c, s, tb = np.cos(psi), np.sin(psi), np.tan(beta)
+    sec2 = 1.0 / np.cos(beta) ** 2
+    H = np.zeros(z.shape + (5,))
+    H[..., PSI, PSI] = -v * (s + c * tb)
+    H[..., PSI, BETA] = H[..., BETA, PSI] = -v * s * sec2
+    H[..., PSI, V] = H[..., V, PSI] = c - s * tb
+    H[..., BETA, BETA] = 2.0 * v * c * sec2 * tb
+    H[..., BETA, V] = H[..., V, BETA] = c * sec2
+    return H
+
+
 def lateral_velocity(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """ẏ = v(sinψ + cosψ tanβ) of (5.24) and its gradient over z = [x y ψ β v], shape (..., 5)."""
     psi, beta, v = z[..., PSI], z[..., BETA], z[..., V]
@@ -61,6 +75,7 @@ class RoadBarrier(Constraint):
         self.highway, self.ramp = highway, ramp
         self.switch_y = float(switch_y)
         self.taus = tuple(float(t) for t in taus)
+        self._cache: dict[tuple, tuple] = {}
 
     def _bands(self, z: np.ndarray):
         """Per state: (y_l, tanθ, a) of the band the ego is on."""
@@ -69,7 +84,19 @@ class RoadBarrier(Constraint):
         return pick(self.highway.offset, self.ramp.offset), pick(self.highway.slope, self.ramp.slope), pick(self.highway.half_height, self.ramp.half_height)
 
     def _terms(self, z):
+        """(h_r, ∂h_r/∂z); the last two states asked are kept (a closed-loop step asks for the value,
+        then the gradient, at its start and end, and again at its start for the RA-CBF's integrator)."""
         z = np.asarray(z, dtype=float)
+        key = (z.shape, z.tobytes())
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = self._evaluate(z)
+            if len(self._cache) >= 2:
+                del self._cache[next(iter(self._cache))]  # the older entry
+            self._cache[key] = hit
+        return hit
+
+    def _evaluate(self, z: np.ndarray):
         offset, slope, a = self._bands(z)
         ydot, dydot = lateral_velocity(z)
         value = np.zeros(z.shape[:-1])
@@ -83,8 +110,23 @@ class RoadBarrier(Constraint):
             grad = grad - 2.0 * d[..., None] * dd
         return value, grad
 
+    def hessian(self, t, x):
+        """∂²h_r/∂z² = −2Σ_τ (∇d_τ∇d_τᵀ + d_τ·τ∇²ẏ), d_τ = ŷ(τ) − y_l − x·tanθ (within a band; the switch is a jump)."""
+        z = np.asarray(x, dtype=float)
+        offset, slope, _ = self._bands(z)
+        ydot, dydot = lateral_velocity(z)
+        d2ydot = lateral_velocity_hessian(z)
+        out = np.zeros(z.shape + (5,))
+        for tau in self.taus:
+            d = z[..., Y] + ydot * tau - offset - z[..., X] * slope
+            dd = tau * dydot
+            dd[..., X] -= slope
+            dd[..., Y] += 1.0
+            out = out - 2.0 * (dd[..., :, None] * dd[..., None, :] + (d * tau)[..., None, None] * d2ydot)
+        return out
+
     def value(self, t, x):
-        return self._terms(x)[0]
+        return self._terms(x)[0].copy()
 
     def grad(self, t, x):
-        return self._terms(x)[1]
+        return self._terms(x)[1].copy()
