@@ -1,6 +1,6 @@
 """Intersection study performance: per-step costs and the 6000-trial wall time (thesis §2.3.1).
 
-    python benchmarks/intersection.py [--trials-per-row 40] [--workers 2] [--episodes 5]
+    python benchmarks/intersection.py [--trials-per-row 40] [--workers 2] [--episodes 5]   (--trials-per-row 0: no study run)
 
 Everything is measured in this one run (absolute numbers move with the machine's load; the ratios
 are what to compare):
@@ -13,6 +13,8 @@ are what to compare):
   (ZeroingCBF over FF/RFF barriers, the Hessian form of the exponential CBF) — the ratios are the
   speed-up of the pair-vectorized code;
 * the QP alone: daqp (the filter's backend) and qpsolvers→clarabel on the same problems;
+* the filter step on the same states through the path each controller takes by default (the float
+  step of :mod:`wrappers.float_step` for FF/RFF) and through the general path, interleaved (CPU time);
 * the study: ``reproduce("intersection")`` with ``--trials-per-row`` trials on every row, first in
   one process, then with ``--workers`` processes; ms/trial, the parallel speed-up (which shows
   whether the cores were free), and the extrapolation to 1000 trials per row (6000 trials).
@@ -41,7 +43,7 @@ CONTROLLERS = ("cbf", "ff-cbf", "rff-cbf")
 
 def step_costs(controller: str, episodes: int) -> tuple[dict, list]:
     """Mean µs per study step of each part, and (t, x, u_nominal) samples for the row benchmarks."""
-    env, policy = _setup("left_turn", controller, {}, {})
+    env, policy, _ = _setup("left_turn", controller, {}, {}, None, {})
     base, filt = env.unwrapped, find_filter(env)
     parts = {"nominal": 0.0, "filter": 0.0, "base_env": 0.0, "total": 0.0}
     original_filter, original_step = filt.filter, type(base).step
@@ -98,10 +100,10 @@ def _mean_us(fn, items, repeat: int = 3) -> float:
 
 def row_costs(controller: str, samples: list) -> dict:
     """µs per evaluation of the collision rows: scalar path, vectorized path, generic conditions."""
-    env, _ = _setup("left_turn", controller, {}, {})
+    env, _, _ = _setup("left_turn", controller, {}, {}, None, {})
     filt = find_filter(env)
     spec = filt.safety_spec
-    ctxs = [StepContext.from_plan(spec, t, x, u, 0.01, filt.split_plan) for t, x, u in samples]
+    ctxs = [StepContext.from_plan(spec, t, x, u, 0.01, filt.layout.split) for t, x, u in samples]
     cond = next(c for c in filt.conditions if isinstance(c, (CollisionCBF, ExponentialCBF)))
     if isinstance(cond, CollisionCBF):
         scalar, vector = cond._rows_floats, cond._rows_vectorized
@@ -120,6 +122,24 @@ def row_costs(controller: str, samples: list) -> dict:
         "daqp": _mean_us(lambda qp: daqp.solve(*qp), qps),
         "clarabel": _mean_us(lambda qp: clarabel.solve(*qp), qps[::5], 1) if clarabel is not None else float("nan"),
     }
+
+
+def filter_step_paths(controller: str, samples: list, rounds: int = 7) -> dict:
+    """µs of CPU time per ``SafetyFilter.filter`` call on the same states: the default step (the float
+    step for FF/RFF, :mod:`wrappers.float_step`) against the general path (``compile_step=False``),
+    interleaved round by round; medians over rounds."""
+    default = find_filter(_setup("left_turn", controller, {}, {}, None, {})[0])
+    general = find_filter(_setup("left_turn", controller, {}, {controller: {"compile_step": False}}, None, {})[0])
+    times = {"default": [], "general": []}
+    for _ in range(rounds):
+        for name, filt in (("default", default), ("general", general)):
+            t0 = time.process_time()
+            for t, x, u in samples:
+                filt.filter(t, x, u)
+            times[name].append(1e6 * (time.process_time() - t0) / len(samples))
+    out = {name: float(np.median(v)) for name, v in times.items()}
+    out["path"] = "float" if default.float_step is not None else "compiled" if default.compiled_step is not None else "general"
+    return out
 
 
 def study_time(trials_per_row: int, workers: int) -> tuple[float, int]:
@@ -145,6 +165,13 @@ def main() -> None:
             f" |  {r['scalar']:20.1f}  {r['vectorized']:9.1f}  {r['generic']:7.1f} ({r['generic'] / r['scalar']:4.1f}x)"
             f" | {r['daqp']:7.1f}  {r['clarabel']:8.1f}"
         )
+    print("filter step, default path vs general path (same states, CPU µs per call, interleaved):")
+    for controller in CONTROLLERS:
+        _, samples = step_costs(controller, 2)
+        p = filter_step_paths(controller, samples)
+        print(f"  {controller:9s} {p['path']:8s} {p['default']:7.1f}   general {p['general']:7.1f}   ratio {p['general'] / p['default']:.2f}x")
+    if args.trials_per_row == 0:
+        return
     one, total = study_time(args.trials_per_row, 1)
     many, _ = study_time(args.trials_per_row, args.workers)
     print(f"study, {total} trials ({args.trials_per_row}/row): 1 process {1e3 * one / total:.1f} ms/trial;"

@@ -30,6 +30,7 @@ from wrappers.cbf.base import Condition, Measurement, StepContext, diagnostic_la
 from wrappers.compiled_step import CompiledFilterStep
 from wrappers.diagnostics import EpisodeTotals, intervened, safety_info
 from wrappers.fallback import InfeasibleQPError, resolve_fallback
+from wrappers.float_step import FloatFilterStep
 from wrappers.layout import QPLayout
 from wrappers.plan import FilterPlan, filter_target
 from wrappers.qp import QPSolution, make_solver
@@ -90,6 +91,14 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         #: the compiled step (see :mod:`wrappers.compiled_step`), or None when a condition or the solver
         #: has no compiled form (or ``compile_step=False``); then every step takes the general path
         self.compiled_step = self._compile_step()
+        #: the float step (see :mod:`wrappers.float_step`) of conditions that state their rows on floats
+        #: but have no compiled form; None otherwise (or with ``compile_step=False``)
+        self.float_step = self._float_step()
+
+    def _float_step(self) -> FloatFilterStep | None:
+        if self.compiled_step is not None or not self.plan.qp.compile_step:
+            return None
+        return FloatFilterStep.build(self.layout, self.conditions, self.solver, self.target.dt, self.record_timing)
 
     def _compile_step(self) -> CompiledFilterStep | None:
         qp = self.plan.qp
@@ -102,11 +111,13 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         # copy regenerates its own instead of sharing them (see __setstate__).
         state = self.__dict__.copy()
         state["compiled_step"] = None
+        state["float_step"] = None
         return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self.compiled_step = self._compile_step()
+        self.float_step = self._float_step()
 
     # ------------------------------------------------------------------ the filter itself
     def build_qp(self, t: float, x: np.ndarray, u_nominal: np.ndarray):
@@ -137,14 +148,23 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """Return the safe control and its diagnostics for state x at time t (no env step).
 
         The compiled step answers when it can certify an optimum; otherwise (or without one) the
-        general path below builds the QP with numpy, solves it and applies the fallback.
+        general path below builds the QP with numpy, solves it and applies the fallback. The float
+        step answers an optimal step itself and hands a failed solve to the general path, which
+        then applies the fallback to it (solving again would start from another warm start).
         """
         if self.compiled_step is not None:
             out = self.compiled_step.step(t, np.asarray(x, dtype=float), np.asarray(u_nominal, dtype=float))
             if out is not None:
                 return out
+        sol = None
+        if self.float_step is not None:
+            out = self.float_step.step(t, np.asarray(x, dtype=float), np.asarray(u_nominal, dtype=float))
+            if isinstance(out, tuple):
+                return out
+            sol = out
         (P, q, A, b, lb, ub), parts = self.build_qp(t, x, u_nominal)
-        sol = self.solver.solve(P, q, A, b, lb, ub)
+        if sol is None:
+            sol = self.solver.solve(P, q, A, b, lb, ub)
         fallback, slack, z = None, None, None
         u_nom = np.asarray(u_nominal, dtype=float)
         u_bounded = self.safety_spec.input_bounds.clip(u_nom)  # fixed controls keep their bounded nominal values

@@ -38,6 +38,17 @@ class _SpeedConstraint(Constraint):
         out[..., self.index] = slope
         return out
 
+    def value_and_slope(self, t, x: list[float]) -> tuple[float, float]:
+        """(h, ∂h/∂v) at one state given as floats, the same numbers as :meth:`value` and :meth:`grad`
+        (whose only non-zero entry is ∂h/∂v, at ``index``)."""
+        raise NotImplementedError
+
+    def evaluate(self, t, x):
+        h, slope = self.value_and_slope(t, x)
+        grad = [0.0] * len(x)
+        grad[self.index] = slope
+        return h, grad, 0.0
+
     def _grad_source(self, x, slope: str) -> list[str]:
         grad = ["0.0"] * len(x)
         grad[self.index] = slope
@@ -71,6 +82,10 @@ class SpeedEnvelope(_SpeedConstraint):
     def grad(self, t, x):
         return self._unit(x, self.v_max - 2.0 * self._speed(x))
 
+    def value_and_slope(self, t, x):
+        v = float(x[self.index])
+        return (self.v_max - v) * v, self.v_max - 2.0 * v
+
     def expression(self, x, code):
         v, vm = x[self.index], code.constant(self.v_max)
         return f"({vm} - {v}) * {v}", self._grad_source(x, f"{vm} - 2.0 * {v}"), "0.0"
@@ -88,6 +103,9 @@ class SpeedLimit(_SpeedConstraint):
     def grad(self, t, x):
         return self._unit(x, -1.0)
 
+    def value_and_slope(self, t, x):
+        return self.v_max - float(x[self.index]), -1.0
+
     def expression(self, x, code):
         return f"{code.constant(self.v_max)} - {x[self.index]}", self._grad_source(x, "-1.0"), "0.0"
 
@@ -101,6 +119,9 @@ class NoReverse(_SpeedConstraint):
 
     def grad(self, t, x):
         return self._unit(x, 1.0)
+
+    def value_and_slope(self, t, x):
+        return float(x[self.index]), 1.0
 
     def expression(self, x, code):
         return f"1.0 * {x[self.index]}", self._grad_source(x, "1.0"), "0.0"

@@ -30,6 +30,7 @@ from safe_envs.errors import ConfigError
 from wrappers.cbf.base import Condition, ConditionRows, StepContext
 from wrappers.cbf.class_k import ClassK, Linear
 from wrappers.cbf.pairs import PairGeometry
+from wrappers.float_step import FloatRows
 
 ALPHA_MODES = ("linear", "h0_scaled")
 #: zero-control predictions: straight lines (§2.2.1, (2.17)–(2.19)) or circles for turning agents (§2.2.2, (2.16))
@@ -113,6 +114,12 @@ class CollisionCBF(Condition):
 
     def _rows_floats(self, ctx: StepContext) -> ConditionRows:
         """The rows of a few pairs on Python floats (the same reference form as :meth:`_rows_vectorized`)."""
+        lgs, lfs, hs, h0s = self._float_terms(ctx)
+        h = np.array(hs)
+        return self._finish(np.array(lgs).reshape(len(hs), ctx.g.shape[1]), np.array(lfs), h, np.array(h0s))
+
+    def _float_terms(self, ctx: StepContext) -> tuple[list, list, list, list]:
+        """Per pair: L_g h (a list over the free controls), L_f h, h and h0, on Python floats."""
         hz, rl, ff = self.horizon, self.relaxation, self.barrier == "ff"
         hs, h0s, lfs, lgs = [], [], [], []
         for (x0, x1, n0, n1, af0, af1, agx, agy), d2 in zip(self._geometry.evaluate_floats(ctx), self._geometry.distance_sq):
@@ -124,8 +131,23 @@ class CollisionCBF(Condition):
             h0s.append(h0)
             lfs.append(h_xi[0] * n0 + h_xi[1] * n1 + h_nu[0] * af0 + h_nu[1] * af1)  # (2.20)
             lgs.append([h_nu[0] * gx + h_nu[1] * gy for gx, gy in zip(agx, agy)])
-        h = np.array(hs)
-        return self._finish(np.array(lgs).reshape(len(hs), ctx.g.shape[1]), np.array(lfs), h, np.array(h0s))
+        return lgs, lfs, hs, h0s
+
+    def float_rows(self, ctx: StepContext) -> FloatRows | None:
+        """:meth:`rows` as lists of floats, equal to it bit for bit (the same float terms, and α and
+        b = −(L_f h + α) by the same elementwise operations); None where :meth:`rows` is not computed
+        on floats (the turning prediction, large scenes) or α is not the linear class-K function."""
+        if self.prediction == "turning" or not self._geometry.small:
+            return None
+        if self.alpha_mode != "h0_scaled" and type(self.alpha) is not Linear:
+            return None
+        lgs, lfs, hs, h0s = self._float_terms(ctx)
+        if self.alpha_mode == "h0_scaled":
+            alphas = [h0 * h for h0, h in zip(h0s, hs)]
+        else:
+            gain = self.alpha.gain
+            alphas = [gain * h for h in hs]
+        return FloatRows(A_u=lgs, A_z=None, b=[-(lf + a) for lf, a in zip(lfs, alphas)], labels=self._labels, values=hs)
 
     def _rows_turning(self, ctx: StepContext) -> ConditionRows:
         """L_f h = ∇h·f, L_g h = ∇h·g over the turning barriers (∇h by Danskin's theorem, see turning.py)."""

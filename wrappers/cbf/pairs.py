@@ -33,6 +33,7 @@ import numpy as np
 from safe_envs.constraints.collision import BicycleBody, PairDistance
 from safe_envs.errors import ConfigError
 from wrappers.cbf.base import StepContext
+from wrappers.float_step import state_floats
 
 #: up to this many pairs, conditions run their scalar (Python-float) kernels
 SMALL_PAIR_COUNT = 16
@@ -140,7 +141,7 @@ class PairGeometry:
 
     def evaluate_floats(self, ctx: StepContext) -> list[tuple]:
         """Per pair (ξ_x, ξ_y, ν_x, ν_y, α^f_x, α^f_y, α^g_x (m floats), α^g_y (m floats)), as floats."""
-        x, f, g = ctx.x.tolist(), ctx.f.tolist(), ctx.g.tolist()
+        x, f, g = state_floats(ctx)
         bodies = []
         for b in self.bodies:
             if isinstance(b, BicycleBody):

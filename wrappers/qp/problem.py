@@ -218,6 +218,15 @@ class ArrayQPSolver(QPSolver):
         x, status, message = self._solve_data(data)
         return QPSolution(x, status, self.name, perf_counter() - start, message)
 
+    def solve_trusted(self, data: QPData) -> QPSolution:
+        """:meth:`solve` of data the caller has already checked: float64 arrays of consistent shapes,
+        finite P, q, A, b, a valid box and q within :func:`check_scale` (the filter's float step,
+        :mod:`wrappers.float_step`, checks them on floats). The same backend call as :meth:`solve`,
+        so a warm-started backend's history does not depend on which of the two a caller used."""
+        start = perf_counter()
+        x, status, message = self._solve_data(data)
+        return QPSolution(x, status, self.name, perf_counter() - start, message)
+
     @abc.abstractmethod
     def _solve_data(self, data: QPData) -> tuple[np.ndarray | None, str, str]:
         """Solve validated data; return (x or None, status, message), x only when status is optimal."""

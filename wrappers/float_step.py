@@ -1,0 +1,186 @@
+"""The SafetyFilter's float step: the general path's own arithmetic, on Python floats, for conditions
+that have no compiled form but can state their rows on floats.
+
+The compiled step (:mod:`wrappers.compiled_step`) needs every row in the declarative
+:class:`~wrappers.cbf.base.LieRow` form; the pairwise collision rows of Chapter 2 (FF-CBF (2.17),
+RFF-CBF (2.23)) are not of that form (τ̂ of (2.18)–(2.19) is computed per pair, not a gradient
+times f). On the general path such a filter pays for numpy arrays of a dozen rows, their stacking,
+the solver's re-validation and the diagnostics, each a few µs of per-call overhead on tiny arrays.
+
+A condition that also implements ``float_rows(ctx) -> FloatRows | None`` (the same numbers as its
+``rows(ctx)``, computed by the same float operations, so equal bit for bit) lets the filter take this
+step instead when every condition does. Per step it
+
+1. builds the same :class:`~wrappers.cbf.base.StepContext` as the general path (f, g and the
+   fixed controls' drift exactly as there);
+2. collects every condition's float rows into the QP data (q, A, b) the general path would build;
+3. checks what the general path's solver checks (finite data, the scale of q) and, if anything is
+   off, returns None: the general path then handles the step from scratch, exactly as before;
+4. solves with the filter's own daqp backend (the same persistent model and warm start the general
+   path uses, :meth:`~wrappers.qp.problem.ArrayQPSolver.solve_trusted`), so trajectories do not
+   depend on which path ran a step;
+5. returns the safe control and the same ``info["safety"]`` as the general path, or — when the solve
+   was not optimal — the failed :class:`~wrappers.qp.problem.QPSolution`, which the general path then
+   takes (instead of solving again) to apply the configured fallback: one fallback implementation,
+   and the solver's warm-start history stays the general path's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from safe_envs.expressions import publishes
+from wrappers.cbf.base import StepContext, diagnostic_labels
+from wrappers.diagnostics import INTERVENTION_TOLERANCE, safety_info
+from wrappers.qp.daqp_backend import DaqpSolver
+from wrappers.qp.factory import AutoSolver
+from wrappers.qp.problem import LINEAR_TERM_RATIO_LIMIT, OPTIMAL, QPData, QPSolution, box_is_valid
+
+if TYPE_CHECKING:
+    from wrappers.cbf.base import Condition
+    from wrappers.layout import QPLayout
+    from wrappers.qp.problem import QPSolver
+
+
+@dataclass
+class FloatRows:
+    """A condition's rows ``A_u u + A_z z ≥ b`` as lists of floats (one list per row), with the value
+    each row protects; the float twin of :class:`~wrappers.cbf.base.ConditionRows`."""
+
+    A_u: list[list[float]]
+    A_z: list[list[float]] | None  # over the condition's own extra variables; None when it has none
+    b: list[float]
+    labels: tuple[str, ...]
+    values: list[float]
+
+
+def state_floats(ctx: StepContext) -> tuple[list[float], list[float], list[list[float]]]:
+    """(x, f, g) of ``ctx`` as Python lists, converted once per step and shared by every condition."""
+    out = ctx.memo.get("state_floats")
+    if out is None:
+        out = ctx.memo["state_floats"] = (ctx.x.tolist(), ctx.f.tolist(), ctx.g.tolist())
+    return out
+
+
+def publishes_float_rows(cond: "Condition") -> bool:
+    """Whether ``cond`` states its rows on floats (a ``float_rows`` defined where its ``rows`` is, or
+    below, so a subclass overriding ``rows`` is never served its parent's floats)."""
+    return hasattr(cond, "float_rows") and publishes(cond, "float_rows", "rows")
+
+
+class FloatFilterStep:
+    """``step(t, x, u_nominal) -> (u, info["safety"]) | QPSolution | None`` (module docstring)."""
+
+    def __init__(
+        self, layout: "QPLayout", conditions: "tuple[Condition, ...]", daqp_solver: DaqpSolver, auto: bool, dt: float, record_timing: bool
+    ) -> None:
+        self._layout = layout
+        self._conditions = conditions
+        self._solver = daqp_solver
+        #: "auto" solves ≤ 1 row in closed form, which stays the general path's business
+        self._auto = auto
+        self._dt = dt
+        self._record_timing = record_timing
+        bounds = layout.spec.input_bounds
+        self._lower, self._upper = bounds.lower.tolist(), bounds.upper.tolist()
+        self._free = list(range(len(self._lower))) if layout.free is None else layout.free.tolist()
+        self._m, self._n = layout.m, layout.n
+        #: the largest max|q_i| check_scale accepts (P is fixed by the layout)
+        self._q_limit = LINEAR_TERM_RATIO_LIMIT * max(max(abs(float(v)) for v in layout.P.diagonal().tolist()), 1e-300)
+        self._diag_labels: list[str] | None = None
+
+    @classmethod
+    def build(
+        cls, layout: "QPLayout", conditions: "tuple[Condition, ...]", solver: "QPSolver", dt: float, record_timing: bool
+    ) -> "FloatFilterStep | None":
+        """The float step, or None when a condition has no float rows, reports per-step extras, or the
+        solver is not daqp-backed (``"auto"`` with at least two rows, or ``"daqp"``), or the box is invalid."""
+        if not conditions or not all(publishes_float_rows(c) for c in conditions):
+            return None
+        if any(getattr(c, "reports_extra", False) for c in conditions):
+            return None
+        if isinstance(solver, AutoSolver):
+            daqp_solver = solver.daqp
+        elif isinstance(solver, DaqpSolver):
+            daqp_solver = solver
+        else:
+            return None
+        if not box_is_valid(layout.lb.tolist(), layout.ub.tolist()):
+            return None  # the general path reports the empty box
+        return cls(layout, conditions, daqp_solver, isinstance(solver, AutoSolver), dt, record_timing)
+
+    def step(self, t: float, x: np.ndarray, u_nominal: np.ndarray):
+        lay = self._layout
+        ctx = StepContext.from_plan(lay.spec, t, x, u_nominal, self._dt, lay.split)
+        parts = []
+        for cond in self._conditions:
+            part = cond.float_rows(ctx)
+            if part is None:
+                return None
+            parts.append(part)
+        n, m = self._n, self._m
+        if len(parts) == 1:
+            part = parts[0]
+            rows, b, values = part.A_u, part.b, part.values
+        else:
+            rows, b, values = [], [], []
+            for part in parts:
+                rows += part.A_u
+                b += part.b
+                values += part.values
+        if n != m:
+            rows = self._with_extras(parts)
+        k = len(b)
+        if self._auto and k <= 1:
+            return None
+        # q exactly as the general path's build_qp forms it
+        q = -lay.w_u * ctx.u_nominal if n == m else np.concatenate([-lay.w_u * ctx.u_nominal, lay.q_extra])
+        q_list = q.tolist()
+        # what check_values / check_scale would reject goes to the general path untouched
+        if not math.isfinite(sum(q_list) + sum(b) + sum(map(sum, rows))):
+            return None
+        if max(map(abs, q_list)) > self._q_limit:
+            return None
+        A = np.array(rows) if k else np.zeros((0, n))
+        b_arr = np.array(b)
+        sol = self._solver.solve_trusted(QPData(lay.P, q, A, b_arr, lay.lb, lay.ub))
+        if sol.status != OPTIMAL:
+            return sol
+        z = sol.x
+        # the general path's u, intervention test and row diagnostics, on floats
+        un = u_nominal.tolist()
+        u_b = list(map(min, map(max, un, self._lower), self._upper))
+        u = list(u_b)
+        zs = z.tolist()
+        for i, j in enumerate(self._free):
+            u[j] = zs[i]
+        scale = INTERVENTION_TOLERANCE * (1.0 + max(map(abs, u_b)))
+        changed = max(abs(a - c) for a, c in zip(u, u_b)) > scale
+        labels = self._diag_labels
+        if labels is None:  # a condition's labels are fixed once it is bound
+            labels = self._diag_labels = diagnostic_labels([label for part in parts for label in part.labels])
+        residual = (A @ z - b_arr).tolist()
+        conditions = {label: {"value": v, "residual": r, "slack": None} for label, v, r in zip(labels, values, residual)}
+        u_arr = np.array(u)
+        timing = sol.solve_time_s if self._record_timing else None
+        return u_arr, safety_info(np.array(un), u_arr.copy(), changed, OPTIMAL, None, timing, conditions)
+
+    def _with_extras(self, parts: list[FloatRows]) -> list[list[float]]:
+        """The rows over the whole decision vector [u_free; z]: each condition's A_z at its offset."""
+        n, m = self._n, self._m
+        rows = []
+        for part, off in zip(parts, self._layout.offsets):
+            e = len(part.A_z[0]) if part.A_z else 0
+            for r, a_u in enumerate(part.A_u):
+                row = a_u + [0.0] * (n - m)
+                if e:
+                    row[off : off + e] = part.A_z[r]
+                rows.append(row)
+        return rows
+
+
+__all__ = ["FloatFilterStep", "FloatRows", "QPSolution", "publishes_float_rows", "state_floats"]
