@@ -23,12 +23,20 @@ from wrappers.filter import find_filter
 
 ENV_ID = "safe_envs/Intersection-v0"
 
-#: (filter, options): the thesis-text rows and the author-code row options that reach the float step
+_SLACK = {"speed_slack": {"max": 1.0, "weight": 96.2361}}
+#: the author-code profile's env settings (configs/intersection-author.yaml)
+AUTHOR_ENV = {"omega_max": 4.0 * np.pi, "accel_max": 1000.0, "speed_constraint": "linear", "terminate_on_deadlock": False}
+
+#: (filter, filter options, env options): the thesis-text rows and the author-code profile's rows
 VARIANTS = [
-    ("ff-cbf", {}),
-    ("rff-cbf", {}),
-    ("ff-cbf", {"alpha_mode": "h0_scaled"}),
-    ("rff-cbf", {"relaxation": {"saturated_rate": "kept"}}),
+    ("ff-cbf", {}, {}),
+    ("rff-cbf", {}, {}),
+    ("cbf", {}, {}),
+    ("ff-cbf", {"alpha_mode": "h0_scaled"}, {}),
+    ("rff-cbf", {"relaxation": {"saturated_rate": "kept"}}, {}),
+    ("e-cbf", _SLACK, AUTHOR_ENV),
+    ("ff-cbf", {"alpha_mode": "h0_scaled", **_SLACK}, AUTHOR_ENV),
+    ("rff-cbf", {"relaxation": {"saturated_rate": "kept"}, **_SLACK}, AUTHOR_ENV),
 ]
 
 
@@ -52,9 +60,9 @@ def _random_state(rng, n: int) -> np.ndarray:
     return z
 
 
-@pytest.mark.parametrize("name,options", VARIANTS)
-def test_float_step_equals_the_general_path_on_random_states(name, options):
-    fast_env, general_env = _pair(name, options)
+@pytest.mark.parametrize("name,options,env_options", VARIANTS)
+def test_float_step_equals_the_general_path_on_random_states(name, options, env_options):
+    fast_env, general_env = _pair(name, options, **env_options)
     fast, general = find_filter(fast_env), find_filter(general_env)
     assert fast.float_step is not None and general.float_step is None and general.compiled_step is None
     fast_env.reset(seed=0)
@@ -92,10 +100,10 @@ def _trajectory_hash(env, seeds) -> str:
 
 
 @pytest.mark.parametrize("scenario", ["straight", "left_turn"])
-@pytest.mark.parametrize("name,options", VARIANTS[:2])
-def test_closed_loop_is_unchanged_by_the_float_step(scenario, name, options):
+@pytest.mark.parametrize("name,options,env_options", VARIANTS[:3] + VARIANTS[-1:])
+def test_closed_loop_is_unchanged_by_the_float_step(scenario, name, options, env_options):
     seeds = [trial_seed(0, k) for k in range(2)]
-    fast_env, general_env = _pair(name, options, scenario=scenario)
+    fast_env, general_env = _pair(name, options, scenario=scenario, **env_options)
     assert find_filter(fast_env).float_step is not None
     assert _trajectory_hash(fast_env, seeds) == _trajectory_hash(general_env, seeds)
 
@@ -110,9 +118,22 @@ def test_study_trials_with_the_author_qp_roles_are_unchanged():
     assert fast == general
 
 
+def test_author_profile_trials_are_unchanged():
+    """The author-code profile: the Ailon tracker, first-QP redraws, slacked linear speed rows."""
+    cfg = {**AUTHOR_ENV, "reject_predicted_collisions": False}
+    agent = {"name": "ailon-fxts", "first_T": 0.1}
+    for k, cbf in enumerate(("ff-cbf", "rff-cbf")):
+        key = {"scenario": "straight", "cbf": cbf, "trial": k, "seed": trial_seed(0, k)}
+        options = {"ff-cbf": {"alpha_mode": "h0_scaled", **_SLACK}, "rff-cbf": {"relaxation": {"saturated_rate": "kept"}, **_SLACK}}[cbf]
+        common = dict(env_overrides=cfg, stop_on_infeasible=True, agent=agent, roles={"zero_target": [3]}, redraw_on_first_qp_failure=True)
+        fast = simulate(key, filter_options={cbf: options}, **common)
+        general = simulate(key, filter_options={cbf: {**options, "compile_step": False}}, **common)
+        assert fast == general
+
+
 def test_float_step_is_taken_only_where_every_condition_has_float_rows():
-    # the 0-CBF rows (exponential CBF) have no float form: the whole step stays general
-    env = make_filter(gym.make(ENV_ID, disable_env_checker=True), "e-cbf", record_timing=False)
+    # compile_step=False: the general path only
+    env = make_filter(gym.make(ENV_ID, disable_env_checker=True), "e-cbf", record_timing=False, compile_step=False)
     assert find_filter(env).float_step is None
     # the turning prediction's rows are a numerical minimization, not float rows: the step asks, gets None
     env = make_filter(gym.make(ENV_ID, disable_env_checker=True), "rff-cbf", record_timing=False, prediction="turning")

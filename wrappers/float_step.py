@@ -66,6 +66,49 @@ def state_floats(ctx: StepContext) -> tuple[list[float], list[float], list[list[
     return out
 
 
+def unit_slope_forms(constraints) -> tuple:
+    """Per constraint its float ``value_and_slope`` (h and its one structural non-zero ∂h/∂x_index,
+    e.g. the speed constraints (2.9)) when it publishes one for its own ``value`` and ``grad``, else None."""
+    return tuple(
+        c.value_and_slope if hasattr(c, "value_and_slope") and publishes(c, "value_and_slope", "value", "grad") else None
+        for c in constraints
+    )
+
+
+def single_entry_lie_terms(constraints, forms: tuple, ctx: StepContext) -> tuple[list, list, list, list] | None:
+    """Per constraint (h, ∂h/∂t, ∂h/∂x·f, ∂h/∂x·g as a list over the free controls) on floats, or None
+    when a gradient has more than one non-zero entry.
+
+    With at most one non-zero entry ∂h/∂x_i, ∂h/∂x·f and ∂h/∂x·g are one product each, so these
+    equal the matrix products ``grads @ f``, ``grads @ g`` of the general path bit for bit, whatever
+    summation order and fused multiply-adds those use; with more they would not.
+    """
+    xs, f, g = state_floats(ctx)
+    t = ctx.t
+    n_u = len(g[0]) if g else 0
+    hs, dts, lfs, lgs = [], [], [], []
+    for c, unit in zip(constraints, forms):
+        if unit is not None:
+            h, d = unit(t, xs)
+            i, dt = c.index, 0.0
+        else:
+            h, grad, dt = c.evaluate(t, xs)
+            nonzero = [j for j, v in enumerate(grad) if v != 0.0]
+            if len(nonzero) > 1:
+                return None
+            i = nonzero[0] if nonzero else None
+            d = grad[i] if nonzero else 0.0
+        hs.append(h)
+        dts.append(dt)
+        if i is None:
+            lfs.append(0.0)
+            lgs.append([0.0] * n_u)
+        else:
+            lfs.append(d * f[i])
+            lgs.append([d * gij for gij in g[i]])
+    return hs, dts, lfs, lgs
+
+
 def publishes_float_rows(cond: "Condition") -> bool:
     """Whether ``cond`` states its rows on floats (a ``float_rows`` defined where its ``rows`` is, or
     below, so a subclass overriding ``rows`` is never served its parent's floats)."""
@@ -183,4 +226,4 @@ class FloatFilterStep:
         return rows
 
 
-__all__ = ["FloatFilterStep", "FloatRows", "QPSolution", "publishes_float_rows", "state_floats"]
+__all__ = ["FloatFilterStep", "FloatRows", "QPSolution", "publishes_float_rows", "single_entry_lie_terms", "state_floats", "unit_slope_forms"]

@@ -34,6 +34,7 @@ from safe_envs.constraints.collision import PairDistance
 from safe_envs.errors import ConfigError, MissingModelTermError
 from wrappers.cbf.base import Condition, ConditionRows, StepContext
 from wrappers.cbf.pairs import PairGeometry
+from wrappers.float_step import FloatRows
 
 
 class ExponentialCBF(Condition):
@@ -81,6 +82,12 @@ class ExponentialCBF(Condition):
 
     def _pair_rows_floats(self, ctx: StepContext) -> ConditionRows:
         """:meth:`_pair_rows` on Python floats, for the few pairs of a small scene."""
+        As, bs, hs = self._pair_float_terms(ctx)
+        k = len(hs)
+        return ConditionRows(A_u=np.array(As).reshape(k, ctx.g.shape[1]), A_z=np.zeros((k, 0)), b=np.array(bs), labels=self._labels, values=np.array(hs))
+
+    def _pair_float_terms(self, ctx: StepContext) -> tuple[list, list, list]:
+        """Per pair: L_gL_f h (a list over the free controls), b and h0 (2.13), on Python floats."""
         l0, l1 = self.l0, self.l1
         hs, bs, As = [], [], []
         for (x0, x1, n0, n1, af0, af1, agx, agy), d2 in zip(self._geometry.evaluate_floats(ctx), self._geometry.distance_sq):
@@ -90,8 +97,15 @@ class ExponentialCBF(Condition):
             hs.append(h)
             bs.append(-(lf2 + l1 * lf + l0 * h))
             As.append([2.0 * (x0 * gx + x1 * gy) for gx, gy in zip(agx, agy)])
-        k = len(hs)
-        return ConditionRows(A_u=np.array(As).reshape(k, ctx.g.shape[1]), A_z=np.zeros((k, 0)), b=np.array(bs), labels=self._labels, values=np.array(hs))
+        return As, bs, hs
+
+    def float_rows(self, ctx: StepContext) -> FloatRows | None:
+        """:meth:`rows` as lists of floats for the filter's float step (:mod:`wrappers.float_step`):
+        the pair rows of a small scene, the same float terms as :meth:`_pair_rows_floats`; None otherwise."""
+        if self._geometry is None or not self._geometry.small:
+            return None
+        As, bs, hs = self._pair_float_terms(ctx)
+        return FloatRows(A_u=As, A_z=None, b=bs, labels=self._labels, values=hs)
 
     def _pair_rows(self, ctx: StepContext) -> ConditionRows:
         ps = self._geometry.evaluate(ctx)

@@ -16,6 +16,7 @@ import numpy as np
 from safe_envs.errors import ConfigError
 from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, StepContext
 from wrappers.cbf.class_k import ClassK, Linear
+from wrappers.float_step import FloatRows, single_entry_lie_terms, unit_slope_forms
 
 
 class SlackedCBF(Condition):
@@ -36,6 +37,7 @@ class SlackedCBF(Condition):
         if not self._constraints:
             raise ConfigError("SlackedCBF needs at least one constraint")
         self._labels = tuple(f"{self.name}:{c.name}" for c in self._constraints)
+        self._unit_forms = unit_slope_forms(self._constraints)
 
     def extra_variables(self):
         return tuple(DecisionVariable(f"slack:{c.name}", 0.0, self.slack_max, self.weight) for c in self._constraints)
@@ -51,3 +53,17 @@ class SlackedCBF(Condition):
             lf[r] = grad @ ctx.f
             lg[r] = grad @ ctx.g
         return ConditionRows(A_u=lg, A_z=np.eye(k), b=-(lf + self.alpha(h)), labels=self._labels, values=h)
+
+    def float_rows(self, ctx: StepContext) -> FloatRows | None:
+        """:meth:`rows` on Python floats for the filter's float step (:mod:`wrappers.float_step`), equal
+        to it bit for bit where every gradient has one non-zero entry (the linear speed-limit rows);
+        None otherwise, or for a class-K α other than the linear one."""
+        if type(self.alpha) is not Linear:
+            return None
+        terms = single_entry_lie_terms(self._constraints, self._unit_forms, ctx)
+        if terms is None:
+            return None
+        hs, _, lfs, lgs = terms
+        gain, k = self.alpha.gain, len(hs)
+        eye = [[1.0 if j == r else 0.0 for j in range(k)] for r in range(k)]
+        return FloatRows(A_u=lgs, A_z=eye, b=[-(lf + gain * h) for lf, h in zip(lfs, hs)], labels=self._labels, values=hs)

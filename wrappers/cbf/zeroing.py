@@ -19,8 +19,7 @@ from safe_envs.errors import ConfigError
 from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext, relaxation_gains
 from wrappers.cbf.class_k import ClassK, Linear
 from wrappers.cbf.uncertainty import ParameterTreatment
-from safe_envs.expressions import publishes
-from wrappers.float_step import FloatRows, state_floats
+from wrappers.float_step import FloatRows, single_entry_lie_terms, unit_slope_forms
 
 
 class _ConstraintRowsMixin:
@@ -76,7 +75,7 @@ class ZeroingCBF(_ConstraintRowsMixin, Condition):
     def bind(self, spec) -> None:
         self._bind_constraints(spec)
         #: per constraint its float (h, ∂h/∂x_index) where its gradient has one structural non-zero entry
-        self._unit_forms = tuple(c.value_and_slope if hasattr(c, "value_and_slope") and publishes(c, "value_and_slope", "value", "grad") else None for c in self._constraints)
+        self._unit_forms = unit_slope_forms(self._constraints)
 
     def rows(self, ctx: StepContext) -> ConditionRows:
         h, drift, lg = self._lie_terms(ctx)
@@ -93,40 +92,22 @@ class ZeroingCBF(_ConstraintRowsMixin, Condition):
         return tuple(LieRow(c, 1.0, self.parameters, self.alpha, (), label) for c, label in zip(self._constraints, self._labels))
 
     def float_rows(self, ctx: StepContext) -> FloatRows | None:
-        """:meth:`rows` on Python floats for the filter's float step (:mod:`wrappers.float_step`).
-
-        Equal to :meth:`rows` bit for bit only where every gradient has at most one non-zero entry
-        (e.g. the speed rows (2.28c)): then ∂h/∂x·f and ∂h/∂x·g are one product each, whatever order
-        and fused multiply-adds the matrix products of :meth:`rows` use. Any other gradient, a
+        """:meth:`rows` on Python floats for the filter's float step (:mod:`wrappers.float_step`),
+        equal to it bit for bit where every gradient has at most one non-zero entry (e.g. the speed
+        rows (2.28c), :func:`~wrappers.float_step.single_entry_lie_terms`). Any other gradient, a
         parameter term or a class-K α other than the linear one gives None (the general path).
         """
         if self.parameters is not None or type(self.alpha) is not Linear:
             return None
-        xs, f, g = state_floats(ctx)
-        t, gain, tv = ctx.t, self.alpha.gain, self._time_varying
-        n_u = len(g[0]) if g else 0
-        A_u, b, values = [], [], []
-        for c, unit in zip(self._constraints, self._unit_forms):
-            if unit is not None:  # the gradient's one structural non-zero entry, at c.index
-                h, d = unit(t, xs)
-                i, dt = c.index, 0.0
-            else:
-                h, grad, dt = c.evaluate(t, xs)
-                nonzero = [j for j, d in enumerate(grad) if d != 0.0]
-                if len(nonzero) > 1:
-                    return None
-                i = nonzero[0] if nonzero else None
-                d = grad[i] if nonzero else 0.0
-            if i is not None:
-                drift, lg = d * f[i], [d * gij for gij in g[i]]
-            else:
-                drift, lg = 0.0, [0.0] * n_u
-            if tv:
-                drift = drift + (dt if c.time_varying else 0.0)
-            A_u.append(lg)
-            b.append(-(drift + gain * h))
-            values.append(h)
-        return FloatRows(A_u=A_u, A_z=None, b=b, labels=self._labels, values=values)
+        terms = single_entry_lie_terms(self._constraints, self._unit_forms, ctx)
+        if terms is None:
+            return None
+        hs, dts, lfs, lgs = terms
+        gain = self.alpha.gain
+        if self._time_varying:  # as rows(): drift + [∂h/∂t or 0] for every row
+            lfs = [lf + (dt if c.time_varying else 0.0) for lf, dt, c in zip(lfs, dts, self._constraints)]
+        b_ = [-(lf + gain * h) for lf, h in zip(lfs, hs)]
+        return FloatRows(A_u=lgs, A_z=None, b=b_, labels=self._labels, values=hs)
 
 
 class RelaxedCBF(_ConstraintRowsMixin, Condition):
