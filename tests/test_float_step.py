@@ -141,6 +141,7 @@ def test_float_step_is_taken_only_where_every_condition_has_float_rows():
     env.reset(seed=0)
     base = env.unwrapped
     assert filt.float_step is not None and filt.float_step.step(base.t, base.state, np.zeros(8)) is None
+    assert filt.float_step._declined  # and it does not try again at every step
     # a non-linear class-K α is not computed on floats by the same operations: no float rows
     env = make_filter(gym.make(ENV_ID, disable_env_checker=True), "ff-cbf", record_timing=False, alpha="cubic:10")
     env.reset(seed=0)

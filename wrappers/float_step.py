@@ -9,7 +9,8 @@ the solver's re-validation and the diagnostics, each a few µs of per-call overh
 
 A condition that also implements ``float_rows(ctx) -> FloatRows | None`` (the same numbers as its
 ``rows(ctx)``, computed by the same float operations, so equal bit for bit) lets the filter take this
-step instead when every condition does. Per step it
+step instead when every condition does; None means that its configuration is not computed on floats
+(e.g. the turning prediction), and the float step then stays off for good. Per step it
 
 1. builds the same :class:`~wrappers.cbf.base.StepContext` as the general path (f, g and the
    fixed controls' drift exactly as there);
@@ -135,6 +136,8 @@ class FloatFilterStep:
         #: the largest max|q_i| check_scale accepts (P is fixed by the layout)
         self._q_limit = LINEAR_TERM_RATIO_LIMIT * max(max(abs(float(v)) for v in layout.P.diagonal().tolist()), 1e-300)
         self._diag_labels: list[str] | None = None
+        #: set when a condition's float_rows returned None; from then on every step is the general path's
+        self._declined = False
 
     @classmethod
     def build(
@@ -157,12 +160,17 @@ class FloatFilterStep:
         return cls(layout, conditions, daqp_solver, isinstance(solver, AutoSolver), dt, record_timing)
 
     def step(self, t: float, x: np.ndarray, u_nominal: np.ndarray):
+        if self._declined:
+            return None
         lay = self._layout
         ctx = StepContext.from_plan(lay.spec, t, x, u_nominal, self._dt, lay.split)
         parts = []
         for cond in self._conditions:
             part = cond.float_rows(ctx)
             if part is None:
+                # a condition declines for a structural reason (its configuration's rows are not
+                # computed on floats): stay off rather than pay for the attempt at every step
+                self._declined = True
                 return None
             parts.append(part)
         n, m = self._n, self._m
