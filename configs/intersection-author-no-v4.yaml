@@ -1,6 +1,7 @@
 # The author-code profile without the vehicle-4 cost artifact (docs/intersection.md §Tables): identical to
 # configs/intersection-author.yaml except qp_zero_target_vehicles: [] (every vehicle's QP target its nominal a).
-#   safe-envs reproduce intersection --config configs/intersection-author-no-v4.yaml --out results/intersection-author-no-v4
+#   safe-envs reproduce intersection-author --config configs/intersection-author-no-v4.yaml --out results/intersection-author-no-v4
+#   (`reproduce intersection --config` refuses it: it has no `study:` key, like intersection-author.yaml)
 seed: 0
 trials: 1000
 scenarios: [straight, left_turn]

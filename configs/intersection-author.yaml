@@ -1,8 +1,8 @@
 # The author-code profile of the intersection study (docs/intersection.md §Author-code profile): thesis
 # §2.3.1 as the author's table code (intersection_management@39cdeea) computed it. Every line that
 # differs from configs/intersection.yaml (the thesis-text profile) is one setting of the ablation.
-#   safe-envs reproduce intersection-author            (or: reproduce intersection --config configs/intersection-author.yaml)
-# (no `study:` key, so the file serves both names)
+#   safe-envs reproduce intersection-author
+# (no `study:` key: `reproduce intersection --config` refuses this file; intersection-author reads it)
 seed: 0
 trials: 1000
 scenarios: [straight, left_turn]
