@@ -19,6 +19,7 @@ from safe_envs.errors import ConfigError
 from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext, relaxation_gains
 from wrappers.cbf.class_k import ClassK, Linear
 from wrappers.cbf.uncertainty import ParameterTreatment
+from wrappers.float_step import FloatRows, single_entry_lie_terms, unit_slope_forms
 
 
 class _ConstraintRowsMixin:
@@ -73,6 +74,8 @@ class ZeroingCBF(_ConstraintRowsMixin, Condition):
 
     def bind(self, spec) -> None:
         self._bind_constraints(spec)
+        #: per constraint its float (h, ∂h/∂x_index) where its gradient has one structural non-zero entry
+        self._unit_forms = unit_slope_forms(self._constraints)
 
     def rows(self, ctx: StepContext) -> ConditionRows:
         h, drift, lg = self._lie_terms(ctx)
@@ -87,6 +90,24 @@ class ZeroingCBF(_ConstraintRowsMixin, Condition):
 
     def lie_rows(self):
         return tuple(LieRow(c, 1.0, self.parameters, self.alpha, (), label) for c, label in zip(self._constraints, self._labels))
+
+    def float_rows(self, ctx: StepContext) -> FloatRows | None:
+        """:meth:`rows` on Python floats for the filter's float step (:mod:`wrappers.float_step`),
+        equal to it bit for bit where every gradient has at most one non-zero entry (e.g. the speed
+        rows (2.28c), :func:`~wrappers.float_step.single_entry_lie_terms`). Any other gradient, a
+        parameter term or a class-K α other than the linear one gives None (the general path).
+        """
+        if self.parameters is not None or type(self.alpha) is not Linear:
+            return None
+        terms = single_entry_lie_terms(self._constraints, self._unit_forms, ctx)
+        if terms is None:
+            return None
+        hs, dts, lfs, lgs = terms
+        gain = self.alpha.gain
+        if self._time_varying:  # as rows(): drift + [∂h/∂t or 0] for every row
+            lfs = [lf + (dt if c.time_varying else 0.0) for lf, dt, c in zip(lfs, dts, self._constraints)]
+        b_ = [-(lf + gain * h) for lf, h in zip(lfs, hs)]
+        return FloatRows(A_u=lgs, A_z=None, b=b_, labels=self._labels, values=hs)
 
 
 class RelaxedCBF(_ConstraintRowsMixin, Condition):
