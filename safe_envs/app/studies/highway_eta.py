@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from safe_envs.app.studies.base import TrialStore, run_trials
+from safe_envs.app.studies.base import TrialStore, config_fingerprint, run_trials
 from safe_envs.app.studies.highway_merge import make_env, trial_seeds
 from safe_envs.config import configs_dir
 
@@ -61,7 +61,8 @@ def eta_trial(key: dict, traffic: str, env_cfg: dict) -> dict:
 def measure(trials: int, seed: int, workers: int, traffic: str, store_path: Path, env_cfg: dict | None = None) -> dict:
     """η per kind and level, and γ per kind, over ``trials`` nominal trials."""
     keys = [{"trial": i, "seed": s} for i, s in enumerate(trial_seeds(seed, trials))]
-    records = run_trials(keys, functools.partial(eta_trial, traffic=traffic, env_cfg=env_cfg or {}), TrialStore(store_path), workers=workers, desc="η trials")
+    store = TrialStore(store_path, config_fingerprint({"traffic": traffic, "env": env_cfg or {}}, seed))
+    records = run_trials(keys, functools.partial(eta_trial, traffic=traffic, env_cfg=env_cfg or {}), store, workers=workers, desc="η trials")
     eta = {kind: np.max([r[kind] for r in records], axis=0).tolist() for kind in ("road", "collision")}
     gamma = {kind: float(max(r[f"gamma_{kind}"] for r in records)) for kind in ("road", "collision")}
     return {"eta": eta, "gamma": gamma}

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 from safe_envs.app.studies import intersection
-from safe_envs.app.studies.base import StudyContext, StudyResult, format_table, load_study_config
+from safe_envs.app.studies.base import StudyContext, StudyResult, config_fingerprint, format_table, load_study_config
 from safe_envs.config import merge_config
 from safe_envs.errors import ConfigError
 
@@ -49,7 +49,7 @@ def run(ctx: StudyContext) -> StudyResult:
         sub_cfg = merge_config(base, SETTINGS[setting], where=f"ablation setting {setting}")
         sub = StudyContext(
             name=ctx.name, config=sub_cfg, out_dir=ctx.out_dir / setting, trials=ctx.n_trials(cfg["trials"]),
-            seed=ctx.seed, workers=ctx.workers, quick=ctx.quick,
+            seed=ctx.seed, workers=ctx.workers, quick=ctx.quick, fingerprint=config_fingerprint(sub_cfg, ctx.seed),
         )
         sub.out_dir.mkdir(parents=True, exist_ok=True)
         result = intersection.run(sub)
