@@ -3,7 +3,9 @@
 For each (env, filter name) pair where ``make_filter`` accepts the name:
 
 * a Gymnasium env gets a :class:`~wrappers.filter.SafetyFilter`; its step is ``compiled`` when
-  :mod:`wrappers.compiled_step` generated one for it, else ``general`` with the reason
+  :mod:`wrappers.compiled_step` generated one for it, ``float`` when its conditions state their rows
+  on floats for :mod:`wrappers.float_step` (the intersection's pair and speed rows), else ``general``
+  with the reason
   (:meth:`~wrappers.compiled_step.CompiledFilterStep.build_or_reason`: the first condition without a
   LieRow form, a treatment without an expression, the solver, or rows too dense for float code);
 * a native vector env (``vectorization_mode="vector_entry_point"``) gets the ``batched`` filter of
@@ -35,7 +37,7 @@ VECTOR_ENVS = 2  # sub-envs of the native vector env built to check for a batche
 class FilterPath:
     env: str
     filter: str
-    path: str  # "compiled" | "general" | "compiled (per agent)" | "general (per agent)"
+    path: str  # "compiled" | "float" | "general", for PettingZoo with " (per agent)"
     reason: str  # why general ("" otherwise)
     batched: bool | None  # None: the env has no native vector env
 
@@ -43,6 +45,8 @@ class FilterPath:
 def _single(filter_env) -> tuple[str, str]:
     if filter_env.compiled_step is not None:
         return "compiled", ""
+    if filter_env.float_step is not None:
+        return "float", ""
     qp = filter_env.plan.qp
     why = CompiledFilterStep.build_or_reason(filter_env.layout, filter_env.conditions, qp.solver, dict(qp.solver_options), False)
     return "general", why if isinstance(why, str) else "compile_step=False"
@@ -83,7 +87,7 @@ def parallel_paths() -> list[FilterPath]:
                 continue
             paths = [_single(f) for f in wrapped.filters.values()]
             kinds = {p for p, _ in paths}
-            path = "compiled" if kinds == {"compiled"} else ("general" if kinds == {"general"} else "mixed")
+            path = kinds.pop() if len(kinds) == 1 else "mixed"
             reasons = sorted({r for _, r in paths if r})
             out.append(FilterPath(f"{env_name} (PettingZoo)", name, f"{path} (per agent)", "; ".join(reasons), None))
     return out
