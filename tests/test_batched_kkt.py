@@ -7,7 +7,7 @@ import pytest
 from wrappers.qp import make_solver
 from wrappers.qp.batched import solve_rows_box_batch
 from wrappers.qp.batched_kkt import (
-    BatchedKKTShapeError,
+    BatchedQPShapeError,
     solve_qp_box_batch,
     working_sets,
 )
@@ -90,9 +90,9 @@ def test_working_sets_skip_bound_pairs():
 
 
 def test_shapes_are_checked():
-    with pytest.raises(BatchedKKTShapeError, match="n ≤ 6"):
+    with pytest.raises(BatchedQPShapeError, match="n ≤ 6"):
         solve_qp_box_batch(np.ones(7), np.zeros((1, 7)), np.zeros((1, 1, 7)), np.zeros((1, 1)), -np.ones(7), np.ones(7))
-    with pytest.raises(BatchedKKTShapeError, match="positive"):
+    with pytest.raises(BatchedQPShapeError, match="positive"):
         solve_qp_box_batch(np.zeros(3), np.zeros((1, 3)), np.zeros((1, 1, 3)), np.zeros((1, 1)), -np.ones(3), np.ones(3))
 
 

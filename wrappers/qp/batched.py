@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wrappers.qp.batched_kkt import solve_qp_box_batch
+from wrappers.qp.batched_kkt import BatchedQPShapeError, checked_rows, solve_qp_box_batch
 from wrappers.qp.closed_form import solve_one_row_box_columns
 
 FEASIBILITY_RTOL = 1e-9
@@ -45,10 +45,6 @@ MAX_VARIABLES = 2
 
 BLOCK_PROBLEMS = 1 << 16
 """Problems solved per block (bounds the temporary arrays)."""
-
-
-class BatchedQPShapeError(ValueError):
-    """The batch's arrays have inconsistent shapes, or a weight is not positive."""
 
 
 def _columns(v, batch: int, n: int, what: str) -> np.ndarray:
@@ -80,10 +76,7 @@ def solve_rows_box_batch(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray
     if u_nom.ndim != 2 or u_nom.shape[1] < 1:
         raise BatchedQPShapeError(f"u_nom must have shape (B, n) with n ≥ 1, got {u_nom.shape}")
     batch, n = u_nom.shape
-    A = np.asarray(A, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    if A.ndim != 3 or A.shape[0] != batch or A.shape[2] != n or b.shape != A.shape[:2]:
-        raise BatchedQPShapeError(f"expected A of shape ({batch}, m, {n}) and b of shape ({batch}, m), got {A.shape} and {b.shape}")
+    A, b = checked_rows(A, b, batch, n)
     d, lb, ub = (_columns(v, batch, n, what) for v, what in ((d, "d"), (lb, "lb"), (ub, "ub")))
     if np.any(~(d > 0)):
         raise BatchedQPShapeError("every weight d must be positive")

@@ -52,8 +52,18 @@ BLOCK_ENTRIES = 1 << 21
 """Floats per temporary (problems × working sets × k × n): bounds the memory of one block."""
 
 
-class BatchedKKTShapeError(ValueError):
-    """The batch's arrays have inconsistent shapes, or n exceeds :data:`MAX_VARIABLES`."""
+class BatchedQPShapeError(ValueError):
+    """The batch's arrays have inconsistent shapes, a weight is not positive, or n exceeds
+    :data:`MAX_VARIABLES` (the one shape error of every batched QP solver)."""
+
+
+def checked_rows(A, b, batch: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """A (B, m, n) and b (B, m) as float arrays, or :class:`BatchedQPShapeError`."""
+    A = np.asarray(A, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if A.ndim != 3 or A.shape[0] != batch or A.shape[2] != n or b.shape != A.shape[:2]:
+        raise BatchedQPShapeError(f"expected A of shape ({batch}, m, {n}) and b of shape ({batch}, m), got {A.shape} and {b.shape}")
+    return A, b
 
 
 def _broadcast(v, batch: int, n: int, what: str) -> np.ndarray:
@@ -61,7 +71,7 @@ def _broadcast(v, batch: int, n: int, what: str) -> np.ndarray:
     try:
         return np.broadcast_to(v, (batch, n))
     except ValueError:
-        raise BatchedKKTShapeError(f"{what} must have shape ({n},) or ({batch}, {n}), got {v.shape}") from None
+        raise BatchedQPShapeError(f"{what} must have shape ({n},) or ({batch}, {n}), got {v.shape}") from None
 
 
 def working_sets(m: int, n: int, k: int, never: frozenset[int] = frozenset()) -> np.ndarray:
@@ -81,15 +91,12 @@ def solve_qp_box_batch(d, z_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
     """
     z_nom = np.asarray(z_nom, dtype=np.float64)
     if z_nom.ndim != 2 or not 1 <= z_nom.shape[1] <= MAX_VARIABLES:
-        raise BatchedKKTShapeError(f"z_nom must have shape (B, n) with 1 ≤ n ≤ {MAX_VARIABLES}, got {z_nom.shape}")
+        raise BatchedQPShapeError(f"z_nom must have shape (B, n) with 1 ≤ n ≤ {MAX_VARIABLES}, got {z_nom.shape}")
     batch, n = z_nom.shape
-    A = np.asarray(A, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    if A.ndim != 3 or A.shape[0] != batch or A.shape[2] != n or b.shape != A.shape[:2]:
-        raise BatchedKKTShapeError(f"expected A of shape ({batch}, m, {n}) and b of shape ({batch}, m), got {A.shape} and {b.shape}")
+    A, b = checked_rows(A, b, batch, n)
     d, lb, ub = (_broadcast(v, batch, n, what) for v, what in ((d, "d"), (lb, "lb"), (ub, "ub")))
     if np.any(~(d > 0)):
-        raise BatchedKKTShapeError("every weight d must be positive")
+        raise BatchedQPShapeError("every weight d must be positive")
     m = A.shape[1]
     never = frozenset([m + j for j in range(n) if np.all(np.isneginf(lb[:, j]))] + [m + n + j for j in range(n) if np.all(np.isposinf(ub[:, j]))])
     sets = [working_sets(m, n, k, never) for k in range(1, n + 1)]
