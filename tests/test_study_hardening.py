@@ -157,8 +157,9 @@ def test_killed_parallel_run_shuts_its_workers_down(tmp_path, sig):
         workers = [p for p in _children(proc.pid) if "loky" in _cmdline(p)]
     assert len(workers) >= 2, "the loky workers did not start"
     proc.send_signal(sig)
-    proc.wait(timeout=30)
-    deadline = time.monotonic() + 15
+    # generous: under a loaded 2-core VM the shutdown takes tens of seconds; what is tested is that it happens
+    proc.wait(timeout=120)
+    deadline = time.monotonic() + 60
     while time.monotonic() < deadline and any(_alive(p) for p in workers):
         time.sleep(0.3)
     assert not any(_alive(p) for p in workers), "loky workers outlived the killed run"
