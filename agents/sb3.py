@@ -22,6 +22,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.base import Policy
+from agents.run_lock import training_folder_lock
 from safe_envs.errors import ConfigError, UnknownNameError
 
 ALGORITHMS = ("PPO", "SAC", "TD3", "A2C", "DDPG")
@@ -204,28 +205,29 @@ def train(
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"cannot create the output folder {out}: {exc}") from exc
-    monitor = out / "monitor.csv"
-    built = make_training_vec_env(env_id, filter_name, n_envs, env_kwargs, filter_options, vec_env, monitor_file=str(monitor))
-    options = {**default_algorithm_options(algorithm, int(n_envs)), **(algorithm_options or {})}
-    model = cls("MlpPolicy", built.venv, seed=seed, device="cpu", verbose=0, **options)
-    callback = None
-    if progress_bar:
-        from agents.sb3_callbacks import TqdmProgress
+    with training_folder_lock(out):
+        monitor = out / "monitor.csv"
+        built = make_training_vec_env(env_id, filter_name, n_envs, env_kwargs, filter_options, vec_env, monitor_file=str(monitor))
+        options = {**default_algorithm_options(algorithm, int(n_envs)), **(algorithm_options or {})}
+        model = cls("MlpPolicy", built.venv, seed=seed, device="cpu", verbose=0, **options)
+        callback = None
+        if progress_bar:
+            from agents.sb3_callbacks import TqdmProgress
 
-        callback = TqdmProgress(int(timesteps), desc=f"{algorithm} {env_id.split('/')[-1]} [{filter_name}]")
-    start = time.perf_counter()
-    model.learn(total_timesteps=int(timesteps), callback=callback, progress_bar=False)
-    seconds = time.perf_counter() - start
-    model.save(str(out / "model"))
-    built.venv.close()
-    (out / "training.json").write_text(
-        json.dumps({"env_id": env_id, "filter": filter_name, "algorithm": algorithm, "timesteps": int(timesteps),
-                    "seed": seed, "n_envs": int(n_envs), "vec_env": built.kind, "env_kwargs": env_kwargs or {},
-                    "filter_options": filter_options or {}, "algorithm_options": options, "train_seconds": seconds}, indent=2)
-    )
-    episodes = len(read_monitor(monitor)["r"])
-    figure = plot_training(monitor, out / "training.png", title=f"{algorithm} on {env_id} behind '{filter_name}'") if episodes else None
-    return TrainingRun(out / "model.zip", monitor, figure, episodes, built.kind, seconds, int(model.num_timesteps))
+            callback = TqdmProgress(int(timesteps), desc=f"{algorithm} {env_id.split('/')[-1]} [{filter_name}]")
+        start = time.perf_counter()
+        model.learn(total_timesteps=int(timesteps), callback=callback, progress_bar=False)
+        seconds = time.perf_counter() - start
+        model.save(str(out / "model"))
+        built.venv.close()
+        (out / "training.json").write_text(
+            json.dumps({"env_id": env_id, "filter": filter_name, "algorithm": algorithm, "timesteps": int(timesteps),
+                        "seed": seed, "n_envs": int(n_envs), "vec_env": built.kind, "env_kwargs": env_kwargs or {},
+                        "filter_options": filter_options or {}, "algorithm_options": options, "train_seconds": seconds}, indent=2)
+        )
+        episodes = len(read_monitor(monitor)["r"])
+        figure = plot_training(monitor, out / "training.png", title=f"{algorithm} on {env_id} behind '{filter_name}'") if episodes else None
+        return TrainingRun(out / "model.zip", monitor, figure, episodes, built.kind, seconds, int(model.num_timesteps))
 
 
 def read_monitor(monitor_csv: Path) -> dict[str, np.ndarray]:
