@@ -19,7 +19,7 @@ step instead when every condition does; None means that its configuration is not
    off, returns None: the general path then handles the step from scratch, exactly as before;
 4. solves with the filter's own daqp backend (the same persistent model and warm start the general
    path uses, :meth:`~wrappers.qp.problem.ArrayQPSolver.solve_trusted`), so trajectories do not
-   depend on which path ran a step;
+   depend on which path ran a step (≤ 1 row under ``"auto"``: the same closed-form call as there);
 5. returns the safe control and the same ``info["safety"]`` as the general path, or — when the solve
    was not optimal — the failed :class:`~wrappers.qp.problem.QPSolution`, which the general path then
    takes (instead of solving again) to apply the configured fallback: one fallback implementation,
@@ -57,6 +57,9 @@ class FloatRows:
     b: list[float]
     labels: tuple[str, ...]
     values: list[float]
+    #: the condition's own per-step report (``ConditionRows.extra``), copied into ``info["safety"]`` as
+    #: the general path copies it for a condition with ``reports_extra``
+    extra: dict | None = None
 
 
 def state_floats(ctx: StepContext) -> tuple[list[float], list[float], list[list[float]]]:
@@ -120,12 +123,13 @@ class FloatFilterStep:
     """``step(t, x, u_nominal) -> (u, info["safety"]) | QPSolution | None`` (module docstring)."""
 
     def __init__(
-        self, layout: "QPLayout", conditions: "tuple[Condition, ...]", daqp_solver: DaqpSolver, auto: bool, dt: float, record_timing: bool
+        self, layout: "QPLayout", conditions: "tuple[Condition, ...]", daqp_solver: DaqpSolver, auto: AutoSolver | None, dt: float,
+        record_timing: bool
     ) -> None:
         self._layout = layout
         self._conditions = conditions
         self._solver = daqp_solver
-        #: "auto" solves ≤ 1 row in closed form, which stays the general path's business
+        #: the filter's "auto" solver (None for "daqp"): ≤ 1 row goes through its closed form, as on the general path
         self._auto = auto
         self._dt = dt
         self._record_timing = record_timing
@@ -143,11 +147,10 @@ class FloatFilterStep:
     def build(
         cls, layout: "QPLayout", conditions: "tuple[Condition, ...]", solver: "QPSolver", dt: float, record_timing: bool
     ) -> "FloatFilterStep | None":
-        """The float step, or None when a condition has no float rows, reports per-step extras, or the
-        solver is not daqp-backed (``"auto"`` with at least two rows, or ``"daqp"``), or the box is invalid."""
+        """The float step, or None when a condition has no float rows, or the solver is not daqp-backed
+        (``"auto"`` or ``"daqp"``), or the box is invalid. A condition with ``reports_extra`` hands its
+        report over in :attr:`FloatRows.extra`."""
         if not conditions or not all(publishes_float_rows(c) for c in conditions):
-            return None
-        if any(getattr(c, "reports_extra", False) for c in conditions):
             return None
         if isinstance(solver, AutoSolver):
             daqp_solver = solver.daqp
@@ -157,7 +160,7 @@ class FloatFilterStep:
             return None
         if not box_is_valid(layout.lb.tolist(), layout.ub.tolist()):
             return None  # the general path reports the empty box
-        return cls(layout, conditions, daqp_solver, isinstance(solver, AutoSolver), dt, record_timing)
+        return cls(layout, conditions, daqp_solver, solver if isinstance(solver, AutoSolver) else None, dt, record_timing)
 
     def step(self, t: float, x: np.ndarray, u_nominal: np.ndarray):
         if self._declined:
@@ -186,8 +189,6 @@ class FloatFilterStep:
         if n != m:
             rows = self._with_extras(parts)
         k = len(b)
-        if self._auto and k <= 1:
-            return None
         # q exactly as the general path's build_qp forms it
         q = -lay.w_u * ctx.u_nominal if n == m else np.concatenate([-lay.w_u * ctx.u_nominal, lay.q_extra])
         q_list = q.tolist()
@@ -198,7 +199,11 @@ class FloatFilterStep:
             return None
         A = np.array(rows) if k else np.zeros((0, n))
         b_arr = np.array(b)
-        sol = self._solver.solve_trusted(QPData(lay.P, q, A, b_arr, lay.lb, lay.ub))
+        if self._auto is not None and k <= 1:
+            # "auto" solves ≤ 1 row in closed form: the general path's own call, so the same solution
+            sol = self._auto.solve(lay.P, q, A, b_arr, lay.lb, lay.ub)
+        else:
+            sol = self._solver.solve_trusted(QPData(lay.P, q, A, b_arr, lay.lb, lay.ub))
         if sol.status != OPTIMAL:
             return sol
         z = sol.x
@@ -218,7 +223,11 @@ class FloatFilterStep:
         conditions = {label: {"value": v, "residual": r, "slack": None} for label, v, r in zip(labels, values, residual)}
         u_arr = np.array(u)
         timing = sol.solve_time_s if self._record_timing else None
-        return u_arr, safety_info(np.array(un), u_arr.copy(), changed, OPTIMAL, None, timing, conditions)
+        info = safety_info(np.array(un), u_arr.copy(), changed, OPTIMAL, None, timing, conditions)
+        for part in parts:
+            if part.extra:
+                info.update(part.extra)
+        return u_arr, info
 
     def _with_extras(self, parts: list[FloatRows]) -> list[list[float]]:
         """The rows over the whole decision vector [u_free; z]: each condition's A_z at its offset."""

@@ -40,6 +40,8 @@ import numpy as np
 from safe_envs.errors import ConfigError, MissingModelTermError
 from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, Measurement, StepContext
 from wrappers.cbf.class_k import ClassK, Cubic, Linear, parse_class_k
+from wrappers.cbf.step_rows import StepRows
+from wrappers.float_step import FloatRows
 
 
 # --------------------------------------------------------------------------- class-K helpers
@@ -324,6 +326,14 @@ class ConsolidatedCBF(Condition):
 
     ``rows(...).extra["consolidated"]`` carries w, ẇ (of the previous step), H, the row scale and the
     law's diagnostics (e.g. b_{2c+1} (6.40)).
+
+    The row is a pure function of the step: :meth:`rows` computes it once per (t, x, u_nominal, Δt)
+    between two :meth:`observe` calls and returns that same row when asked again
+    (:class:`~wrappers.cbf.step_rows.StepRows`: the filter's float step asks first and the general
+    path again when the float step's QP was not solved). Asking again must not re-run the law: the QP
+    law (6.25) warm-starts its own solver, so a second solve in one step would change later steps.
+    :meth:`float_rows` hands the same numbers to the float step (:mod:`wrappers.float_step`) as
+    lists, so both paths solve the same QP.
     """
 
     name = "ccbf"
@@ -368,6 +378,8 @@ class ConsolidatedCBF(Condition):
         self.w: np.ndarray | None = None
         self.w_dot = None
         self._last: tuple[ConsolidatedState, WeightRates] | None = None
+        #: this step's row (class docstring); cleared by reset and observe, where w and the law move
+        self._step_rows = StepRows()
 
     # -- binding -----------------------------------------------------------------------------
     def bind(self, spec) -> None:
@@ -413,8 +425,13 @@ class ConsolidatedCBF(Condition):
         self.w = np.clip(np.asarray(self.adaptation.initial_weights(st), dtype=float), self.w_lo, self.w_hi)
         self.w_dot = np.zeros_like(self.w)
         self._last = None
+        self._step_rows.clear()
 
     def rows(self, ctx: StepContext) -> ConditionRows:
+        key = StepRows.key(ctx)
+        cached = self._step_rows.get(key)
+        if cached is not None:
+            return cached
         if self.w is None:
             self.reset(ctx.t, ctx.x)
         # far outside the safe set e^{−wh} overflows: the row comes out non-finite, the QP layer rejects
@@ -423,10 +440,17 @@ class ConsolidatedCBF(Condition):
             st, rates, A_u, A_z, b = self._row(ctx)
             self._last = (st, rates)
             scale = self._row_scale(rates)
-            return ConditionRows(
+            return self._step_rows.put(key, ConditionRows(
                 A_u=scale * A_u[None, :], A_z=scale * A_z, b=np.array([scale * b]), labels=(self.label,),
                 values=np.array([st.value]), extra={"consolidated": self._report(st, rates, scale)},
-            )
+            ))
+
+    def float_rows(self, ctx: StepContext) -> FloatRows:
+        """:meth:`rows` as lists of floats for the float step (:mod:`wrappers.float_step`): the very
+        numbers of this step's row (computed once, class docstring), its report in ``extra``."""
+        r = self.rows(ctx)
+        A_z = r.A_z.tolist() if r.A_z.shape[1] else None
+        return FloatRows(A_u=r.A_u.tolist(), A_z=A_z, b=r.b.tolist(), labels=r.labels, values=r.values.tolist(), extra=r.extra)
 
     def _row(self, ctx: StepContext) -> tuple[ConsolidatedState, WeightRates, np.ndarray, np.ndarray, float]:
         """(state, rates, A_u (m,), A_z (1, k), b) of the row A_u·u + A_z·z ≥ b of (6.46)."""
@@ -457,6 +481,7 @@ class ConsolidatedCBF(Condition):
         }
 
     def observe(self, measurement: Measurement) -> None:
+        self._step_rows.clear()  # the next step's row is a new one (w and the law's state move now)
         if self._last is None:
             return
         st, rates = self._last

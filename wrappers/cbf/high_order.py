@@ -14,6 +14,13 @@ and for ψ > 0 the row reads 0·u ≥ −(ψ + k·h) (no control needed while h 
 ∇ψ and ∂ψ/∂t come from the exact second-order constituent jet
 (:class:`wrappers.cbf.consolidated.ConstituentJet`). Thesis §6.4.1.2 uses it as a baseline, with the
 four gains k of docs/consolidated.md §Baselines and a_max = 4 (the author's double-integrator code).
+
+The rows have no declarative :class:`~wrappers.cbf.base.LieRow` form (the row switches on the sign of
+ψ, and ∂H/∂x needs the second-order jet); :meth:`BreedenHighOrderCBF.float_rows` hands the same
+numbers to the filter's float step (:mod:`wrappers.float_step`), which then solves them without the
+general path's numpy QP assembly. The rows are a function of (t, x, u_nominal, Δt) alone, kept for
+the step (:class:`~wrappers.cbf.step_rows.StepRows`) so the general path, asked after a failed float
+solve, does not compute the jet again.
 """
 
 from __future__ import annotations
@@ -25,6 +32,8 @@ import numpy as np
 from safe_envs.errors import ConfigError
 from wrappers.cbf.base import Condition, ConditionRows, StepContext
 from wrappers.cbf.consolidated import ConstituentJet
+from wrappers.cbf.step_rows import StepRows
+from wrappers.float_step import FloatRows
 
 
 class BreedenHighOrderCBF(Condition):
@@ -49,6 +58,7 @@ class BreedenHighOrderCBF(Condition):
                 raise ConfigError(f"ho-cbf is for relative-degree-2 constraints; {c.name} has relative degree {c.relative_degree}")
         self._model = spec.model
         self._labels = tuple(f"{self.name}:{c.name}" for c in self._constraints)
+        self._step_rows = StepRows()
 
     @staticmethod
     def barrier(h: np.ndarray, psi: np.ndarray, a_max: float) -> np.ndarray:
@@ -56,6 +66,10 @@ class BreedenHighOrderCBF(Condition):
         return h - np.minimum(psi, 0.0) ** 2 / (2.0 * a_max)
 
     def rows(self, ctx: StepContext) -> ConditionRows:
+        key = StepRows.key(ctx)
+        cached = self._step_rows.get(key)
+        if cached is not None:
+            return cached
         jet = ConstituentJet.evaluate(self._constraints, self._model, ctx.t, ctx.x, ctx.f, ctx.g, ctx.free)
         so = jet.second_order()
         psi, h = jet.a, jet.h
@@ -64,4 +78,9 @@ class BreedenHighOrderCBF(Condition):
         scale = np.where(braking, -psi / self.a_max, 0.0)  # ∂H/∂ψ
         A = scale[:, None] * (so["da_dx"] @ ctx.g)
         b = -(psi + scale * (so["da_dt"] + so["da_dx"] @ ctx.f) + self.gain * H)
-        return ConditionRows(A_u=A, A_z=np.zeros((len(h), 0)), b=b, labels=self._labels, values=H)
+        return self._step_rows.put(key, ConditionRows(A_u=A, A_z=np.zeros((len(h), 0)), b=b, labels=self._labels, values=H))
+
+    def float_rows(self, ctx: StepContext) -> FloatRows:
+        """:meth:`rows` as lists of floats for the float step: the same numbers."""
+        r = self.rows(ctx)
+        return FloatRows(A_u=r.A_u.tolist(), A_z=None, b=r.b.tolist(), labels=self._labels, values=r.values.tolist())

@@ -14,6 +14,13 @@ With ``estimator=None`` d̂ = 0 (the nominal model only).
 
 ``rows(...).extra["koopman"]`` (copied into ``info["safety"]`` by the filter) carries the d̂(x)
 and ξ(t) the rows used: ``{"disturbance_estimate": [...] | None, "error_bound": float | None}``.
+
+The rows are a pure function of the step (d̂(x) of the estimator's current L̂, and ξ(t), ξ̇(t) of
+:meth:`~wrappers.estimators.koopman.KoopmanGeneratorEstimator.bound`, which changes no state).
+:meth:`KoopmanCBF.float_rows` hands them to the filter's float step (:mod:`wrappers.float_step`);
+they are kept for the step (:class:`~wrappers.cbf.step_rows.StepRows`, cleared when the estimator
+has moved: ``observe`` runs after every estimator update) so the general path, asked after a failed
+float solve, does not compute d̂ again.
 """
 
 from __future__ import annotations
@@ -25,8 +32,10 @@ import numpy as np
 from safe_envs.constraints.future_focused import Horizon
 from safe_envs.constraints.static_obstacle import CircleExterior
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import Condition, ConditionRows, StepContext
+from wrappers.cbf.base import Condition, ConditionRows, Measurement, StepContext
 from wrappers.cbf.class_k import ClassK, Linear
+from wrappers.cbf.step_rows import StepRows
+from wrappers.float_step import FloatRows
 
 MODES = ("naive", "robust", "robust-adaptive")
 
@@ -68,6 +77,7 @@ class KoopmanCBF(Condition):
         self._omega = omega
         self.name = f"koopman-{mode}"
         self._labels = tuple(f"{self.name}:{b.name}" for b in self.barriers)
+        self._step_rows = StepRows()
 
     def bind(self, spec) -> None:
         n = spec.model.state_dim
@@ -75,7 +85,17 @@ class KoopmanCBF(Condition):
             raise ConfigError(f"Ω must be a scalar or {n} diagonal entries, got {self._omega.size}")
         self._trace_omega_inv = float(np.sum(1.0 / np.broadcast_to(self._omega, (n,))))
 
+    def reset(self, t: float, x: np.ndarray) -> None:
+        self._step_rows.clear()
+
+    def observe(self, measurement: Measurement) -> None:
+        self._step_rows.clear()  # the estimator has just updated: d̂ and ξ̇ of the next step are new
+
     def rows(self, ctx: StepContext) -> ConditionRows:
+        key = StepRows.key(ctx)
+        cached = self._step_rows.get(key)
+        if cached is not None:
+            return cached
         t, x = ctx.t, ctx.x
         terms = [b.value_and_grad(t, x) if hasattr(b, "value_and_grad") else (float(b.value(t, x)), b.grad(t, x)) for b in self.barriers]
         h = np.array([v for v, _ in terms])
@@ -92,7 +112,12 @@ class KoopmanCBF(Condition):
             if self.mode == "robust-adaptive":
                 values = h - 0.5 * self._trace_omega_inv * xi * xi  # h_r (4.50)
                 drift = drift - self._trace_omega_inv * xi * xi_rate
-        return ConditionRows(
+        return self._step_rows.put(key, ConditionRows(
             A_u=grads @ ctx.g, A_z=np.zeros((len(h), 0)), b=-(drift + self.alpha(values)), labels=self._labels, values=values,
             extra={"koopman": {"disturbance_estimate": None if d_hat is None else d_hat.tolist(), "error_bound": xi}},
-        )
+        ))
+
+    def float_rows(self, ctx: StepContext) -> FloatRows:
+        """:meth:`rows` as lists of floats for the float step, with its report in ``extra``."""
+        r = self.rows(ctx)
+        return FloatRows(A_u=r.A_u.tolist(), A_z=None, b=r.b.tolist(), labels=self._labels, values=r.values.tolist(), extra=r.extra)

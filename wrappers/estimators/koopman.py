@@ -444,8 +444,7 @@ class KoopmanGeneratorEstimator(DisturbanceEstimator):
         self._L = np.zeros((N, N))
         self._u_last = np.zeros(spec.model.control_dim)
         self.error_bound_model: KoopmanErrorBound | None = None
-        # (τ, σ_max(W)) at the latest and at the previous time bound() was asked about
-        self._sigma_now: tuple[float, float] | None = None
+        #: (τ, σ_max(W)) at the state of the last update (the previous step), for ξ̇'s backward difference
         self._sigma_before: tuple[float, float] | None = None
 
     @property
@@ -471,9 +470,11 @@ class KoopmanGeneratorEstimator(DisturbanceEstimator):
             self.law.a, self.law.b, self.law.w, self.gamma_max, self._gamma_inverse_sum, self.C,
             sigma_min_w0=lifted.psi_norm / lifted.sigma_max, k_v=1.0 if self.bound_form == "printed" else self.k_v,
         )
-        self._sigma_now = self._sigma_before = None
+        self._sigma_before = None
 
     def update(self, m: Measurement) -> None:
+        # σ_max(W) at the state the filter used this step (m.x, a cache hit): the next step's ξ̇ differences against it
+        self._sigma_before = (float(m.t) - self._t0, self.sigma_max_w(m.x))
         x, xdot = read_rate(m, self.rate_source, self.sensor)
         lifted = self.lift(x)  # without noise x is the state the filter just lifted (a cache hit)
         self._L = self.law.step(self._L, lifted.psi, lifted.jacobian @ xdot, m.dt)  # target ∂ψ/∂x·ẋ (4.40)
@@ -491,14 +492,14 @@ class KoopmanGeneratorEstimator(DisturbanceEstimator):
     def bound(self, t, x):
         """(ξ(t), ξ̇(t)) of (4.43), (4.52); σ̇_max(W) by a backward difference (Remark 4.1).
 
-        The difference is taken against the σ_max(W) of the last *earlier* time asked about, so
-        asking again at the same t (an observer reading ξ before the filter does) changes nothing.
+        A pure function of (t, x) and the estimator's state: the difference is taken against the
+        σ_max(W) recorded by the last :meth:`update` (the previous step's state), so asking any number
+        of times in a step (an observer, the float step, the general path) returns the same (ξ, ξ̇)
+        and changes nothing. Before the first update, or at a time not after it, σ̇_max = 0.
         """
         sigma = self.sigma_max_w(x)
         tau = float(t) - self._t0
-        if self._sigma_now is None or tau > self._sigma_now[0]:
-            self._sigma_before, self._sigma_now = self._sigma_now, (tau, sigma)
         before = self._sigma_before
-        sigma_rate = (sigma - before[1]) / (tau - before[0]) if before is not None else 0.0
+        sigma_rate = (sigma - before[1]) / (tau - before[0]) if before is not None and tau > before[0] else 0.0
         model = self.error_bound_model
         return model.value(tau, sigma), model.rate(tau, sigma, sigma_rate)
