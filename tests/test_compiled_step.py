@@ -341,11 +341,11 @@ def test_the_filter_path_table_names_why_a_filter_stays_general():
     assert paths[("StochasticRobot-v0", "s-cbf")].path == "compiled" and paths[("StochasticRobot-v0", "s-cbf")].batched
     assert paths[("ShootTheGap-v0", "tay")].path == "compiled"
     assert paths[("ShootTheGap-v0", "zha")].path == "compiled"
-    c_cbf = paths[("PotentialWell-v0", "c-cbf")]
-    assert c_cbf.path == "general" and "ConsolidatedCBF" in c_cbf.reason
+    assert paths[("PotentialWell-v0", "c-cbf")].path == "float"  # ConsolidatedCBF states float rows
     assert paths[("DoubleIntegratorLemniscate-v0", "e-cbf")].path == "float"  # ExponentialCBF states float rows
-    breeden = paths[("DoubleIntegratorLemniscate-v0", "ho-cbf")]
-    assert breeden.path == "general" and "BreedenHighOrderCBF" in breeden.reason
+    assert paths[("DoubleIntegratorLemniscate-v0", "ho-cbf")].path == "float"  # BreedenHighOrderCBF states float rows
+    stacked = paths[("HighwayMerge-v0", "ra-cbf")]
+    assert stacked.path == "general" and "StackedRiskAwareCBF" in stacked.reason
 
 
 def test_derived_barriers_have_exact_derivatives_and_float_forms(rng):

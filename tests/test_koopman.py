@@ -245,18 +245,28 @@ def test_sinusoid_values_and_jacobian_are_values_and_jacobian():
     np.testing.assert_array_equal(J, b.jacobian(x))
 
 
-def test_bound_rate_uses_the_last_earlier_time_so_repeated_asks_change_nothing():
-    """σ_max(W) varies with x for the monomial basis: ξ̇ (4.52) carries Λσ̇_max tan^{w/2}(A). Asking
-    bound() twice at one t (an observer, then the filter) returns the same (ξ, ξ̇) both times, and
-    disturbance_error_bound() (an observer's read) leaves it untouched."""
+def test_bound_is_a_pure_function_of_the_step_with_the_rate_against_the_last_update():
+    """σ_max(W) varies with x for the monomial basis: ξ̇ (4.52) carries Λσ̇_max tan^{w/2}(A), σ̇_max by
+    the backward difference against the state of the last update (the previous step). Asking bound()
+    any number of times in a step (an observer, the float step, the general path) returns the same
+    (ξ, ξ̇) and changes nothing; disturbance_error_bound() (an observer's read) agrees on ξ."""
     est = KoopmanGeneratorEstimator(SPEC, basis="monomial", basis_options={"scale": 1.0})
     x0 = np.array([0.5, -0.2, 0.3, 0.1])
     est.reset(0.0, x0)
-    est.bound(0.0, x0)
+    assert est.bound(0.0, x0)[1] == est.error_bound_model.rate(0.0, est.sigma_max_w(x0), 0.0)  # no earlier step: σ̇ = 0
     x1 = x0 + 0.01
+    est.update(Measurement(t=0.0, x=x0, u=np.zeros(1), x_next=x1, dt=1e-3))
     first = est.bound(1e-3, x1)
     assert est.disturbance_error_bound(1e-3, x1) == first[0]
+    assert est.bound(1e-3, x1) == first
+    x_other = x1 + 0.05  # asking about another state at the same time does not move the difference's base
+    est.bound(1e-3, x_other)
     assert est.bound(1e-3, x1) == first
     sigma_rate = (est.sigma_max_w(x1) - est.sigma_max_w(x0)) / 1e-3
     assert sigma_rate != 0.0
     assert first[1] == pytest.approx(est.error_bound_model.rate(1e-3, est.sigma_max_w(x1), sigma_rate), rel=1e-12)
+    # the next update moves the base to x1: the step after differences against it
+    x2 = x1 + 0.02
+    est.update(Measurement(t=1e-3, x=x1, u=np.zeros(1), x_next=x2, dt=1e-3))
+    second_rate = (est.sigma_max_w(x2) - est.sigma_max_w(x1)) / (2e-3 - 1e-3)
+    assert est.bound(2e-3, x2)[1] == pytest.approx(est.error_bound_model.rate(2e-3, est.sigma_max_w(x2), second_rate), rel=1e-12)
