@@ -66,14 +66,13 @@ class SafetySpec:
         inlined (the same floating-point operations as their ``value``), the others called."""
         src = SourceBuilder()
         xs = [f"x{i}" for i in range(self.model.state_dim)]
-        entries, inlined = [], False
+        # first: an expression may add lines of its own (``once``) that read the state; dropped if unread
+        src.add(f"{', '.join(xs)}, = x.tolist()")
+        entries = []
         for k, c in enumerate(self.constraints):
             terms = c.expression(xs, src) if publishes(c, "expression", "value") else None
-            inlined |= terms is not None
             value = terms[0] if terms is not None else f"float({src.bind(f'value_{k}', c.value)}(t, x))"
             entries.append(f"{c.name!r}: {value}")
-        if inlined:
-            src.add(f"{', '.join(xs)}, = x.tolist()")
         src.add(f"return {{{', '.join(entries)}}}")
         return src.compile(src.function("values(t, x)"), "values", "<compiled constraint values>")
 

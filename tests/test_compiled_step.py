@@ -180,21 +180,29 @@ def test_compiled_source_is_kept_and_the_option_is_recorded():
     assert find_filter(off.spec.make()).compiled_step is None  # the option survives env.spec.make()
 
 
-def _run_expression(expr: str, names: list[str], values: list[float]) -> float:
-    return eval(expr, {"math": math}, dict(zip(names, values)))  # noqa: S307 — our own generated source
+def _run_expression(expr: str, names: list[str], values: list[float], t: float = 0.0) -> float:
+    return eval(expr, {"math": math, **_constant.bound}, {**dict(zip(names, values)), "t": t})  # noqa: S307 — our own generated source
 
 
 class _Context:
-    """A SourceContext for evaluating published expressions directly (they only ask for constants)."""
+    """A SourceContext for evaluating published expressions directly: constants as literals, a
+    ``once`` value inlined in parentheses (the same operations, recomputed), bound objects (e.g. the
+    highway barriers' reader of the sensed traffic) kept for the evaluation."""
+
+    def __init__(self) -> None:
+        self.bound: dict = {}
 
     @staticmethod
     def constant(v: float) -> str:
         return repr(float(v)) if math.isfinite(v) else f"float('{v}')"
 
     def bind(self, name, obj):
-        raise AssertionError("model, constraint and class-K expressions need no bound objects")
+        self.bound[name] = obj
+        return name
 
-    once = bind
+    @staticmethod
+    def once(key, expr):
+        return f"({expr})"
 
 
 _constant = _Context()
@@ -220,9 +228,9 @@ def test_inlined_expressions_equal_the_array_methods(env_id, rng):
             np.testing.assert_allclose(grad, fn.grad(t, x), rtol=1e-12, atol=1e-12)
             if terms is None:
                 continue
-            assert _run_expression(terms[0], names, x.tolist()) == pytest.approx(value, rel=1e-12, abs=1e-12)
-            np.testing.assert_allclose([_run_expression(e, names, x.tolist()) for e in terms[1]], grad, rtol=1e-12, atol=1e-12)
-            assert _run_expression(terms[2], names, x.tolist()) == pytest.approx(dt, abs=1e-12)
+            assert _run_expression(terms[0], names, x.tolist(), t) == pytest.approx(value, rel=1e-12, abs=1e-12)
+            np.testing.assert_allclose([_run_expression(e, names, x.tolist(), t) for e in terms[1]], grad, rtol=1e-12, atol=1e-12)
+            assert _run_expression(terms[2], names, x.tolist(), t) == pytest.approx(dt, abs=1e-12)
         f, g = model.evaluate(x.tolist())
         np.testing.assert_allclose(f, model.f(x))
         np.testing.assert_allclose(g, model.g(x))

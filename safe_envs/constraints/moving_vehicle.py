@@ -25,12 +25,16 @@ and, with w = (ξ, ν) and D = ∂w/∂z = [P; J] (P = [I₂ 0], J = ∂ṗ_e/�
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
 from safe_envs.constraints.base import Constraint
 from safe_envs.constraints.future_focused import Horizon, Relaxation, rff_components
+from safe_envs.dynamics.stochastic_bicycle import bicycle_source
+from safe_envs.expressions import SourceContext
 
 X, Y, PSI, BETA, V = range(5)
 
@@ -150,14 +154,40 @@ def planar_velocity(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return vel, J
 
 
+def elementwise_tanh(a):
+    """tanh of every entry with ``math.tanh``: the one tanh of the barrier's array methods and of the
+    compiled step's source (numpy's float64 tanh differs from ``math.tanh`` in the last bit for about a
+    quarter of arguments, which would make ``info["constraints"]`` differ from :meth:`value`)."""
+    if np.ndim(a) == 0:
+        return math.tanh(a)
+    return np.array([math.tanh(v) for v in np.ravel(a).tolist()]).reshape(np.shape(a))
+
+
+@dataclass(frozen=True)
+class Sensing:
+    """One traffic update as the barriers read it: its ``version`` and time ``t`` and copies of the
+    positions, velocities and accelerations (N, 2)."""
+
+    version: int
+    t: float
+    positions: np.ndarray
+    velocities: np.ndarray
+    accelerations: np.ndarray
+
+
 class TrafficBarrierTerms:
     """The rff-CBF terms against every vehicle at once (one batched :func:`rff_components` call serves
     the values, gradients and ∂/∂t of all N barriers at a (t, z)).
 
-    The last two (t, z, snapshot) asked are kept: a closed-loop step asks at the step's start
-    (the filter's rows), at its end (``info["constraints"]``, then the next step's rows) and again
-    at its start with the new snapshot (the RA-CBF's integrator update), so two entries serve
-    every repeat.
+    **Which sensing a time t reads.** The barriers at time t predict from the sensing that was live when
+    t was first asked, if the traffic has been updated once since (past t): a closed-loop step asks at
+    its start t (the filter's rows), the env then updates the traffic to t + Δt, and the RA-CBF's
+    integrator I_L (5.11) asks again at t — and gets the barrier the filter saw, not one extrapolated
+    backwards from the new data. Any other time reads the live traffic.
+
+    The last two (t, z, sensing) asked are kept: a closed-loop step asks at the step's start (the
+    filter's rows), at its end (``info["constraints"]``, then the next step's rows) and again at its
+    start (the integrator update), so two entries serve every repeat.
     """
 
     def __init__(self, traffic: TrafficView, distance: float, horizon: Horizon, relaxation: Relaxation) -> None:
@@ -166,18 +196,45 @@ class TrafficBarrierTerms:
         self.horizon = horizon
         self.relaxation = relaxation
         self._cache: dict[tuple, tuple] = {}
+        self._live: Sensing | None = None
+        self._asked: dict[float, Sensing] = {}  # time → the sensing it read (the last two times)
+        self._floats: tuple | None = None  # (t, version, floats) of the last :meth:`sensed_floats`
+
+    def sensing(self, t: float) -> Sensing:
+        """The traffic data the barriers at time ``t`` predict from (class docstring)."""
+        tr, t = self.traffic, float(t)
+        kept = self._asked.get(t)
+        if kept is not None and tr.t > t and kept.version == tr.version - 1:
+            return kept
+        live = self._live
+        if live is None or live.version != tr.version:
+            live = self._live = Sensing(tr.version, float(tr.t), tr.positions.copy(), tr.velocities.copy(), tr.accelerations.copy())
+        if t not in self._asked and len(self._asked) >= 2:
+            del self._asked[next(iter(self._asked))]  # the older time
+        self._asked[t] = live
+        return live
 
     def vehicles_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(p_j(t), ṗ_j(t), p̈_j), arrays (N, 2), of the constant-acceleration prediction."""
-        tr = self.traffic
-        s = float(t) - tr.t
-        a = tr.accelerations
-        return tr.positions + tr.velocities * s + 0.5 * a * s * s, tr.velocities + a * s, a
+        sensed = self.sensing(t)
+        s = float(t) - sensed.t
+        a = sensed.accelerations
+        return sensed.positions + sensed.velocities * s + 0.5 * a * s * s, sensed.velocities + a * s, a
+
+    def sensed_floats(self, t: float) -> list[float]:
+        """[p_j(t), ṗ_j(t), p̈_j] of every vehicle j as one flat list of floats (6 per vehicle, x before
+        y): :meth:`vehicles_at` for the compiled filter step's source (:meth:`VehicleCollisionBarrier.expression`)."""
+        version = self.sensing(t).version
+        kept = self._floats
+        if kept is None or kept[0] != t or kept[1] != version:
+            p, v, a = self.vehicles_at(t)
+            kept = self._floats = (t, version, np.concatenate([p, v, a], axis=1).ravel().tolist())
+        return kept[2]
 
     def terms(self, t, z):
         """(h, ∂h/∂z, ∂h/∂t, h0) of every barrier, vehicle axis last: h (..., N), ∂h/∂z (..., N, 5)."""
         z = np.asarray(z, dtype=float)
-        key = (float(t), self.traffic.version, z.shape, z.tobytes())
+        key = (float(t), self.sensing(t).version, z.shape, z.tobytes())
         hit = self._cache.get(key)
         if hit is None:
             hit = self._evaluate(t, z)
@@ -192,7 +249,7 @@ class TrafficBarrierTerms:
         # ξ = p_e − p_j(t), ν = ṗ_e(z) − ṗ_j(t) component by component, vehicle axis last: (..., N)
         x0, x1 = z[..., None, X] - p[:, 0], z[..., None, Y] - p[:, 1]
         n0, n1 = vel[..., None, 0] - vj[:, 0], vel[..., None, 1] - vj[:, 1]
-        H, H_xi, H_nu, h0, _ = rff_components(x0, x1, n0, n1, self.distance**2, self.horizon, self.relaxation)
+        H, H_xi, H_nu, h0, _ = rff_components(x0, x1, n0, n1, self.distance**2, self.horizon, self.relaxation, tanh=elementwise_tanh)
         # the chain rule of the module docstring; ∂ṗ_e/∂z has no x, y column, so ∂h/∂(x, y) = ∂h/∂ξ
         grad = np.empty(H.shape + (5,))
         grad[..., X], grad[..., Y] = H_xi
@@ -200,6 +257,57 @@ class TrafficBarrierTerms:
             grad[..., n] = H_nu[0] * J[..., None, 0, n] + H_nu[1] * J[..., None, 1, n]
         dh_dt = -(H_xi[0] * vj[:, 0] + H_xi[1] * vj[:, 1]) - (H_nu[0] * a[:, 0] + H_nu[1] * a[:, 1])
         return H, grad, dh_dt, h0
+
+    def expression(self, index: int, x: list[str], code: SourceContext) -> tuple[str, list[str], str] | None:
+        """(h_ej, ∂h_ej/∂z, ∂h_ej/∂t) of vehicle ``index`` as source, the float operations of
+        :meth:`_evaluate` and :func:`rff_components` one vehicle at a time (``math.tanh`` as
+        :func:`elementwise_tanh`). The vehicles' data come from one :meth:`sensed_floats` call per step.
+        None for the τ̂-scaled relaxation (the highway's is constant): its barriers are called instead."""
+        if self.relaxation.mode != "constant":
+            return None
+        c, once = code.constant, code.once
+        key = ("vehicle", id(self), index)
+        sensed = once(("vehicles", id(self)), f"{code.bind('sensed_floats', self.sensed_floats)}(t)")
+        px, py, vx, vy, ax, ay = (once(key + (k,), f"{sensed}[{6 * index + k}]") for k in range(6))
+        bike = bicycle_source(x, code)
+        hz = self.horizon
+        k, tau_bar, half_k = hz.k, hz.tau_bar, 0.5 * hz.k
+        gain = self.relaxation.gain
+
+        def let(name: str, expr: str) -> str:
+            return once(key + (name,), expr)
+
+        # rff_components (constant relaxation) on floats, line by line
+        x0, x1 = let("x0", f"{x[X]} - {px}"), let("x1", f"{x[Y]} - {py}")
+        n0, n1 = let("n0", f"{bike['xdot']} - {vx}"), let("n1", f"{bike['ydot']} - {vy}")
+        a = let("a", f"{x0} * {n0} + {x1} * {n1}")
+        b = let("b", f"{n0} * {n0} + {n1} * {n1}")
+        den = let("den", f"{b} + {c(hz.eps)}")
+        ts = let("ts", f"-{a} / {den}")
+        th0 = let("th0", f"math.tanh({c(k)} * {ts})")
+        thb = let("thb", f"math.tanh({c(k)} * ({ts} - {c(tau_bar)}))")
+        k0, dk0 = let("k0", f"0.5 + 0.5 * {th0}"), let("dk0", f"{c(half_k)} * (1.0 - {th0} * {th0})")
+        kb, dkb = let("kb", f"0.5 + 0.5 * {thb}"), let("dkb", f"{c(half_k)} * (1.0 - {thb} * {thb})")
+        tb = let("tb", f"{c(tau_bar)} - {ts}")
+        tau = let("tau", f"{ts} * {k0} + {tb} * {kb}")
+        dtau = let("dtau", f"{k0} - {kb} + {ts} * {dk0} + {tb} * {dkb}")
+        c1 = let("c1", f"-{dtau} / {den}")
+        c2 = let("c2", f"2.0 * {a} * {dtau} / ({den} * {den})")
+        h0 = let("h0", f"{x0} * {x0} + {x1} * {x1} - {c(self.distance**2)}")
+        w = let("w", f"2.0 * {a} + 2.0 * {tau} * {b}")
+        t2 = let("t2", f"2.0 * {tau}")
+        t22 = let("t22", f"{t2} * {tau}")
+        g2 = c(2.0 * gain)
+        hx0 = let("hx0", f"2.0 * {x0} + {t2} * {n0} + {w} * ({c1} * {n0}) + {g2} * {x0}")
+        hx1 = let("hx1", f"2.0 * {x1} + {t2} * {n1} + {w} * ({c1} * {n1}) + {g2} * {x1}")
+        hn0 = let("hn0", f"{t2} * {x0} + {t22} * {n0} + {w} * ({c1} * {x0} + {c2} * {n0})")
+        hn1 = let("hn1", f"{t2} * {x1} + {t22} * {n1} + {w} * ({c1} * {x1} + {c2} * {n1})")
+        value = f"{h0} + 2.0 * {tau} * {a} + {tau} * {tau} * {b} + {c(gain)} * {h0}"
+        # ∂h/∂(ψ, β, v) = ∂h/∂ν·∂ṗ_e/∂(ψ, β, v) with the entries of planar_velocity's J
+        J = {n: (bike[f"dx_d{n}"], bike[f"dy_d{n}"]) for n in ("psi", "beta", "v")}
+        grad = [hx0, hx1] + [f"{hn0} * {J[n][0]} + {hn1} * {J[n][1]}" for n in ("psi", "beta", "v")]
+        dt = f"-({hx0} * {vx} + {hx1} * {vy}) - ({hn0} * {ax} + {hn1} * {ay})"
+        return value, grad, dt
 
     def hessians(self, t, z) -> np.ndarray:
         """∂²h/∂z² of every barrier, shape (..., N, 5, 5) (module docstring; not cached: off the filter's hot path)."""
@@ -243,3 +351,7 @@ class VehicleCollisionBarrier(Constraint):
 
     def hessian(self, t, x):
         return self.bank.hessians(t, x)[..., self.index, :, :]
+
+    def expression(self, x, code):
+        """(h_ej, ∂h_ej/∂z, ∂h_ej/∂t) as source (:meth:`TrafficBarrierTerms.expression`)."""
+        return self.bank.expression(self.index, x, code)

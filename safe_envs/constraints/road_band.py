@@ -24,6 +24,8 @@ from typing import Sequence
 import numpy as np
 
 from safe_envs.constraints.base import Constraint
+from safe_envs.dynamics.stochastic_bicycle import bicycle_source
+from safe_envs.expressions import SourceContext
 
 X, Y, PSI, BETA, V = range(5)
 
@@ -130,3 +132,31 @@ class RoadBarrier(Constraint):
 
     def grad(self, t, x):
         return self._terms(x)[1].copy()
+
+    def expression(self, x, code):
+        """(h_r, ∂h_r/∂z, 0) as source for the compiled filter step: the band picked by y as in
+        :meth:`_bands`, then the float operations of :meth:`_evaluate` tau by tau (d_τ, a² − d_τ²,
+        grad − 2d_τ·∂d_τ). Where τ·∂ẏ vanishes structurally (τ = 0) the ψ, β, v terms are dropped:
+        they are ±0 there, so only a zero's sign can differ from the array method's."""
+        c, once, key = code.constant, code.once, ("road", id(self))
+        hw, rp = self.highway, self.ramp
+        on = once(key + ("on",), f"{x[Y]} >= {c(self.switch_y)}")
+        pick = lambda name, a, b: once(key + (name,), f"({c(a)} if {on} else {c(b)})")  # noqa: E731
+        offset, slope = pick("offset", hw.offset, rp.offset), pick("slope", hw.slope, rp.slope)
+        a2 = pick("a2", hw.half_height * hw.half_height, rp.half_height * rp.half_height)
+        bike = bicycle_source(x, code)
+        v = x[V]
+        # ∂ẏ/∂(ψ, β, v) of lateral_velocity (its ∂/∂β divides by cos²β where planar_velocity multiplies by sec²β)
+        dydot = {PSI: bike["dy_dpsi"], BETA: once(key + ("dbeta",), f"{v} * {bike['c']} / math.cos({x[BETA]}) ** 2"), V: bike["dy_dv"]}
+        value, grad = None, ["0.0"] * len(x)
+        for k, tau in enumerate(self.taus):
+            ahead = bike["ydot"] if tau == 1.0 else f"{bike['ydot']} * {c(tau)}"
+            d = once(key + ("d", k), f"{x[Y]} + {ahead} - {offset} - {x[X]} * {slope}")
+            value = f"{a2} - {d} * {d}" if value is None else f"{value} + {a2} - {d} * {d}"
+            dd = {X: f"(0.0 - {slope})", Y: None}
+            if tau != 0.0:
+                dd.update({n: (e if tau == 1.0 else f"{c(tau)} * {e}") for n, e in dydot.items()})
+            for n, e in dd.items():
+                step = f"2.0 * {d}" if e is None else f"2.0 * {d} * {e}"
+                grad[n] = f"-({step})" if grad[n] == "0.0" else f"{grad[n]} - {step}"
+        return value if value is not None else "0.0", grad, "0.0"

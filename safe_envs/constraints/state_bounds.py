@@ -14,6 +14,7 @@ import numpy as np
 
 from safe_envs.constraints.base import Constraint
 from safe_envs.errors import ConfigError
+from safe_envs.expressions import SourceContext
 
 
 class _CoordinateConstraint(Constraint):
@@ -31,6 +32,15 @@ class _CoordinateConstraint(Constraint):
     def hessian(self, t, x):
         return np.zeros(np.shape(x) + np.shape(x)[-1:])
 
+    def _scaled(self, inner: str, code: SourceContext) -> str:
+        """s·(inner) as source; s = 1 is folded away (1.0·y = y exactly)."""
+        return f"({inner})" if self.scale == 1.0 else f"{code.constant(self.scale)} * ({inner})"
+
+    def _unit_expression(self, n: int, slope: str) -> list[str]:
+        grad = ["0.0"] * n
+        grad[self.index] = slope
+        return grad
+
 
 class UpperLimit(_CoordinateConstraint):
     """h(x) = s·(c − x_k) ≥ 0."""
@@ -41,6 +51,11 @@ class UpperLimit(_CoordinateConstraint):
     def grad(self, t, x):
         return self._unit(x, -self.scale)
 
+    def expression(self, x, code):
+        """s·(c − x_k), the same float operations as :meth:`value`; ∂h/∂x_k = −s."""
+        value = self._scaled(f"{code.constant(self.limit)} - {x[self.index]}", code)
+        return value, self._unit_expression(len(x), code.constant(-self.scale)), "0.0"
+
 
 class LowerLimit(_CoordinateConstraint):
     """h(x) = s·(x_k − c) ≥ 0."""
@@ -50,6 +65,11 @@ class LowerLimit(_CoordinateConstraint):
 
     def grad(self, t, x):
         return self._unit(x, self.scale)
+
+    def expression(self, x, code):
+        """s·(x_k − c), the same float operations as :meth:`value`; ∂h/∂x_k = s."""
+        value = self._scaled(f"{x[self.index]} - {code.constant(self.limit)}", code)
+        return value, self._unit_expression(len(x), code.constant(self.scale)), "0.0"
 
 
 class SquaredLimit(_CoordinateConstraint):
@@ -65,3 +85,10 @@ class SquaredLimit(_CoordinateConstraint):
         out = np.zeros(np.shape(x) + np.shape(x)[-1:])
         out[..., self.index, self.index] = -2.0 * self.scale
         return out
+
+    def expression(self, x, code):
+        """s·(B² − x_k²) and ∂h/∂x_k = −2s·x_k, the same float operations as :meth:`value`, :meth:`grad`
+        (x_k² as x_k·x_k: ``x[..., k]`` is a 0-d array there, whose ``** 2`` is numpy's square)."""
+        xk = x[self.index]
+        value = self._scaled(f"{code.constant(self.limit**2)} - {xk} * {xk}", code)
+        return value, self._unit_expression(len(x), f"{code.constant(-2.0 * self.scale)} * {xk}"), "0.0"

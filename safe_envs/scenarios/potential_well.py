@@ -51,6 +51,12 @@ class PotentialWellModel(ControlAffineModel):
         x = np.asarray(x, dtype=float)
         return (-2.0 * x)[..., None, None]
 
+    def expressions(self, x, code):
+        """f and g of (6.54) as source for the compiled filter step, the same float operations as
+        :meth:`f`, :meth:`g` (``math.exp`` and numpy's ``exp`` agree on float64)."""
+        x0 = x[0]
+        return [f"{x0} * (math.exp({code.constant(self.k)} * {x0} * {x0}) - 1.0)"], [[f"{code.constant(self.c2)} - {x0} * {x0}"]]
+
 
 class PotentialWellEnv(SafeControlEnv):
     """``safe_envs/PotentialWell-v0``: track an unsafe sinusoid without falling into a well.

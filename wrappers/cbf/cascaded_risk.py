@@ -10,6 +10,11 @@ together as arrays: for every barrier i, with j the level its state occupies (th
 
 and the integrator states I_{L,i} of (5.11) by the same left Riemann sum. The rows equal the
 members' (tests/test_highway_filter.py); the highway merge's 11 rows cost one pass instead of 11.
+
+For the compiled filter step (:mod:`wrappers.compiled_step`) the condition states its rows as the
+members' own :class:`~wrappers.cbf.base.LieRow` rows, in member order; each reads its member's γ,
+margins and I_L, so :meth:`StackedRiskAwareCBF.observe` keeps every member's I_L equal to this
+condition's (tests/test_highway_compiled.py checks compiled and general steps agree).
 """
 
 from __future__ import annotations
@@ -19,7 +24,8 @@ from typing import Sequence
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import Condition, ConditionRows, Measurement, StepContext
+from safe_envs.expressions import publishes
+from wrappers.cbf.base import Condition, ConditionRows, LieRow, Measurement, StepContext
 from wrappers.cbf.stochastic import RiskAwareCBF
 
 
@@ -83,6 +89,8 @@ class StackedRiskAwareCBF(Condition):
         else:
             _, drift, lg = self._barrier_terms(m.t, m.x, self._model.f(m.x), self._model.g(m.x))
         self.drift_integral = self.drift_integral + m.dt * (drift + lg @ m.u)
+        for member, value in zip(self.members, self.drift_integral.tolist()):
+            member.drift_integral = value  # the members' LieRow rates read their own I_L
 
     def rows(self, ctx: StepContext) -> ConditionRows:
         B, drift, lg = self._barrier_terms(ctx.t, ctx.x, ctx.f, ctx.g)
@@ -98,3 +106,13 @@ class StackedRiskAwareCBF(Condition):
             values=h,
             extra={"drift_integral": self.drift_integral.tolist(), "gamma": self._gamma.tolist()},
         )
+
+    def lie_rows(self) -> tuple[LieRow, ...] | None:
+        """The members' LieRow rows (5.12) in member order, or None if one has none."""
+        rows: list[LieRow] = []
+        for member in self.members:
+            lie = member.lie_rows() if publishes(member, "lie_rows", "rows") else None
+            if lie is None:
+                return None
+            rows.extend(lie)
+        return tuple(rows)
