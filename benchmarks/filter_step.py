@@ -38,7 +38,8 @@ certifies (the others go to the general path and its fallback, which is not what
 Per pair, interleaved in one run: the filter step, its solver floor on the same QPs (as above; for
 no rows the clipped nominal on floats), the interface alone for its number of rows, and the
 general path; the check is filter / (floor + interface) ≤ 1.5.
-Run ``python benchmarks/filter_step.py`` (``--every`` for only the last part).
+Run ``python benchmarks/filter_step.py`` (``--every`` for only the last part; ``--every --env
+HighwayMerge-v0 --filter cbf`` for only the named pairs, each flag repeatable).
 """
 
 from __future__ import annotations
@@ -240,13 +241,14 @@ def _floor(qps: list[tuple], one_row_closed_form: bool) -> tuple:
     return "daqp", {"daqp_solve": (daqp.solve, daqp_args), "daqp_model": (_persistent_daqp(daqp_args[0]), daqp_args)}
 
 
-def measure_every_compiled(states: int = EVERY_STATES) -> list[dict]:
-    """filter / (floor + interface) for every (env, filter) pair whose default step is compiled."""
+def measure_every_compiled(states: int = EVERY_STATES, envs: tuple[str, ...] = (), filters: tuple[str, ...] = ()) -> list[dict]:
+    """filter / (floor + interface) for every (env, filter) pair whose default step is compiled
+    (only the named envs / filters when ``envs`` / ``filters`` are given)."""
     from safe_envs.app.filter_paths import gym_paths
 
     out = []
     for pair in gym_paths():
-        if pair.path != "compiled":
+        if pair.path != "compiled" or (envs and pair.env not in envs) or (filters and pair.filter not in filters):
             continue
         env_id = f"safe_envs/{pair.env}"
         env = make_filter(gym.make(env_id, disable_env_checker=True), pair.filter)
@@ -274,10 +276,10 @@ def measure_every_compiled(states: int = EVERY_STATES) -> list[dict]:
     return out
 
 
-def print_every_compiled() -> None:
+def print_every_compiled(envs: tuple[str, ...] = (), filters: tuple[str, ...] = ()) -> None:
     start = resource.getrusage(resource.RUSAGE_SELF)
     wall = perf_counter()
-    results = measure_every_compiled()
+    results = measure_every_compiled(envs=envs, filters=filters)
     print(f"\nEvery compiled filter (µs, medians over {ROUNDS} interleaved rounds of the certified states of {EVERY_STATES}):")
     print(f"{'env':30s} {'filter':20s} {'vars':>4s} {'rows':>4s} {'cert.':>5s} {'filter':>7s} {'floor':>6s} {'iface':>6s} {'general':>8s}  filter/(floor+iface)")
     met = 0
@@ -298,9 +300,15 @@ def print_every_compiled() -> None:
     print(f"wall {perf_counter() - wall:.1f} s, CPU {cpu:.1f} s, load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 
+def _selected(flag: str) -> tuple[str, ...]:
+    """The values of every ``flag VALUE`` pair on the command line (``--env HighwayMerge-v0 --filter cbf``)."""
+    args = sys.argv[1:]
+    return tuple(args[i + 1] for i, a in enumerate(args[:-1]) if a == flag)
+
+
 def main() -> None:
     if "--every" in sys.argv[1:]:
-        print_every_compiled()
+        print_every_compiled(_selected("--env"), _selected("--filter"))
         return
     results = measure_filter_step()
     print(

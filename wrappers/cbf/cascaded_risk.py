@@ -24,7 +24,7 @@ from typing import Sequence
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from safe_envs.expressions import publishes
+from safe_envs.expressions import SourceBuilder, linear_combination, publishes, total
 from wrappers.cbf.base import Condition, ConditionRows, LieRow, Measurement, StepContext
 from wrappers.cbf.stochastic import RiskAwareCBF
 
@@ -56,6 +56,44 @@ class StackedRiskAwareCBF(Condition):
         self._exponential = np.array([k == "exponential" for k in kinds])
         self._gain = np.array([m.barrier.gain for m in self.members])
         self._labels = tuple(f"{self.name}:{m.barrier.name}" for m in self.members)
+        self._float_terms = self._compile_terms()
+
+    def _compile_terms(self):
+        """``terms(t, x) -> [(∂B_i/∂t + L_f B_i, L_g B_i…), …]`` generated from the model's and the
+        barriers' published expressions (each drift written as the compiled filter step writes its
+        rows' drift), or None when one of them publishes none. :meth:`observe` uses it after a step
+        the compiled step answered, where no rows were built."""
+        model = self._model
+        fg = model.expressions([f"x{i}" for i in range(model.state_dim)], SourceBuilder()) if publishes(model, "expressions", "f", "g") else None
+        if fg is None or not all(publishes(m.barrier, "expression", "value", "grad", "time_derivative") for m in self.members):
+            return None
+        src = SourceBuilder()
+        xs = [f"x{i}" for i in range(model.state_dim)]
+        src.add(f"{', '.join(xs)}, = x.tolist()")
+        f_expr, g_expr = model.expressions(xs, src)
+        f = [src.let(f"f{i}", e) for i, e in enumerate(f_expr)]
+        g = [[src.let(f"g{i}_{j}", e) for j, e in enumerate(row)] for i, row in enumerate(g_expr)]
+        out = []
+        for k, member in enumerate(self.members):
+            terms = member.barrier.expression(xs, src)
+            if terms is None:
+                return None
+            grad = [src.let(f"d{k}_{i}", e) for i, e in enumerate(terms[1])]
+            dt = src.let(f"dt{k}", terms[2])
+            lg = [linear_combination(grad, [g[i][j] for i in range(model.state_dim)]) for j in range(model.control_dim)]
+            out.append(f"({total(linear_combination(grad, f), dt)}, {', '.join(lg)})")
+        src.add(f"return [{', '.join(out)}]")
+        return src.compile(src.function("terms(t, x)"), "terms", "<stacked RA-CBF terms>")
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state.pop("_float_terms", None)  # generated code binds this condition's barriers: rebuilt, not copied
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if hasattr(self, "_model"):
+            self._float_terms = self._compile_terms()
 
     def reset(self, t: float, x: np.ndarray) -> None:
         """Each member's γ and margins (and their checks); I_L = 0."""
@@ -81,11 +119,16 @@ class StackedRiskAwareCBF(Condition):
 
         The terms are the rows' own when the rows were built at that (t, x) — the barriers as the filter
         saw them at the step's start (a barrier reading sensed data, like the highway's traffic, is not
-        re-read from data updated during the step); else they are evaluated at (t, x).
+        re-read from data updated during the step); else (a step the compiled step answered) they are
+        evaluated at (t, x) on floats from the published expressions (the highway's barriers then read
+        the sensing of that time, ``TrafficBarrierTerms.sensing``), or through the array methods.
         """
         start = self._step_start
         if start is not None and start[0] == m.t and np.array_equal(start[1], m.x):
             drift, lg = start[2], start[3]
+        elif self._float_terms is not None:  # a compiled step: the terms on floats, as its rows had them
+            terms = np.array(self._float_terms(m.t, np.asarray(m.x, dtype=float)))
+            drift, lg = terms[:, 0], terms[:, 1:]
         else:
             _, drift, lg = self._barrier_terms(m.t, m.x, self._model.f(m.x), self._model.g(m.x))
         self.drift_integral = self.drift_integral + m.dt * (drift + lg @ m.u)
