@@ -238,3 +238,21 @@ def test_potential_well_expressions_have_exact_derivatives(rng):
             assert value == float(c.value(0.0, np.array([x])))
             numeric = (terms(0.0, np.array([x + eps]))[0] - terms(0.0, np.array([x - eps]))[0]) / (2 * eps)
             assert grad == pytest.approx(numeric, rel=1e-8, abs=1e-8)
+
+
+def test_a_copied_ra_cbf_filter_generates_its_own_integrator_terms(rng):
+    """deepcopy (the benchmark's general twin) must not share the generated I_L terms: they read the
+    original's traffic."""
+    import copy
+
+    original = make_filter(gym.make(HW, disable_env_checker=True), "ra-cbf")
+    original.reset(seed=0)
+    clone = copy.deepcopy(original)
+    a, b = original.conditions[0], clone.conditions[0]
+    assert a._float_terms is not None and b._float_terms is not None and b._float_terms is not a._float_terms
+    for _ in range(40):
+        u = rng.uniform(-0.3, 0.3, 2)
+        original.step(u)
+        clone.step(u)
+    np.testing.assert_array_equal(original.unwrapped.state, clone.unwrapped.state)
+    np.testing.assert_array_equal(a.drift_integral, b.drift_integral)
