@@ -41,7 +41,8 @@ X, Y, PSI, BETA, V = range(5)
 
 class TrafficView(Protocol):
     """What the barriers read of the traffic: ``t`` and arrays ``positions``, ``velocities``, ``accelerations``
-    (N, 2), and ``version``, changed by every update (cached terms are keyed on it)."""
+    (N, 2), and ``version``, changed by every update (the barriers copy the data once per version and
+    key their cached terms on it, so data must change only together with the version)."""
 
     t: float
     positions: np.ndarray
