@@ -5,6 +5,7 @@ starts included); everything the compiled step cannot certify goes to the genera
 expressions of models, constraints and class-K functions equal their array methods.
 """
 
+import functools
 import math
 
 import gymnasium as gym
@@ -180,8 +181,13 @@ def test_compiled_source_is_kept_and_the_option_is_recorded():
     assert find_filter(off.spec.make()).compiled_step is None  # the option survives env.spec.make()
 
 
+@functools.lru_cache(maxsize=None)
+def _compiled(expr: str):
+    return compile(expr, "<expression>", "eval")  # inlined once values make long strings: compile each once
+
+
 def _run_expression(expr: str, names: list[str], values: list[float], t: float = 0.0) -> float:
-    return eval(expr, {"math": math, **_constant.bound}, {**dict(zip(names, values)), "t": t})  # noqa: S307 — our own generated source
+    return eval(_compiled(expr), {"math": math, **_constant.bound}, {**dict(zip(names, values)), "t": t})  # noqa: S307 — our own generated source
 
 
 class _Context:
