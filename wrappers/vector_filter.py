@@ -50,6 +50,7 @@ import numpy as np
 
 from safe_envs.errors import ConfigError
 from wrappers.diagnostics import EpisodeTotals, intervened, safety_info
+from wrappers.estimators.base_batched import BatchedMeasurement
 from wrappers.fallback import InfeasibleQPError
 from wrappers.qp import make_solver, solve_one_row_box_batch
 from wrappers.qp.batched import solve_rows_box_batch
@@ -64,6 +65,11 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
     FxT-CLF row (3.60d)); their rows stack in order, and their extra variables (δ_i, δ₀) follow the
     controls in the decision vector [u; z], each with its own bounds and cost ½w(z − z̄)² (as
     :class:`wrappers.layout.QPLayout` lays out the single filter's QP).
+
+    ``estimators``: batched estimators (:mod:`wrappers.estimators.fixed_time_batched`, …) the conditions
+    read; as in the single filter they are reset before the conditions (per sub-env: at ``reset`` and for
+    the sub-envs an autoreset restarts) and updated after every step with the data of the sub-envs that
+    stepped (:class:`~wrappers.estimators.base_batched.BatchedMeasurement`).
     """
 
     def __init__(
@@ -76,6 +82,7 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         relax_weight: float = 1e6,
         record_timing: bool = True,
         name: str = "cbf",
+        estimators=(),
     ) -> None:
         super().__init__(env)
         base = env.unwrapped
@@ -90,6 +97,7 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         if not self.conditions:
             raise ConfigError("VectorSafetyFilter needs at least one batched condition")
         self.name = name
+        self.estimators = tuple(estimators)
         self.fallback = fallback
         self.relax_weight = float(relax_weight)
         self.record_timing = bool(record_timing)
@@ -133,10 +141,18 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         mask = np.ones(self.base.num_envs, dtype=bool)
         if options and "reset_mask" in options:
             mask = np.asarray(options["reset_mask"], dtype=bool)
-        for condition in self.conditions:
-            condition.reset(mask, self.base.t, self.base.state)
-        self.totals.reset(mask)
+        self._restart(mask)
         return obs, info
+
+    def _restart(self, mask: np.ndarray) -> None:
+        """New episodes of the masked sub-envs: estimators first, then conditions (the single filter's
+        order: a condition's reset check reads the estimator's η(0)), then the episode totals."""
+        t, x = self.base.t, self.base.state
+        for estimator in self.estimators:
+            estimator.reset(mask, t, x)
+        for condition in self.conditions:
+            condition.reset(mask, t, x)
+        self.totals.reset(mask)
 
     def rows(self, t: np.ndarray, x: np.ndarray):
         """Every condition's rows at the stacked states, over the decision vector [u; z]:
@@ -254,12 +270,14 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         clipped = np.minimum(np.maximum(u_nom, self._lo), self._hi)
         u[resetting] = clipped[resetting]
         obs, reward, terminated, truncated, info = self.env.step(base.control_to_action(u))
+        if self.estimators:
+            measured = BatchedMeasurement(t, x, u, base.state, base.dt, getattr(base, "state_derivative", None))
+            for estimator in self.estimators:
+                estimator.update(stepped, measured)
         for condition in self.conditions:
             condition.observe(stepped, base.dt, u)
         if resetting.any():
-            for condition in self.conditions:
-                condition.reset(resetting, base.t, base.state)
-            self.totals.reset(resetting)
+            self._restart(resetting)
         changed = stepped & intervened(u, clipped)
         infeasible = stepped & ~feasible
         self.totals.add(changed, infeasible, info["cost"], stepped)
@@ -281,8 +299,13 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
 
 
 def make_vector_filter(env: gym.vector.VectorEnv, name: str, **options: Any) -> VectorSafetyFilter:
-    """The batched filter ``name`` on a native vector env: the registry's plan, whose conditions must
-    have batched forms (the plan functions build them when handed a vector env)."""
+    """The batched filter ``name`` on a native vector env.
+
+    The registry's plan: plan functions that know vector envs build batched conditions directly (``cbf``,
+    ``blr``, ``s-cbf``, ``ra-cbf``); for the others the plan is made on the env's single-env template (same
+    config, so the same options and gains) and each of its estimators and conditions is replaced by its
+    batched form (:func:`batched_plan_parts`). A filter with a part that has none raises ConfigError.
+    """
     from wrappers.registry import make_plan
 
     if getattr(env.unwrapped, "template", None) is None:
@@ -295,12 +318,20 @@ def make_vector_filter(env: gym.vector.VectorEnv, name: str, **options: Any) -> 
         f"to filter each sub-env of a sync/async vector env instead, pass "
         f"wrappers=[lambda env: make_filter(env, {name!r})] to gymnasium.make_vec"
     )
+    where = type(env.unwrapped).__name__
     try:
         plan = make_plan(env, name, **options)
+    except ConfigError:
+        try:  # a plan function without a vector branch: its single-env plan, converted below
+            plan = make_plan(env.unwrapped.template, name, **options)
+        except ConfigError as exc:
+            raise ConfigError(f"filter {name!r} has no batched form on {where} ({exc}); {per_sub_env}") from exc
+    if not plan.conditions:
+        raise ConfigError(f"filter {name!r} has no batched form on {where} (no conditions); {per_sub_env}")
+    try:
+        conditions, estimators = batched_plan_parts(plan, env.unwrapped.num_envs)
     except ConfigError as exc:
-        raise ConfigError(f"filter {name!r} has no batched form on {type(env.unwrapped).__name__} ({exc}); {per_sub_env}") from exc
-    if not plan.conditions or not all(hasattr(c, "row") for c in plan.conditions):
-        raise ConfigError(f"filter {name!r} has no batched form on {type(env.unwrapped).__name__}; {per_sub_env}")
+        raise ConfigError(f"filter {name!r} has no batched form on {where} ({exc}); {per_sub_env}") from exc
     qp = plan.qp
     unsupported = [k for k in ("solver_options", "free_controls") if getattr(qp, k)]
     if unsupported or qp.solver not in ("auto", "closed-form"):
@@ -310,10 +341,69 @@ def make_vector_filter(env: gym.vector.VectorEnv, name: str, **options: Any) -> 
         )
     return VectorSafetyFilter(
         env,
-        plan.conditions,
+        conditions,
         control_weights=qp.control_weights,
         fallback=qp.fallback,
         relax_weight=qp.relax_weight,
         record_timing=qp.record_timing,
         name=plan.name,
+        estimators=estimators,
     )
+
+
+def batched_plan_parts(plan, num_envs: int) -> tuple[list, list]:
+    """(batched conditions, batched estimators) of a plan: conditions that are batched already (they have
+    ``row``) are kept; every other estimator and condition is replaced by its batched form, built from it
+    (same options), the conditions reading the batched estimators that replace their estimators. Forms are
+    looked up by exact type, so a subclass that changes the math never inherits its parent's batched form.
+    Raises ConfigError naming the first estimator or condition without one."""
+    from wrappers.cbf.clf import FixedTimeCLF
+    from wrappers.cbf.clf_batched import BatchedFixedTimeCLF
+    from wrappers.cbf.exponential import ExponentialCBF
+    from wrappers.cbf.exponential_batched import BatchedExponentialCBF
+    from wrappers.cbf.robust_adaptive import RobustAdaptiveCBF
+    from wrappers.cbf.robust_adaptive_batched import (
+        BatchedRobustAdaptiveCBF,
+        batched_treatment,
+    )
+    from wrappers.estimators.fixed_time import (
+        FilteredFixedTimeEstimator,
+        RegressionFixedTimeEstimator,
+    )
+    from wrappers.estimators.fixed_time_batched import (
+        BatchedFilteredFixedTimeEstimator,
+        BatchedRegressionFixedTimeEstimator,
+    )
+
+    estimator_forms = {
+        RegressionFixedTimeEstimator: BatchedRegressionFixedTimeEstimator,
+        FilteredFixedTimeEstimator: BatchedFilteredFixedTimeEstimator,
+    }
+    estimators: dict[int, Any] = {}
+    for est in plan.estimators:
+        form = estimator_forms.get(type(est))
+        if form is None:
+            raise ConfigError(f"estimator {getattr(est, 'name', '?')!r} ({type(est).__name__}) has no batched form")
+        estimators[id(est)] = form(est, num_envs)
+
+    def estimator_of(cond):
+        batched = estimators.get(id(cond.estimator))
+        if batched is None:
+            raise ConfigError(f"{type(cond).__name__}: its estimator is not one of the plan's estimators")
+        return batched
+
+    condition_forms = {
+        RobustAdaptiveCBF: lambda c: BatchedRobustAdaptiveCBF(c, estimator_of(c), batched_treatment(c.parameters, estimators)),
+        FixedTimeCLF: lambda c: BatchedFixedTimeCLF.from_single(c, batched_treatment(c.parameters, estimators)),
+        ExponentialCBF: lambda c: BatchedExponentialCBF(c.constraint_names, c.l0, c.l1),
+    }
+    conditions = []
+    for cond in plan.conditions:
+        if hasattr(cond, "row"):
+            conditions.append(cond)
+            continue
+        form = condition_forms.get(type(cond))
+        if form is None:
+            raise ConfigError(f"condition {type(cond).__name__} has no batched form")
+        conditions.append(form(cond))
+    return conditions, list(estimators.values())

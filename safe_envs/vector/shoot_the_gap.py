@@ -39,6 +39,8 @@ class ShootTheGapVectorEnv(NativeVectorEnv):
     def _advance(self, x: np.ndarray, u: np.ndarray, active: np.ndarray) -> np.ndarray:
         template = self.template
         template.state_derivative = template.plant_derivative(x, u)  # the single env's Euler step reuses ẋ
+        #: the perfect rate sensor of every sub-env (the single env's ``state_derivative``), for PRO's (3.25)
+        self.state_derivative = template.state_derivative
         return template._post_step(template._integrate(x, u))
 
     def _distance(self, x: np.ndarray) -> np.ndarray:

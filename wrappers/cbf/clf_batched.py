@@ -5,7 +5,8 @@ For the spec's Lyapunov function V and every sub-env, the row of :class:`wrapper
     −L_g V·u + δ₀ ≥ ∂V/∂t + L_f V + φ_V + c₁V^γ₁ + c₂V^γ₂,    δ₀ ≥ 0, cost ½·w·δ₀²          (3.60d)
 
 with c₁ = c₂ = μπ/(2T), γ₁ = 1 − 1/μ, γ₂ = 1 + 1/μ and φ_V the parametric term (max over Θ for
-WorstCase, ∇V·Δ·θ̂ for KnownParameters). The single condition validates T, μ, w and supplies the
+WorstCase, ∇V·Δ·θ̂ for KnownParameters, the estimate's error box (3.53) at its max for an adaptive filter:
+the treatment's ``terms`` gets the sub-envs' times t). The single condition validates T, μ, w and supplies the
 rate; V, ∇V and Δ are evaluated on the stacked states. The row is not safety-critical: the relax
 fallback gives it no slack (δ₀ already relaxes it).
 """
@@ -28,6 +29,15 @@ class BatchedFixedTimeCLF:
     def __init__(self, settling_time: float = 4.0, mu: float = 5.0, weight: float = 100.0, parameters: ParameterTreatment | None = None) -> None:
         self._single = FixedTimeCLF(settling_time, mu, weight, parameters)
         self.rate, self.weight, self.parameters = self._single.rate, self._single.weight, parameters
+
+    @classmethod
+    def from_single(cls, single: FixedTimeCLF, parameters) -> BatchedFixedTimeCLF:
+        """The batched row of a plan's single condition (its rate and weight), with the batched form of its
+        parameter treatment (e.g. :class:`wrappers.cbf.robust_adaptive_batched.BatchedErrorBoxParameters`)."""
+        out = cls.__new__(cls)
+        out._single = single
+        out.rate, out.weight, out.parameters = single.rate, single.weight, parameters
+        return out
 
     def bind(self, spec, num_envs: int) -> None:
         self._single.bind(spec)
@@ -53,6 +63,6 @@ class BatchedFixedTimeCLF:
         if V_fn.time_varying:
             drift = drift + V_fn.time_derivative(t, x)
         if self.parameters is not None:
-            drift = drift + self.parameters.terms(None, contract(grad, self.model.regressor(x)), lower=False)[:, 0]
+            drift = drift + self.parameters.terms(t, contract(grad, self.model.regressor(x)), lower=False)[:, 0]
         a_u = -contract(grad, g)
         return a_u, np.ones((len(x), 1, 1)), (drift + self.rate(V))[:, None], V[:, None]
