@@ -47,13 +47,25 @@ CASES = [
 
 @pytest.mark.parametrize("env_id,config,options,nominal,condition", CASES)
 def test_batched_filter_matches_single_filters(env_id, config, options, nominal, condition):
+    _assert_batched_equals_single(env_id, "cbf", config, options, nominal, condition)
+
+
+@pytest.mark.parametrize("options", [{}, {"level": 1}, {"level": 4, "control_weights": [1.0, 4.0]}])
+def test_e_cbf_is_batched_on_the_double_integrator(options):
+    """``e-cbf`` on an env without collision pairs is the exponential CBF on every relative-degree-2
+    constraint; its plan has no vector branch, so the vector front-end batches the single plan's rows."""
+    config = {"horizon": 0.4, "initial_state": [-2.5, 2.6, 0.5, -4.0]}
+    _assert_batched_equals_single(DI, "e-cbf", config, options, _disc_nominal, BatchedExponentialCBF)
+
+
+def _assert_batched_equals_single(env_id, name, config, options, nominal, condition):
     n = 4
-    venv = make_filter(gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", config=config), "cbf", **options)
+    venv = make_filter(gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", config=config), name, **options)
     assert isinstance(venv, VectorSafetyFilter) and isinstance(venv.condition, condition)
     steps = venv.unwrapped.max_steps
     states, u_safe, status = _rollout(venv, nominal, steps, 5)
     for i in range(n):
-        single = make_filter(gym.make(env_id, config=config), "cbf", **options)
+        single = make_filter(gym.make(env_id, config=config), name, **options)
         xs, us, st = _rollout(single, lambda o, k, i=i: nominal(np.repeat(o, n, axis=0), k)[i : i + 1], steps, 5 + i)
         np.testing.assert_array_equal(st, status[:, i])
         np.testing.assert_allclose(us.reshape(u_safe[:, i].shape), u_safe[:, i], atol=1e-9, rtol=0)
