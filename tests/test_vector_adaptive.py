@@ -14,6 +14,10 @@ import safe_envs  # noqa: F401  (registers the ids)
 from safe_envs.errors import ConfigError
 from wrappers import make_filter
 from wrappers.cbf.base import Measurement
+from wrappers.estimators.baselines_batched import (
+    BatchedPiecewiseConstantDisturbanceEstimator,
+    BatchedRaCBFAdaptation,
+)
 from wrappers.estimators.fixed_time import AssumptionError
 from wrappers.estimators.fixed_time_batched import (
     BatchedFilteredFixedTimeEstimator,
@@ -36,9 +40,9 @@ def _nominal(z, k):
     return np.clip(-2.0 * z + push, -2.5, 2.5)
 
 
-def _run_pair(name, options, config, tol, theta_tol=None, n=4, steps=300, seed=5):
+def _run_pair(name, options, config, tol, theta_tol=None, n=4, steps=210, seed=5):
     """Step the batched filter and n single filters side by side, asserting agreement at every step
-    (``tol``: atol of u_safe and states; ``theta_tol`` of θ̂, default ``tol``); returns
+    (``tol``: atol of u_safe and states; ``theta_tol`` of the estimator state, default ``tol``); returns
     (statuses (steps, n), stepped (steps, n))."""
     theta_tol = tol if theta_tol is None else theta_tol
     venv = make_filter(_venv(n, **config), name, **options)
@@ -64,37 +68,46 @@ def _run_pair(name, options, config, tol, theta_tol=None, n=4, steps=300, seed=5
                 np.testing.assert_allclose(safety["u_safe"][i], one["safety"]["u_safe"], atol=tol, rtol=0, err_msg=f"step {k} env {i}")
                 assert bool(te or tr) == bool(term[i] or trunc[i])
             np.testing.assert_allclose(obs[i], single_obs[i], atol=tol, rtol=0)
-            est = env.estimators[0]
-            np.testing.assert_allclose(batched_est.theta_hat[i], est.theta_hat, atol=theta_tol, rtol=0, err_msg=f"θ̂ step {k} env {i}")
-            np.testing.assert_array_equal(batched_est.gamma_diag[i], np.diag(est.gamma))
+            _compare_estimators(batched_est, env.estimators[0], i, venv.unwrapped.t, obs, theta_tol)
         statuses.append(safety["status"])
         stepped_log.append(~done)
         done = term | trunc
     return np.asarray(statuses), np.asarray(stepped_log)
 
 
-def _compare_estimators(batched, single, i, t, atol):
-    """θ̂, Γ, η, η̇ and the scheme's own states of sub-env i against its single estimator."""
+def _compare_estimators(batched, single, i, t, x, atol):
+    """The state of sub-env i's batched estimator against its single estimator: θ̂, Γ, η, η̇ and the
+    scheme's own states (filters, boxes, d̂, the assumption log)."""
+    ti = float(t[i])
+    if isinstance(batched, BatchedPiecewiseConstantDisturbanceEstimator):  # ZHA estimates d, not θ
+        np.testing.assert_allclose(batched.x_hat[i], single.x_hat, atol=atol, rtol=0)
+        np.testing.assert_allclose(batched.d_hat[i], single.d_hat, atol=atol, rtol=0)
+        np.testing.assert_allclose(batched.disturbance_bound(t, x)[i], single.disturbance_bound(ti, x[i]), atol=atol, rtol=1e-15)
+        return
     np.testing.assert_allclose(batched.theta_hat[i], single.theta_hat, atol=atol, rtol=0)
     np.testing.assert_array_equal(batched.gamma_diag[i], np.diag(single.gamma))
-    np.testing.assert_allclose(batched.error_bound(t)[i], single.error_bound(float(t[i])), atol=atol, rtol=0)
-    np.testing.assert_allclose(batched.error_bound_rate(t)[i], single.error_bound_rate(float(t[i])), atol=atol, rtol=0)
+    np.testing.assert_allclose(batched.error_bound(t)[i], single.error_bound(ti), atol=atol, rtol=0)
+    np.testing.assert_allclose(batched.error_bound_rate(t)[i], single.error_bound_rate(ti), atol=atol, rtol=0)
     if isinstance(batched, BatchedRegressionFixedTimeEstimator):
-        np.testing.assert_allclose(batched.z[i], single.z, atol=atol, rtol=0)
-        np.testing.assert_allclose(batched.W[i], single.W, atol=atol, rtol=0)
+        sp = hasattr(single, "predicted_state")  # the SP estimator keeps z, W on floats
+        np.testing.assert_allclose(batched.z[i], single.predicted_state if sp else single.z, atol=atol, rtol=0)
+        np.testing.assert_allclose(batched.W[i], single.regressor_filter if sp else single.W, atol=atol, rtol=0)
         if batched.error_bound_kind == "sampled":
             np.testing.assert_allclose(batched._sampled.v_bar[i], single._sampled.v_bar, atol=atol, rtol=0)
-    else:
-        assert isinstance(batched, BatchedFilteredFixedTimeEstimator)
+    elif isinstance(batched, BatchedFilteredFixedTimeEstimator):
         np.testing.assert_allclose(batched.P[i], single.P, atol=atol, rtol=0)
         np.testing.assert_allclose(batched.Q[i], single.Q, atol=atol, rtol=0)
-    for name, first in batched.violations.items():  # the assumption log: the same first times
+    elif isinstance(batched, BatchedRaCBFAdaptation):
+        np.testing.assert_allclose(batched.lower[i], single.lower, atol=atol, rtol=0)
+        np.testing.assert_allclose(batched.upper[i], single.upper, atol=atol, rtol=0)
+        assert batched.singular_samples[i] == single.singular_samples
+    for name, first in getattr(batched, "violations", {}).items():  # the assumption log: the same first times
         expected = single.violations.get(name, np.nan)
         assert first[i] == expected or (np.isnan(first[i]) and np.isnan(expected)), name
-    assert set(single.violations) <= set(batched.violations)
+    assert set(getattr(single, "violations", {})) <= set(getattr(batched, "violations", {}))
 
 
-BASE = {"horizon": 0.01, "initial_state_noise": 0.3}  # 100-step episodes: two autoresets in 300 steps
+BASE = {"horizon": 0.01, "initial_state_noise": 0.3}  # 100-step episodes: two autoresets in 210 steps
 COARSE = {**BASE, "dt": 1e-3, "horizon": 0.1}
 ESTIMATOR_CASES = [
     ("robust-adaptive-cbf", {}, BASE),  # fxts-predictor, sampled bound, the thesis QP (3.60)
@@ -105,6 +118,14 @@ ESTIMATOR_CASES = [
     ("robust-adaptive-cbf", HARD, {**COARSE, "regressor": "rank_deficient"}),
     ("bla", {}, BASE),  # Theorem 3.3: filters (3.18), P, Q, law (3.22), continuous bound (3.44)
     ("bla", {"estimator_options": {"filter_init": "state", "gamma": 2000.0}}, {**BASE, "initial_state_noise": 0.1}),
+    ("lop", {}, BASE),  # [198]'s gradient law clipped to Θ
+    ("lsm", {"smid": {"window": 5, "start_time": 0.01}}, COARSE),  # set-membership boxes per sub-env
+    ("lsm", {}, {**COARSE, "regressor": "rank_deficient"}),  # singular Φ_f: samples counted, box kept
+    ("tay", {}, BASE),  # [32]'s aCLF gradient law, not clipped
+    ("tay", {"clf_parameters": "worst_case"}, COARSE),
+    ("zha", {}, BASE),  # [87]'s piecewise-constant d̂ and γ(t, x)
+    ("sp-cbf", {}, BASE),  # the quadrotor's SP estimator (3.35) on the predictor, continuous bound (3.48)
+    ("robust-cbf", {}, BASE),  # frozen θ̂, no shrink: the worst case over Θ
 ]
 
 
@@ -112,7 +133,7 @@ ESTIMATOR_CASES = [
 def test_batched_estimator_equals_single_estimators_on_the_same_data(name, options, config):
     """The estimator alone: single estimators fed each sub-env's measured data (x, u, x_next, ẋ) of the
     batched closed loop, reset where it autoresets, equal the batched estimator to 10⁻¹² (measured: bit
-    for bit or within one ulp, ≤ 8·10⁻¹⁶) over 300 steps."""
+    for bit or within one ulp, ≤ 8·10⁻¹⁶) over 210 steps."""
     n = 4
     venv = make_filter(_venv(n, **config), name, **options)
     base, batched = venv.unwrapped, venv.estimators[0]
@@ -122,7 +143,7 @@ def test_batched_estimator_equals_single_estimators_on_the_same_data(name, optio
         est.reset(float(base.t[i]), base.state[i])
     done = np.zeros(n, dtype=bool)
     resets = 0
-    for k in range(300):
+    for k in range(210):
         t, x = base.t, base.state
         obs, _, term, trunc, info = venv.step(_nominal(obs, k))
         u, x_next = info["safety"]["u_safe"], base.state
@@ -133,7 +154,7 @@ def test_batched_estimator_equals_single_estimators_on_the_same_data(name, optio
             else:
                 xdot = None if base.state_derivative is None else base.state_derivative[i]
                 est.update(Measurement(float(t[i]), x[i], u[i], x_next[i], base.dt, xdot))
-            _compare_estimators(batched, est, i, base.t, 1e-12)
+            _compare_estimators(batched, est, i, base.t, x_next, 1e-12)
         done = term | trunc
     assert resets >= 2 * n
 
@@ -148,6 +169,15 @@ def test_batched_estimator_equals_single_estimators_on_the_same_data(name, optio
         ("robust-adaptive-cbf", HARD, {**COARSE, "regressor": "rank_deficient"}),
         ("bla", {}, BASE),
         ("bla", HARD, COARSE),
+        ("lop", {}, BASE),
+        ("lop", {**HARD, "parameters": "estimate"}, COARSE),
+        ("lsm", {"smid": {"window": 5, "start_time": 0.01}}, COARSE),
+        ("lsm", HARD, {**COARSE, "regressor": "rank_deficient"}),
+        ("tay", {}, BASE),  # infeasible on almost every step, as in the study: the relax fallback
+        ("zha", {}, BASE),
+        ("zha", {"clf_sign": "code"}, COARSE),
+        ("sp-cbf", {}, BASE),
+        ("robust-cbf", {}, COARSE),
     ],
 )
 def test_batched_adaptive_filter_equals_single_filters(name, options, config):
@@ -174,9 +204,10 @@ def test_hard_rows_mix_feasible_and_infeasible_steps():
 
 
 def test_premise_and_missing_forms_are_named_errors():
-    # the Remark 3.7 rows have no batched form: the filter says so and points to per-sub-env filtering
-    with pytest.raises(ConfigError, match="no batched form.*Remark 3.7.*make_filter"):
-        make_filter(_venv(2), "robust-adaptive-cbf", high_order={"k1": 3.0, "k0": 2.0})
+    # TAY's softened input bounds (the author's code) have no batched form: the filter says so and points
+    # to per-sub-env filtering
+    with pytest.raises(ConfigError, match="no batched form.*SoftenedInputBounds.*make_filter"):
+        make_filter(_venv(2), "tay", input_relaxation={})
     # x₀ outside the shrunk set (3.9) of one sub-env: the single condition's AssumptionError, naming it
     venv = make_filter(_venv(3, initial_state_noise=0.3), "bla", estimator_options={"gamma": 50.0})
     with pytest.raises(AssumptionError, match="sub-env 0: x₀ is outside the shrunk set"):

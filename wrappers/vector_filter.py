@@ -357,14 +357,35 @@ def batched_plan_parts(plan, num_envs: int) -> tuple[list, list]:
     (same options), the conditions reading the batched estimators that replace their estimators. Forms are
     looked up by exact type, so a subclass that changes the math never inherits its parent's batched form.
     Raises ConfigError naming the first estimator or condition without one."""
+    from wrappers.cbf.baselines import (
+        AdaptiveBarrierCBF,
+        DisturbanceRobustCBF,
+        DisturbanceRobustCLF,
+    )
+    from wrappers.cbf.baselines_batched import (
+        BatchedAdaptiveBarrierCBF,
+        BatchedDisturbanceRobustCBF,
+        BatchedDisturbanceRobustCLF,
+    )
     from wrappers.cbf.clf import FixedTimeCLF
     from wrappers.cbf.clf_batched import BatchedFixedTimeCLF
     from wrappers.cbf.exponential import ExponentialCBF
     from wrappers.cbf.exponential_batched import BatchedExponentialCBF
+    from wrappers.cbf.relaxed_first_order import RelaxedFirstOrderCBF
     from wrappers.cbf.robust_adaptive import RobustAdaptiveCBF
     from wrappers.cbf.robust_adaptive_batched import (
         BatchedRobustAdaptiveCBF,
         batched_treatment,
+    )
+    from wrappers.estimators.baselines import (
+        CLFGradientAdaptation,
+        PiecewiseConstantDisturbanceEstimator,
+        RaCBFAdaptation,
+    )
+    from wrappers.estimators.baselines_batched import (
+        BatchedCLFGradientAdaptation,
+        BatchedPiecewiseConstantDisturbanceEstimator,
+        BatchedRaCBFAdaptation,
     )
     from wrappers.estimators.fixed_time import (
         FilteredFixedTimeEstimator,
@@ -374,10 +395,20 @@ def batched_plan_parts(plan, num_envs: int) -> tuple[list, list]:
         BatchedFilteredFixedTimeEstimator,
         BatchedRegressionFixedTimeEstimator,
     )
+    from wrappers.estimators.state_predictor import (
+        FrozenEstimate,
+        StatePredictorEstimator,
+    )
+    from wrappers.estimators.state_predictor_batched import BatchedFrozenEstimate
 
     estimator_forms = {
         RegressionFixedTimeEstimator: BatchedRegressionFixedTimeEstimator,
         FilteredFixedTimeEstimator: BatchedFilteredFixedTimeEstimator,
+        RaCBFAdaptation: BatchedRaCBFAdaptation,
+        CLFGradientAdaptation: BatchedCLFGradientAdaptation,
+        PiecewiseConstantDisturbanceEstimator: BatchedPiecewiseConstantDisturbanceEstimator,
+        StatePredictorEstimator: BatchedRegressionFixedTimeEstimator,  # (3.35) on the predictor, on floats
+        FrozenEstimate: BatchedFrozenEstimate,
     }
     estimators: dict[int, Any] = {}
     for est in plan.estimators:
@@ -396,6 +427,12 @@ def batched_plan_parts(plan, num_envs: int) -> tuple[list, list]:
         RobustAdaptiveCBF: lambda c: BatchedRobustAdaptiveCBF(c, estimator_of(c), batched_treatment(c.parameters, estimators)),
         FixedTimeCLF: lambda c: BatchedFixedTimeCLF.from_single(c, batched_treatment(c.parameters, estimators)),
         ExponentialCBF: lambda c: BatchedExponentialCBF(c.constraint_names, c.l0, c.l1),
+        AdaptiveBarrierCBF: lambda c: BatchedAdaptiveBarrierCBF(c, batched_treatment(c.parameters, estimators)),
+        DisturbanceRobustCBF: lambda c: BatchedDisturbanceRobustCBF(c, estimator_of(c)),
+        DisturbanceRobustCLF: lambda c: BatchedDisturbanceRobustCLF(c, estimator_of(c)),
+        RelaxedFirstOrderCBF: lambda c: BatchedRobustAdaptiveCBF.from_relaxed_first_order(
+            c, estimator_of(c), batched_treatment(c.parameters, estimators)
+        ),
     }
     conditions = []
     for cond in plan.conditions:

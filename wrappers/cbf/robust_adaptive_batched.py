@@ -12,9 +12,11 @@ the row of :class:`wrappers.cbf.robust_adaptive.RobustAdaptiveCBF`:
 or relaxed as in the §3.4.1 QP (3.60e), … ≥ −δ_i·h_r with δ_i ≥ δ_min and cost ½·p·δ_i². The FxT-CLF row
 (3.60d) takes the same error box at its worst (the max) through :class:`BatchedErrorBoxParameters`.
 
-Built from the single condition and treatment of the plan (``from_single``), with the single condition's
-options; the Remark 3.7 rows (``high_order``) and the disturbance term of (4.30) have no batched form here
-(ConfigError: the scenarios with native vector envs have relative-degree-1 rows only).
+Built from the single condition and treatment of the plan, with the single condition's options (also from
+``sp-cbf``'s :class:`~wrappers.cbf.relaxed_first_order.RelaxedFirstOrderCBF`, the same relaxed row); the
+Remark 3.7 rows for relative-degree-2 constraints and the disturbance term of (4.30) have no batched form
+here (ConfigError: the scenarios with native vector envs have relative-degree-1 constraints; ``high_order``
+gains change nothing on those, as in the single condition).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 
 from safe_envs.errors import ConfigError
 from wrappers.cbf.base import DecisionVariable
+from wrappers.cbf.relaxed_first_order import RelaxedFirstOrderCBF
 from wrappers.cbf.robust_adaptive import (
     ErrorBoxParameters,
     EstimatedParameters,
@@ -82,8 +85,6 @@ class BatchedRobustAdaptiveCBF:
     updates it); ``reset`` checks the premise x₀ ∈ S_r (3.9) of every resetting sub-env, as the single condition."""
 
     def __init__(self, single: RobustAdaptiveCBF, estimator, parameters) -> None:
-        if single.high_order:
-            raise ConfigError("the Remark 3.7 rows (high_order) of the robust-adaptive CBF have no batched form")
         if single.disturbance_bound is not None:
             raise ConfigError("the robust-adaptive CBF with a disturbance bound (4.30) has no batched form")
         self.name = single.name
@@ -95,6 +96,17 @@ class BatchedRobustAdaptiveCBF:
         self.estimator = estimator
         self.parameters = parameters
 
+    @classmethod
+    def from_relaxed_first_order(cls, single: RelaxedFirstOrderCBF, estimator, parameters) -> BatchedRobustAdaptiveCBF:
+        """The rows (3.62c–d) of :class:`~wrappers.cbf.relaxed_first_order.RelaxedFirstOrderCBF` (``sp-cbf``'s):
+        the relaxed row (3.51)/(3.60e) on every constraint — here on relative-degree-1 constraints only."""
+        out = cls.__new__(cls)
+        out.name, out.constraint_names = single.name, single.constraint_names
+        out.alpha, out.relaxed = None, True
+        out.delta_min, out.weight = single.delta_min, single.weight
+        out.estimator, out.parameters = estimator, parameters
+        return out
+
     def bind(self, spec, num_envs: int) -> None:
         names = spec.names if self.constraint_names is None else tuple(self.constraint_names)
         self._constraints = tuple(spec.constraint(n) for n in names)
@@ -102,7 +114,10 @@ class BatchedRobustAdaptiveCBF:
             raise ConfigError("BatchedRobustAdaptiveCBF needs at least one constraint")
         second = [c.name for c in self._constraints if c.relative_degree != 1]
         if second:
-            raise ConfigError(f"constraints {second} have relative degree ≠ 1: the batched robust-adaptive CBF has rows (3.51) only")
+            raise ConfigError(
+                f"constraints {second} have relative degree ≠ 1: the batched robust-adaptive CBF has the first-order rows (3.51) "
+                "only (no Remark 3.7 rows)"
+            )
         self.model = spec.model
         self.labels = tuple(f"{self.name}:{c.name}" for c in self._constraints)
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from safe_envs.errors import ConfigError
 from wrappers.estimators.fixed_time import (
     AssumptionError,
     DiagonalGainEstimator,
@@ -78,9 +79,23 @@ class BatchedDiagonalGainEstimator:
     def upper(self) -> np.ndarray:
         return self.theta_upper
 
+    def error_bound(self, t: np.ndarray) -> np.ndarray:
+        """(N, p) η: infinite unless the estimator gives a bound (the single estimators' default)."""
+        return np.full((self.num_envs, self.p), np.inf)
+
+    def error_bound_rate(self, t: np.ndarray) -> np.ndarray:
+        """(N, p) η̇."""
+        return np.zeros((self.num_envs, self.p))
+
+    def error_bound_accel(self, t: np.ndarray) -> np.ndarray:
+        """(N, p) η̈."""
+        return np.zeros((self.num_envs, self.p))
+
     def _reset_gain(self, idx: np.ndarray, t: np.ndarray, x: np.ndarray) -> None:
         """Γ and θ̂(0) of the sub-envs ``idx`` at their states x (rows of ``idx`` only)."""
         if self._auto:
+            if not self.single.k_gamma > 0:
+                raise ConfigError(f"k_gamma must be positive, got {self.single.k_gamma}")
             h0 = np.min(np.stack([np.asarray(c.value(t, x), dtype=float) for c in self.spec.constraints]), axis=0)
             if not np.all(h0 > 0):
                 worst = float(np.min(h0))
