@@ -319,19 +319,23 @@ def make_vector_filter(env: gym.vector.VectorEnv, name: str, **options: Any) -> 
         f"wrappers=[lambda env: make_filter(env, {name!r})] to gymnasium.make_vec"
     )
     where = type(env.unwrapped).__name__
+    vector_reason = None
     try:
         plan = make_plan(env, name, **options)
-    except ConfigError:
-        try:  # a plan function without a vector branch: its single-env plan, converted below
-            plan = make_plan(env.unwrapped.template, name, **options)
-        except ConfigError as exc:
-            raise ConfigError(f"filter {name!r} has no batched form on {where} ({exc}); {per_sub_env}") from exc
-    if not plan.conditions:
-        raise ConfigError(f"filter {name!r} has no batched form on {where} (no conditions); {per_sub_env}")
+    except ConfigError as exc:
+        # a plan function without a vector branch reads the vector env as a single-env target and fails
+        # there (no filter_facts); any other error is its vector branch's own reason, kept for the message
+        vector_reason = None if "filter_facts" in str(exc) else exc
+        plan = None
     try:
+        if plan is None:  # the single-env plan on the template, converted part by part below
+            plan = make_plan(env.unwrapped.template, name, **options)
+        if not plan.conditions:
+            raise ConfigError("it has no conditions")
         conditions, estimators = batched_plan_parts(plan, env.unwrapped.num_envs)
     except ConfigError as exc:
-        raise ConfigError(f"filter {name!r} has no batched form on {where} ({exc}); {per_sub_env}") from exc
+        reason = str(exc) if vector_reason is None else f"{vector_reason}; its single-env plan: {exc}"
+        raise ConfigError(f"filter {name!r} has no batched form on {where} ({reason}); {per_sub_env}") from exc
     qp = plan.qp
     unsupported = [k for k in ("solver_options", "free_controls") if getattr(qp, k)]
     if unsupported or qp.solver not in ("auto", "closed-form"):
