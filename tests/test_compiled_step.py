@@ -15,7 +15,7 @@ from safe_envs.registration import GYM_ENVS
 from wrappers import make_filter
 from wrappers.cbf import Cubic, Linear
 from wrappers.cbf.clf import FixedTimeRate
-from wrappers.compiled_step import CompiledFilterStep
+from wrappers.compiled_step import CompiledFilterStep, UncertifiedStep
 from wrappers.filter import SafetyFilter, find_filter
 from wrappers.plan import FilterPlan, QPOptions
 
@@ -132,11 +132,66 @@ def test_compiled_step_matches_general_path_along_closed_loop_runs(case, rng):
 def test_infeasible_qp_goes_to_the_general_path_and_its_fallback():
     env = make_filter(gym.make(STG, disable_env_checker=True), "cbf", relaxation=None, clf=None, alpha="linear:100")
     x, u_nom = np.array([1.0, -2.0]), np.array([2.5, 2.5])  # deep inside obstacle 1, saturated input
-    assert env.compiled_step.step(0.0, x, u_nom) is None
+    handed = env.compiled_step.step(0.0, x, u_nom)
+    assert isinstance(handed, UncertifiedStep) and handed.solution.status == "infeasible"
     u, diag = env.filter(0.0, x, u_nom)
     assert diag["status"] == "infeasible" and diag["fallback"] == "relax"
     assert max(row["slack"] for row in diag["conditions"].values()) > 0
     assert np.all(np.abs(u) <= 2.5 + 1e-9)
+
+
+@pytest.mark.parametrize(
+    "env_id,name,options,exact",
+    [
+        (STG, "cbf", {"relaxation": None, "clf": None, "alpha": "linear:100"}, True),  # two rows: DAQP's status is reused
+        (STG, "cbf", {**ONE_ROW, "alpha": "linear:100"}, True),  # one row: the closed form re-runs on the handed rows
+        (STG, "tay", {}, True),  # its aCBF rows are infeasible on the states of its runs (docs/fixed_time.md)
+        # the compiled CLF row sums its terms in another order than the numpy row: equal to round-off
+        (STG, "blr", {"fallback": "zero"}, False),
+    ],
+    ids=["daqp", "closed-form", "tay", "blr-zero"],
+)
+def test_an_uncertified_qp_hands_its_rows_to_the_general_path(env_id, name, options, exact, rng, monkeypatch):
+    """The general path takes the compiled step's rows (and DAQP's status) instead of rebuilding and
+    re-solving them, and reports what compile_step=False reports: status, fallback and slacks, and
+    where the compiled rows equal the numpy rows bit for bit, u and every diagnostic exactly."""
+    compiled, general = _pair(env_id, {}, name, options)
+    compiled.reset(seed=0)
+    general.reset(seed=0)
+    handed = 0
+    rebuild = compiled.build_qp
+    monkeypatch.setattr(compiled, "build_qp", lambda *a: pytest.fail("the general path rebuilt a QP the compiled step handed over"))
+    for _ in range(300):
+        x = rng.uniform([-1.5, -4.0], [4.0, 3.0])
+        u_nom = rng.uniform(-3.0, 3.0, 2)
+        t = float(rng.uniform(0, 3))
+        step = compiled.compiled_step.step(t, x, u_nom)
+        if step is None:
+            continue
+        if isinstance(step, UncertifiedStep):
+            handed += 1
+            (P, q, A, b, lb, ub), parts = rebuild(t, x, u_nom)
+            same = np.testing.assert_array_equal if exact else lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13)
+            for got, ref in zip(step.qp, (P, q, A, b, lb, ub)):
+                same(got, ref)
+            for got, ref in zip(step.parts, parts):
+                assert got.labels == ref.labels
+                for field in ("values", "A_u", "A_z", "b"):
+                    same(getattr(got, field), getattr(ref, field))
+            assert step.solution is None or step.solution.status in ("infeasible", "error")
+        out, ref = compiled.filter(t, x, u_nom), general.filter(t, x, u_nom)
+        if not (exact and isinstance(step, UncertifiedStep)):
+            _assert_same(out, ref)
+            continue
+        (u, diag), (u_ref, diag_ref) = out, ref  # the same QP through the same fallback: equal bit for bit
+        np.testing.assert_array_equal(u, u_ref)
+        assert diag.keys() == diag_ref.keys()
+        for key in diag:
+            if isinstance(diag[key], np.ndarray):
+                np.testing.assert_array_equal(diag[key], diag_ref[key])
+            elif key != "solve_time_s":
+                assert diag[key] == diag_ref[key], key
+    assert handed >= 10
 
 
 def test_non_finite_data_goes_to_the_general_path():

@@ -17,24 +17,32 @@ of one function for its exact dimensions and compiles it once. Per step that fun
    change, the box and P are fixed, so its warm start is always valid);
 4. returns the safe control and the same ``info["safety"]`` the general path reports.
 
-Only a certified optimum is returned. Anything else (non-finite data, an infeasible QP, a solver
-failure) returns None, and the filter's general path re-solves the same QP with numpy and applies
-the configured fallback, so both paths share one fallback implementation. The general path is the
-reference; the test suite checks the two agree. ``source`` holds the generated code.
+Only a certified optimum is returned. Non-finite data returns None: the filter's general path then
+builds and solves the QP with numpy from scratch. A QP that was built but not certified (infeasible,
+a solver failure) returns an :class:`UncertifiedStep` with that QP (the rows already computed) and,
+from DAQP, the solve's status: the general path takes both instead of rebuilding and re-solving, and
+applies the configured fallback, so both paths share one fallback implementation (the closed form,
+stateless and a few float operations, is re-run there on the handed rows for its status). The
+general path is the reference; the test suite checks the two agree. ``source`` holds the generated
+code.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from time import perf_counter
 from typing import TYPE_CHECKING
 
 import daqp
 import numpy as np
 
 from safe_envs.expressions import SourceBuilder, clipped, is_literal, linear_combination, negate, publishes, total
-from wrappers.cbf.base import LieRow, diagnostic_labels
+from wrappers.cbf.base import ConditionRows, LieRow, diagnostic_labels
 from wrappers.diagnostics import INTERVENTION_TOLERANCE, safety_info
 from wrappers.qp.closed_form import solve_one_row_box
+from wrappers.qp.daqp_backend import _EXIT_INFEASIBLE, DaqpSolver, _describe
+from wrappers.qp.problem import ERROR, INFEASIBLE, ProblemRejected, QPSolution, as_arrays, check_scale, check_values
 
 if TYPE_CHECKING:
     from wrappers.cbf.base import Condition
@@ -53,11 +61,37 @@ general path's numpy matmuls (benchmarks/filter_step.py measured the compiled st
 path there). Above this count the filter keeps the general path."""
 
 
-class CompiledFilterStep:
-    """``step(t, x, u_nominal) -> (u, info["safety"]) | None`` for one QP layout (module docstring)."""
+@dataclass(frozen=True)
+class UncertifiedStep:
+    """A QP the compiled step built but could not certify: the general path's (P, q, A, b, lb, ub) and
+    per-condition rows, equal to what its ``build_qp`` would build, and the solve's outcome (a
+    non-optimal :class:`~wrappers.qp.problem.QPSolution`), or None when the general path's solver is to
+    decide it (the closed form)."""
 
-    def __init__(self, layout: "QPLayout", rows: list[tuple[int, LieRow]], solver: str, solver_options: dict | None, record_timing: bool) -> None:
+    qp: tuple
+    parts: list[ConditionRows]
+    solution: QPSolution | None
+
+
+class CompiledFilterStep:
+    """``step(t, x, u_nominal) -> (u, info["safety"]) | UncertifiedStep | None`` for one QP layout
+    (module docstring)."""
+
+    def __init__(
+        self,
+        layout: "QPLayout",
+        rows: list[tuple[int, LieRow]],
+        solver: str,
+        solver_options: dict | None,
+        record_timing: bool,
+        row_counts: list[int] | None = None,
+    ) -> None:
         self._n, k = layout.n, len(rows)
+        self._layout = layout
+        #: rows per condition (for the parts of an UncertifiedStep); None: one condition
+        self._row_counts = [k] if row_counts is None else list(row_counts)
+        self._labels = tuple(row.label for _, row in rows)
+        self._failure: tuple[str, str] = (ERROR, "")
         self._P = layout.P
         # daqp's data; entries the generated code never writes (constants) are set here once
         self._q = np.zeros(self._n)
@@ -67,6 +101,8 @@ class CompiledFilterStep:
         self._blower = np.concatenate([layout.lb, np.zeros(k)])
         self._daqp_settings = dict(solver_options or {})
         self._daqp_model: daqp.Model | None = None
+        #: whether the generated step solves with the DAQP model (else the closed form)
+        self._daqp = False
         self._record_timing = record_timing
         src = SourceBuilder()
         self.source = self._generate(src, layout, rows, closed_form=k == 0 or (k == 1 and solver != "daqp"))
@@ -93,7 +129,7 @@ class CompiledFilterStep:
         rows = cls.compilable_rows(layout, conditions, solver)
         if isinstance(rows, str):
             return rows
-        compiled = cls(layout, rows, solver, solver_options, record_timing)
+        compiled = cls(layout, rows, solver, solver_options, record_timing, [len(cond.lie_rows()) for cond in conditions])
         products = compiled.source.count(" * ")
         if products > MAX_PRODUCTS:
             return f"dense rows: {products} float products > {MAX_PRODUCTS} (numpy is faster)"
@@ -153,9 +189,9 @@ class CompiledFilterStep:
                 evaluated[id(row.function)] = self._function_terms(src, row.function, xs, len(evaluated))
             v, grad, dt = evaluated[id(row.function)]
             if row.shift is not None:  # φ − s(t): the value moves by s, ∂φ/∂t by −ṡ
-                s = src.once(("shift", id(row.shift)), f"{src.bind('shift', row.shift)}(t)")
-                v = src.let(f"h{r}", f"{v} - {s}[0]")
-                dt = total(dt, f"-{s}[1]")
+                s, s_dot = self._shift_terms(src, row.shift)
+                v = src.let(f"h{r}", f"{v} - {s}")
+                dt = total(dt, f"-{s_dot}")
             drift = [linear_combination(grad, f), dt]
             if row.parameters is not None:
                 cs = [src.let(f"c{r}_{k}", linear_combination(grad, col)) for k, col in enumerate(D_columns)]
@@ -187,7 +223,12 @@ class CompiledFilterStep:
             src.add(f"if not isfinite({' + '.join(dict.fromkeys(checked))}):")
             src.add("    return None")
         src.add("start = perf_counter()")
-        self._emit_solve(src, layout, entries, b_terms, x_u, closed_form)
+        # what an uncertified solve hands to the general path: the row values, coefficients and bounds
+        row_values = "".join(f"{v}, " for v in values)
+        coefficients = "".join("(" + ", ".join(e) + ",), " for e in entries)
+        bounds = "".join(f"{b}, " for b in b_terms)
+        handed = f"u_nominal, ({row_values}), ({coefficients}), ({bounds})"
+        self._emit_solve(src, layout, entries, b_terms, x_u, closed_form, f"{src.bind('uncertified', self._uncertified)}({handed}, start)")
         src.add("solve_time = perf_counter() - start")
         zs = [f"z{i}" for i in range(n)]
         src.add(f"{', '.join(zs)}, = z")
@@ -224,6 +265,16 @@ class CompiledFilterStep:
         return f, g
 
     @staticmethod
+    def _shift_terms(src: SourceBuilder, shift) -> tuple[str, str]:
+        """(s(t), ṡ(t)) of a row's shift as variables: inlined from its ``expression`` where it publishes
+        one, else one call per step; either way shared by every row with the same shift."""
+        inline = shift.expression(src) if publishes(shift, "expression", "__call__") else None
+        if inline is None:
+            call = src.once(("shift", id(shift)), f"{src.bind('shift', shift)}(t)")
+            return f"{call}[0]", f"{call}[1]"
+        return tuple(e if e.isidentifier() else src.once((key, id(shift)), e) for key, e in zip(("shift-value", "shift-rate"), inline))
+
+    @staticmethod
     def _regressor_terms(src: SourceBuilder, model, xs: list[str]) -> list[list[str]]:
         """Δ(x) as source, like :meth:`_model_terms`."""
         terms = model.regressor_expressions(xs, src) if publishes(model, "regressor_expressions", "regressor") else None
@@ -249,8 +300,8 @@ class CompiledFilterStep:
             src.let(f"dt{e}", dt),
         )
 
-    def _emit_solve(self, src: SourceBuilder, layout: "QPLayout", entries, b_terms, x_u, closed_form: bool) -> None:
-        """Code that leaves the QP's minimizer in ``z`` (a list) or returns None."""
+    def _emit_solve(self, src: SourceBuilder, layout: "QPLayout", entries, b_terms, x_u, closed_form: bool, failed: str) -> None:
+        """Code that leaves the QP's minimizer in ``z`` (a list) or returns ``failed`` (an UncertifiedStep)."""
         c = src.constant
         lb, ub = layout.lb.tolist(), layout.ub.tolist()
         if closed_form and entries:
@@ -258,7 +309,7 @@ class CompiledFilterStep:
             solve = src.bind("solve_one_row_box", solve_one_row_box)
             src.add(f"z = {solve}({d}, [{', '.join(x_u)}], [{', '.join(entries[0])}], {b_terms[0]}, {lo}, {hi})")
             src.add("if z is None:")
-            src.add("    return None")
+            src.add(f"    return {failed}")
             return
         if closed_form:  # no rows: the minimizer is the clipped nominal point
             src.add(f"z = [{', '.join(clipped(v, c(lo), c(hi)) for v, lo, hi in zip(x_u, lb, ub))}]")
@@ -279,10 +330,13 @@ class CompiledFilterStep:
                 src.add(f"{blower}[{n + r}] = {b}")
         src.add(f"z = {src.bind('solve_daqp', self._solve_daqp)}()")
         src.add("if z is None:")
-        src.add("    return None")
+        src.add(f"    return {failed}")
+        self._daqp = True
 
     def _solve_daqp(self) -> list[float] | None:
-        """One solve of the persistent model on the rewritten arrays; None unless certified optimal."""
+        """One solve of the persistent model on the rewritten arrays; None unless certified optimal
+        (then ``_failure`` holds the status and message :class:`~wrappers.qp.daqp_backend.DaqpSolver`
+        reports for the same outcome)."""
         model = self._daqp_model
         if model is None:
             model = daqp.Model()
@@ -293,10 +347,44 @@ class CompiledFilterStep:
             flag = model.update(f=self._q, A=self._A, blower=self._blower)
         if flag < 0:
             self._daqp_model = None
+            self._failure = (INFEASIBLE if flag == _EXIT_INFEASIBLE else ERROR, f"daqp setup/update: {_describe(flag)}")
             return None
         z, fval, exitflag, _ = model.solve()
         if exitflag != _DAQP_OPTIMAL or not math.isfinite(fval):
             self._daqp_model = None  # a failed solve's working set is no warm start
+            if exitflag == _DAQP_OPTIMAL:
+                self._failure = (ERROR, f"daqp reported optimal with a non-finite objective ({fval})")
+            else:
+                self._failure = (INFEASIBLE if exitflag == _EXIT_INFEASIBLE else ERROR, _describe(exitflag))
             return None
         self._daqp_model = model
         return z.tolist()
+
+    def _uncertified(self, u_nominal: np.ndarray, values: tuple, entries: tuple, b: tuple, start: float) -> UncertifiedStep:
+        """The QP of a step whose solve was not certified, as the general path's ``build_qp`` forms it
+        (q from the free controls' nominal values, the rows stacked per condition), and the solve's
+        outcome: DAQP's status, or what the general solver's value checks would reject first; None
+        for the closed form (the general path's solver re-runs it on these rows)."""
+        lay = self._layout
+        u_free = u_nominal if lay.free is None else u_nominal[lay.free]
+        q = -lay.w_u * u_free if lay.n == lay.m else np.concatenate([-lay.w_u * u_free, lay.q_extra])
+        A = np.array(entries, dtype=float).reshape(len(entries), lay.n)
+        b_arr = np.array(b, dtype=float)
+        qp = (lay.P, q, A, b_arr, lay.lb, lay.ub)
+        parts, r = [], 0
+        for count, offset, extras in zip(self._row_counts, lay.offsets, lay.extras):
+            rows = slice(r, r + count)
+            A_z = A[rows, offset : offset + len(extras)]
+            parts.append(ConditionRows(A[rows, : lay.m], A_z, b_arr[rows], self._labels[rows], np.array(values[rows], dtype=float)))
+            r += count
+        solution = None
+        if self._daqp:
+            status, message = self._failure
+            try:  # the general solver checks values and scale before it solves
+                data = as_arrays(*qp)
+                check_values(data)
+                check_scale(data)
+            except ProblemRejected as rejected:
+                status, message = rejected.status, rejected.message
+            solution = QPSolution(None, status, DaqpSolver.name, perf_counter() - start, message)
+        return UncertifiedStep(qp, parts, solution)

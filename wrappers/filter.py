@@ -148,21 +148,27 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """Return the safe control and its diagnostics for state x at time t (no env step).
 
         The compiled step answers when it can certify an optimum; otherwise (or without one) the
-        general path below builds the QP with numpy, solves it and applies the fallback. The float
-        step answers an optimal step itself and hands a failed solve to the general path, which
-        then applies the fallback to it (solving again would start from another warm start).
+        general path below builds the QP with numpy, solves it and applies the fallback. A QP the
+        compiled step built but could not certify comes with its rows and (from DAQP) its status,
+        which the general path takes instead of rebuilding and re-solving. The float step answers
+        an optimal step itself and hands a failed solve to the general path, which then applies the
+        fallback to it (solving again would start from another warm start).
         """
+        sol, qp = None, None
         if self.compiled_step is not None:
             out = self.compiled_step.step(t, np.asarray(x, dtype=float), np.asarray(u_nominal, dtype=float))
-            if out is not None:
+            if isinstance(out, tuple):
                 return out
-        sol = None
+            if out is not None:  # an UncertifiedStep
+                qp, parts, sol = out.qp, out.parts, out.solution
         if self.float_step is not None:
             out = self.float_step.step(t, np.asarray(x, dtype=float), np.asarray(u_nominal, dtype=float))
             if isinstance(out, tuple):
                 return out
             sol = out
-        (P, q, A, b, lb, ub), parts = self.build_qp(t, x, u_nominal)
+        if qp is None:
+            qp, parts = self.build_qp(t, x, u_nominal)
+        P, q, A, b, lb, ub = qp
         if sol is None:
             sol = self.solver.solve(P, q, A, b, lb, ub)
         fallback, slack, z = None, None, None

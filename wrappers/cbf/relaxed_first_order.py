@@ -21,7 +21,7 @@ import numpy as np
 
 from safe_envs.errors import ConfigError
 from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext
-from wrappers.cbf.robust_adaptive import ErrorBoxParameters, continuous_error_bound
+from wrappers.cbf.robust_adaptive import ErrorBoxParameters, ShrinkShift, shrink_terms
 from wrappers.cbf.uncertainty import ParameterTreatment
 from wrappers.estimators.fixed_time import AssumptionError
 
@@ -59,19 +59,11 @@ class RelaxedFirstOrderCBF(Condition):
         return tuple(DecisionVariable(f"delta:{c.name}", lower=self.delta_min, upper=np.inf, weight=self.weight) for c in self._constraints)
 
     def _shift(self, t: float) -> tuple[float, float]:
-        """(½ηᵀΓ⁻¹η, ηᵀΓ⁻¹η̇) (3.10), (3.55)."""
-        est = self.estimator
-        bound = continuous_error_bound(est)
-        if bound is not None:  # η(t)·1 of Corollary 3.2: a scalar bound
-            trace = float(np.sum(1.0 / np.diag(est.gamma)))
-            eta = bound.eta(t)
-            return 0.5 * trace * eta * eta, trace * eta * bound.eta_rate(t)
-        ginv = 1.0 / np.diag(est.gamma)
-        eta, eta_dot = est.error_bound(t), est.error_bound_rate(t)
-        return 0.5 * float(np.sum(ginv * eta * eta)), float(np.sum(ginv * eta * eta_dot))
+        """(½ηᵀΓ⁻¹η, ηᵀΓ⁻¹η̇) (3.10), (3.55), on floats (:func:`~wrappers.cbf.robust_adaptive.shrink_terms`)."""
+        return shrink_terms(self.estimator, t)[:2]
 
     def lie_rows(self):
-        shift = self._shift  # one bound method for all rows: the compiled step calls it once per step
+        shift = ShrinkShift(self.estimator)  # one shift for all rows: the compiled step evaluates it once per step
         return tuple(
             LieRow(c, 1.0, self.parameters, None, ((i, None),), f"{self.name}:{c.name}", shift) for i, c in enumerate(self._constraints)
         )

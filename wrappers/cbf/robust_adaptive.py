@@ -49,6 +49,7 @@ from typing import Sequence
 import numpy as np
 
 from safe_envs.errors import ConfigError
+from safe_envs.expressions import clipped
 from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext, relaxation_gains
 from wrappers.cbf.class_k import ClassK, Linear
 from wrappers.cbf.second_order import DriftDerivative
@@ -61,18 +62,128 @@ def project_onto_box(theta: np.ndarray, lower: np.ndarray, upper: np.ndarray) ->
     return np.minimum(np.maximum(theta, lower), upper)
 
 
+def has_scalar_error_bound(estimator) -> bool:
+    """Whether the estimator's error bound is the scalar η(t)·1 of Corollaries 3.1/3.2 (a structural
+    fact, fixed at construction): then ½ηᵀΓ⁻¹η = ½Tr(Γ⁻¹)η²."""
+    return hasattr(estimator, "error_bound_model") and getattr(estimator, "error_bound_kind", "continuous") == "continuous"
+
+
 def continuous_error_bound(estimator):
     """The estimator's :class:`~wrappers.estimators.fixed_time.FixedTimeErrorBound` when its error bound
     is that scalar η(t)·1 of Corollaries 3.1/3.2 (then float arithmetic suffices), else None."""
-    if not hasattr(estimator, "error_bound_model"):
-        return None
-    if getattr(estimator, "error_bound_kind", "continuous") != "continuous":
-        return None
-    return estimator.error_bound_model()
+    return estimator.error_bound_model() if has_scalar_error_bound(estimator) else None
 
 
 def _estimator_box(estimator) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(estimator.lower, float), np.asarray(estimator.upper, float)
+
+
+SEQUENTIAL_SUM_LIMIT = 8
+"""numpy adds fewer than 8 float64 left to right (more with 8 partial sums), so a float sum of fewer
+terms written left to right equals ``float(np.sum(...))`` of the same array bit for bit."""
+
+
+def _array_sum(terms: list[float]) -> float:
+    """``float(np.sum(np.array(terms)))`` bit for bit: left to right below :data:`SEQUENTIAL_SUM_LIMIT`."""
+    if len(terms) >= SEQUENTIAL_SUM_LIMIT:
+        return float(np.sum(terms))
+    total = terms[0]
+    for v in terms[1:]:
+        total += v
+    return total
+
+
+def shrink_terms(estimator, t: float, second: bool = False) -> tuple[float, float, float]:
+    """s = ½ηᵀΓ⁻¹η (3.10), its rate ṡ = ηᵀΓ⁻¹η̇ (3.55) and (``second``, Remark 3.7) s̈ = η̇ᵀΓ⁻¹η̇ + ηᵀΓ⁻¹η̈,
+    on floats from the estimator's float forms (s̈ = 0.0 unless ``second``).
+
+    For the scalar bound η(t)·1 these are ½Tr(Γ⁻¹)η², Tr(Γ⁻¹)ηη̇ and Tr(Γ⁻¹)(η̇² + ηη̈); otherwise the
+    componentwise sums, in numpy's summation order (:func:`_array_sum`) so that they equal the array
+    forms Σ_i Γ⁻¹_ii η_i² etc. :class:`ShrinkShift` writes the same operations as source.
+    """
+    eta, eta_dot = estimator.error_bound_floats(t)
+    if has_scalar_error_bound(estimator):
+        trace, e, ed = estimator.gamma_inverse_trace(), eta[0], eta_dot[0]
+        accel = trace * (ed * ed + e * estimator.error_bound_accel_floats(t)[0]) if second else 0.0
+        return 0.5 * trace * e * e, trace * e * ed, accel
+    ginv = estimator.gamma_inverse_floats()
+    shrink = 0.5 * _array_sum([g * e * e for g, e in zip(ginv, eta)])
+    rate = _array_sum([g * e * ed for g, e, ed in zip(ginv, eta, eta_dot)])
+    if not second:
+        return shrink, rate, 0.0
+    eta_ddot = estimator.error_bound_accel_floats(t)
+    return shrink, rate, _array_sum([g * (ed * ed + e * ea) for g, e, ed, ea in zip(ginv, eta, eta_dot, eta_ddot)])
+
+
+class ShrinkShift:
+    """The :class:`~wrappers.cbf.base.LieRow` shift of the shrunk barrier h_r = h − ½ηᵀΓ⁻¹η (3.10):
+    (s, ṡ) = (½ηᵀΓ⁻¹η, ηᵀΓ⁻¹η̇) of :func:`shrink_terms`, or, with ``lambda1`` (the compiled Remark 3.7
+    row, :mod:`wrappers.cbf.second_order`), (ṡ + λ₁s, s̈ + λ₁ṡ) so that φ − s = ψ.
+
+    Its :meth:`expression` writes the arithmetic of :func:`shrink_terms` into the compiled step, on
+    the estimator's float forms read once per step and shared with :class:`ErrorBoxParameters`."""
+
+    def __init__(self, estimator, lambda1: float | None = None) -> None:
+        self.estimator = estimator
+        self.lambda1 = None if lambda1 is None else float(lambda1)
+
+    def __call__(self, t: float) -> tuple[float, float]:
+        shrink, rate, accel = shrink_terms(self.estimator, t, second=self.lambda1 is not None)
+        if self.lambda1 is None:
+            return shrink, rate
+        return rate + self.lambda1 * shrink, accel + self.lambda1 * rate
+
+    def expression(self, code) -> tuple[str, str] | None:
+        """(s, ṡ) as source, or None (then the compiled step calls this object) for p ≥ 8 parameters."""
+        est, second = self.estimator, self.lambda1 is not None
+        bound = estimator_floats(est, "error_bound", code)
+        p = getattr(est, "p", None)
+        if has_scalar_error_bound(est):
+            trace = estimator_floats(est, "gamma_inverse_trace", code)
+            e, ed = f"{bound}[0][0]", f"{bound}[1][0]"
+            shrink = code.once(("shrink", id(est)), f"0.5 * {trace} * {e} * {e}")
+            rate = code.once(("shrink-rate", id(est)), f"{trace} * {e} * {ed}")
+            if second:
+                ea = f"{estimator_floats(est, 'error_bound_accel', code)}[0]"
+                accel = code.once(("shrink-accel", id(est)), f"{trace} * ({ed} * {ed} + {e} * {ea})")
+        else:
+            if p is None or p >= SEQUENTIAL_SUM_LIMIT:
+                return None
+            ginv = estimator_floats(est, "gamma_inverse", code)
+            k = range(p)
+            g, e, ed = [f"{ginv}[{i}]" for i in k], [f"{bound}[0][{i}]" for i in k], [f"{bound}[1][{i}]" for i in k]
+            shrink = code.once(("shrink", id(est)), f"0.5 * ({' + '.join(f'{g[i]} * {e[i]} * {e[i]}' for i in k)})")
+            rate = code.once(("shrink-rate", id(est)), " + ".join(f"{g[i]} * {e[i]} * {ed[i]}" for i in k))
+            if second:
+                eddot = estimator_floats(est, "error_bound_accel", code)
+                accel = code.once(
+                    ("shrink-accel", id(est)), " + ".join(f"{g[i]} * ({ed[i]} * {ed[i]} + {e[i]} * {eddot}[{i}])" for i in k)
+                )
+        if not second:
+            return shrink, rate
+        lam = code.constant(self.lambda1)
+        return f"{rate} + {lam} * {shrink}", f"{accel} + {lam} * {rate}"
+
+    def __repr__(self) -> str:
+        return f"ShrinkShift({self.estimator.name}{'' if self.lambda1 is None else f', lambda1={self.lambda1}'})"
+
+
+_FLOAT_FORMS = {
+    # name → (the estimator's float method, the call's arguments): per-step state of the compiled step
+    "theta_hat": ("theta_hat_floats", ""),
+    "error_bound": ("error_bound_floats", "t"),
+    "error_bound_accel": ("error_bound_accel_floats", "t"),
+    "box": ("box_floats", ""),
+    "gamma_inverse": ("gamma_inverse_floats", ""),
+    "gamma_inverse_trace": ("gamma_inverse_trace", ""),
+}
+
+
+def estimator_floats(estimator, name: str, code) -> str:
+    """The variable of the compiled step holding the estimator's float form ``name`` (:data:`_FLOAT_FORMS`),
+    read once per step and shared by every row and treatment that uses it."""
+    method, args = _FLOAT_FORMS[name]
+    return code.once((name, id(estimator)), f"{code.bind(name, getattr(estimator, method))}({args})")
 
 
 class ErrorBoxParameters(ParameterTreatment):
@@ -109,18 +220,17 @@ class ErrorBoxParameters(ParameterTreatment):
         return (np.minimum(ca, cb) if lower else np.maximum(ca, cb)).sum(axis=-1)
 
     def expression(self, c, lower, code):
-        box = code.once(("error_box", id(self)), f"{code.bind('error_box', self._interval_floats)}(t)")
-        k = range(len(c))
-        return box_extremum(c, [f"{box}[0][{i}]" for i in k], [f"{box}[1][{i}]" for i in k], lower)
-
-    def _interval_floats(self, t: float) -> tuple[list[float], list[float]]:
-        """:meth:`interval` on floats (the compiled step calls it every step): the same arithmetic."""
+        """(3.53) on the estimator's float forms: P_Θ(θ̂ ∓ η) per component written out (the clipping of
+        :func:`project_onto_box`), once per step for all rows."""
         est = self.estimator
-        lo, hi = est.lower.tolist(), est.upper.tolist()
-        theta, eta = est.theta_hat.tolist(), est.error_bound(t).tolist()
-        a = [min(max(th - e, l), u) for th, e, l, u in zip(theta, eta, lo, hi)]
-        b = [min(max(th + e, l), u) for th, e, l, u in zip(theta, eta, lo, hi)]
-        return a, b
+        theta, bound, box = (estimator_floats(est, name, code) for name in ("theta_hat", "error_bound", "box"))
+        ends = []
+        for i in range(len(c)):
+            lo, hi = f"{box}[0][{i}]", f"{box}[1][{i}]"
+            for side, op in (("lower", "-"), ("upper", "+")):
+                shifted = code.once(("error-box-shifted", id(est), side, i), f"{theta}[{i}] {op} {bound}[0][{i}]")
+                ends.append(code.once(("error-box", id(est), side, i), clipped(shifted, lo, hi)))
+        return box_extremum(c, ends[0::2], ends[1::2], lower)
 
     def __repr__(self) -> str:
         return f"ErrorBoxParameters({self.estimator.name})"
@@ -136,11 +246,8 @@ class EstimatedParameters(ParameterTreatment):
         return float(c @ self.estimator.theta_hat)
 
     def expression(self, c, lower, code):
-        theta = code.once(("theta_hat", id(self.estimator)), f"{code.bind('theta_hat', self._theta_floats)}()")
+        theta = estimator_floats(self.estimator, "theta_hat", code)
         return " + ".join(f"{ci} * {theta}[{i}]" for i, ci in enumerate(c) if ci != "0.0") or "0.0"
-
-    def _theta_floats(self) -> list[float]:
-        return np.asarray(self.estimator.theta_hat, dtype=float).tolist()
 
     def __repr__(self) -> str:
         return f"EstimatedParameters({self.estimator.name})"
@@ -230,31 +337,8 @@ class RobustAdaptiveCBF(Condition):
         )
 
     def _shrink(self, t: float) -> tuple[float, float, float]:
-        """½ηᵀΓ⁻¹η, its rate ηᵀΓ⁻¹η̇ (3.55) and (for high_order) its second derivative."""
-        est = self.estimator
-        bound = continuous_error_bound(est)
-        if bound is not None:  # η(t)·1: Tr(Γ⁻¹) times scalars, on floats
-            trace = float(np.sum(1.0 / np.diag(est.gamma)))
-            eta, eta_dot = bound.eta(t), bound.eta_rate(t)
-            accel = trace * (eta_dot * eta_dot + eta * bound.eta_accel(t)) if self.high_order else 0.0
-            return 0.5 * trace * eta * eta, trace * eta * eta_dot, accel
-        ginv = 1.0 / np.diag(est.gamma)
-        eta, eta_dot = est.error_bound(t), est.error_bound_rate(t)
-        shrink = 0.5 * float(np.sum(ginv * eta * eta))
-        rate = float(np.sum(ginv * eta * eta_dot))
-        accel = float(np.sum(ginv * (eta_dot * eta_dot + eta * est.error_bound_accel(t)))) if self.high_order else 0.0
-        return shrink, rate, accel
-
-    def _shift(self, t: float) -> tuple[float, float]:
-        """(½ηᵀΓ⁻¹η, ηᵀΓ⁻¹η̇): h_r = h − ½ηᵀΓ⁻¹η as the :class:`LieRow` shift of the compiled step."""
-        shrink, rate, _ = self._shrink(t)
-        return shrink, rate
-
-    def _second_order_shift(self, t: float) -> tuple[float, float]:
-        """(s, ṡ) of the compiled Remark 3.7 row: s = ηᵀΓ⁻¹η̇ + ½λ₁ηᵀΓ⁻¹η, so that φ − s = ψ
-        (:mod:`wrappers.cbf.second_order`)."""
-        shrink, rate, accel = self._shrink(t)
-        return rate + self.lambda1 * shrink, accel + self.lambda1 * rate
+        """½ηᵀΓ⁻¹η, its rate ηᵀΓ⁻¹η̇ (3.55) and (for high_order) its second derivative (:func:`shrink_terms`)."""
+        return shrink_terms(self.estimator, t, second=self.high_order)
 
     def _compiles_second_order(self, c) -> bool:
         return hasattr(c, "sparse_derivatives_floats") and hasattr(self._spec.model, "drift_jacobian_rows_floats")
@@ -263,7 +347,9 @@ class RobustAdaptiveCBF(Condition):
         if self.disturbance_bound is not None:  # its |∂h/∂x|·C term has no LieRow form: the general path
             return None
         kappa = None if self.relaxed else self.alpha
-        shift, shift2 = self._shift, self._second_order_shift
+        # one shift object per kind for all rows: the compiled step evaluates it once per step
+        shift = ShrinkShift(self.estimator)
+        shift2 = ShrinkShift(self.estimator, self.lambda1) if self.high_order else None
         rows = []
         for i, c in enumerate(self._constraints):
             label = f"{self.name}:{c.name}"

@@ -41,3 +41,30 @@ class Estimator(abc.ABC):
     def error_bound_rate(self, t: float) -> np.ndarray:
         """η̇(t)."""
         return np.zeros(np.shape(self.theta_hat))
+
+    # Float forms, read every step by the compiled filter step (wrappers/compiled_step.py), where a
+    # numpy call on a 2-vector costs more than the row it feeds. Each returns exactly the values of
+    # its array method; the defaults convert those, estimators override them with float arithmetic.
+    def theta_hat_floats(self) -> list[float]:
+        """:attr:`theta_hat` as a list of floats."""
+        return np.asarray(self.theta_hat, dtype=float).tolist()
+
+    def error_bound_floats(self, t: float) -> tuple[list[float], list[float]]:
+        """(η(t), η̇(t)): :meth:`error_bound` and :meth:`error_bound_rate` as lists of floats."""
+        return np.asarray(self.error_bound(t), dtype=float).tolist(), np.asarray(self.error_bound_rate(t), dtype=float).tolist()
+
+    def error_bound_accel_floats(self, t: float) -> list[float]:
+        """η̈(t) as a list, for estimators with ``error_bound_accel`` (Remark 3.7 rows)."""
+        return np.asarray(self.error_bound_accel(t), dtype=float).tolist()
+
+    def box_floats(self) -> tuple[list[float], list[float]]:
+        """The admissible box (``lower``, ``upper``) as lists, for estimators that have one."""
+        return np.asarray(self.lower, dtype=float).tolist(), np.asarray(self.upper, dtype=float).tolist()
+
+    def gamma_inverse_floats(self) -> list[float]:
+        """diag(Γ)⁻¹ as a list, for estimators with a diagonal gain ``gamma``."""
+        return (1.0 / np.diag(self.gamma)).tolist()
+
+    def gamma_inverse_trace(self) -> float:
+        """Tr(Γ⁻¹), for estimators with a diagonal gain ``gamma``."""
+        return float(np.sum(1.0 / np.diag(self.gamma)))

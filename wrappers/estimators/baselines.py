@@ -36,6 +36,10 @@ class _GainEstimator(DiagonalGainEstimator):
         """|θ̃_i| ≤ θ_max,i − θ_min,i: θ̂ and θ* both lie in the box."""
         return self.upper - self.lower
 
+    def error_bound_floats(self, t: float) -> tuple[list[float], list[float]]:
+        lo, hi = self.box_floats()
+        return list(map(float.__sub__, hi, lo)), [0.0] * self.p  # θ_max,i − θ_min,i
+
 
 class CLFGradientAdaptation(_GainEstimator):
     """TAY [32]: the aCLF adaptation θ̂̇ = Γ·(∂V/∂x·Δ(x))ᵀ on the spec's goal Lyapunov function (Euler).
@@ -61,6 +65,9 @@ class CLFGradientAdaptation(_GainEstimator):
 
     def error_bound(self, t: float) -> np.ndarray:
         return np.full(self.p, np.inf)
+
+    def error_bound_floats(self, t: float) -> tuple[list[float], list[float]]:
+        return [math.inf] * self.p, [0.0] * self.p
 
 
 class RaCBFAdaptation(_GainEstimator):
@@ -106,9 +113,13 @@ class RaCBFAdaptation(_GainEstimator):
     def upper(self) -> np.ndarray:
         return self._hi
 
+    def box_floats(self) -> tuple[list[float], list[float]]:
+        return self._box_floats
+
     def reset(self, t, x):
         self._reset_gain(t, x)
         self._lo, self._hi = self.theta_lower.copy(), self.theta_upper.copy()
+        self._box_floats = (self._lo.tolist(), self._hi.tolist())
         self.t0 = float(t)
         self.singular_samples = 0
         if self.smid is not None:
@@ -152,6 +163,7 @@ class RaCBFAdaptation(_GainEstimator):
         accept = (lows <= highs) & (lows >= self._lo) & (highs <= self._hi) & (highs - lows >= self.smid["D"])
         self._lo = np.where(accept, lows, self._lo)
         self._hi = np.where(accept, highs, self._hi)
+        self._box_floats = (self._lo.tolist(), self._hi.tolist())
 
 
 class PiecewiseConstantDisturbanceEstimator(Estimator):

@@ -172,34 +172,53 @@ class FixedTimeErrorBound:
         self.t_start = float(t_start)
         self.cap = bool(cap)
         self.p = len(gamma_diag)
+        # constant factors of η (3.44) and η̇ (3.52), evaluated as the formulas evaluate them
+        self._x_scale = math.sqrt(self.c_lo / self.c_hi)
+        self._two_lam_max = 2.0 * self.lam_max
+        self._rate_gain = -self.c_lo * math.sqrt(self.lam_max / 2.0)
+        self._rate_power = self.mu / 2.0 - 1.0
 
     @property
     def zero_time(self) -> float:
         """The time at which A(t) (hence η) reaches 0: t_start + μΞ/√(c_lo c_hi) ≤ t_start + μπ/(2√(c_lo c_hi))."""
         return self.t_start + self.xi / self.rate
 
-    def _A(self, t: float) -> float:
-        return max(self.xi - self.rate * max(t - self.t_start, 0.0), 0.0)
+    def _state(self, t: float) -> tuple[float, float, float]:
+        """(A(t) (3.45)/(3.49), X = √(c_lo/c_hi)·tan A, the uncapped η = √(2λ_max·X^μ) of (3.44)/(3.48)).
 
-    def _raw(self, A: float) -> float:
-        X = math.sqrt(self.c_lo / self.c_hi) * math.tan(A)
-        return math.sqrt(2.0 * self.lam_max * X**self.mu)
+        The max(·, 0.0) of A are branches and the constant factors are precomputed: the compiled filter
+        step reads η every step, where a builtin call costs more than this arithmetic. Both give the
+        values of the plain formulas (left-to-right products; max's result, NaN and −0.0 included).
+        """
+        elapsed = t - self.t_start
+        A = self.xi - self.rate * (0.0 if 0.0 > elapsed else elapsed)
+        if 0.0 > A:
+            A = 0.0
+        X = self._x_scale * math.tan(A)
+        return A, X, math.sqrt(self._two_lam_max * X**self.mu)
 
-    def _capped(self, t: float) -> bool:
-        return self.cap and self._raw(self._A(t)) >= self.theta_range
+    def _flat(self, t: float, A: float, raw: float) -> bool:
+        """η̇ = η̈ = 0: before t_start, after η reached 0, or while the cap ϑ binds."""
+        return t < self.t_start or A <= 0.0 or (self.cap and raw >= self.theta_range)
 
     def eta(self, t: float) -> float:
         """η(t) (3.44)/(3.48), capped by ϑ."""
-        val = self._raw(self._A(t))
-        return min(val, self.theta_range) if self.cap else val
+        return self.eta_and_rate(t)[0]
 
     def eta_rate(self, t: float) -> float:
         """η̇(t) (3.52); 0 before t_start, while the cap is active, and after η reached 0."""
-        A = self._A(t)
-        if t < self.t_start or A <= 0.0 or self._capped(t):
-            return 0.0
-        X = math.sqrt(self.c_lo / self.c_hi) * math.tan(A)
-        return -self.c_lo * math.sqrt(self.lam_max / 2.0) * X ** (self.mu / 2.0 - 1.0) / math.cos(A) ** 2
+        return self.eta_and_rate(t)[1]
+
+    def eta_and_rate(self, t: float) -> tuple[float, float]:
+        """(η(t), η̇(t)) in one pass (the compiled filter step reads both every step):
+
+            η̇ = −c_lo·√(λ_max/2)·X^{μ/2−1}/cos²A                                   (3.52)
+        """
+        A, X, raw = self._state(t)
+        eta = (self.theta_range if self.theta_range < raw else raw) if self.cap else raw  # min(raw, ϑ)
+        if self._flat(t, A, raw):
+            return eta, 0.0
+        return eta, self._rate_gain * X**self._rate_power / math.cos(A) ** 2
 
     def eta_accel(self, t: float) -> float:
         """η̈(t), the derivative of (3.52) (Remark 3.7 differentiates η once more):
@@ -207,10 +226,9 @@ class FixedTimeErrorBound:
             η̈ = c_lo·√(λ_max/2)/μ·sec²A·[(μ/2 − 1)·c_lo·X^{μ/2−2}·sec²A + 2√(c_lo c_hi)·tanA·X^{μ/2−1}],
             X = √(c_lo/c_hi)·tan A.
         """
-        A = self._A(t)
-        if t < self.t_start or A <= 0.0 or self._capped(t):
+        A, X, raw = self._state(t)
+        if self._flat(t, A, raw):
             return 0.0
-        X = math.sqrt(self.c_lo / self.c_hi) * math.tan(A)
         sec2 = 1.0 / math.cos(A) ** 2
         m = self.mu
         return (
@@ -302,7 +320,8 @@ class SampledErrorBound:
 
     def eta(self) -> float:
         val = math.sqrt(2.0 * self.lam_max * self.v_bar)
-        return min(val, self.theta_range) if self.cap else val
+        # min(val, ϑ) as a branch (read every step by the compiled filter step; the same value)
+        return (self.theta_range if self.theta_range < val else val) if self.cap else val
 
 
 # ---------------------------------------------------------------------------------------------
@@ -327,11 +346,15 @@ class DiagonalGainEstimator(Estimator):
             raise ConfigError(f"theta0 must have {self.p} entries, got {self.theta0.shape}")
         self.gamma: np.ndarray | None = None
         self._theta: np.ndarray | None = None
+        self._box_floats = (self.theta_lower.tolist(), self.theta_upper.tolist())
 
     def _reset_gain(self, t: float, x: np.ndarray) -> None:
         opt = self._gamma_option
         g = initial_state_gain(self.spec, t, x, self.k_gamma) if isinstance(opt, str) and opt == "auto" else opt
         self.gamma = diagonal_gain(g, self.p)
+        # Γ is fixed for the episode: its inverse diagonal and trace Tr(Γ⁻¹) on floats, once
+        inverse = 1.0 / np.diag(self.gamma)
+        self._gamma_inverse, self._gamma_inverse_trace = inverse.tolist(), float(np.sum(inverse))
         self._theta = self.theta0.copy()
 
     @property
@@ -339,6 +362,25 @@ class DiagonalGainEstimator(Estimator):
         if self._theta is None:
             raise RuntimeError(f"{self.name}: call reset() before reading θ̂")
         return self._theta.copy()
+
+    def theta_hat_floats(self) -> list[float]:
+        if self._theta is None:
+            raise RuntimeError(f"{self.name}: call reset() before reading θ̂")
+        return self._theta.tolist()
+
+    def gamma_inverse_floats(self) -> list[float]:
+        if self.gamma is None:
+            raise RuntimeError(f"{self.name}: Γ is set at reset() (it may depend on x₀); call reset() first")
+        return self._gamma_inverse
+
+    def gamma_inverse_trace(self) -> float:
+        if self.gamma is None:
+            raise RuntimeError(f"{self.name}: Γ is set at reset() (it may depend on x₀); call reset() first")
+        return self._gamma_inverse_trace
+
+    def box_floats(self) -> tuple[list[float], list[float]]:
+        """The box Θ of :attr:`lower`/:attr:`upper` as lists (a subclass whose box moves overrides both)."""
+        return self._box_floats
 
     @property
     def lower(self) -> np.ndarray:
@@ -419,6 +461,14 @@ class _FixedTimeEstimator(DiagonalGainEstimator):
     def error_bound_accel(self, t: float) -> np.ndarray:
         """η̈(t)·1 (for the high-relative-degree condition of Remark 3.7)."""
         return np.full(self.p, self.error_bound_model().eta_accel(t))
+
+    def error_bound_floats(self, t: float) -> tuple[list[float], list[float]]:
+        bound = self._bound if self._bound is not None else self.error_bound_model()
+        eta, rate = bound.eta_and_rate(t)
+        return [eta] * self.p, [rate] * self.p
+
+    def error_bound_accel_floats(self, t: float) -> list[float]:
+        return [self.error_bound_model().eta_accel(t)] * self.p
 
     @abc.abstractmethod
     def _bound_gains(self) -> tuple[float, float, float]:
@@ -654,6 +704,16 @@ class RegressionFixedTimeEstimator(_FixedTimeEstimator):
         if self.error_bound_kind == "continuous":
             return super().error_bound_accel(t)
         return np.zeros(self.p)
+
+    def error_bound_floats(self, t: float) -> tuple[list[float], list[float]]:
+        if self.error_bound_kind == "continuous":
+            return super().error_bound_floats(t)
+        return [self._sampled_bound().eta()] * self.p, [0.0] * self.p
+
+    def error_bound_accel_floats(self, t: float) -> list[float]:
+        if self.error_bound_kind == "continuous":
+            return super().error_bound_accel_floats(t)
+        return [0.0] * self.p
 
     def law_gain(self, v: np.ndarray) -> float:
         """The scalar s = a‖v‖^{2/μ} + b/‖v‖^{2/μ} of (3.35) (0 at v = 0, where θ̂̇ = 0)."""

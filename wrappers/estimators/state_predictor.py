@@ -183,3 +183,9 @@ class FrozenEstimate(DiagonalGainEstimator):
 
     def error_bound_accel(self, t: float) -> np.ndarray:
         return np.zeros(self.p)
+
+    def error_bound_floats(self, t: float) -> tuple[list[float], list[float]]:
+        return [self._eta] * self.p, [0.0] * self.p
+
+    def error_bound_accel_floats(self, t: float) -> list[float]:
+        return [0.0] * self.p
