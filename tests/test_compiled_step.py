@@ -81,7 +81,8 @@ def _assert_same(out, ref):
             assert row["residual"] is None
         else:
             assert row["residual"] == pytest.approx(ref_row["residual"], abs=1e-6)
-        assert row["slack"] == ref_row["slack"]
+        # a fallback on the compiled step's rows (an UncertifiedStep): equal to their round-off
+        assert row["slack"] == (None if ref_row["slack"] is None else pytest.approx(ref_row["slack"], rel=1e-9, abs=1e-9))
 
 
 def _state_box(env):
@@ -425,3 +426,20 @@ def test_derived_barriers_have_exact_derivatives_and_float_forms(rng):
     batch = rng.uniform(-2.0, 2.0, (5, 2))
     for fn in functions:
         assert fn.value(0.0, batch).shape == (5,) and fn.grad(0.0, batch).shape == (5, 2)
+
+
+def test_tay_closed_loop_is_bit_identical_to_the_general_path(rng):
+    """TAY's QPs are infeasible along its runs (docs/fixed_time.md): every step hands the compiled rows
+    to the fallback, and the closed loop must be the general path's bit for bit (states, u, diagnostics)."""
+    compiled, general = _pair(STG, {}, "tay", {})
+    compiled.reset(seed=0)
+    general.reset(seed=0)
+    handed = 0
+    for _ in range(300):
+        u_nom = rng.uniform(-2.5, 2.5, 2)
+        handed += isinstance(compiled.compiled_step.step(compiled.target.t, compiled.target.state, u_nom), UncertifiedStep)
+        a, b = compiled.step(u_nom)[4]["safety"], general.step(u_nom)[4]["safety"]
+        np.testing.assert_array_equal(compiled.unwrapped.state, general.unwrapped.state)
+        np.testing.assert_array_equal(a["u_safe"], b["u_safe"])
+        assert (a["status"], a["fallback"], a["conditions"]) == (b["status"], b["fallback"], b["conditions"])
+    assert handed == 300

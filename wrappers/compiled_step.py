@@ -183,7 +183,7 @@ class CompiledFilterStep:
             D_columns = [[D[i][k] for i in range(nx)] for k in range(model.param_dim)]
 
         evaluated: dict[int, tuple[str, list[str], str]] = {}
-        entries, b_terms, values = [], [], []
+        entries, b_terms, values, handed_b = [], [], [], []
         for r, (offset, row) in enumerate(rows):
             if id(row.function) not in evaluated:
                 evaluated[id(row.function)] = self._function_terms(src, row.function, xs, len(evaluated))
@@ -200,10 +200,11 @@ class CompiledFilterStep:
                 inline = row.term.expression(xs, grad, src) if publishes(row.term, "expression", "__call__") else None
                 # an inlined term joins the row's sum as written (its own association), a call as one value
                 drift.append(inline or src.let(f"e{r}", f"{src.bind(f'term_{r}', row.term)}(t, x, [{', '.join(grad)}])"))
+            kappa = None
             if row.kappa is not None:
                 inline = row.kappa.expression(v, src) if publishes(row.kappa, "expression", "__call__") else None
-                drift.append(inline or f"{src.bind(f'kappa_{r}', row.kappa)}({v})")
-            p = src.let(f"p{r}", total(*drift))
+                kappa = inline or f"{src.bind(f'kappa_{r}', row.kappa)}({v})"
+            p = src.let(f"p{r}", total(*drift, *([kappa] if kappa else [])))
             coefficients = ["0.0"] * n
             for j, col in enumerate(g_free):
                 lg = linear_combination(grad, col)
@@ -212,6 +213,11 @@ class CompiledFilterStep:
                 coefficients[offset + index] = v if coefficient is None else c(coefficient)
             entries.append(coefficients)
             b_terms.append(src.let(f"b{r}", negate(p) if row.sign > 0 else p))
+            # the bound as the general path's rows form it, −(drift + κ) with κ one value (b = drift + κ
+            # for a Lyapunov row): what an uncertified step hands over; the certified step sums κ's
+            # terms into the drift one by one, which can differ in the last bit
+            grouped = f"({total(*drift)}) + ({kappa})" if kappa else None
+            handed_b.append(b_terms[-1] if grouped is None else (f"-({grouped})" if row.sign > 0 else grouped))
             if row.reported is not None:
                 inline = row.reported.expression(v, src) if publishes(row.reported, "expression", "__call__") else None
                 v = src.let(f"r{r}", inline or f"{src.bind(f'reported_{r}', row.reported)}({v})")
@@ -226,7 +232,7 @@ class CompiledFilterStep:
         # what an uncertified solve hands to the general path: the row values, coefficients and bounds
         row_values = "".join(f"{v}, " for v in values)
         coefficients = "".join("(" + ", ".join(e) + ",), " for e in entries)
-        bounds = "".join(f"{b}, " for b in b_terms)
+        bounds = "".join(f"{b}, " for b in handed_b)
         handed = f"u_nominal, ({row_values}), ({coefficients}), ({bounds})"
         self._emit_solve(src, layout, entries, b_terms, x_u, closed_form, f"{src.bind('uncertified', self._uncertified)}({handed}, start)")
         src.add("solve_time = perf_counter() - start")

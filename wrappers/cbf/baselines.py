@@ -27,6 +27,7 @@ from safe_envs.constraints import ScalarFunction
 from safe_envs.errors import ConfigError
 from safe_envs.expressions import SourceContext, publishes
 from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext, relaxation_gains
+from wrappers.cbf.robust_adaptive import SEQUENTIAL_SUM_LIMIT
 from wrappers.cbf.uncertainty import ParameterTreatment
 
 
@@ -185,12 +186,36 @@ class DisturbanceTerm:
         parentheses so that the row's sum associates as in :meth:`DisturbanceRobustCBF.rows`
         ((drift + ∂φ/∂x·d̂) ∓ ‖∂φ/∂x‖γ)."""
         est = self.estimator
-        gamma = code.once(("zha-bound", id(est)), f"{code.bind('disturbance_bound', est.disturbance_bound)}(t, x)")
+        magnitude = self._magnitude_expression(x, code)
+        if magnitude is None:
+            gamma = code.once(("zha-bound", id(est)), f"{code.bind('disturbance_bound', est.disturbance_bound)}(t, x)")
+        else:
+            gamma = code.once(("zha-bound", id(est)), f"{code.bind('bound_from_magnitude', est.bound_from_magnitude)}(t, {magnitude})")
         d_hat = code.once(("zha-d-hat", id(est)), f"{code.bind('zha_estimator', est)}.d_hat.tolist()")
         nonzero = [(i, g) for i, g in enumerate(grad) if g != "0.0"]
         dot = " + ".join(f"{g} * {d_hat}[{i}]" for i, g in nonzero) or "0.0"
         norm = f"math.sqrt({' + '.join(f'{g} * {g}' for _, g in nonzero) or '0.0'})"
         return f"({dot}) + {code.constant(self.sign)} * {norm} * {gamma}"
+
+    def _magnitude_expression(self, x: list[str], code: SourceContext) -> str | None:
+        """D̄(x) of :meth:`~wrappers.estimators.baselines.PiecewiseConstantDisturbanceEstimator.disturbance_magnitude`
+        as source on the model's regressor expressions, or None (then γ is one call on arrays).
+
+        The array form sums |Δ_ij| over j and then squares over i; numpy adds fewer than
+        :data:`~wrappers.cbf.robust_adaptive.SEQUENTIAL_SUM_LIMIT` terms left to right (and the norm of
+        so short a vector is √(Σ v_i²) in order), so this is written only for such small Δ."""
+        est = self.estimator
+        model = est.spec.model
+        terms = model.regressor_expressions(x, code) if publishes(model, "regressor_expressions", "regressor") else None
+        if terms is None or len(terms) >= SEQUENTIAL_SUM_LIMIT or model.param_dim >= SEQUENTIAL_SUM_LIMIT:
+            return None
+        theta = code.constant(est.theta_abs_max)
+        rows = []
+        for i, row in enumerate(terms):
+            entries = [f"abs({code.once(('zha-regressor', id(est), i, k), e)})" for k, e in enumerate(row) if e != "0.0"]
+            total = " + ".join(entries) or "0.0"
+            rows.append(code.once(("zha-magnitude", id(est), i), f"({total}) * {theta}"))
+        return code.once(("zha-magnitude", id(est)), f"math.sqrt({' + '.join(f'{r} * {r}' for r in rows)})")
 
 
 class ZhaRate:
@@ -204,7 +229,8 @@ class ZhaRate:
         return self.c * (Vp ** (1.0 - 1.0 / self.mu) + Vp ** (1.0 + 1.0 / self.mu))
 
     def expression(self, V: str, code: SourceContext) -> str:
-        c, mu, Vp = code.constant, self.mu, f"max({V}, 0.0)"
+        # V₊ once per step, as a branch with max(V, 0.0)'s result (a builtin call costs more)
+        c, mu, Vp = code.constant, self.mu, code.once(("positive-part", V), f"(0.0 if 0.0 > {V} else {V})")
         return f"{c(self.c)} * ({Vp} ** {c(1.0 - 1.0 / mu)} + {Vp} ** {c(1.0 + 1.0 / mu)})"
 
 

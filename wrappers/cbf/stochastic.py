@@ -609,8 +609,8 @@ class RiskAwareCBF(RiskAwareParameters, Condition):
         self._model = spec.model
         self.risk = RiskAwareSpec(self.rho_d, resolve_eta(self.eta_spec, self.barrier, spec.model, self.levels), self.levels, self.horizon, self.convention)
         self._levels = np.asarray(self.levels)
-        self._margins = self.risk.check(self.gamma) if self.gamma is not None else None
         self._gamma_now = self.gamma
+        self._set_margins(self.risk.check(self.gamma) if self.gamma is not None else None)
 
     @property
     def eta(self) -> tuple[float, ...]:
@@ -621,7 +621,7 @@ class RiskAwareCBF(RiskAwareParameters, Condition):
         b0 = float(self.barrier.value(t, x))
         if self.gamma is None:
             self._gamma_now = b0
-            self._margins = self.risk.check(b0)
+            self._set_margins(self.risk.check(b0))
         elif b0 > self.gamma + 1e-12:
             raise RiskSpecificationError(f"B(x₀) = {b0:.6g} exceeds γ = {self.gamma} (5.5)")
         self.drift_integral = 0.0
@@ -649,12 +649,23 @@ class RiskAwareCBF(RiskAwareParameters, Condition):
 
     def level_value(self, b: float) -> float:
         """h = μ_i − γ − (√2η_iT)·erf⁻¹(1 − ρ_{d,i}) − I_L (5.13) at B = b, i the level the state occupies
-        (the same operations as :func:`racbf_row`, on floats)."""
-        if self._margins is None:
+        (the same operations as :func:`racbf_row`, on floats: (μ_i − γ) − margin_i, fixed between
+        resets, is kept per level, so a step costs one subtraction of I_L, and a level search only
+        with cascaded levels)."""
+        offsets = self._level_offsets
+        if offsets is None:
             raise RuntimeError("RiskAwareCBF: reset() must run before rows() when gamma is taken from B(x₀)")
-        levels = self.levels
-        i = min(bisect_right(levels, b), len(levels) - 1)
-        return levels[i] - self._gamma_now - float(self._margins[i]) - self.drift_integral
+        if len(offsets) == 1:
+            return offsets[0] - self.drift_integral
+        i = bisect_right(self.levels, b)
+        return offsets[i if i < len(offsets) else -1] - self.drift_integral
+
+    def _set_margins(self, margins: np.ndarray | None) -> None:
+        """The margins of (5.13) and, from them and γ, the per-level (μ_i − γ) − margin_i of :meth:`level_value`."""
+        self._margins = margins
+        self._level_offsets = None if margins is None else [
+            level - self._gamma_now - margin for level, margin in zip(self.levels, margins.tolist())
+        ]
 
     def lie_rows(self):
         """(5.12) as a Lyapunov-sign row on B: −L_g B·u ≥ ∂B/∂t + L_f B − α(h(I_L)), reporting h(I_L)."""

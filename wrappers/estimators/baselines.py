@@ -190,6 +190,8 @@ class PiecewiseConstantDisturbanceEstimator(Estimator):
         self.a, self.sample_time, self.xi, self.span, self.horizon = float(a), float(sample_time), float(xi), float(span), float(horizon)
         self.theta_abs_max = float(np.max(np.maximum(np.abs(self.theta_lower), np.abs(self.theta_upper))))
         self.u_norm = float(np.linalg.norm(np.maximum(np.abs(spec.input_bounds.lower), np.abs(spec.input_bounds.upper))))
+        # the factor √n(1 − e^{−aT_s}) of γ's second term, as the formula evaluates it
+        self._sampling_factor = math.sqrt(spec.model.state_dim) * (1.0 - math.exp(-self.a * self.sample_time))
         self.d_hat: np.ndarray | None = None
 
     @property
@@ -220,13 +222,20 @@ class PiecewiseConstantDisturbanceEstimator(Estimator):
 
     def disturbance_bound(self, t: float, x: np.ndarray) -> float:
         """γ(t) with the disturbance magnitude D̄ evaluated at the current x."""
+        return self.bound_from_magnitude(t, self.disturbance_magnitude(x))
+
+    def disturbance_magnitude(self, x: np.ndarray) -> float:
+        """D̄(x) = ‖(Σ_j|Δ_ij(x)|·θ̄)_i‖ (class docstring); :class:`~wrappers.cbf.baselines.DisturbanceTerm`
+        writes the same operations as source for the compiled step."""
         Delta = self.spec.model.regressor(x)
-        d_max = float(np.linalg.norm(np.sum(np.abs(Delta), axis=-1) * self.theta_abs_max))
+        return float(np.linalg.norm(np.sum(np.abs(Delta), axis=-1) * self.theta_abs_max))
+
+    def bound_from_magnitude(self, t: float, d_max: float) -> float:
+        """γ(t) from the disturbance magnitude D̄ (class docstring), on floats."""
         l_d = d_max / self.span * self.xi
         l_t = d_max / self.horizon * self.xi
         theta_z = l_d * self.span + self.xi * d_max
         eta = l_t + l_d * (self.u_norm + theta_z)
         if t - self.t0 < self.sample_time:
             return theta_z
-        n = self.spec.model.state_dim
-        return 2.0 * math.sqrt(eta) * eta * self.sample_time + math.sqrt(n) * (1.0 - math.exp(-self.a * self.sample_time)) * theta_z
+        return 2.0 * math.sqrt(eta) * eta * self.sample_time + self._sampling_factor * theta_z
