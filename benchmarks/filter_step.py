@@ -37,7 +37,10 @@ a closed-loop run with random nominal inputs, keeping the states whose QP the co
 certifies (the others go to the general path and its fallback, which is not what is measured).
 Per pair, interleaved in one run: the filter step, its solver floor on the same QPs (as above; for
 no rows the clipped nominal on floats), the interface alone for its number of rows, and the
-general path; the check is filter / (floor + interface) ≤ 1.5.
+general path; the check is filter / (floor + interface) ≤ 1.5. A pair with no certified state (TAY:
+every QP of its run is infeasible) is measured as whole filtered env steps instead, compiled (the
+uncertified QP handed to the general path's fallback) against ``compile_step=False``
+(:func:`measure_uncertified_steps`).
 Run ``python benchmarks/filter_step.py`` (``--every`` for only the last part).
 """
 
@@ -224,7 +227,7 @@ def _certified_samples(env, states: int) -> list[tuple]:
         recorded.append((env.target.t, env.target.state.copy(), u_nom))
         if any(env.step(env.actions.to_action(u_nom))[2:4]):
             env.reset(seed=len(recorded))
-    return [s for s in recorded if env.compiled_step.step(s[0], s[1], s[2]) is not None]
+    return [s for s in recorded if isinstance(env.compiled_step.step(s[0], s[1], s[2]), tuple)]
 
 
 def _floor(qps: list[tuple], one_row_closed_form: bool) -> tuple:
@@ -274,6 +277,28 @@ def measure_every_compiled(states: int = EVERY_STATES) -> list[dict]:
     return out
 
 
+def measure_uncertified_steps(steps: int = 300) -> dict:
+    """Whole filtered env steps of the filters whose compiled step certifies no state of the run (TAY:
+    its aCBF rows are infeasible there), compiled (the uncertified QP handed to the general path's
+    fallback) against ``compile_step=False``: from ``reset(seed=0)`` with zero nominal input."""
+    from safe_envs.app.filter_paths import gym_paths
+
+    candidates = {}
+    for pair in gym_paths():
+        if pair.path != "compiled":
+            continue
+        env = make_filter(gym.make(f"safe_envs/{pair.env}", disable_env_checker=True), pair.filter)
+        if _certified_samples(env, EVERY_STATES):
+            continue
+        u0 = np.zeros(env.unwrapped.safety_spec.model.control_dim)
+        for compiled in (True, False):
+            filtered = make_filter(gym.make(f"safe_envs/{pair.env}", disable_env_checker=True), pair.filter, compile_step=compiled)
+            filtered.reset(seed=0)
+            candidates[(pair.env, pair.filter, compiled)] = (lambda f=filtered, u=u0: f.step(u), [()] * steps)
+    medians = _interleaved(candidates)
+    return {(e, f): {"compiled": medians[(e, f, True)], "general": medians[(e, f, False)]} for e, f, c in candidates if c}
+
+
 def print_every_compiled() -> None:
     start = resource.getrusage(resource.RUSAGE_SELF)
     wall = perf_counter()
@@ -292,9 +317,12 @@ def print_every_compiled() -> None:
             f"{r['interface_us']:6.1f} {r['general_us']:8.1f}  {r['ratio']:.2f}x {'ok' if ok else 'NOT MET'} ({r['floor_name']})"
         )
     measured = sum("ratio" in r for r in results)
+    print(f"target filter/(floor+interface) <= {RATIO_TARGET}x: met by {met} of {measured} measured pairs")
+    print("\nFilters with no certified state, whole filtered env step (µs, medians; 300 steps from reset(seed=0), zero nominal):")
+    for (env_name, name), r in measure_uncertified_steps().items():
+        print(f"{env_name:30s} {name:20s} compiled {r['compiled']:7.1f}   compile_step=False {r['general']:7.1f}   {r['compiled'] / r['general']:.2f}x")
     end = resource.getrusage(resource.RUSAGE_SELF)
     cpu = end.ru_utime - start.ru_utime + end.ru_stime - start.ru_stime
-    print(f"target filter/(floor+interface) <= {RATIO_TARGET}x: met by {met} of {measured} measured pairs")
     print(f"wall {perf_counter() - wall:.1f} s, CPU {cpu:.1f} s, load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 

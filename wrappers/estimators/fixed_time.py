@@ -177,29 +177,32 @@ class FixedTimeErrorBound:
         self._two_lam_max = 2.0 * self.lam_max
         self._rate_gain = -self.c_lo * math.sqrt(self.lam_max / 2.0)
         self._rate_power = self.mu / 2.0 - 1.0
+        self._initial = self._capped(self._shape(self._A(self.t_start - 1.0))[1]), 0.0  # A = Ξ: the bound before t_start
 
     @property
     def zero_time(self) -> float:
         """The time at which A(t) (hence η) reaches 0: t_start + μΞ/√(c_lo c_hi) ≤ t_start + μπ/(2√(c_lo c_hi))."""
         return self.t_start + self.xi / self.rate
 
-    def _state(self, t: float) -> tuple[float, float, float]:
-        """(A(t) (3.45)/(3.49), X = √(c_lo/c_hi)·tan A, the uncapped η = √(2λ_max·X^μ) of (3.44)/(3.48)).
+    def _A(self, t: float) -> float:
+        """A(t) = max{Ξ − √(c_lo c_hi)/μ·max(t − t_start, 0), 0} (3.45)/(3.49).
 
-        The max(·, 0.0) of A are branches and the constant factors are precomputed: the compiled filter
-        step reads η every step, where a builtin call costs more than this arithmetic. Both give the
-        values of the plain formulas (left-to-right products; max's result, NaN and −0.0 included).
+        The max are branches with max's results (NaN and −0.0 included) and the constant factors of η
+        are precomputed: the compiled filter step reads η every step, where a builtin call costs more
+        than this arithmetic; the values are those of the plain formulas (left-to-right products).
         """
         elapsed = t - self.t_start
         A = self.xi - self.rate * (0.0 if 0.0 > elapsed else elapsed)
-        if 0.0 > A:
-            A = 0.0
-        X = self._x_scale * math.tan(A)
-        return A, X, math.sqrt(self._two_lam_max * X**self.mu)
+        return 0.0 if 0.0 > A else A
 
-    def _flat(self, t: float, A: float, raw: float) -> bool:
-        """η̇ = η̈ = 0: before t_start, after η reached 0, or while the cap ϑ binds."""
-        return t < self.t_start or A <= 0.0 or (self.cap and raw >= self.theta_range)
+    def _shape(self, A: float) -> tuple[float, float]:
+        """(X = √(c_lo/c_hi)·tan A, the uncapped η = √(2λ_max·X^μ) of (3.44)/(3.48))."""
+        X = self._x_scale * math.tan(A)
+        return X, math.sqrt(self._two_lam_max * X**self.mu)
+
+    def _capped(self, raw: float) -> float:
+        """min(raw, ϑ) with the cap, as a branch."""
+        return (self.theta_range if self.theta_range < raw else raw) if self.cap else raw
 
     def eta(self, t: float) -> float:
         """η(t) (3.44)/(3.48), capped by ϑ."""
@@ -213,10 +216,18 @@ class FixedTimeErrorBound:
         """(η(t), η̇(t)) in one pass (the compiled filter step reads both every step):
 
             η̇ = −c_lo·√(λ_max/2)·X^{μ/2−1}/cos²A                                   (3.52)
+
+        Outside the transient the bound is constant: before t_start A = Ξ (η(0) with η̇ = 0, computed
+        once at construction) and from the zero time on A = 0, where tan 0 = 0 makes η = η̇ = 0 exactly.
         """
-        A, X, raw = self._state(t)
-        eta = (self.theta_range if self.theta_range < raw else raw) if self.cap else raw  # min(raw, ϑ)
-        if self._flat(t, A, raw):
+        if t < self.t_start:
+            return self._initial
+        A = self._A(t)
+        if A == 0.0:
+            return 0.0, 0.0
+        X, raw = self._shape(A)
+        eta = self._capped(raw)
+        if self.cap and raw >= self.theta_range:
             return eta, 0.0
         return eta, self._rate_gain * X**self._rate_power / math.cos(A) ** 2
 
@@ -225,9 +236,14 @@ class FixedTimeErrorBound:
 
             η̈ = c_lo·√(λ_max/2)/μ·sec²A·[(μ/2 − 1)·c_lo·X^{μ/2−2}·sec²A + 2√(c_lo c_hi)·tanA·X^{μ/2−1}],
             X = √(c_lo/c_hi)·tan A.
+
+        0 before t_start, while the cap is active, and after η reached 0 (as η̇).
         """
-        A, X, raw = self._state(t)
-        if self._flat(t, A, raw):
+        A = self._A(t)
+        if t < self.t_start or A <= 0.0:
+            return 0.0
+        X, raw = self._shape(A)
+        if self.cap and raw >= self.theta_range:
             return 0.0
         sec2 = 1.0 / math.cos(A) ** 2
         m = self.mu
