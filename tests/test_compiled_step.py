@@ -35,6 +35,9 @@ CASES = [
     (STG, {}, "none", {}),
     (STG, {}, "cbf+blr", {}),  # one QP, labels used twice
     ("safe_envs/StochasticRobot-v0", {}, "cbf", {}),  # a model and constraints without expressions
+    # (3.62c–d) with the state-predictor estimator's float forms and the inlined shrink
+    (STG, {}, "sp-cbf", {}),
+    ("safe_envs/QuadrotorLemniscate-v0", {}, "sp-cbf", {}),
     # (3.51) on the shrunk barrier h_r = h − ½ηᵀΓ⁻¹η with the estimators' error box / estimate
     (STG, {}, "bla", {}),
     (STG, {"regressor": "rank_deficient"}, "pro", {}),
@@ -443,3 +446,70 @@ def test_tay_closed_loop_is_bit_identical_to_the_general_path(rng):
         np.testing.assert_array_equal(a["u_safe"], b["u_safe"])
         assert (a["status"], a["fallback"], a["conditions"]) == (b["status"], b["fallback"], b["conditions"])
     assert handed == 300
+
+
+ROBUST_ADAPTIVE = ["robust-adaptive-cbf", "bla", "pro", "lop", "lsm", "sp-cbf"]
+
+
+@pytest.mark.parametrize("name", ROBUST_ADAPTIVE)
+def test_estimator_float_forms_equal_the_array_forms(name, rng):
+    """What the compiled step reads of an estimator (θ̂, η, η̇, Θ, Γ⁻¹) equals its array methods
+    exactly, along a closed-loop run, and the inlined shrink ½ηᵀΓ⁻¹η equals shrink_terms."""
+    from wrappers.cbf.robust_adaptive import ShrinkShift, has_scalar_error_bound, shrink_terms
+
+    env = make_filter(gym.make(STG, disable_env_checker=True), name)
+    env.reset(seed=0)
+    est = env.estimators[0]
+    shift = ShrinkShift(est)
+    for step in range(60):
+        t = env.target.t
+        eta, eta_dot = est.error_bound_floats(t)
+        assert eta == est.error_bound(t).tolist() and eta_dot == est.error_bound_rate(t).tolist()
+        assert est.theta_hat_floats() == est.theta_hat.tolist()
+        assert est.box_floats() == (est.lower.tolist(), est.upper.tolist())
+        assert est.gamma_inverse_floats() == (1.0 / np.diag(est.gamma)).tolist()
+        assert est.gamma_inverse_trace() == float(np.sum(1.0 / np.diag(est.gamma)))
+        # the array formulas the float forms replace: Tr(Γ⁻¹)-scaled scalars for η(t)·1, else Σ_i
+        ginv = 1.0 / np.diag(est.gamma)
+        e, r = est.error_bound(t), est.error_bound_rate(t)
+        if has_scalar_error_bound(est):
+            trace = float(np.sum(ginv))
+            expected = (0.5 * trace * e[0] * e[0], trace * e[0] * r[0])
+        else:
+            expected = (0.5 * float(np.sum(ginv * e * e)), float(np.sum(ginv * e * r)))
+        assert shrink_terms(est, t)[:2] == expected
+        assert shift(t) == expected
+        env.step(rng.uniform(-2.5, 2.5, 2))
+
+
+def test_the_inlined_shift_and_disturbance_magnitude_equal_their_calls(rng):
+    """ShrinkShift.expression (both bound kinds, and the Remark 3.7 form) and ZHA's inlined D̄(x)
+    evaluate to the values of the calls they replace, bit for bit."""
+    from safe_envs.expressions import SourceBuilder
+    from wrappers.cbf.baselines import DisturbanceTerm
+    from wrappers.cbf.robust_adaptive import ShrinkShift
+
+    for name, lambda1 in [("bla", None), ("pro", None), ("lsm", None), ("bla", 1.5), ("pro", 2.0)]:
+        env = make_filter(gym.make(STG, disable_env_checker=True), name)
+        env.reset(seed=0)
+        for _ in range(30):
+            env.step(rng.uniform(-2.5, 2.5, 2))
+        shift = ShrinkShift(env.estimators[0], lambda1)
+        src = SourceBuilder()
+        s, s_dot = shift.expression(src)
+        src.add(f"return {s}, {s_dot}")
+        fn = src.compile(src.function("f(t)"), "f", "<shift>")
+        for t in np.linspace(0.0, 0.5, 11).tolist():
+            assert fn(t) == shift(t), (name, lambda1, t)
+    for regressor in ("full_rank", "rank_deficient"):
+        env = make_filter(gym.make(STG, disable_env_checker=True, regressor=regressor), "zha")
+        env.reset(seed=0)
+        est = env.estimators[0]
+        src = SourceBuilder()
+        names = ["x0", "x1"]
+        magnitude = DisturbanceTerm(est, -1.0)._magnitude_expression(names, src)
+        src.add(f"return {magnitude}")
+        fn = src.compile(src.function("f(x0, x1)"), "f", "<magnitude>")
+        for _ in range(200):
+            x = rng.uniform(-5.0, 5.0, 2)
+            assert fn(*x.tolist()) == est.disturbance_magnitude(x)
