@@ -467,6 +467,7 @@ def test_estimator_float_forms_equal_the_array_forms(name, rng):
         assert eta == est.error_bound(t).tolist() and eta_dot == est.error_bound_rate(t).tolist()
         assert est.theta_hat_floats() == est.theta_hat.tolist()
         assert est.box_floats() == (est.lower.tolist(), est.upper.tolist())
+        assert est.fixed_box_floats() in (None, est.box_floats())
         assert est.gamma_inverse_floats() == (1.0 / np.diag(est.gamma)).tolist()
         assert est.gamma_inverse_trace() == float(np.sum(1.0 / np.diag(est.gamma)))
         # the array formulas the float forms replace: Tr(Γ⁻¹)-scaled scalars for η(t)·1, else Σ_i

@@ -223,10 +223,15 @@ class ErrorBoxParameters(ParameterTreatment):
         """(3.53) on the estimator's float forms: P_Θ(θ̂ ∓ η) per component written out (the clipping of
         :func:`project_onto_box`), once per step for all rows."""
         est = self.estimator
-        theta, bound, box = (estimator_floats(est, name, code) for name in ("theta_hat", "error_bound", "box"))
+        theta, bound = estimator_floats(est, "theta_hat", code), estimator_floats(est, "error_bound", code)
+        fixed = est.fixed_box_floats()
+        box = None if fixed is not None else estimator_floats(est, "box", code)
         ends = []
         for i in range(len(c)):
-            lo, hi = f"{box}[0][{i}]", f"{box}[1][{i}]"
+            if fixed is not None:  # Θ never moves: its bounds are constants of the generated step
+                lo, hi = code.constant(fixed[0][i]), code.constant(fixed[1][i])
+            else:
+                lo, hi = f"{box}[0][{i}]", f"{box}[1][{i}]"
             for side, op in (("lower", "-"), ("upper", "+")):
                 shifted = code.once(("error-box-shifted", id(est), side, i), f"{theta}[{i}] {op} {bound}[0][{i}]")
                 ends.append(code.once(("error-box", id(est), side, i), clipped(shifted, lo, hi)))

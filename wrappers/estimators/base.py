@@ -61,6 +61,10 @@ class Estimator(abc.ABC):
         """The admissible box (``lower``, ``upper``) as lists, for estimators that have one."""
         return np.asarray(self.lower, dtype=float).tolist(), np.asarray(self.upper, dtype=float).tolist()
 
+    def fixed_box_floats(self) -> tuple[list[float], list[float]] | None:
+        """:meth:`box_floats` when the box never moves (then the compiled step writes it as constants), else None."""
+        return None
+
     def gamma_inverse_floats(self) -> list[float]:
         """diag(Γ)⁻¹ as a list, for estimators with a diagonal gain ``gamma``."""
         return (1.0 / np.diag(self.gamma)).tolist()

@@ -116,6 +116,10 @@ class RaCBFAdaptation(_GainEstimator):
     def box_floats(self) -> tuple[list[float], list[float]]:
         return self._box_floats
 
+    def fixed_box_floats(self) -> tuple[list[float], list[float]] | None:
+        """Θ itself without SMID (reset restores it and nothing moves it); None with SMID."""
+        return None if self.smid is not None else (self.theta_lower.tolist(), self.theta_upper.tolist())
+
     def reset(self, t, x):
         self._reset_gain(t, x)
         self._lo, self._hi = self.theta_lower.copy(), self.theta_upper.copy()

@@ -395,7 +395,11 @@ class DiagonalGainEstimator(Estimator):
         return self._gamma_inverse_trace
 
     def box_floats(self) -> tuple[list[float], list[float]]:
-        """The box Θ of :attr:`lower`/:attr:`upper` as lists (a subclass whose box moves overrides both)."""
+        """The box Θ of :attr:`lower`/:attr:`upper` as lists (a subclass whose box moves overrides these
+        and :meth:`fixed_box_floats`)."""
+        return self._box_floats
+
+    def fixed_box_floats(self) -> tuple[list[float], list[float]] | None:
         return self._box_floats
 
     @property
