@@ -68,12 +68,6 @@ def has_scalar_error_bound(estimator) -> bool:
     return hasattr(estimator, "error_bound_model") and getattr(estimator, "error_bound_kind", "continuous") == "continuous"
 
 
-def continuous_error_bound(estimator):
-    """The estimator's :class:`~wrappers.estimators.fixed_time.FixedTimeErrorBound` when its error bound
-    is that scalar η(t)·1 of Corollaries 3.1/3.2 (then float arithmetic suffices), else None."""
-    return estimator.error_bound_model() if has_scalar_error_bound(estimator) else None
-
-
 def _estimator_box(estimator) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(estimator.lower, float), np.asarray(estimator.upper, float)
 
