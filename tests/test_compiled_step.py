@@ -16,7 +16,7 @@ from safe_envs.registration import GYM_ENVS
 from wrappers import make_filter
 from wrappers.cbf import Cubic, Linear
 from wrappers.cbf.clf import FixedTimeRate
-from wrappers.compiled_step import CompiledFilterStep
+from wrappers.compiled_step import CompiledFilterStep, UncertifiedStep
 from wrappers.filter import SafetyFilter, find_filter
 from wrappers.plan import FilterPlan, QPOptions
 
@@ -36,6 +36,9 @@ CASES = [
     (STG, {}, "none", {}),
     (STG, {}, "cbf+blr", {}),  # one QP, labels used twice
     ("safe_envs/StochasticRobot-v0", {}, "cbf", {}),  # a model and constraints without expressions
+    # (3.62c–d) with the state-predictor estimator's float forms and the inlined shrink
+    (STG, {}, "sp-cbf", {}),
+    ("safe_envs/QuadrotorLemniscate-v0", {}, "sp-cbf", {}),
     # (3.51) on the shrunk barrier h_r = h − ½ηᵀΓ⁻¹η with the estimators' error box / estimate
     (STG, {}, "bla", {}),
     (STG, {"regressor": "rank_deficient"}, "pro", {}),
@@ -82,7 +85,8 @@ def _assert_same(out, ref):
             assert row["residual"] is None
         else:
             assert row["residual"] == pytest.approx(ref_row["residual"], abs=1e-6)
-        assert row["slack"] == ref_row["slack"]
+        # a fallback on the compiled step's rows (an UncertifiedStep): equal to their round-off
+        assert row["slack"] == (None if ref_row["slack"] is None else pytest.approx(ref_row["slack"], rel=1e-9, abs=1e-9))
 
 
 def _state_box(env):
@@ -133,11 +137,66 @@ def test_compiled_step_matches_general_path_along_closed_loop_runs(case, rng):
 def test_infeasible_qp_goes_to_the_general_path_and_its_fallback():
     env = make_filter(gym.make(STG, disable_env_checker=True), "cbf", relaxation=None, clf=None, alpha="linear:100")
     x, u_nom = np.array([1.0, -2.0]), np.array([2.5, 2.5])  # deep inside obstacle 1, saturated input
-    assert env.compiled_step.step(0.0, x, u_nom) is None
+    handed = env.compiled_step.step(0.0, x, u_nom)
+    assert isinstance(handed, UncertifiedStep) and handed.solution.status == "infeasible"
     u, diag = env.filter(0.0, x, u_nom)
     assert diag["status"] == "infeasible" and diag["fallback"] == "relax"
     assert max(row["slack"] for row in diag["conditions"].values()) > 0
     assert np.all(np.abs(u) <= 2.5 + 1e-9)
+
+
+@pytest.mark.parametrize(
+    "env_id,name,options,exact",
+    [
+        (STG, "cbf", {"relaxation": None, "clf": None, "alpha": "linear:100"}, True),  # two rows: DAQP's status is reused
+        (STG, "cbf", {**ONE_ROW, "alpha": "linear:100"}, True),  # one row: the closed form re-runs on the handed rows
+        (STG, "tay", {}, True),  # its aCBF rows are infeasible on the states of its runs (docs/fixed_time.md)
+        # the compiled CLF row sums its terms in another order than the numpy row: equal to round-off
+        (STG, "blr", {"fallback": "zero"}, False),
+    ],
+    ids=["daqp", "closed-form", "tay", "blr-zero"],
+)
+def test_an_uncertified_qp_hands_its_rows_to_the_general_path(env_id, name, options, exact, rng, monkeypatch):
+    """The general path takes the compiled step's rows (and DAQP's status) instead of rebuilding and
+    re-solving them, and reports what compile_step=False reports: status, fallback and slacks, and
+    where the compiled rows equal the numpy rows bit for bit, u and every diagnostic exactly."""
+    compiled, general = _pair(env_id, {}, name, options)
+    compiled.reset(seed=0)
+    general.reset(seed=0)
+    handed = 0
+    rebuild = compiled.build_qp
+    monkeypatch.setattr(compiled, "build_qp", lambda *a: pytest.fail("the general path rebuilt a QP the compiled step handed over"))
+    for _ in range(300):
+        x = rng.uniform([-1.5, -4.0], [4.0, 3.0])
+        u_nom = rng.uniform(-3.0, 3.0, 2)
+        t = float(rng.uniform(0, 3))
+        step = compiled.compiled_step.step(t, x, u_nom)
+        if step is None:
+            continue
+        if isinstance(step, UncertifiedStep):
+            handed += 1
+            (P, q, A, b, lb, ub), parts = rebuild(t, x, u_nom)
+            same = np.testing.assert_array_equal if exact else lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13)
+            for got, ref in zip(step.qp, (P, q, A, b, lb, ub)):
+                same(got, ref)
+            for got, ref in zip(step.parts, parts):
+                assert got.labels == ref.labels
+                for field in ("values", "A_u", "A_z", "b"):
+                    same(getattr(got, field), getattr(ref, field))
+            assert step.solution is None or step.solution.status in ("infeasible", "error")
+        out, ref = compiled.filter(t, x, u_nom), general.filter(t, x, u_nom)
+        if not (exact and isinstance(step, UncertifiedStep)):
+            _assert_same(out, ref)
+            continue
+        (u, diag), (u_ref, diag_ref) = out, ref  # the same QP through the same fallback: equal bit for bit
+        np.testing.assert_array_equal(u, u_ref)
+        assert diag.keys() == diag_ref.keys()
+        for key in diag:
+            if isinstance(diag[key], np.ndarray):
+                np.testing.assert_array_equal(diag[key], diag_ref[key])
+            elif key != "solve_time_s":
+                assert diag[key] == diag_ref[key], key
+    assert handed >= 10
 
 
 def test_non_finite_data_goes_to_the_general_path():
@@ -384,3 +443,88 @@ def test_derived_barriers_have_exact_derivatives_and_float_forms(rng):
     batch = rng.uniform(-2.0, 2.0, (5, 2))
     for fn in functions:
         assert fn.value(0.0, batch).shape == (5,) and fn.grad(0.0, batch).shape == (5, 2)
+
+
+def test_tay_closed_loop_is_bit_identical_to_the_general_path(rng):
+    """TAY's QPs are infeasible along its runs (docs/fixed_time.md): every step hands the compiled rows
+    to the fallback, and the closed loop must be the general path's bit for bit (states, u, diagnostics)."""
+    compiled, general = _pair(STG, {}, "tay", {})
+    compiled.reset(seed=0)
+    general.reset(seed=0)
+    handed = 0
+    for _ in range(300):
+        u_nom = rng.uniform(-2.5, 2.5, 2)
+        handed += isinstance(compiled.compiled_step.step(compiled.target.t, compiled.target.state, u_nom), UncertifiedStep)
+        a, b = compiled.step(u_nom)[4]["safety"], general.step(u_nom)[4]["safety"]
+        np.testing.assert_array_equal(compiled.unwrapped.state, general.unwrapped.state)
+        np.testing.assert_array_equal(a["u_safe"], b["u_safe"])
+        assert (a["status"], a["fallback"], a["conditions"]) == (b["status"], b["fallback"], b["conditions"])
+    assert handed == 300
+
+
+ROBUST_ADAPTIVE = ["robust-adaptive-cbf", "bla", "pro", "lop", "lsm", "sp-cbf"]
+
+
+@pytest.mark.parametrize("name", ROBUST_ADAPTIVE)
+def test_estimator_float_forms_equal_the_array_forms(name, rng):
+    """What the compiled step reads of an estimator (θ̂, η, η̇, Θ, Γ⁻¹) equals its array methods
+    exactly, along a closed-loop run, and the inlined shrink ½ηᵀΓ⁻¹η equals shrink_terms."""
+    from wrappers.cbf.robust_adaptive import ShrinkShift, has_scalar_error_bound, shrink_terms
+
+    env = make_filter(gym.make(STG, disable_env_checker=True), name)
+    env.reset(seed=0)
+    est = env.estimators[0]
+    shift = ShrinkShift(est)
+    for step in range(60):
+        t = env.target.t
+        eta, eta_dot = est.error_bound_floats(t)
+        assert eta == est.error_bound(t).tolist() and eta_dot == est.error_bound_rate(t).tolist()
+        assert est.theta_hat_floats() == est.theta_hat.tolist()
+        assert est.box_floats() == (est.lower.tolist(), est.upper.tolist())
+        assert est.fixed_box_floats() in (None, est.box_floats())
+        assert est.gamma_inverse_floats() == (1.0 / np.diag(est.gamma)).tolist()
+        assert est.gamma_inverse_trace() == float(np.sum(1.0 / np.diag(est.gamma)))
+        # the array formulas the float forms replace: Tr(Γ⁻¹)-scaled scalars for η(t)·1, else Σ_i
+        ginv = 1.0 / np.diag(est.gamma)
+        e, r = est.error_bound(t), est.error_bound_rate(t)
+        if has_scalar_error_bound(est):
+            trace = float(np.sum(ginv))
+            expected = (0.5 * trace * e[0] * e[0], trace * e[0] * r[0])
+        else:
+            expected = (0.5 * float(np.sum(ginv * e * e)), float(np.sum(ginv * e * r)))
+        assert shrink_terms(est, t)[:2] == expected
+        assert shift(t) == expected
+        env.step(rng.uniform(-2.5, 2.5, 2))
+
+
+def test_the_inlined_shift_and_disturbance_magnitude_equal_their_calls(rng):
+    """ShrinkShift.expression (both bound kinds, and the Remark 3.7 form) and ZHA's inlined D̄(x)
+    evaluate to the values of the calls they replace, bit for bit."""
+    from safe_envs.expressions import SourceBuilder
+    from wrappers.cbf.baselines import DisturbanceTerm
+    from wrappers.cbf.robust_adaptive import ShrinkShift
+
+    for name, lambda1 in [("bla", None), ("pro", None), ("lsm", None), ("bla", 1.5), ("pro", 2.0)]:
+        env = make_filter(gym.make(STG, disable_env_checker=True), name)
+        env.reset(seed=0)
+        for _ in range(30):
+            env.step(rng.uniform(-2.5, 2.5, 2))
+        shift = ShrinkShift(env.estimators[0], lambda1)
+        src = SourceBuilder()
+        s, s_dot = shift.expression(src)
+        src.add(f"return {s}, {s_dot}")
+        fn = src.compile(src.function("f(t)"), "f", "<shift>")
+        for t in np.linspace(0.0, 0.5, 11).tolist():
+            assert fn(t) == shift(t), (name, lambda1, t)
+    for regressor in ("full_rank", "rank_deficient"):
+        env = make_filter(gym.make(STG, disable_env_checker=True, regressor=regressor), "zha")
+        env.reset(seed=0)
+        est = env.estimators[0]
+        src = SourceBuilder()
+        names = ["x0", "x1"]
+        magnitude = DisturbanceTerm(est, -1.0)._magnitude_expression(names, src)
+        src.add(f"return {magnitude}")
+        fn = src.compile(src.function("f(x0, x1)"), "f", "<magnitude>")
+        for _ in range(200):
+            x = rng.uniform(-5.0, 5.0, 2)
+            assert fn(*x.tolist()) == est.disturbance_magnitude(x)

@@ -36,6 +36,10 @@ class _GainEstimator(DiagonalGainEstimator):
         """|θ̃_i| ≤ θ_max,i − θ_min,i: θ̂ and θ* both lie in the box."""
         return self.upper - self.lower
 
+    def error_bound_floats(self, t: float) -> tuple[list[float], list[float]]:
+        lo, hi = self.box_floats()
+        return list(map(float.__sub__, hi, lo)), [0.0] * self.p  # θ_max,i − θ_min,i
+
 
 class CLFGradientAdaptation(_GainEstimator):
     """TAY [32]: the aCLF adaptation θ̂̇ = Γ·(∂V/∂x·Δ(x))ᵀ on the spec's goal Lyapunov function (Euler).
@@ -61,6 +65,9 @@ class CLFGradientAdaptation(_GainEstimator):
 
     def error_bound(self, t: float) -> np.ndarray:
         return np.full(self.p, np.inf)
+
+    def error_bound_floats(self, t: float) -> tuple[list[float], list[float]]:
+        return [math.inf] * self.p, [0.0] * self.p
 
 
 class RaCBFAdaptation(_GainEstimator):
@@ -106,9 +113,17 @@ class RaCBFAdaptation(_GainEstimator):
     def upper(self) -> np.ndarray:
         return self._hi
 
+    def box_floats(self) -> tuple[list[float], list[float]]:
+        return self._box_floats
+
+    def fixed_box_floats(self) -> tuple[list[float], list[float]] | None:
+        """Θ itself without SMID (reset restores it and nothing moves it); None with SMID."""
+        return None if self.smid is not None else (self.theta_lower.tolist(), self.theta_upper.tolist())
+
     def reset(self, t, x):
         self._reset_gain(t, x)
         self._lo, self._hi = self.theta_lower.copy(), self.theta_upper.copy()
+        self._box_floats = (self._lo.tolist(), self._hi.tolist())
         self.t0 = float(t)
         self.singular_samples = 0
         if self.smid is not None:
@@ -152,6 +167,7 @@ class RaCBFAdaptation(_GainEstimator):
         accept = (lows <= highs) & (lows >= self._lo) & (highs <= self._hi) & (highs - lows >= self.smid["D"])
         self._lo = np.where(accept, lows, self._lo)
         self._hi = np.where(accept, highs, self._hi)
+        self._box_floats = (self._lo.tolist(), self._hi.tolist())
 
 
 class PiecewiseConstantDisturbanceEstimator(Estimator):
@@ -178,6 +194,8 @@ class PiecewiseConstantDisturbanceEstimator(Estimator):
         self.a, self.sample_time, self.xi, self.span, self.horizon = float(a), float(sample_time), float(xi), float(span), float(horizon)
         self.theta_abs_max = float(np.max(np.maximum(np.abs(self.theta_lower), np.abs(self.theta_upper))))
         self.u_norm = float(np.linalg.norm(np.maximum(np.abs(spec.input_bounds.lower), np.abs(spec.input_bounds.upper))))
+        # the factor √n(1 − e^{−aT_s}) of γ's second term, as the formula evaluates it
+        self._sampling_factor = math.sqrt(spec.model.state_dim) * (1.0 - math.exp(-self.a * self.sample_time))
         self.d_hat: np.ndarray | None = None
 
     @property
@@ -208,13 +226,20 @@ class PiecewiseConstantDisturbanceEstimator(Estimator):
 
     def disturbance_bound(self, t: float, x: np.ndarray) -> float:
         """γ(t) with the disturbance magnitude D̄ evaluated at the current x."""
+        return self.bound_from_magnitude(t, self.disturbance_magnitude(x))
+
+    def disturbance_magnitude(self, x: np.ndarray) -> float:
+        """D̄(x) = ‖(Σ_j|Δ_ij(x)|·θ̄)_i‖ (class docstring); :class:`~wrappers.cbf.baselines.DisturbanceTerm`
+        writes the same operations as source for the compiled step."""
         Delta = self.spec.model.regressor(x)
-        d_max = float(np.linalg.norm(np.sum(np.abs(Delta), axis=-1) * self.theta_abs_max))
+        return float(np.linalg.norm(np.sum(np.abs(Delta), axis=-1) * self.theta_abs_max))
+
+    def bound_from_magnitude(self, t: float, d_max: float) -> float:
+        """γ(t) from the disturbance magnitude D̄ (class docstring), on floats."""
         l_d = d_max / self.span * self.xi
         l_t = d_max / self.horizon * self.xi
         theta_z = l_d * self.span + self.xi * d_max
         eta = l_t + l_d * (self.u_norm + theta_z)
         if t - self.t0 < self.sample_time:
             return theta_z
-        n = self.spec.model.state_dim
-        return 2.0 * math.sqrt(eta) * eta * self.sample_time + math.sqrt(n) * (1.0 - math.exp(-self.a * self.sample_time)) * theta_z
+        return 2.0 * math.sqrt(eta) * eta * self.sample_time + self._sampling_factor * theta_z
