@@ -37,6 +37,7 @@ import numpy as np
 from safe_envs.expressions import publishes
 from wrappers.cbf.base import StepContext, diagnostic_labels
 from wrappers.diagnostics import INTERVENTION_TOLERANCE, safety_info
+from wrappers.fused_float_step import FusedFloatStep
 from wrappers.qp.daqp_backend import DaqpSolver
 from wrappers.qp.factory import AutoSolver
 from wrappers.qp.problem import LINEAR_TERM_RATIO_LIMIT, OPTIMAL, QPData, QPSolution, box_is_valid
@@ -138,6 +139,11 @@ class FloatFilterStep:
         self._diag_labels: list[str] | None = None
         #: set when a condition's float_rows returned None; from then on every step is the general path's
         self._declined = False
+        #: the same step generated as one function where the model and every condition have a source
+        #: form (:mod:`wrappers.fused_float_step`); it then replaces :meth:`step` on this instance
+        self.fused = FusedFloatStep.build(layout, conditions, daqp_solver, auto, record_timing)
+        if self.fused is not None:
+            self.step = self.fused.step
 
     @classmethod
     def build(
@@ -160,6 +166,7 @@ class FloatFilterStep:
         return cls(layout, conditions, daqp_solver, isinstance(solver, AutoSolver), dt, record_timing)
 
     def step(self, t: float, x: np.ndarray, u_nominal: np.ndarray):
+        """The float step on :meth:`Condition.float_rows` (where :attr:`fused` is None)."""
         if self._declined:
             return None
         lay = self._layout

@@ -107,6 +107,32 @@ class ExponentialCBF(Condition):
         As, bs, hs = self._pair_float_terms(ctx)
         return FloatRows(A_u=As, A_z=None, b=bs, labels=self._labels, values=hs)
 
+    def pair_rows_source(self, gen) -> list | None:
+        """:meth:`float_rows` as source for the fused float step (:mod:`wrappers.fused_float_step`):
+        the operations of :meth:`_pair_float_terms` in their order; None where :meth:`float_rows` is None
+        or a body is not a bicycle."""
+        from wrappers.fused_float_step import RowSource
+
+        if self._geometry is None or not self._geometry.small or not self._geometry.bicycles:
+            return None
+        c = gen.src.constant
+        l0, l1 = c(self.l0), c(self.l1)
+        rows = []
+        for r, (pair, d2) in enumerate(zip(self._constraints, self._geometry.distance_sq)):
+            p = gen.pair(pair)
+            t = gen.tag(r)
+            x0, x1, n0, n1 = p.x0, p.x1, p.n0, p.n1
+            for line in (
+                f"h_{t} = {x0} * {x0} + {x1} * {x1} - {c(d2)}",  # (2.13)
+                f"lf_{t} = 2.0 * ({x0} * {n0} + {x1} * {n1})",
+                f"lf2_{t} = 2.0 * ({n0} * {n0} + {n1} * {n1} + {x0} * {p.af0} + {x1} * {p.af1})",
+                f"b_{t} = -(lf2_{t} + {l1} * lf_{t} + {l0} * h_{t})",
+            ):
+                gen.src.add(line)
+            coefficients = [gen.let(f"2.0 * ({x0} * {gx} + {x1} * {gy})") for gx, gy in zip(p.agx, p.agy)]
+            rows.append(RowSource(coefficients, f"b_{t}", f"h_{t}"))
+        return rows
+
     def _pair_rows(self, ctx: StepContext) -> ConditionRows:
         ps = self._geometry.evaluate(ctx)
         xi, nu = ps.xi, ps.nu

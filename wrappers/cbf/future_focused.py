@@ -149,6 +149,90 @@ class CollisionCBF(Condition):
             alphas = [gain * h for h in hs]
         return FloatRows(A_u=lgs, A_z=None, b=[-(lf + a) for lf, a in zip(lfs, alphas)], labels=self._labels, values=hs)
 
+    def pair_rows_source(self, gen) -> list | None:
+        """:meth:`float_rows` as source for the fused float step (:mod:`wrappers.fused_float_step`):
+        per pair the operations of :func:`~safe_envs.constraints.future_focused.ff_components` /
+        ``rff_components`` and :meth:`_float_terms` in their order (constants folded only where the
+        original multiplies two constants first), so the rows are the float rows bit for bit; None
+        where :meth:`float_rows` is None."""
+        from wrappers.fused_float_step import RowSource
+
+        if self.prediction == "turning" or not self._geometry.small or not self._geometry.bicycles:
+            return None
+        if self.alpha_mode != "h0_scaled" and type(self.alpha) is not Linear:
+            return None
+        c = gen.src.constant
+        hz, rl = self.horizon, self.relaxation
+        rows = []
+        for r, (pair, d2) in enumerate(zip(self._pairs, self._geometry.distance_sq)):
+            p = gen.pair(pair)
+            t = gen.tag(r)  # unique per condition and pair
+            x0, x1, n0, n1 = p.x0, p.x1, p.n0, p.n1
+            names = [f"{name}_{t}" for name in ("a", "bb", "den", "ts", "th0", "thb", "k0", "dk0", "kb", "dkb", "tb", "tau", "dtd", "c1", "c2")]
+            a, bb, den, ts, th0, thb, k0, dk0, kb, dkb, tb, tau, dtd, c1, c2 = names
+            lines = [
+                f"{a} = {x0} * {n0} + {x1} * {n1}",  # ξ·ν
+                f"{bb} = {n0} * {n0} + {n1} * {n1}",  # ν·ν
+                f"{den} = {bb} + {c(hz.eps)}",
+                f"{ts} = -{a} / {den}",  # τ̂* (2.19)
+                f"{th0} = tanh({c(hz.k)} * {ts})",  # K_0, K_τ̄ of (2.18)
+                f"{thb} = tanh({c(hz.k)} * ({ts} - {c(hz.tau_bar)}))",
+                f"{k0} = 0.5 + 0.5 * {th0}",
+                f"{dk0} = {c(0.5 * hz.k)} * (1.0 - {th0} * {th0})",
+                f"{kb} = 0.5 + 0.5 * {thb}",
+                f"{dkb} = {c(0.5 * hz.k)} * (1.0 - {thb} * {thb})",
+                f"{tb} = {c(hz.tau_bar)} - {ts}",
+                f"{tau} = {ts} * {k0} + {tb} * {kb}",
+                f"{dtd} = {k0} - {kb} + {ts} * {dk0} + {tb} * {dkb}",
+                f"{c1} = -{dtd} / {den}",
+                f"{c2} = 2.0 * {a} * {dtd} / ({den} * {den})",
+                f"dxi0_{t} = {c1} * {n0}",
+                f"dxi1_{t} = {c1} * {n1}",
+                f"dnu0_{t} = {c1} * {x0} + {c2} * {n0}",
+                f"dnu1_{t} = {c1} * {x1} + {c2} * {n1}",
+                f"h0_{t} = {x0} * {x0} + {x1} * {x1} - {c(d2)}",
+                f"t2_{t} = 2.0 * {tau}",
+                f"h_{t} = h0_{t} + t2_{t} * {a} + {tau} * {tau} * {bb}",  # (2.17); 2.0·τ̂ is t2
+                f"w_{t} = 2.0 * {a} + t2_{t} * {bb}",
+                f"t22_{t} = t2_{t} * {tau}",
+                f"hx0_{t} = 2.0 * {x0} + t2_{t} * {n0} + w_{t} * dxi0_{t}",
+                f"hx1_{t} = 2.0 * {x1} + t2_{t} * {n1} + w_{t} * dxi1_{t}",
+                f"hn0_{t} = t2_{t} * {x0} + t22_{t} * {n0} + w_{t} * dnu0_{t}",
+                f"hn1_{t} = t2_{t} * {x1} + t22_{t} * {n1} + w_{t} * dnu1_{t}",
+            ]
+            h, hx0, hx1, hn0, hn1 = f"h_{t}", f"hx0_{t}", f"hx1_{t}", f"hn0_{t}", f"hn1_{t}"
+            if self.barrier == "rff":  # (2.23)
+                gain = c(rl.gain)
+                if rl.mode == "constant":
+                    g2 = c(2.0 * rl.gain)
+                    lines += [f"H_{t} = {h} + {gain} * h0_{t}", f"Hx0_{t} = {hx0} + {g2} * {x0}", f"Hx1_{t} = {hx1} + {g2} * {x1}"]
+                    h, hx0, hx1 = f"H_{t}", f"Hx0_{t}", f"Hx1_{t}"
+                else:
+                    over, floor = f"over{t}", c(rl.floor)
+                    # gain·active·h0: gain·True = gain, gain·False = 0.0 (then times h0, as rff_components)
+                    factor = gain if rl.saturated_rate == "kept" else f"({gain} if {over} > {floor} else 0.0)"
+                    lines += [
+                        f"{over} = {tau} - {c(rl.offset)}",
+                        f"kr{t} = {gain} * ({floor} if {floor} > {over} else {over})",  # max(over, floor)
+                        f"dkh{t} = {factor} * h0_{t}",
+                        f"k2_{t} = 2.0 * kr{t}",
+                        f"Hx0_{t} = {hx0} + k2_{t} * {x0} + dkh{t} * dxi0_{t}",
+                        f"Hx1_{t} = {hx1} + k2_{t} * {x1} + dkh{t} * dxi1_{t}",
+                        f"Hn0_{t} = {hn0} + dkh{t} * dnu0_{t}",
+                        f"Hn1_{t} = {hn1} + dkh{t} * dnu1_{t}",
+                        f"H_{t} = {h} + kr{t} * h0_{t}",
+                    ]
+                    h, hx0, hx1, hn0, hn1 = f"H_{t}", f"Hx0_{t}", f"Hx1_{t}", f"Hn0_{t}", f"Hn1_{t}"
+            lines.append(f"lf{t} = {hx0} * {n0} + {hx1} * {n1} + {hn0} * {p.af0} + {hn1} * {p.af1}")  # (2.20)
+            alpha = f"h0_{t} * {h}" if self.alpha_mode == "h0_scaled" else f"{c(self.alpha.gain)} * {h}"
+            lines.append(f"b{t}_cc = -(lf{t} + {alpha})")
+            for line in lines:
+                gen.src.add(line)
+            coefficients = [gen.let(f"{hn0} * {gx} + {hn1} * {gy}") for gx, gy in zip(p.agx, p.agy)]
+            rows.append(RowSource(coefficients, f"b{t}_cc", h))
+        gen.src.namespace["tanh"] = math.tanh
+        return rows
+
     def _rows_turning(self, ctx: StepContext) -> ConditionRows:
         """L_f h = ∇h·f, L_g h = ∇h·g over the turning barriers (∇h by Danskin's theorem, see turning.py)."""
         h = np.empty(len(self.barriers))

@@ -1,0 +1,340 @@
+"""The float step of the multi-bicycle collision filters as one generated function (issue 17).
+
+:mod:`wrappers.float_step` computes the intersection filters' rows on Python floats, bit for bit
+the general path's numbers, but pays for a :class:`~wrappers.cbf.base.StepContext` (numpy f, g and
+the fixed controls' drift), a dozen list-building calls per condition and the per-step assembly of
+the QP. For a :class:`~safe_envs.dynamics.multi_bicycle.MultiBicycle` with the centralized QP's
+structure (thesis (2.26)–(2.28)) this module writes the whole step out instead, for the filter's
+exact vehicle count, pair list and options, in the same float operations in the same order:
+
+* f of (2.8a–c) and the effective drift f + g_fixed·u_fixed of the fixed controls (ω), with g the
+  model's constant input matrix folded in as literals (a product by 1.0 dropped, which is exact; a
+  product by 0.0 kept, so even the signs of zeros are the general path's);
+* each bicycle body's ṗ and the ψ, β, v columns of ∂ṗ/∂z once (``_bicycle_floats`` of
+  :mod:`wrappers.cbf.pairs`), the pair differences ξ, ν, α^f, α^g (identical α^g columns shared);
+* the pair rows of each collision condition from its own ``pair_rows_source`` (the FF-/RFF-CBF of
+  :mod:`wrappers.cbf.future_focused`, the exponential 0-CBF of :mod:`wrappers.cbf.exponential`);
+* the speed rows (2.28c) of :class:`~wrappers.cbf.zeroing.ZeroingCBF` / :class:`~wrappers.cbf.slacked.SlackedCBF`
+  from the constraints' own ``expression`` (one non-zero ∂h/∂v, as ``single_entry_lie_terms``);
+* the checks of the float step, the same ``solve_trusted`` call of the filter's daqp backend (so
+  the warm-start history is the general path's), and the same ``info["safety"]``.
+
+Three numbers stay numpy's: the residuals A z − b (a BLAS product whose summation order Python
+cannot promise to reproduce), and the arrays handed to daqp. The trigonometric functions are
+``math``'s; the generated f equals ``MultiBicycle.f`` (numpy) only where numpy's float64 cos, sin and
+tan are the C library's, which :func:`numpy_trig_is_libm` checks on a grid of values before the
+fused step is used (tests/test_intersection_speed.py checks the closed loop against the general path).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from safe_envs.expressions import SourceBuilder, clipped, is_literal, publishes
+from wrappers.cbf.base import diagnostic_labels
+from wrappers.diagnostics import INTERVENTION_TOLERANCE, safety_info
+from wrappers.qp.problem import LINEAR_TERM_RATIO_LIMIT, OPTIMAL, QPData
+
+if TYPE_CHECKING:
+    from wrappers.cbf.base import Condition
+    from wrappers.layout import QPLayout
+    from wrappers.qp.daqp_backend import DaqpSolver
+
+
+@dataclass(frozen=True)
+class RowSource:
+    """One QP row as source text: ``coefficients`` over the free controls, ``b`` and the reported value."""
+
+    coefficients: list[str]
+    b: str
+    value: str
+
+
+@dataclass(frozen=True)
+class PairSource:
+    """Source names of one pair's ξ = (x0, x1), ν = (n0, n1), α^f = (af0, af1) and the α^g columns."""
+
+    x0: str
+    x1: str
+    n0: str
+    n1: str
+    af0: str
+    af1: str
+    agx: list[str]
+    agy: list[str]
+
+
+def numpy_trig_is_libm(samples: int = 4096) -> bool:
+    """Whether numpy's float64 cos, sin, tan equal ``math``'s on a grid of angles (strided views, as
+    ``MultiBicycle.f`` reads them): the condition under which the generated f is ``MultiBicycle.f``."""
+    grid = np.linspace(-7.0, 7.0, 5 * samples)
+    view = grid[2::5]
+    for fn, ref in ((np.cos, math.cos), (np.sin, math.sin), (np.tan, math.tan)):
+        if fn(view).tolist() != [ref(v) for v in view.tolist()]:
+            return False
+    return True
+
+
+def product(a: str, b: str) -> str:
+    """a·b as source; a factor that is the literal 1.0 is dropped (exact), a literal 0.0 is kept."""
+    if b == "1.0":
+        return a
+    if a == "1.0":
+        return b
+    return f"{a} * {b}"
+
+
+class BicycleRowSource:
+    """The shared source of one fused step: state, f, the bodies' kinematics and pair differences.
+
+    ``let`` assigns an expression once (the same text gives the same variable), so identical terms —
+    the α^g columns of controls a pair does not touch — are computed once.
+    """
+
+    def __init__(self, src: SourceBuilder, layout: "QPLayout") -> None:
+        model = layout.spec.model
+        self.src = src
+        self.n_x, m_all = model.state_dim, model.control_dim
+        self.free = list(range(m_all)) if layout.free is None else layout.free.tolist()
+        self.fixed = [] if layout.fixed is None else layout.fixed.tolist()
+        self.m = len(self.free)
+        self.x = [f"x{i}" for i in range(self.n_x)]
+        self.un = [f"un{j}" for j in range(m_all)]
+        lower, upper = layout.spec.input_bounds.lower.tolist(), layout.spec.input_bounds.upper.tolist()
+        self._bounds = list(zip(lower, upper))
+        self._g = model.g(np.zeros(self.n_x)).tolist()  # constant (2.8d-e)
+        self._lr = model.lr
+        self._names: dict[str, str] = {}
+        self._bodies: dict[int, tuple] = {}
+        self._trig: dict[int, tuple] = {}
+        self._fe: list[str] | None = None
+        self._tags = 0
+        self.bounded: list[str] = []
+
+    def tag(self, r: int) -> str:
+        """A name suffix unique to the calling condition's row r (conditions ask in order, once each)."""
+        if r == 0:
+            self._tags += 1
+        return f"{self._tags}_{r}"
+
+    def let(self, expr: str) -> str:
+        """A variable holding ``expr`` (literals are folded in; the same text reuses its variable)."""
+        if is_literal(expr) or expr.isidentifier():
+            return expr
+        name = self._names.get(expr)
+        if name is None:
+            name = self._names[expr] = f"v{len(self._names)}"
+            self.src.add(f"{name} = {expr}")
+        return name
+
+    def begin(self) -> None:
+        src = self.src
+        src.add(f"{', '.join(self.x)}, = x.tolist()")
+        src.add(f"{', '.join(self.un)}, = u_nominal.tolist()")
+        c = src.constant
+        # the bounded nominal min(max(u, lo), hi) of every control (float_step's u_b, StepContext's u_fixed)
+        self.bounded = [src.let(f"ub{j}", clipped(u, c(lo), c(hi))) for j, (u, (lo, hi)) in enumerate(zip(self.un, self._bounds))]
+
+    def trig(self, o: int) -> tuple[str, str, str]:
+        """(cos ψ, sin ψ, tan β) of the bicycle block at offset o."""
+        if o not in self._trig:
+            x = self.x
+            self._trig[o] = (self.let(f"math.cos({x[o + 2]})"), self.let(f"math.sin({x[o + 2]})"), self.let(f"math.tan({x[o + 3]})"))
+        return self._trig[o]
+
+    def heading(self, o: int) -> tuple[str, str]:
+        """e = (cos ψ − sin ψ tan β, sin ψ + cos ψ tan β) of the bicycle at offset o (ṗ = v·e, (2.8a-b))."""
+        cp, sp, tb = self.trig(o)
+        return self.let(f"{cp} - {sp} * {tb}"), self.let(f"{sp} + {cp} * {tb}")
+
+    def drift(self) -> list[str]:
+        """The effective drift f + g_fixed·u_fixed of StepContext.from_plan, entry by entry.
+
+        f: ẋ = v(cos ψ − sin ψ tan β), ẏ = v(sin ψ + cos ψ tan β), ψ̇ = v tan β / l_r (2.8a–c), zero
+        elsewhere. g_fixed·u_fixed is a BLAS product whose rows hold at most one 1.0 among zeros
+        (g_ij ∈ {0, 1}): it is the one fixed control (or +0.0), so each entry is f_i + u_j or f_i + 0.0.
+        """
+        if self._fe is not None:
+            return self._fe
+        x = self.x
+        f = ["0.0"] * self.n_x
+        for o in range(0, self.n_x, 5):
+            _, _, tb = self.trig(o)
+            ex, ey = self.heading(o)
+            v = x[o + 4]
+            f[o] = self.let(f"{v} * {ex}")  # numpy's v * (c − s·tb): the same two roundings
+            f[o + 1] = self.let(f"{v} * {ey}")
+            f[o + 2] = self.let(f"{v} * {tb} / {self.src.constant(self._lr)}")
+        if not self.fixed:
+            self._fe = f
+            return f
+        fe = []
+        for i in range(self.n_x):
+            ones = [j for j in self.fixed if self._g[i][j] != 0.0]
+            term = self.bounded[ones[0]] if ones else "0.0"
+            fe.append(self.let(f"{f[i]} + {term}") if not (is_literal(f[i]) and is_literal(term)) else repr(float(f[i]) + float(term)))
+        self._fe = fe
+        return fe
+
+    def g_free(self, i: int) -> list[str]:
+        """Row i of g over the free controls, as literals."""
+        return [repr(float(self._g[i][j])) for j in self.free]
+
+    def body(self, o: int) -> tuple:
+        """(p_x, p_y, ṗ_x, ṗ_y, p̈^f_x, p̈^f_y, p̈^g_x columns, p̈^g_y columns) of the bicycle at offset o,
+        the operations of ``wrappers.cbf.pairs._bicycle_floats``."""
+        if o in self._bodies:
+            return self._bodies[o]
+        x, fe, let = self.x, self.drift(), self.let
+        cp, sp, _ = self.trig(o)
+        v = x[o + 4]
+        ex, ey = self.heading(o)
+        vx, vy = let(f"{v} * {ex}"), let(f"{v} * {ey}")
+        cb = let(f"math.cos({x[o + 3]})")
+        vsec2 = let(f"{v} / ({cb} * {cb})")
+        m00, m01, m02 = let(f"-{vy}"), let(f"-{vsec2} * {sp}"), ex
+        m10, m11, m12 = vx, let(f"{vsec2} * {cp}"), ey
+        fp, fb, fv = fe[o + 2], fe[o + 3], fe[o + 4]
+        gp, gb, gv = self.g_free(o + 2), self.g_free(o + 3), self.g_free(o + 4)
+        agx = [let(f"{product(m00, a)} + {product(m01, b)} + {product(m02, c)}") for a, b, c in zip(gp, gb, gv)]
+        agy = [let(f"{product(m10, a)} + {product(m11, b)} + {product(m12, c)}") for a, b, c in zip(gp, gb, gv)]
+        afx = let(f"{product(m00, fp)} + {product(m01, fb)} + {product(m02, fv)}")
+        afy = let(f"{product(m10, fp)} + {product(m11, fb)} + {product(m12, fv)}")
+        self._bodies[o] = out = (x[o], x[o + 1], vx, vy, afx, afy, agx, agy)
+        return out
+
+    def pair(self, pair) -> PairSource:
+        """ξ, ν, α^f, α^g of a PairDistance constraint (``PairGeometry.evaluate_floats``)."""
+        bi, bj = self.body(pair.body_i.offset), self.body(pair.body_j.offset)
+        d = [self.let(f"{a} - {b}") for a, b in zip(bi[:6], bj[:6])]
+        agx = [self.let(f"{a} - {b}") for a, b in zip(bi[6], bj[6])]
+        agy = [self.let(f"{a} - {b}") for a, b in zip(bi[7], bj[7])]
+        return PairSource(*d, agx, agy)
+
+    def speed_rows(self, cond) -> list[RowSource] | None:
+        """The rows of a ZeroingCBF / SlackedCBF on constraints with one non-zero ∂h/∂x entry
+        (``single_entry_lie_terms``): L_f h = d·f_i, L_g h = d·g_i, b = −(L_f h + gain·h)."""
+        fe, let = self.drift(), self.let
+        gain = self.src.constant(cond.alpha.gain)
+        rows = []
+        for c in cond._constraints:
+            if getattr(c, "time_varying", False) or not publishes(c, "expression", "value", "grad"):
+                return None
+            value, grad, _ = c.expression(self.x, self.src)
+            nonzero = [i for i, e in enumerate(grad) if e != "0.0"]
+            if nonzero != [c.index]:
+                return None
+            i = c.index
+            h, d = let(value), let(grad[i])
+            lf = let(f"{d} * {fe[i]}")
+            coefficients = [let(f"{d} * {gij}") if gij != "1.0" else d for gij in self.g_free(i)]
+            rows.append(RowSource(coefficients, let(f"-({lf} + {gain} * {h})"), h))
+        return rows
+
+
+def _rows_of(gen: BicycleRowSource, cond) -> list[RowSource] | None:
+    from wrappers.cbf.exponential import ExponentialCBF
+    from wrappers.cbf.future_focused import CollisionCBF
+    from wrappers.cbf.slacked import SlackedCBF
+    from wrappers.cbf.zeroing import ZeroingCBF
+
+    kind = type(cond)
+    if kind in (CollisionCBF, ExponentialCBF):
+        return cond.pair_rows_source(gen)
+    if kind is SlackedCBF or (kind is ZeroingCBF and cond.parameters is None):
+        from wrappers.cbf.class_k import Linear
+
+        return gen.speed_rows(cond) if type(cond.alpha) is Linear else None
+    return None
+
+
+class FusedFloatStep:
+    """``step(t, x, u_nominal) -> (u, info["safety"]) | QPSolution | None``: :class:`wrappers.float_step.FloatFilterStep`'s
+    contract, generated for one layout (module docstring). ``source`` holds the generated code."""
+
+    def __init__(self, source: str, step) -> None:
+        self.source = source
+        self.step = step
+
+    @classmethod
+    def build(
+        cls, layout: "QPLayout", conditions: "tuple[Condition, ...]", solver: "DaqpSolver", auto: bool, record_timing: bool
+    ) -> "FusedFloatStep | None":
+        """The fused step, or None where the model is not a MultiBicycle, a condition has no source
+        form, ``"auto"`` would take its closed form (≤ 1 row) or numpy's trigonometry is not libm's."""
+        from safe_envs.dynamics.multi_bicycle import MultiBicycle
+
+        if type(layout.spec.model) is not MultiBicycle or not numpy_trig_is_libm():
+            return None
+        src = SourceBuilder()
+        gen = BicycleRowSource(src, layout)
+        gen.begin()
+        parts = []
+        for cond in conditions:
+            rows = _rows_of(gen, cond)
+            if rows is None:
+                return None
+            parts.append(rows)
+        k = sum(len(p) for p in parts)
+        if auto and k <= 1:
+            return None
+        source = cls._generate(src, gen, layout, conditions, parts, solver, record_timing)
+        return cls(source, src.compile(source, "step", "<fused float filter step>"))
+
+    @staticmethod
+    def _generate(src, gen, layout, conditions, parts, solver, record_timing) -> str:
+        n, m = layout.n, layout.m
+        c = src.constant
+        entries, b_terms, values = [], [], []
+        for cond, rows, off in zip(conditions, parts, layout.offsets):
+            extras = len(cond.extra_variables())
+            for r, row in enumerate(rows):
+                coefficients = list(row.coefficients) + ["0.0"] * (n - m)
+                if extras:  # SlackedCBF: its own slack s_r (A_z = I)
+                    coefficients[off + r] = "1.0"
+                entries.append(coefficients)
+                b_terms.append(row.b)
+                values.append(row.value)
+        # q exactly as build_qp: −w_j·u_j (numpy's (−w)·u), then the extras' constants
+        w_u = layout.w_u.tolist()
+        q_free = [src.let(f"q{i}", f"{-w!r} * {gen.un[j]}") for i, (w, j) in enumerate(zip(w_u, gen.free))]
+        q_all = q_free + [c(v) for v in layout.q_extra.tolist()]
+        checked = [e for e in q_free + b_terms + [a for row in entries for a in row] if not is_literal(e)]
+        src.add(f"if not isfinite({' + '.join(dict.fromkeys(checked))}):")
+        src.add("    return None")
+        q_limit = LINEAR_TERM_RATIO_LIMIT * max(max(abs(float(v)) for v in layout.P.diagonal().tolist()), 1e-300)
+        src.add(f"if max({', '.join(f'abs({q})' for q in q_all)}, 0.0) > {q_limit!r}:")
+        src.add("    return None")
+        k = len(b_terms)
+        flat = ", ".join(a for row in entries for a in row)
+        src.add(f"A = array(({flat},)).reshape({k}, {n})")
+        src.add(f"b = array(({', '.join(b_terms)},))")
+        src.add(f"q = array(({', '.join(q_all)},))")
+        P, lb, ub = src.bind("P", layout.P), src.bind("LB", layout.lb), src.bind("UB", layout.ub)
+        solve = src.bind("solve_trusted", solver.solve_trusted)
+        src.add(f"sol = {solve}({src.bind('QPData', QPData)}({P}, q, A, b, {lb}, {ub}))")
+        src.add(f"if sol.status != {OPTIMAL!r}:")
+        src.add("    return sol")
+        zs = [f"z{i}" for i in range(n)]
+        src.add("z = sol.x")
+        src.add(f"{', '.join(zs)}, = z.tolist()")
+        src.add("residual = (A @ z - b).tolist()")
+        u_safe = list(gen.bounded)
+        for i, j in enumerate(gen.free):
+            u_safe[j] = zs[i]
+        src.add(f"scale = {INTERVENTION_TOLERANCE!r} * (1.0 + max({', '.join(f'abs({u})' for u in gen.bounded)}))")
+        changed = " or ".join(f"abs({zs[i]} - {gen.bounded[j]}) > scale" for i, j in enumerate(gen.free))
+        labels = diagnostic_labels([label for cond in conditions for label in cond._labels])
+        rows = ", ".join(f"{label!r}: {{'value': {v}, 'residual': residual[{r}], 'slack': None}}" for r, (label, v) in enumerate(zip(labels, values)))
+        src.add(f"u = array(({', '.join(u_safe)},))")
+        info = src.bind("safety_info", safety_info)
+        timing = "sol.solve_time_s" if record_timing else "None"
+        src.add(f"return u, {info}(u_nominal.copy(), u.copy(), {changed}, {OPTIMAL!r}, None, {timing}, {{{rows}}})")
+        return src.function("step(t, x, u_nominal)")
+
+
+__all__ = ["BicycleRowSource", "FusedFloatStep", "PairSource", "RowSource", "numpy_trig_is_libm"]
