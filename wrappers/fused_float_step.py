@@ -37,7 +37,7 @@ import numpy as np
 from safe_envs.expressions import SourceBuilder, clipped, is_literal, publishes
 from wrappers.cbf.base import diagnostic_labels
 from wrappers.diagnostics import INTERVENTION_TOLERANCE, safety_info
-from wrappers.qp.problem import LINEAR_TERM_RATIO_LIMIT, OPTIMAL, QPData
+from wrappers.qp.problem import LINEAR_TERM_RATIO_LIMIT, OPTIMAL, QPData, QPSolution
 
 if TYPE_CHECKING:
     from wrappers.cbf.base import Condition
@@ -98,6 +98,8 @@ class BicycleRowSource:
     def __init__(self, src: SourceBuilder, layout: "QPLayout") -> None:
         model = layout.spec.model
         self.src = src
+        # math's functions as globals of the generated code (one lookup instead of two per call)
+        src.namespace.update(cos=math.cos, sin=math.sin, tan=math.tan, tanh=math.tanh)
         self.n_x, m_all = model.state_dim, model.control_dim
         self.free = list(range(m_all)) if layout.free is None else layout.free.tolist()
         self.fixed = [] if layout.fixed is None else layout.fixed.tolist()
@@ -143,7 +145,7 @@ class BicycleRowSource:
         """(cos ψ, sin ψ, tan β) of the bicycle block at offset o."""
         if o not in self._trig:
             x = self.x
-            self._trig[o] = (self.let(f"math.cos({x[o + 2]})"), self.let(f"math.sin({x[o + 2]})"), self.let(f"math.tan({x[o + 3]})"))
+            self._trig[o] = (self.let(f"cos({x[o + 2]})"), self.let(f"sin({x[o + 2]})"), self.let(f"tan({x[o + 3]})"))
         return self._trig[o]
 
     def heading(self, o: int) -> tuple[str, str]:
@@ -194,7 +196,7 @@ class BicycleRowSource:
         v = x[o + 4]
         ex, ey = self.heading(o)
         vx, vy = let(f"{v} * {ex}"), let(f"{v} * {ey}")
-        cb = let(f"math.cos({x[o + 3]})")
+        cb = let(f"cos({x[o + 3]})")
         vsec2 = let(f"{v} / ({cb} * {cb})")
         m00, m01, m02 = let(f"-{vy}"), let(f"-{vsec2} * {sp}"), ex
         m10, m11, m12 = vx, let(f"{vsec2} * {cp}"), ey
@@ -315,12 +317,19 @@ class FusedFloatStep:
         src.add(f"b = array(({', '.join(b_terms)},))")
         src.add(f"q = array(({', '.join(q_all)},))")
         P, lb, ub = src.bind("P", layout.P), src.bind("LB", layout.lb), src.bind("UB", layout.ub)
-        solve = src.bind("solve_trusted", solver.solve_trusted)
-        src.add(f"sol = {solve}({src.bind('QPData', QPData)}({P}, q, A, b, {lb}, {ub}))")
-        src.add(f"if sol.status != {OPTIMAL!r}:")
-        src.add("    return sol")
+        data = f"{src.bind('QPData', QPData)}({P}, q, A, b, {lb}, {ub})"
+        if record_timing:
+            src.add(f"sol = {src.bind('solve_trusted', solver.solve_trusted)}({data})")
+            src.add(f"if sol.status != {OPTIMAL!r}:")
+            src.add("    return sol")
+            src.add("z = sol.x")
+        else:
+            # the backend call solve_trusted makes, without its timer; the solution object only for a
+            # failed solve, which the general path takes over (solve_time_s is None without timing)
+            src.add(f"z, status, message = {src.bind('solve_data', solver._solve_data)}({data})")
+            src.add(f"if status != {OPTIMAL!r}:")
+            src.add(f"    return {src.bind('QPSolution', QPSolution)}(None, status, {solver.name!r}, 0.0, message)")
         zs = [f"z{i}" for i in range(n)]
-        src.add("z = sol.x")
         src.add(f"{', '.join(zs)}, = z.tolist()")
         src.add("residual = (A @ z - b).tolist()")
         u_safe = list(gen.bounded)
