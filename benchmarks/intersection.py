@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -142,6 +143,115 @@ def filter_step_paths(controller: str, samples: list, rounds: int = 7) -> dict:
     return out
 
 
+#: the study profiles compared by --against: (config file, controllers of the filter-step comparison)
+PROFILES = {"thesis": "configs/intersection.yaml", "author": "configs/intersection-author.yaml"}
+COMPARED = ("cbf", "e-cbf", "ff-cbf", "rff-cbf")
+
+
+def _study_options(config: str) -> dict:
+    """The options the study's ``run`` hands ``simulate`` for the config file ``config``."""
+    from safe_envs.config import load_yaml
+
+    cfg = load_yaml(config)
+    return dict(
+        env_overrides=cfg.get("env", {}),
+        filter_options=cfg.get("filters", {}),
+        stop_on_infeasible=bool(cfg["stop_on_infeasible"]),
+        agent=cfg.get("agent"),
+        roles={"zero_target": list(cfg.get("qp_zero_target_vehicles", [])), "non_communicating": list(cfg.get("non_communicating_vehicles", []))},
+        redraw_on_first_qp_failure=bool(cfg.get("redraw_on_first_qp_failure", False)),
+    )
+
+
+def recorded_filter_calls(config: str, controller: str, trials: int) -> list:
+    """Every (t, x, target) the study's ``simulate`` hands ``SafetyFilter.filter`` in ``trials`` left-turn trials
+    (the QP roles' targets and first-QP checks included)."""
+    from safe_envs.app.studies.intersection import simulate
+
+    options = _study_options(config)
+    env, _, _ = _setup("left_turn", controller, options["env_overrides"], options["filter_options"], options["agent"], options["roles"])
+    filt = find_filter(env)
+    calls, original = [], filt.filter
+
+    def recording(t, x, u):
+        calls.append((t, np.array(x, dtype=float), np.array(u, dtype=float)))
+        return original(t, x, u)
+
+    filt.filter = recording
+    try:
+        for k in range(trials):
+            simulate({"scenario": "left_turn", "cbf": controller, "trial": k, "seed": trial_seed(0, k)}, **options)
+    finally:
+        del filt.filter
+    return calls
+
+
+def filter_cpu_us(config: str, controller: str, calls: list) -> float:
+    """CPU µs per ``SafetyFilter.filter`` call over ``calls`` on a fresh filter of the study row (run in a
+    worker of :mod:`code_trees`, so on that checkout's code)."""
+    options = _study_options(config)
+    env = _setup("left_turn", controller, options["env_overrides"], options["filter_options"], options["agent"], {})[0]
+    filt = find_filter(env)
+    filt.reset_filter(0.0, calls[0][1])
+    t0 = time.process_time()
+    for t, x, u in calls:
+        filt.filter(t, x, u)
+    return 1e6 * (time.process_time() - t0) / len(calls)
+
+
+def trial_cpu_ms(config: str, controller: str, scenario: str, trials: int) -> float:
+    """Mean CPU ms of one study trial (``run_one``) over trials 0 … trials − 1 of a row (in a worker)."""
+    from safe_envs.app.studies.intersection import run_one
+
+    options = _study_options(config)
+    run_one({"scenario": scenario, "cbf": controller, "trial": trials, "seed": trial_seed(0, trials)}, **options)  # builds the row's env
+    t0 = time.process_time()
+    for k in range(trials):
+        run_one({"scenario": scenario, "cbf": controller, "trial": k, "seed": trial_seed(0, k)}, **options)
+    return 1e3 * (time.process_time() - t0) / trials
+
+
+def compare_trees(against: str, rounds: int, trials_per_row: int) -> None:
+    """This checkout against ``against`` (e.g. main's): the filter step on the same recorded calls and the
+    per-trial CPU of every study row, the two workers' runs alternating round by round (medians)."""
+    from code_trees import TreeWorker
+
+    root = Path(__file__).resolve().parent.parent
+    ours, theirs = TreeWorker(root), TreeWorker(against)
+    try:
+        print(f"filter step, this code vs {against} (the calls of 2 left-turn study trials; CPU µs per call, median of {rounds} interleaved rounds):")
+        for profile, config in PROFILES.items():
+            path = str(root / config)
+            for controller in COMPARED:
+                calls = recorded_filter_calls(path, controller, 2)
+                times = {"ours": [], "theirs": []}
+                for _ in range(rounds):
+                    times["theirs"].append(theirs.call("intersection:filter_cpu_us", path, controller, calls))
+                    times["ours"].append(ours.call("intersection:filter_cpu_us", path, controller, calls))
+                a, b = float(np.median(times["ours"])), float(np.median(times["theirs"]))
+                print(f"  {profile:7s} {controller:8s} {len(calls):5d} calls   this {a:7.1f}   {against} {b:7.1f}   ratio {b / a:.2f}x", flush=True)
+        if trials_per_row <= 0:
+            return
+        print(f"study trials, CPU ms per trial ({trials_per_row} trials per row, the two checkouts alternating row by row):")
+        for profile, config in PROFILES.items():
+            path = str(root / config)
+            from safe_envs.config import load_yaml
+
+            totals = {"ours": 0.0, "theirs": 0.0}
+            for scenario in ("straight", "left_turn"):
+                for controller in load_yaml(path)["controllers"]:
+                    b = theirs.call("intersection:trial_cpu_ms", path, controller, scenario, trials_per_row)
+                    a = ours.call("intersection:trial_cpu_ms", path, controller, scenario, trials_per_row)
+                    totals["ours"] += a
+                    totals["theirs"] += b
+                    print(f"  {profile:7s} {scenario:10s} {controller:8s} this {a:7.1f}   {against} {b:7.1f}   ratio {b / a:.2f}x", flush=True)
+            # 1000 trials per row, 6 rows, 2 cores: Σ_rows (ms per trial) × 1000 / 2
+            print(f"  {profile:7s} 6000 trials on 2 free cores at these CPU costs: this {totals['ours'] / 2 / 60:.1f} min, {against} {totals['theirs'] / 2 / 60:.1f} min")
+    finally:
+        ours.close()
+        theirs.close()
+
+
 def study_time(trials_per_row: int, workers: int) -> tuple[float, int]:
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
@@ -154,7 +264,12 @@ def main() -> None:
     ap.add_argument("--trials-per-row", type=int, default=40)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--against", help="another checkout (e.g. /work/main): compare the filter step and the study trials with it, then stop")
+    ap.add_argument("--rounds", type=int, default=7)
     args = ap.parse_args()
+    if args.against:
+        compare_trees(args.against, args.rounds, args.trials_per_row)
+        return
     print(f"per study step (left_turn, {args.episodes} trials each), µs:")
     print("  controller  total   nominal  filter  base env  rest | collision rows: scalar  vectorized  generic (ratio) | QP daqp  clarabel")
     for controller in CONTROLLERS:

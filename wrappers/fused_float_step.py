@@ -127,6 +127,8 @@ class BicycleRowSource:
         """A variable holding ``expr`` (literals are folded in; the same text reuses its variable)."""
         if is_literal(expr) or expr.isidentifier():
             return expr
+        if not compile(expr, "<fold>", "eval").co_names:  # literals only: the same float operations, now
+            return repr(float(eval(expr, {"__builtins__": {}})))
         name = self._names.get(expr)
         if name is None:
             name = self._names[expr] = f"v{len(self._names)}"
@@ -311,13 +313,28 @@ class FusedFloatStep:
         q_limit = LINEAR_TERM_RATIO_LIMIT * max(max(abs(float(v)) for v in layout.P.diagonal().tolist()), 1e-300)
         src.add(f"if max({', '.join(f'abs({q})' for q in q_all)}, 0.0) > {q_limit!r}:")
         src.add("    return None")
+        # The QP's arrays persist and are rewritten in place: rows whose entries are all literals once
+        # here, each run of other rows by one slice assignment (daqp re-reads every array it is handed
+        # at each update, so the model may keep pointing at them)
         k = len(b_terms)
-        flat = ", ".join(a for row in entries for a in row)
-        src.add(f"A = array(({flat},)).reshape({k}, {n})")
-        src.add(f"b = array(({', '.join(b_terms)},))")
-        src.add(f"q = array(({', '.join(q_all)},))")
-        P, lb, ub = src.bind("P", layout.P), src.bind("LB", layout.lb), src.bind("UB", layout.ub)
-        data = f"{src.bind('QPData', QPData)}({P}, q, A, b, {lb}, {ub})"
+        A_buffer, q_buffer, b_buffer = np.zeros((k, n)), np.array([float(v) if is_literal(v) else 0.0 for v in q_all]), np.zeros(k)
+        flat = src.bind("A_flat", A_buffer.reshape(-1))
+        variable = [not all(is_literal(a) for a in row) for row in entries]
+        r = 0
+        while r < k:
+            if not variable[r]:
+                A_buffer[r] = [float(a) for a in entries[r]]
+                r += 1
+                continue
+            end = r
+            while end < k and variable[end]:
+                end += 1
+            src.add(f"{flat}[{r * n}:{end * n}] = ({', '.join(a for row in entries[r:end] for a in row)},)")
+            r = end
+        A, b = src.bind("A", A_buffer), src.bind("b_buffer", b_buffer)
+        src.add(f"{b}[:] = ({', '.join(b_terms)},)")
+        src.add(f"{src.bind('q_buffer', q_buffer)}[:{len(q_free)}] = ({', '.join(q_free)},)")
+        data = src.bind("QP", QPData(layout.P, q_buffer, A_buffer, b_buffer, layout.lb, layout.ub))
         if record_timing:
             src.add(f"sol = {src.bind('solve_trusted', solver.solve_trusted)}({data})")
             src.add(f"if sol.status != {OPTIMAL!r}:")
@@ -331,7 +348,9 @@ class FusedFloatStep:
             src.add(f"    return {src.bind('QPSolution', QPSolution)}(None, status, {solver.name!r}, 0.0, message)")
         zs = [f"z{i}" for i in range(n)]
         src.add(f"{', '.join(zs)}, = z.tolist()")
-        src.add("residual = (A @ z - b).tolist()")
+        # A·z by the same BLAS dgemv call as the general path's A @ z (numpy's dot and matmul of a
+        # C-contiguous matrix and a vector both make it), with less dispatch
+        src.add(f"residual = ({A}.dot(z) - {b}).tolist()")
         u_safe = list(gen.bounded)
         for i, j in enumerate(gen.free):
             u_safe[j] = zs[i]
