@@ -29,6 +29,7 @@ fused step is used (tests/test_intersection_speed.py checks the closed loop agai
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -43,6 +44,9 @@ if TYPE_CHECKING:
     from wrappers.cbf.base import Condition
     from wrappers.layout import QPLayout
     from wrappers.qp.daqp_backend import DaqpSolver
+
+
+_UNIT_FACTOR = re.compile(r"^1\.0 \* ([A-Za-z_]\w*)$")
 
 
 @dataclass(frozen=True)
@@ -129,6 +133,9 @@ class BicycleRowSource:
             return expr
         if not compile(expr, "<fold>", "eval").co_names:  # literals only: the same float operations, now
             return repr(float(eval(expr, {"__builtins__": {}})))
+        unit = _UNIT_FACTOR.match(expr)
+        if unit:  # 1.0·y is y, bit for bit
+            return unit.group(1)
         name = self._names.get(expr)
         if name is None:
             name = self._names[expr] = f"v{len(self._names)}"
@@ -204,12 +211,21 @@ class BicycleRowSource:
         m10, m11, m12 = vx, let(f"{vsec2} * {cp}"), ey
         fp, fb, fv = fe[o + 2], fe[o + 3], fe[o + 4]
         gp, gb, gv = self.g_free(o + 2), self.g_free(o + 3), self.g_free(o + 4)
-        agx = [let(f"{product(m00, a)} + {product(m01, b)} + {product(m02, c)}") for a, b, c in zip(gp, gb, gv)]
-        agy = [let(f"{product(m10, a)} + {product(m11, b)} + {product(m12, c)}") for a, b, c in zip(gp, gb, gv)]
-        afx = let(f"{product(m00, fp)} + {product(m01, fb)} + {product(m02, fv)}")
-        afy = let(f"{product(m10, fp)} + {product(m11, fb)} + {product(m12, fv)}")
+        agx = [self.row_product((m00, m01, m02), column) for column in zip(gp, gb, gv)]
+        agy = [self.row_product((m10, m11, m12), column) for column in zip(gp, gb, gv)]
+        afx = self.row_product((m00, m01, m02), (fp, fb, fv))
+        afy = self.row_product((m10, m11, m12), (fp, fb, fv))
         self._bodies[o] = out = (x[o], x[o + 1], vx, vy, afx, afy, agx, agy)
         return out
+
+    def row_product(self, row: tuple[str, ...], column: tuple[str, ...]) -> str:
+        """Σ row_i·column_i summed left to right, as ``_bicycle_floats`` does, one operation per
+        variable: the columns of g share their partial sums (products by the literal zeros of g
+        are kept, so the signs of zeros stay those of the original)."""
+        acc = self.let(product(row[0], column[0]))
+        for a, b in zip(row[1:], column[1:]):
+            acc = self.let(f"{acc} + {self.let(product(a, b))}")
+        return acc
 
     def pair(self, pair) -> PairSource:
         """ξ, ν, α^f, α^g of a PairDistance constraint (``PairGeometry.evaluate_floats``)."""
