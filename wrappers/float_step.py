@@ -24,6 +24,11 @@ step instead when every condition does; None means that its configuration is not
    was not optimal — the failed :class:`~wrappers.qp.problem.QPSolution`, which the general path then
    takes (instead of solving again) to apply the configured fallback: one fallback implementation,
    and the solver's warm-start history stays the general path's.
+
+For the multi-bicycle collision filters of Chapter 2 (pair rows of :class:`~wrappers.cbf.future_focused.CollisionCBF`
+or :class:`~wrappers.cbf.exponential.ExponentialCBF`, speed rows of ``ZeroingCBF`` / ``SlackedCBF``)
+the same step is generated as one function (:mod:`wrappers.fused_float_step`, :attr:`FloatFilterStep.fused`):
+the same float operations in the same order, without the per-step context, lists and calls.
 """
 
 from __future__ import annotations

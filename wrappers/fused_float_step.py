@@ -16,18 +16,30 @@ exact vehicle count, pair list and options, in the same float operations in the 
   :mod:`wrappers.cbf.future_focused`, the exponential 0-CBF of :mod:`wrappers.cbf.exponential`);
 * the speed rows (2.28c) of :class:`~wrappers.cbf.zeroing.ZeroingCBF` / :class:`~wrappers.cbf.slacked.SlackedCBF`
   from the constraints' own ``expression`` (one non-zero ∂h/∂v, as ``single_entry_lie_terms``);
-* the checks of the float step, the same ``solve_trusted`` call of the filter's daqp backend (so
-  the warm-start history is the general path's), and the same ``info["safety"]``.
+* the checks of the float step (finite data, the scale of q, what ``check_values`` / ``check_scale``
+  would reject goes to the general path untouched), then the filter's own daqp backend on the QP
+  arrays, which persist and are rewritten in place (rows of literals once; daqp re-reads every
+  array at each update): the same backend call as ``solve_trusted`` (:meth:`DaqpSolver._solve_data`,
+  without its timer unless timing is recorded), so the warm-start history is the general path's and
+  a failed solve is handed to the general path's fallback as before;
+* the same ``info["safety"]``, the residuals A z − b by the same BLAS dgemv as the general path's
+  ``A @ z`` (``ndarray.dot`` makes the identical call with less dispatch).
 
-Three numbers stay numpy's: the residuals A z − b (a BLAS product whose summation order Python
-cannot promise to reproduce), and the arrays handed to daqp. The trigonometric functions are
-``math``'s; the generated f equals ``MultiBicycle.f`` (numpy) only where numpy's float64 cos, sin and
-tan are the C library's, which :func:`numpy_trig_is_libm` checks on a grid of values before the
-fused step is used (tests/test_intersection_speed.py checks the closed loop against the general path).
+Constant subexpressions are folded at generation only where the original evaluates them first
+(e.g. ½k of ½k(1 − tanh²)), by the same float operations. Where f and g_fixed·u_fixed meet: the
+BLAS product g_fixed·u_fixed has at most one 1.0 per row among zeros and every row also sums +0.0
+products of the free controls' zero entries, so it is exactly u_j or +0.0, and f_i + u_j, f_i + 0.0
+reproduce it, signed zeros included (tests/test_intersection_speed.py checks it on −0.0 inputs).
+
+The trigonometric functions are ``math``'s; the generated f equals ``MultiBicycle.f`` (numpy) only
+where numpy's float64 cos, sin and tan are the C library's, which :func:`numpy_trig_is_libm` checks
+on a grid of values before the fused step is used (numpy 2.4 on x86-64 without AVX-512: equal; its
+float64 tanh is not, which is why the pair rows use ``math.tanh`` there too, as the float rows do).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from dataclasses import dataclass
@@ -72,6 +84,7 @@ class PairSource:
     agy: list[str]
 
 
+@functools.cache
 def numpy_trig_is_libm(samples: int = 4096) -> bool:
     """Whether numpy's float64 cos, sin, tan equal ``math``'s on a grid of angles (strided views, as
     ``MultiBicycle.f`` reads them): the condition under which the generated f is ``MultiBicycle.f``."""
