@@ -1,6 +1,7 @@
 """Intersection study performance: per-step costs and the 6000-trial wall time (thesis §2.3.1).
 
     python benchmarks/intersection.py [--trials-per-row 40] [--workers 2] [--episodes 5]   (--trials-per-row 0: no study run)
+    python benchmarks/intersection.py --against /work/main [--rounds 7] [--trials-per-row 4]   (this checkout vs another)
 
 Everything is measured in this one run (absolute numbers move with the machine's load; the ratios
 are what to compare):
@@ -15,6 +16,12 @@ are what to compare):
 * the QP alone: daqp (the filter's backend) and qpsolvers→clarabel on the same problems;
 * the filter step on the same states through the path each controller takes by default (the float
   step of :mod:`wrappers.float_step` for FF/RFF) and through the general path, interleaved (CPU time);
+* with ``--against CHECKOUT`` instead (:mod:`code_trees`: one worker process per checkout, called in
+  turn): the filter step of every profile (thesis text, author code) × controller (cbf, e-cbf,
+  ff-cbf, rff-cbf) on the same recorded calls (every ``SafetyFilter.filter`` call of two left-turn
+  study trials, QP roles included), CPU µs per call, the two checkouts' rounds interleaved; then the
+  CPU ms per study trial of every row (``--trials-per-row`` trials each, rows alternating) and what
+  that gives for 6000 trials on two free cores;
 * the study: ``reproduce("intersection")`` with ``--trials-per-row`` trials on every row, first in
   one process, then with ``--workers`` processes; ms/trial, the parallel speed-up (which shows
   whether the cores were free), and the extrapolation to 1000 trials per row (6000 trials).
