@@ -77,7 +77,7 @@ def main() -> int:
     ap.add_argument("--controllers", default=",".join(CONTROLLERS))
     args = ap.parse_args()
     ours, theirs = TreeWorker(ROOT), TreeWorker(args.against)
-    start, cpu = time.perf_counter(), time.process_time()
+    start = time.perf_counter()
     differing = 0
     for worker in (ours, theirs):
         print("code:", *worker.call("intersection_identity:package_paths"))
