@@ -24,6 +24,11 @@ step instead when every condition does; None means that its configuration is not
    was not optimal — the failed :class:`~wrappers.qp.problem.QPSolution`, which the general path then
    takes (instead of solving again) to apply the configured fallback: one fallback implementation,
    and the solver's warm-start history stays the general path's.
+
+For the multi-bicycle collision filters of Chapter 2 (pair rows of :class:`~wrappers.cbf.future_focused.CollisionCBF`
+or :class:`~wrappers.cbf.exponential.ExponentialCBF`, speed rows of ``ZeroingCBF`` / ``SlackedCBF``)
+the same step is generated as one function (:mod:`wrappers.fused_float_step`, :attr:`FloatFilterStep.fused`):
+the same float operations in the same order, without the per-step context, lists and calls.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ import numpy as np
 from safe_envs.expressions import publishes
 from wrappers.cbf.base import StepContext, diagnostic_labels
 from wrappers.diagnostics import INTERVENTION_TOLERANCE, safety_info
+from wrappers.fused_float_step import FusedFloatStep
 from wrappers.qp.daqp_backend import DaqpSolver
 from wrappers.qp.factory import AutoSolver
 from wrappers.qp.problem import LINEAR_TERM_RATIO_LIMIT, OPTIMAL, QPData, QPSolution, box_is_valid
@@ -142,6 +148,11 @@ class FloatFilterStep:
         self._diag_labels: list[str] | None = None
         #: set when a condition's float_rows returned None; from then on every step is the general path's
         self._declined = False
+        #: the same step generated as one function where the model and every condition have a source
+        #: form (:mod:`wrappers.fused_float_step`); it then replaces :meth:`step` on this instance
+        self.fused = FusedFloatStep.build(layout, conditions, daqp_solver, auto, record_timing)
+        if self.fused is not None:
+            self.step = self.fused.step
 
     @classmethod
     def build(
@@ -163,6 +174,7 @@ class FloatFilterStep:
         return cls(layout, conditions, daqp_solver, solver if isinstance(solver, AutoSolver) else None, dt, record_timing)
 
     def step(self, t: float, x: np.ndarray, u_nominal: np.ndarray):
+        """The float step on :meth:`Condition.float_rows` (where :attr:`fused` is None)."""
         if self._declined:
             return None
         lay = self._layout
