@@ -25,11 +25,13 @@ States: uniform in [−1, 3] × [−3, 1] outside every ellipse; nominal inputs 
 Agreement: max |u − u_batched| over the states both candidates call feasible. Timing: :class:`Timer`
 (candidates interleaved round-robin; per candidate the best wall time and the best process CPU time;
 columns ``name`` and ``name_cpu``, µs per state).
-Run ``python benchmarks/batched_filter.py`` (``--quick``: B ≤ 10³, one round).
+Run ``python benchmarks/batched_filter.py`` (``--quick``: B ≤ 10³, one round; ``--case NAME`` (repeatable):
+only those problems; ``--sizes 1000,10000``: only those batch sizes).
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 from pathlib import Path
@@ -197,19 +199,24 @@ def _cbfpy(config, options, z, u_nom):
     return runs, answers
 
 
-def main(quick: bool = False) -> dict:
+def main(quick: bool = False, cases: list[str] | None = None, sizes: tuple[int, ...] | None = None) -> dict:
     try:
         import cbfpy  # noqa: F401
 
         have_cbfpy = True
     except ImportError:
         have_cbfpy = False
-    sizes = (1, 1000) if quick else SIZES
+    sizes = sizes or ((1, 1000) if quick else SIZES)
+    unknown = sorted(set(cases or ()) - set(CASES))
+    if unknown:
+        raise SystemExit(f"unknown --case {', '.join(unknown)}; the cases are {', '.join(CASES)}")
     timer = Timer(1 if quick else ROUNDS)
     rng = np.random.default_rng(0)
     table = {}
     print(f"load average at start: {Path('/proc/loadavg').read_text().split()[:3] if Path('/proc/loadavg').exists() else 'n/a'}")
     for case, (config, options, comparable) in CASES.items():
+        if cases and case not in cases:
+            continue
         z_all, u_all = _states(config, max(sizes), rng)
         for batch in sizes:
             z, u_nom = z_all[:batch], u_all[:batch]
@@ -236,5 +243,20 @@ def main(quick: bool = False) -> dict:
     return table
 
 
+def _sizes(text: str) -> tuple[int, ...]:
+    try:
+        sizes = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--sizes takes comma-separated integers, got {text!r}") from None
+    if not sizes or min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"--sizes must be ≥ 1, got {text!r}")
+    return sizes
+
+
 if __name__ == "__main__":
-    main(quick="--quick" in sys.argv)
+    parser = argparse.ArgumentParser(description="µs per state-step of the batched CBF filter (module docstring)")
+    parser.add_argument("--quick", action="store_true", help="B ≤ 10³, one round")
+    parser.add_argument("--case", action="append", choices=tuple(CASES), help="only this problem (repeatable; default: all)")
+    parser.add_argument("--sizes", type=_sizes, default=None, help="comma-separated batch sizes (default: 1,1000,10000,100000)")
+    args = parser.parse_args()
+    main(quick=args.quick, cases=args.case, sizes=args.sizes)

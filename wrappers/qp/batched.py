@@ -31,7 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from wrappers.qp.batched_kkt import BatchedQPShapeError, checked_rows, solve_qp_box_batch
+from wrappers.qp.batched_dual import take_columns, take_shared
+from wrappers.qp.batched_kkt import BatchedQPShapeError, checked_rows, columns, solve_qp_box_batch
 from wrappers.qp.closed_form import solve_one_row_box_columns
 
 FEASIBILITY_RTOL = 1e-9
@@ -45,19 +46,6 @@ MAX_VARIABLES = 2
 
 BLOCK_PROBLEMS = 1 << 16
 """Problems solved per block (bounds the temporary arrays)."""
-
-
-def _columns(v, batch: int, n: int, what: str) -> np.ndarray:
-    """d, lb or ub as a coordinate-major (n, 1) array when it is the same for every problem (given as
-    (n,) or as a broadcast view), else (n, B)."""
-    v = np.asarray(v, dtype=np.float64)
-    if v.shape == (n,):
-        return v[:, None]
-    if v.shape != (batch, n):
-        raise BatchedQPShapeError(f"{what} must have shape ({n},) or ({batch}, {n}), got {v.shape}")
-    if batch == 1 or v.strides[0] == 0:
-        return np.ascontiguousarray(v[0])[:, None]
-    return np.ascontiguousarray(v.T)
 
 
 def solve_rows_box_batch(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
@@ -77,7 +65,7 @@ def solve_rows_box_batch(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray
         raise BatchedQPShapeError(f"u_nom must have shape (B, n) with n ≥ 1, got {u_nom.shape}")
     batch, n = u_nom.shape
     A, b = checked_rows(A, b, batch, n)
-    d, lb, ub = (_columns(v, batch, n, what) for v, what in ((d, "d"), (lb, "lb"), (ub, "ub")))
+    d, lb, ub = (columns(v, batch, n, what) for v, what in ((d, "d"), (lb, "lb"), (ub, "ub")))
     if np.any(~(d > 0)):
         raise BatchedQPShapeError("every weight d must be positive")
     A_c = np.ascontiguousarray(A.transpose(1, 2, 0))
@@ -87,19 +75,16 @@ def solve_rows_box_batch(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray
     feasible = np.empty(batch, dtype=bool)
     for start in range(0, batch, BLOCK_PROBLEMS):
         block = slice(start, start + BLOCK_PROBLEMS)
-        u[:, block], feasible[block] = _solve_block(*(_take(v, block) for v in (d, u_c, A_c, b_c, lb, ub)))
+        u[:, block], feasible[block] = _solve_block(*_problems(block, d, u_c, A_c, b_c, lb, ub))
     return np.ascontiguousarray(u.T), feasible
 
 
-def _take(v: np.ndarray, columns) -> np.ndarray:
-    """The problems ``columns`` (a slice or indices) of a coordinate-major array (…, B), kept C-ordered
-    (``v[:, idx]`` would return the transposed layout, and every later inner loop would stride); an
-    (…, 1) array is shared by every problem."""
-    if v.shape[-1] == 1:
-        return v
-    if isinstance(columns, slice):
-        return v[..., columns]
-    return np.take(v, columns, axis=-1)
+def _problems(columns, d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, ...]:
+    """The problems ``columns`` of coordinate-major data (d, lb, ub possibly shared (n, 1))."""
+    return (
+        take_shared(d, columns), take_columns(u_nom, columns), take_columns(A, columns), take_columns(b, columns),
+        take_shared(lb, columns), take_shared(ub, columns),
+    )
 
 
 def _row_values(A: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -139,7 +124,7 @@ def _solve_block(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
             rest = np.flatnonzero(open_ & violated[i])
             if not rest.size:
                 continue
-            dr, ur, Ar, br, lr, hr = (_take(v, rest) for v in (d, u_nom, A, b, lb, ub))
+            dr, ur, Ar, br, lr, hr = _problems(rest, d, u_nom, A, b, lb, ub)
             x, ok = solve_one_row_box_columns(dr, ur, Ar[i], br[i], lr, hr)
             good = ok & _meets_rows(Ar, br, x)
             u[:, rest[good]] = x[:, good]
@@ -147,7 +132,7 @@ def _solve_block(d, u_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
             open_[rest[~ok | good]] = False
         rest = np.flatnonzero(open_)
         if n == 2 and m >= 2 and rest.size:
-            x, found = _best_intersection(*(_take(v, rest) for v in (d, u_nom, A, b, lb, ub)))
+            x, found = _best_intersection(*_problems(rest, d, u_nom, A, b, lb, ub))
             u[:, rest[found]] = x[:, found]
             solved[rest[found]] = True
     # a candidate may sit outside the box by the feasibility tolerance: the returned point never does

@@ -1,4 +1,5 @@
-"""Exact batched solution of B small QPs with any number n of variables, by enumerating KKT active sets.
+"""Exact batched solution of B small QPs with any number n of variables: a dual active-set method, with
+an enumeration of KKT working sets as the exact arbiter of what it leaves.
 
 Every problem of the batch is
 
@@ -14,14 +15,19 @@ gradients), hence on at most n constraints. So for every working set W of k ≤ 
 
     λ_W = (C_W D⁻¹ C_Wᵀ)⁻¹ (c_W − C_W z_nom),      z_W = z_nom + D⁻¹ C_Wᵀ λ_W         (equality-constrained minimizer)
 
-and z_W is the minimizer iff λ_W ≥ 0 and z_W meets every constraint. First a few guessed working
-sets per problem (the moves of a dual active-set method, :func:`_guessed_working_sets`) are checked — in a
-filter they solve almost every problem —, then the working sets are enumerated by size (k = 0, 1, …,
-n), all sets of one size at once over the problems not yet solved; a problem with no KKT working set
-is infeasible (so the guesses change the speed, never the answer). Sets whose Gram matrix C_W D⁻¹ C_Wᵀ is singular (dependent
+and z_W is the minimizer iff λ_W ≥ 0 and z_W meets every constraint.
+
+Two stages apply this test. First the dual active-set method of :mod:`wrappers.qp.batched_dual`
+(Goldfarb–Idnani, one working set per problem, its linear algebra on the m × m Schur complement of
+the working bounds) runs on every problem; the working set it ends with is accepted only if it passes
+the test, recomputed from the working set alone (:func:`wrappers.qp.batched_dual.certify`). The
+problems it does not certify — those it calls infeasible, and any it leaves open — are settled by
+enumerating the working sets by size (k = 0, 1, …, n), all sets of one size at once over the problems
+not yet solved; a problem with no KKT working set is infeasible. So the first stage changes the
+speed, never the answer. Enumerated sets whose Gram matrix C_W D⁻¹ C_Wᵀ is singular (dependent
 gradients, e.g. a bound pair z_j ≥ lb_j, −z_j ≥ −ub_j) are skipped. The number of sets is
-Σ_{k≤n} C(p, k): cheap for the few variables of a filter QP (n = 3, m = 3: 1 + 9 + 33 + 63), the
-reason :func:`wrappers.qp.batched.solve_rows_box_batch` keeps its faster case split for n ≤ 2.
+Σ_{k≤n} C(p, k): cheap for the few variables of a filter QP (n = 3, m = 3: 1 + 9 + 33 + 63), and paid
+only by the problems the first stage leaves — in a filter, the infeasible ones.
 """
 
 from __future__ import annotations
@@ -30,23 +36,23 @@ from itertools import combinations
 
 import numpy as np
 
-FEASIBILITY_RTOL = 1e-9
-"""A candidate meets constraint i when cᵢ·z ≥ cᵢ − FEASIBILITY_RTOL·(1 + |cᵢ| + |cᵢ·z|) (as the n ≤ 2 solver)."""
-
-MULTIPLIER_RTOL = 1e-9
-"""A multiplier counts as non-negative when λᵢ ≥ −MULTIPLIER_RTOL·(1 + max|λ|)."""
-
-SINGULAR_RTOL = 1e-12
-"""A Gram matrix counts as singular when |det| ≤ SINGULAR_RTOL·Π diag (Hadamard's bound is Π diag)."""
+from wrappers.qp.batched_dual import (  # one home for the tolerances: the KKT test is the same in both stages
+    FEASIBILITY_RTOL,
+    MULTIPLIER_RTOL,
+    OPTIMAL,
+    SINGULAR_RTOL,
+    ColumnQPs,
+    certify,
+    dual_active_set,
+    take_columns,
+)
 
 MAX_VARIABLES = 6
 """Beyond this many variables the number of working sets (Σ C(p, k)) makes enumeration the wrong tool."""
 
-GUESS_ROUNDS = 3
-"""Rounds per variable of guessed working sets tried before the enumeration (:func:`_guessed_working_sets`)."""
-
-GUESS_BLOCK = 1 << 13
-"""Problems per block of the first pass (its temporaries hold p² entries per problem)."""
+DUAL_BLOCK = 1 << 15
+"""Problems per block of the dual active-set stage (larger blocks spread numpy's per-call cost; its
+temporaries hold (m + n)·n entries per problem)."""
 
 BLOCK_ENTRIES = 1 << 21
 """Floats per temporary (problems × working sets × k × n): bounds the memory of one block."""
@@ -82,6 +88,19 @@ def working_sets(m: int, n: int, k: int, never: frozenset[int] = frozenset()) ->
     return np.array(sets, dtype=np.int64).reshape(len(sets), k)
 
 
+def columns(v, batch: int, n: int, what: str) -> np.ndarray:
+    """d, lb or ub as a coordinate-major (n, 1) array when it is the same for every problem (given as
+    (n,) or as a broadcast view), else (n, B); another shape is a :class:`BatchedQPShapeError`."""
+    v = np.asarray(v, dtype=np.float64)
+    if v.shape == (n,):
+        return v[:, None]
+    if v.shape != (batch, n):
+        raise BatchedQPShapeError(f"{what} must have shape ({n},) or ({batch}, {n}), got {v.shape}")
+    if batch == 1 or v.strides[0] == 0:
+        return np.ascontiguousarray(v[0])[:, None]
+    return np.ascontiguousarray(v.T)
+
+
 def solve_qp_box_batch(d, z_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
     """The exact minimizers of B QPs ½(z−z_nom)ᵀdiag(d)(z−z_nom) s.t. A z ≥ b, lb ≤ z ≤ ub (module docstring).
 
@@ -94,23 +113,50 @@ def solve_qp_box_batch(d, z_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
         raise BatchedQPShapeError(f"z_nom must have shape (B, n) with 1 ≤ n ≤ {MAX_VARIABLES}, got {z_nom.shape}")
     batch, n = z_nom.shape
     A, b = checked_rows(A, b, batch, n)
-    d, lb, ub = (_broadcast(v, batch, n, what) for v, what in ((d, "d"), (lb, "lb"), (ub, "ub")))
-    if np.any(~(d > 0)):
+    d_c, lb_c, ub_c = (columns(v, batch, n, what) for v, what in ((d, "d"), (lb, "lb"), (ub, "ub")))
+    if np.any(~(d_c > 0)):
         raise BatchedQPShapeError("every weight d must be positive")
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(z_nom).all(axis=1) & np.isfinite(A).all(axis=(1, 2)) & np.isfinite(b).all(axis=1)
+        valid &= ((lb_c <= ub_c) & ~np.isnan(lb_c) & ~np.isnan(ub_c)).all(axis=0)
+    todo = np.flatnonzero(valid)
+    problems = ColumnQPs(d_c, np.ascontiguousarray(z_nom.T), np.ascontiguousarray(A.transpose(1, 2, 0)), np.ascontiguousarray(b.T), lb_c, ub_c)
+    if todo.size < batch:  # the dual stage needs valid data: it gets only those problems
+        problems = problems.take(todo)
+    z = np.full((n, batch), np.nan)
+    certified = np.zeros(batch, dtype=bool)
+    for start in range(0, todo.size, DUAL_BLOCK):
+        block = problems.take(slice(start, start + DUAL_BLOCK))
+        R, lo, hi, state = dual_active_set(block)
+        found = np.flatnonzero(state == OPTIMAL)
+        z_found, ok = certify(block.take(found), *(take_columns(v, found) for v in (R, lo, hi)))
+        where = todo[start + found[ok]]
+        z[:, where] = take_columns(z_found, np.flatnonzero(ok))
+        certified[where] = True
+    # a certified point may sit outside the box by the feasibility tolerance: the returned one never does
+    z = np.ascontiguousarray(np.minimum(np.maximum(z, lb_c), ub_c).T)
+    feasible = certified.copy()
+    rest = np.flatnonzero(valid & ~certified)
+    if rest.size:
+        z[rest], feasible[rest] = _enumerate_problems(d, z_nom[rest], A[rest], b[rest], lb, ub, rest, batch)
+    return z, feasible
+
+
+def _enumerate_problems(d, z_nom, A, b, lb, ub, which: np.ndarray, batch: int) -> tuple[np.ndarray, np.ndarray]:
+    """The enumeration stage on the problems ``which`` (their z_nom, A, b given; d, lb, ub as the caller got them)."""
+    count, n = z_nom.shape
     m = A.shape[1]
+    d, lb, ub = (_broadcast(v, batch, n, what)[which] for v, what in ((d, "d"), (lb, "lb"), (ub, "ub")))
     never = frozenset([m + j for j in range(n) if np.all(np.isneginf(lb[:, j]))] + [m + n + j for j in range(n) if np.all(np.isposinf(ub[:, j]))])
     sets = [working_sets(m, n, k, never) for k in range(1, n + 1)]
     widest = max((len(s) * (k * k + k * n + n + m + 2 * n) for k, s in enumerate(sets, start=1)), default=1)
     block = max(1, BLOCK_ENTRIES // max(widest, 1))
-    z = np.full((batch, n), np.nan)
-    feasible = np.zeros(batch, dtype=bool)
-    undecided = np.zeros(batch, dtype=bool)
-    for start in range(0, batch, GUESS_BLOCK):
-        part = slice(start, start + GUESS_BLOCK)
-        z[part], feasible[part], undecided[part] = _first_pass(d[part], z_nom[part], A[part], b[part], lb[part], ub[part])
-    rest = np.flatnonzero(undecided)
-    for start in range(0, rest.size, block):
-        part = rest[start : start + block]
+    C, c = _constraints(A, b, lb, ub)
+    with np.errstate(invalid="ignore"):
+        feasible = _meets(C, c, z_nom)  # k = 0: z_nom itself (the dual stage certifies it; checked here too)
+    z = np.where(feasible[:, None], z_nom, np.nan)
+    for start in range(0, count, block):
+        part = start + np.flatnonzero(~feasible[start : start + block])
         z[part], feasible[part] = _enumerate(d[part], z_nom[part], A[part], b[part], lb[part], ub[part], sets)
     return z, feasible
 
@@ -127,25 +173,6 @@ def _constraints(A, b, lb, ub) -> tuple[np.ndarray, np.ndarray]:
     batch, _, n = A.shape
     eye = np.broadcast_to(np.eye(n), (batch, n, n))
     return np.concatenate([A, eye, -eye], axis=1), np.concatenate([b, lb, -ub], axis=1)
-
-
-def _first_pass(d, z_nom, A, b, lb, ub) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The data check, the unconstrained minimizer (k = 0) and the guessed working sets of one block:
-    (z, solved, undecided — the problems the enumeration must settle)."""
-    batch, n = z_nom.shape
-    C, c = _constraints(A, b, lb, ub)
-    data_ok = np.isfinite(z_nom).all(axis=1) & np.isfinite(A).all(axis=(1, 2)) & np.isfinite(b).all(axis=1) & (lb <= ub).all(axis=1)
-    data_ok &= ~np.isnan(lb).any(axis=1) & ~np.isnan(ub).any(axis=1)
-    z = np.full((batch, n), np.nan)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        solved = data_ok & _meets(C, c, z_nom)
-        z[solved] = z_nom[solved]
-        rest = np.flatnonzero(data_ok & ~solved)
-        if rest.size:
-            hit, z_hit = _guessed_working_sets(C[rest], c[rest], z_nom[rest], 1.0 / d[rest])
-            z[rest[hit]] = z_hit
-            solved[rest[hit]] = True
-    return _into_box(z, solved, lb, ub), solved, data_ok & ~solved
 
 
 def _into_box(z, solved, lb, ub) -> np.ndarray:
@@ -187,55 +214,3 @@ def _enumerate(d, z_nom, A, b, lb, ub, sets) -> tuple[np.ndarray, np.ndarray]:
             z[hit] = cand[found, first[found]]
             solved[hit] = True
     return _into_box(z, solved, lb, ub), solved
-
-
-def _guessed_working_sets(C, c, z_nom, inv_d) -> tuple[np.ndarray, np.ndarray]:
-    """Shortcut before the enumeration: per problem a sequence of guessed working sets (a mask over its
-    p constraints), each checked against the KKT conditions exactly as an enumerated one. Round 1
-    takes the bounds z_nom violates (its point is clip(z_nom)); each later round drops the working
-    constraint of most negative multiplier if there is one, else adds the constraint most violated
-    (relative to its norm) at the last point — the moves of a dual active-set method, without its step
-    lengths and so without its convergence guarantee. A guess is accepted by the enumeration's own test
-    (a regular Gram matrix, λ ≥ 0, every constraint met), so the guesses only decide which problems the
-    enumeration still needs. Returns (mask of the
-    problems solved, their points)."""
-    count, p, n = C.shape
-    m = p - 2 * n
-    gram = np.einsum("rin,rn,rjn->rij", C, inv_d, C)
-    norms = np.sqrt(np.einsum("rii->ri", gram))
-    residual = c - np.einsum("rin,rn->ri", C, z_nom)  # > 0: violated at z_nom
-    finite = np.isfinite(c)
-    working = (residual > 0.0) & finite
-    working[:, :m] = False
-    eye = np.eye(p)
-    solved = np.zeros(count, dtype=bool)
-    z = np.full((count, n), np.nan)
-    live = np.arange(count)  # the problems still open, compressed every round
-    for _ in range(GUESS_ROUNDS * n):
-        W, G, Cl, cl = working[live], gram[live], C[live], c[live]
-        g = np.where(W[:, :, None] & W[:, None, :], G, eye)
-        diag = np.where(W, np.einsum("rii->ri", G), 1.0).prod(axis=-1)
-        regular = np.abs(np.linalg.det(g)) > SINGULAR_RTOL * diag  # the enumeration's test of a working set
-        g[~regular] = eye
-        lam = np.linalg.solve(g, np.where(W, residual[live], 0.0)[..., None])[..., 0]
-        point = z_nom[live] + inv_d[live] * np.einsum("rin,ri->rn", Cl, lam)
-        lhs = np.einsum("rin,rn->ri", Cl, point)
-        scale = 1.0 + np.abs(lam).max(axis=-1)
-        kkt = regular & (lam >= -MULTIPLIER_RTOL * scale[:, None]).all(axis=-1) & _meets(Cl, cl, point)
-        z[live[kkt]] = point[kkt]
-        solved[live[kkt]] = True
-        keep = ~kkt
-        live, W, lam, lhs, cl, scale = live[keep], W[keep], lam[keep], lhs[keep], cl[keep], scale[keep]
-        if not live.size:
-            break
-        rows = np.arange(live.size)
-        lam_w = np.where(W, lam, np.inf)
-        drop = lam_w.argmin(axis=1)
-        negative = lam_w[rows, drop] < -MULTIPLIER_RTOL * scale
-        violation = np.where(finite[live] & ~W, (cl - lhs) / norms[live], -np.inf)
-        add = violation.argmax(axis=1)
-        W[rows[negative], drop[negative]] = False
-        grow = ~negative & (violation[rows, add] > 0.0)
-        W[rows[grow], add[grow]] = True
-        working[live] = W
-    return solved, z[solved]
