@@ -108,3 +108,17 @@ def test_a_cluster_without_the_package_is_a_named_error(tmp_path, scheduler):
 
     with trial_backend("dask", scheduler), pytest.raises(ConfigError, match="cannot import 'safe_envs_missing'.*same safe-envs"):
         run_trials([{"i": 0}], _needs_a_missing_module, TrialStore(tmp_path / "t.jsonl"))
+
+
+def test_a_one_row_config_runs_only_that_row(tmp_path, scheduler):
+    """configs/stochastic-robot-racbf-row1.yaml (the 10⁶-trial row of docs/scale.md) selects Table 5.2's
+    ρ_d = 0.010 row alone, with that row's keys in the default study (cbf, row index, options)."""
+    one = reproduce("stochastic-robot", out_dir=tmp_path / "one", quick=True, config_path="configs/stochastic-robot-racbf-row1.yaml",
+                    overrides=SMALL, backend="dask", scheduler=scheduler)
+    assert [(r["cbf"], r["theoretical_rho"]) for r in one.rows] == [("ra-cbf", 0.01)]
+    records = _records(tmp_path / "one" / "trials.jsonl")
+    assert len(records) == 3 and {r["key"]["cbf"] for r in records} == {"ra-cbf"} and {r["key"]["row"] for r in records} == {0}
+    every = reproduce("stochastic-robot", out_dir=tmp_path / "all", quick=True, overrides=SMALL, workers=1)
+    same = [r for r in _records(tmp_path / "all" / "trials.jsonl") if r["key"]["cbf"] == "ra-cbf" and r["key"]["row"] == 0]
+    assert [r["max_barrier"] for r in same] == [r["max_barrier"] for r in records]  # the same trials as in the full study
+    assert every.rows[2]["measured_rho"] == one.rows[0]["measured_rho"]

@@ -32,7 +32,12 @@ from __future__ import annotations
 import numpy as np
 
 from wrappers.qp.batched_dual import take_columns, take_shared
-from wrappers.qp.batched_kkt import BatchedQPShapeError, checked_rows, columns, solve_qp_box_batch
+from wrappers.qp.batched_kkt import (
+    BatchedQPShapeError,
+    checked_rows,
+    columns,
+    solve_qp_box_batch,
+)
 from wrappers.qp.closed_form import solve_one_row_box_columns
 
 FEASIBILITY_RTOL = 1e-9
