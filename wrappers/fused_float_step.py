@@ -19,7 +19,7 @@ exact vehicle count, pair list and options, in the same float operations in the 
 * the checks of the float step (finite data, the scale of q, what ``check_values`` / ``check_scale``
   would reject goes to the general path untouched), then the filter's own daqp backend on the QP
   arrays, which persist and are rewritten in place (rows of literals once; daqp re-reads every
-  array at each update): the same backend call as ``solve_trusted`` (:meth:`DaqpSolver._solve_data`,
+  array at each update): the same backend call as ``solve_trusted`` (:meth:`ArrayQPSolver.solve_trusted_untimed`,
   without its timer unless timing is recorded), so the warm-start history is the general path's and
   a failed solve is handed to the general path's fallback as before;
 * the same ``info["safety"]``, the residuals A z − b by the same BLAS dgemv as the general path's
@@ -372,7 +372,7 @@ class FusedFloatStep:
         else:
             # the backend call solve_trusted makes, without its timer; the solution object only for a
             # failed solve, which the general path takes over (solve_time_s is None without timing)
-            src.add(f"z, status, message = {src.bind('solve_data', solver._solve_data)}({data})")
+            src.add(f"z, status, message = {src.bind('solve_data', solver.solve_trusted_untimed)}({data})")
             src.add(f"if status != {OPTIMAL!r}:")
             src.add(f"    return {src.bind('QPSolution', QPSolution)}(None, status, {solver.name!r}, 0.0, message)")
         zs = [f"z{i}" for i in range(n)]

@@ -227,6 +227,11 @@ class ArrayQPSolver(QPSolver):
         x, status, message = self._solve_data(data)
         return QPSolution(x, status, self.name, perf_counter() - start, message)
 
+    def solve_trusted_untimed(self, data: QPData) -> tuple[np.ndarray | None, str, str]:
+        """:meth:`solve_trusted` without its timer and solution object: (x or None, status, message) —
+        the same backend call, for a caller that builds its own report (the fused float step)."""
+        return self._solve_data(data)
+
     @abc.abstractmethod
     def _solve_data(self, data: QPData) -> tuple[np.ndarray | None, str, str]:
         """Solve validated data; return (x or None, status, message), x only when status is optimal."""
