@@ -417,8 +417,15 @@ def test_the_filter_path_table_names_why_a_filter_stays_general():
     assert paths[("PotentialWell-v0", "c-cbf")].path == "float"  # ConsolidatedCBF states float rows
     assert paths[("DoubleIntegratorLemniscate-v0", "e-cbf")].path == "float"  # ExponentialCBF states float rows
     assert paths[("DoubleIntegratorLemniscate-v0", "ho-cbf")].path == "float"  # BreedenHighOrderCBF states float rows
-    stacked = paths[("HighwayMerge-v0", "ra-cbf")]
-    assert stacked.path == "general" and "StackedRiskAwareCBF" in stacked.reason
+    assert paths[("HighwayMerge-v0", "ra-cbf")].path == "compiled"  # the stacked RA-CBF states its members' LieRows
+    # every filter of the default table takes a fast path; a solver the fast paths do not reproduce
+    # keeps the general path, and the table says why
+    assert not [p for p in paths.values() if p.path == "general"]
+    from safe_envs.app.filter_paths import _single
+
+    slow = make_filter(gym.make(STG, disable_env_checker=True), "cbf", solver="clarabel")
+    path, reason = _single(slow)
+    assert path == "general" and "clarabel" in reason
 
 
 def test_derived_barriers_have_exact_derivatives_and_float_forms(rng):
