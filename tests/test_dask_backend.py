@@ -116,6 +116,7 @@ def test_a_one_row_config_runs_only_that_row(tmp_path, scheduler):
     one = reproduce("stochastic-robot", out_dir=tmp_path / "one", quick=True, config_path="configs/stochastic-robot-racbf-row1.yaml",
                     overrides=SMALL, backend="dask", scheduler=scheduler)
     assert [(r["cbf"], r["theoretical_rho"]) for r in one.rows] == [("ra-cbf", 0.01)]
+    assert "Table 5.2" in one.table and "Table 5.1" not in one.table  # no empty Table 5.1
     records = _records(tmp_path / "one" / "trials.jsonl")
     assert len(records) == 3 and {r["key"]["cbf"] for r in records} == {"ra-cbf"} and {r["key"]["row"] for r in records} == {0}
     every = reproduce("stochastic-robot", out_dir=tmp_path / "all", quick=True, overrides=SMALL, workers=1)

@@ -151,7 +151,7 @@ def _tables(rows: list[dict], n: int) -> str:
          ("gamma", "γ", ".2f"), ("eta", "η", ".4f"), ("alpha", "α (α(h) = αh)", "g")],
         title=f"Table 5.2: Risk-Aware CBF Trials N = {n:,}",
     )
-    return t1 + "\n\n" + t2
+    return "\n\n".join(table for table, table_rows in ((t1, scbf), (t2, racbf)) if table_rows)  # a config may select one table's rows
 
 
 def plot_setup(path: Path, cfg: dict, env_overrides: dict, gain: float) -> Path:
