@@ -17,6 +17,7 @@ A subclass names the scene class, its agents and each agent's constraints and ex
 
 from __future__ import annotations
 
+import abc
 from typing import ClassVar
 
 import numpy as np
@@ -28,7 +29,7 @@ from safe_envs.dynamics.multi_bicycle import control_slice
 from safe_envs.errors import InvalidActionError
 
 
-class SceneParallelEnv(ParallelEnv):
+class SceneParallelEnv(ParallelEnv, abc.ABC):
     """Agents of a multi-bicycle scene; kwargs are the scene's (``config`` and overrides)."""
 
     scene_class: ClassVar[type]
@@ -45,13 +46,13 @@ class SceneParallelEnv(ParallelEnv):
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self._views: dict[str, AgentView] = {}
 
+    @abc.abstractmethod
     def agent_names(self) -> list[str]:
         """The agents, in the order of their blocks in the joint state and input."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def agent_constraint_names(self, i: int) -> list[str]:
         """The constraints agent ``i`` belongs to (its own filter's rows)."""
-        raise NotImplementedError
 
     def agent_extras(self, info: dict, i: int) -> dict:
         """Scene-specific per-agent info entries, read from the scene's ``info``."""

@@ -10,6 +10,8 @@ All are relative degree 1 in the acceleration (v̇ = a).
 
 from __future__ import annotations
 
+import abc
+
 import numpy as np
 
 from safe_envs.errors import ConfigError
@@ -38,10 +40,10 @@ class _SpeedConstraint(Constraint):
         out[..., self.index] = slope
         return out
 
+    @abc.abstractmethod
     def value_and_slope(self, t, x: list[float]) -> tuple[float, float]:
         """(h, ∂h/∂v) at one state given as floats, the same numbers as :meth:`value` and :meth:`grad`
         (whose only non-zero entry is ∂h/∂v, at ``index``)."""
-        raise NotImplementedError
 
     def evaluate(self, t, x):
         h, slope = self.value_and_slope(t, x)
