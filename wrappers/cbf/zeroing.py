@@ -110,14 +110,10 @@ class ZeroingCBF(_ConstraintRowsMixin, Condition):
         return FloatRows(A_u=lgs, A_z=None, b=b_, labels=self._labels, values=hs)
 
 
-class RelaxedCBF(_ConstraintRowsMixin, Condition):
-    """Rows L_g h·u + h·δ_i ≥ −(∂h/∂t + L_f h + φ_h) with δ_i ≥ δ_min penalized by ½p·δ_i² (3.60e).
-
-    δ_i lets ḣ be more negative far from the boundary, which eases feasibility; on the boundary
-    (h = 0) the row is the Nagumo condition (2.3) itself.
-    """
-
-    name = "rcbf"
+class RelaxedRowOptions:
+    """The options and the extra variables of the relaxed rows (3.60e), shared by the single
+    :class:`RelaxedCBF` and the batched :class:`~wrappers.cbf.zeroing_batched.BatchedRelaxedCBF`: one
+    δ_i ≥ ``delta_min`` per constraint, cost ½·``weight``·δ_i² (the host binds ``_constraints``)."""
 
     def __init__(
         self,
@@ -130,14 +126,21 @@ class RelaxedCBF(_ConstraintRowsMixin, Condition):
         self.delta_min, self.weight = relaxation_gains(delta_min, weight)
         self.parameters = parameters
 
+    def extra_variables(self) -> tuple[DecisionVariable, ...]:
+        return tuple(DecisionVariable(f"delta:{c.name}", lower=self.delta_min, upper=np.inf, weight=self.weight) for c in self._constraints)
+
+
+class RelaxedCBF(RelaxedRowOptions, _ConstraintRowsMixin, Condition):
+    """Rows L_g h·u + h·δ_i ≥ −(∂h/∂t + L_f h + φ_h) with δ_i ≥ δ_min penalized by ½p·δ_i² (3.60e).
+
+    δ_i lets ḣ be more negative far from the boundary, which eases feasibility; on the boundary
+    (h = 0) the row is the Nagumo condition (2.3) itself.
+    """
+
+    name = "rcbf"
+
     def bind(self, spec) -> None:
         self._bind_constraints(spec)
-
-    def extra_variables(self):
-        return tuple(
-            DecisionVariable(f"delta:{c.name}", lower=self.delta_min, upper=np.inf, weight=self.weight)
-            for c in self._constraints
-        )
 
     def rows(self, ctx: StepContext) -> ConditionRows:
         h, drift, lg = self._lie_terms(ctx)

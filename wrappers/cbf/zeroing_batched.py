@@ -22,9 +22,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from wrappers.cbf.base import DecisionVariable, relaxation_gains
 from wrappers.cbf.class_k import ClassK, Linear
 from wrappers.cbf.uncertainty import KnownParameters, ParameterTreatment
+from wrappers.cbf.zeroing import RelaxedRowOptions
 
 
 class _BatchedConstraintRows:
@@ -95,25 +95,11 @@ class BatchedZeroingCBF(_BatchedConstraintRows):
         return lg, -(drift + self.alpha(h)), h
 
 
-class BatchedRelaxedCBF(_BatchedConstraintRows):
+class BatchedRelaxedCBF(RelaxedRowOptions, _BatchedConstraintRows):
     """The relaxed rows (3.60e) of :class:`wrappers.cbf.zeroing.RelaxedCBF` for every sub-env: one extra
     variable δ_i ≥ ``delta_min`` per constraint, cost ½·``weight``·δ_i² (stateless)."""
 
     name = "rcbf"
-
-    def __init__(
-        self,
-        constraint_names: Sequence[str] | None = None,
-        delta_min: float = 1.0,
-        weight: float = 10.0,
-        parameters: ParameterTreatment | None = None,
-    ) -> None:
-        self.constraint_names = constraint_names
-        self.delta_min, self.weight = relaxation_gains(delta_min, weight)
-        self.parameters = parameters
-
-    def extra_variables(self) -> tuple[DecisionVariable, ...]:
-        return tuple(DecisionVariable(f"delta:{c.name}", lower=self.delta_min, upper=np.inf, weight=self.weight) for c in self._constraints)
 
     def row(self, t: np.ndarray, x: np.ndarray, f: np.ndarray, g: np.ndarray):
         """(a_u (N, k, m), a_z (N, k, k) = diag(h), b (N, k), h (N, k))."""
