@@ -40,11 +40,11 @@ VARIANTS = [
 ]
 
 
-def _pair(name: str, options: dict, **env_kwargs):
+def _pair(name: str, options: dict, record_timing: bool = False, **env_kwargs):
     """(float-step filter, general-path filter) on two identical envs."""
     envs = []
     for compiled in (True, False):
-        env = make_filter(gym.make(ENV_ID, disable_env_checker=True, **env_kwargs), name, record_timing=False, compile_step=compiled, **options)
+        env = make_filter(gym.make(ENV_ID, disable_env_checker=True, **env_kwargs), name, record_timing=record_timing, compile_step=compiled, **options)
         envs.append(env)
     return envs
 

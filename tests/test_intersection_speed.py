@@ -18,14 +18,11 @@ import safe_envs  # noqa: F401
 from safe_envs.app.studies.base import trial_seed
 from safe_envs.app.studies.intersection import simulate
 from safe_envs.expressions import SourceBuilder
+from tests.test_float_step import _SLACK, AUTHOR_ENV, ENV_ID, _pair, _random_state
 from wrappers import make_filter
 from wrappers.cbf.base import StepContext
 from wrappers.filter import find_filter
 from wrappers.fused_float_step import BicycleRowSource, numpy_trig_is_libm
-
-ENV_ID = "safe_envs/Intersection-v0"
-AUTHOR_ENV = {"omega_max": 4.0 * np.pi, "accel_max": 1000.0, "speed_constraint": "linear", "terminate_on_deadlock": False}
-_SLACK = {"speed_slack": {"max": 1.0, "weight": 96.2361}}
 
 VARIANTS = [
     ("e-cbf", {}, {}),
@@ -35,24 +32,6 @@ VARIANTS = [
     ("rff-cbf", {"free_controls": None}, {}),  # ω decided too: no fixed controls in the drift
     ("ff-cbf", {"solver": "daqp"}, {}),
 ]
-
-
-def _pair(name: str, options: dict, record_timing: bool = False, **env_kwargs):
-    envs = []
-    for compiled in (True, False):
-        env = make_filter(gym.make(ENV_ID, disable_env_checker=True, **env_kwargs), name, record_timing=record_timing, compile_step=compiled, **options)
-        envs.append(env)
-    return envs
-
-
-def _random_state(rng, n: int) -> np.ndarray:
-    z = np.empty(5 * n)
-    for i in range(n):
-        z[5 * i : 5 * i + 2] = rng.uniform(-8.0, 8.0, 2)
-        z[5 * i + 2] = rng.uniform(-np.pi, np.pi)
-        z[5 * i + 3] = rng.uniform(-0.6, 0.6)
-        z[5 * i + 4] = rng.uniform(-1.0, 11.0)
-    return z
 
 
 def test_numpy_trigonometry_is_the_c_librarys_here():
