@@ -21,6 +21,13 @@ g(χ) is constant: F enters ẇ with −1/M and the torques enter ω̇ with 1/J.
 batched over a leading axis; the single-state path runs on floats (the plant is stepped 150 000
 times per run), and f and Δ_a at one state are kept in a one-entry memo: per step the plant, the
 compiled filter step, the estimator and the tracker all evaluate them at the same state.
+
+For the compiled filter step the model publishes f, g (:meth:`QuadrotorModel.expressions`), Δ
+(:meth:`QuadrotorModel.regressor_expressions`) and rows of ∂f/∂χ
+(:meth:`QuadrotorModel.drift_jacobian_rows_expressions`) as source (:mod:`safe_envs.expressions`):
+each restates its float method's operations in their order, so the generated step computes the same
+floats as the calls it replaces; the attitude's sines, cosines, tan θ and the entries of R are
+computed once per step and shared by all of them.
 """
 
 from __future__ import annotations
@@ -30,9 +37,40 @@ import math
 import numpy as np
 
 from safe_envs.dynamics.model import ControlAffineModel
+from safe_envs.expressions import SourceContext
 
 STATE_NAMES = ("x", "y", "z", "u", "v", "w", "phi", "theta", "psi", "p", "q", "r")
 CONTROL_NAMES = ("F", "tau_phi", "tau_theta", "tau_psi")
+
+
+def attitude_source(x: list[str], code: SourceContext) -> dict[str, str]:
+    """Source names of the attitude terms of (3.61) at the state named ``x``, each computed once per
+    step (shared by f, Δ, ∂f/∂χ and the tilt barrier): ``sf cf st ct sp cp`` (sin/cos of φ, θ, ψ),
+    ``tt`` = sθ/cθ, ``sfst`` = sφsθ, ``cfst`` = cφsθ, ``sfct`` = sφcθ, ``cfct`` = cφcθ and the
+    entries ``R00`` … ``R12`` of the first two rows of R(φ, θ, ψ) (its third row is sθ, −sφcθ, −cφcθ), written as :meth:`QuadrotorModel._drift` evaluates them
+    (R01 = sφsθcψ − cφsψ is (sφsθ)cψ − cφsψ: the product sφsθ first, as Python's left-to-right
+    evaluation of ``sf * st * cp`` does)."""
+    once = code.once
+    phi, th, psi = x[6], x[7], x[8]
+    n = {}
+    for name, fn, arg in (("sf", "sin", phi), ("cf", "cos", phi), ("st", "sin", th), ("ct", "cos", th), ("sp", "sin", psi), ("cp", "cos", psi)):
+        n[name] = once(("quadrotor", fn, arg), f"math.{fn}({arg})")
+    sf, cf, st, ct, sp, cp = (n[k] for k in ("sf", "cf", "st", "ct", "sp", "cp"))
+    n["tt"] = once(("quadrotor", "tan", th), f"{st} / {ct}")
+    for name, a, b in (("sfst", sf, st), ("cfst", cf, st), ("sfct", sf, ct), ("cfct", cf, ct)):
+        n[name] = once(("quadrotor", name, phi, th), f"{a} * {b}")
+    key = ("quadrotor", "R", phi, th, psi)
+    entries = {
+        "R00": f"{ct} * {cp}",
+        "R01": f"{n['sfst']} * {cp} - {cf} * {sp}",
+        "R02": f"{n['cfst']} * {cp} + {sf} * {sp}",
+        "R10": f"{ct} * {sp}",
+        "R11": f"{n['sfst']} * {sp} + {cf} * {cp}",
+        "R12": f"{n['cfst']} * {sp} - {sf} * {cp}",
+    }
+    for name, expr in entries.items():
+        n[name] = once(key + (name,), expr)
+    return n
 
 
 def rotation_matrix(phi, theta, psi) -> np.ndarray:
@@ -321,11 +359,122 @@ class QuadrotorModel(ControlAffineModel):
         return self.drag_regressor(x)
 
     def evaluate(self, x):
-        """(f, g) at one state as lists of floats: the compiled filter step and the estimators call
-        this (one call on floats; the model publishes no source expressions)."""
+        """(f, g) at one state as lists of floats (the estimators call this; the compiled filter step
+        inlines :meth:`expressions` instead)."""
         return self.drift_floats(x), self._g_rows
 
     def evaluate_regressor(self, x):
         out = [[0.0, 0.0, 0.0] for _ in range(12)]
         out[3][0], out[4][1], out[5][2] = self.drag_floats(x, self.wind_floats)
         return out
+
+    # ----------------------------------------------------------------------------- source
+    def expressions(self, x: list[str], code: SourceContext) -> tuple[list[str], list[list[str]]]:
+        """f(χ) and g of (3.61) as source for the compiled filter step: the float operations of
+        :meth:`_drift` in their order (so the same floats), on the attitude terms computed once
+        (:func:`attitude_source`); each f_i is itself a once-per-step variable, so the Remark 3.7
+        function φ = L_f h + λh (:class:`wrappers.cbf.second_order.DriftDerivative`) reads the same
+        variables. g is constant: −1/M in ẇ for F, 1/J_x, 1/J_y, 1/J_z in ω̇ for the torques."""
+        a = attitude_source(x, code)
+        u, v, w, p, q, r = x[3], x[4], x[5], x[9], x[10], x[11]
+        c = code.constant
+        grav = c(self.gravity)
+        sf, cf, st, ct, tt = a["sf"], a["cf"], a["st"], a["ct"], a["tt"]
+        f = [
+            f"{a['R00']} * {u} + {a['R01']} * {v} + {a['R02']} * {w}",
+            f"{a['R10']} * {u} + {a['R11']} * {v} + {a['R12']} * {w}",
+            f"{st} * {u} - {a['sfct']} * {v} - {a['cfct']} * {w}",
+            f"{r} * {v} - {q} * {w} - {grav} * {st}",
+            f"{p} * {w} - {r} * {u} + {grav} * {ct} * {sf}",
+            f"{q} * {u} - {p} * {v} + {grav} * {ct} * {cf}",
+            f"{p} + {sf} * {tt} * {q} + {cf} * {tt} * {r}",
+            f"{cf} * {q} - {sf} * {r}",
+            f"({sf} * {q} + {cf} * {r}) / {ct}",
+            f"{c((self.jy - self.jz) / self.jx)} * {q} * {r}",
+            f"{c((self.jz - self.jx) / self.jy)} * {p} * {r}",
+            f"{c((self.jx - self.jy) / self.jz)} * {p} * {q}",
+        ]
+        key = ("quadrotor", "f", id(self), tuple(x))
+        f = [code.once(key + (i,), e) for i, e in enumerate(f)]
+        return f, [[c(gij) for gij in row] for row in self._g_rows]
+
+    def regressor_expressions(self, x: list[str], code: SourceContext) -> list[list[str]]:
+        """Δ(χ) of (3.61) for the constant wind v_w as source: v_r = Rᵀv_w − v_q and
+        K_Δ‖v_r‖/M·v_r in the operations of :meth:`relative_wind_floats` and :meth:`drag_floats`."""
+        a = attitude_source(x, code)
+        c = code.constant
+        wa, wb, wc = (c(s) for s in self.wind_floats)
+        key = ("quadrotor", "drag", id(self), tuple(x))
+        vr = [
+            code.once(key + ("vr0",), f"{a['R00']} * {wa} + {a['R10']} * {wb} + {a['st']} * {wc} - {x[3]}"),
+            code.once(key + ("vr1",), f"{a['R01']} * {wa} + {a['R11']} * {wb} - {a['sfct']} * {wc} - {x[4]}"),
+            code.once(key + ("vr2",), f"{a['R02']} * {wa} + {a['R12']} * {wb} - {a['cfct']} * {wc} - {x[5]}"),
+        ]
+        norm = f"math.sqrt({vr[0]} * {vr[0]} + {vr[1]} * {vr[1]} + {vr[2]} * {vr[2]})"
+        k = code.once(key + ("k",), f"{c(self.k_delta)} * {norm} / {c(self.mass)}")
+        out = [["0.0", "0.0", "0.0"] for _ in range(12)]
+        for i in range(3):
+            out[3 + i][i] = f"{k} * {vr[i]}"
+        return out
+
+    def drift_jacobian_rows_expressions(self, x: list[str], rows, code: SourceContext) -> list[list[str]]:
+        """The rows ``rows`` of ∂f/∂χ (3.61) as source, each a list of 12 (``"0.0"`` for structural
+        zeros): the operations of :meth:`_jacobian_group` in their order, with its literal-zero
+        products (0·u in ∂R/∂φ·v_q) left out — they change at most the sign of a zero entry."""
+        a = attitude_source(x, code)
+        groups: dict[int, list[list[str]]] = {}
+        out = []
+        for i in rows:
+            k = i // 3
+            if k not in groups:
+                groups[k] = self._jacobian_group_source(k, x, a, code)
+            out.append(groups[k][i % 3])
+        return out
+
+    def _jacobian_group_source(self, k: int, x: list[str], a: dict[str, str], code: SourceContext) -> list[list[str]]:
+        """Rows 3k … 3k + 2 of ∂f/∂χ as source (:meth:`_jacobian_group` term by term)."""
+        u, v, w, p, q, r = x[3], x[4], x[5], x[9], x[10], x[11]
+        sf, cf, st, ct, sp, cp = (a[n] for n in ("sf", "cf", "st", "ct", "sp", "cp"))
+        c = code.constant
+        J = [["0.0"] * 12 for _ in range(3)]
+        if k == 0:  # ṗ = R v_q: ∂/∂v_q = R, ∂/∂(φ, θ, ψ) = (∂R/∂·) v_q
+            R = ((a["R00"], a["R01"], a["R02"]), (a["R10"], a["R11"], a["R12"]), (st, f"-{a['sfct']}", f"-{a['cfct']}"))
+            d_phi = (
+                ("0.0", f"{a['cfst']} * {cp} + {sf} * {sp}", f"-{sf} * {st} * {cp} + {cf} * {sp}"),
+                ("0.0", f"{a['cfst']} * {sp} - {sf} * {cp}", f"-{sf} * {st} * {sp} - {cf} * {cp}"),
+                ("0.0", f"-{a['cfct']}", a["sfct"]),
+            )
+            d_th = (
+                (f"-{st} * {cp}", f"{a['sfct']} * {cp}", f"{a['cfct']} * {cp}"),
+                (f"-{st} * {sp}", f"{a['sfct']} * {sp}", f"{a['cfct']} * {sp}"),
+                (ct, a["sfst"], a["cfst"]),
+            )
+            d_psi = (
+                (f"-{ct} * {sp}", f"-{sf} * {st} * {sp} - {cf} * {cp}", f"-{cf} * {st} * {sp} + {sf} * {cp}"),
+                (f"{ct} * {cp}", f"{a['sfst']} * {cp} - {cf} * {sp}", f"{a['cfst']} * {cp} + {sf} * {sp}"),
+                ("0.0", "0.0", "0.0"),
+            )
+            for i in range(3):
+                J[i][3], J[i][4], J[i][5] = R[i]
+                for m, dR in enumerate((d_phi, d_th, d_psi)):
+                    J[i][6 + m] = " + ".join(f"({e}) * {s}" for e, s in zip(dR[i], (u, v, w)) if e != "0.0") or "0.0"
+        elif k == 1:  # v̇_q = v_q × ω + gravity: ∂/∂v_q = −[ω]×, ∂/∂ω = [v_q]×
+            J[0][4], J[0][5], J[1][3], J[1][5], J[2][3], J[2][4] = r, f"-{q}", f"-{r}", p, q, f"-{p}"
+            J[0][10], J[0][11], J[1][9], J[1][11], J[2][9], J[2][10] = f"-{w}", v, w, f"-{u}", f"-{v}", u
+            ng = c(-self.gravity)
+            J[0][7] = f"{ng} * {ct}"
+            J[1][6], J[1][7] = f"{c(self.gravity)} * {ct} * {cf}", f"{ng} * {st} * {sf}"
+            J[2][6], J[2][7] = f"{ng} * {ct} * {sf}", f"{ng} * {st} * {cf}"
+        elif k == 2:  # Euler-angle rates T(φ, θ)ω
+            tt = a["tt"]
+            sec2 = code.once(("quadrotor", "sec2", x[7]), f"1.0 / ({ct} * {ct})")
+            J[0][6], J[0][7] = f"{cf} * {tt} * {q} - {sf} * {tt} * {r}", f"({sf} * {q} + {cf} * {r}) * {sec2}"
+            J[0][9], J[0][10], J[0][11] = "1.0", f"{sf} * {tt}", f"{cf} * {tt}"
+            J[1][6], J[1][10], J[1][11] = f"-{sf} * {q} - {cf} * {r}", cf, f"-{sf}"
+            J[2][6], J[2][7] = f"({cf} * {q} - {sf} * {r}) / {ct}", f"({sf} * {q} + {cf} * {r}) * {st} * {sec2}"
+            J[2][10], J[2][11] = f"{sf} / {ct}", f"{cf} / {ct}"
+        else:  # gyroscopic terms of ω̇
+            ja, jb, jc = (c(v) for v in ((self.jy - self.jz) / self.jx, (self.jz - self.jx) / self.jy, (self.jx - self.jy) / self.jz))
+            J[0][10], J[0][11], J[1][9], J[1][11] = f"{ja} * {r}", f"{ja} * {q}", f"{jb} * {r}", f"{jb} * {p}"
+            J[2][9], J[2][10] = f"{jc} * {q}", f"{jc} * {p}"
+        return J

@@ -80,6 +80,15 @@ class AltitudeBand(Constraint):
         i = self.index
         return 1.0 - s**n, [(i, -n * s ** (n - 1) / pz)], [(i, i, -n * (n - 1) * s ** (n - 2) / (pz * pz))]
 
+    def sparse_derivatives_expression(self, x: list[str], code: SourceContext):
+        """:meth:`sparse_derivatives_floats` as source in the state variables ``x`` (the same float
+        operations; s once per step), for the compiled Remark 3.7 row."""
+        n, pz, i = self.power, code.constant(self.half_width), self.index
+        s = code.once(("altitude", x[i], self.center, self.half_width), f"({x[i]} - {code.constant(self.center)}) / {pz}")
+        grad = f"{code.constant(-n)} * {s} ** {n - 1} / {pz}"
+        hess = f"{code.constant(-n * (n - 1))} * {s} ** {n - 2} / {code.constant(self.half_width * self.half_width)}"
+        return f"1.0 - {s} ** {n}", [(i, grad)], [(i, i, hess)]
+
     def expression(self, x: list[str], code: SourceContext):
         c, pz = code.constant(self.center), code.constant(self.half_width)
         s = f"(({x[self.index]} - {c}) / {pz})"
@@ -130,6 +139,22 @@ class TiltLimit(Constraint):
             ca * cb - self.cos_alpha,
             [(i, -sa * cb), (j, -ca * sb)],
             [(i, i, -ca * cb), (j, j, -ca * cb), (i, j, sa * sb), (j, i, sa * sb)],
+        )
+
+    def sparse_derivatives_expression(self, x: list[str], code: SourceContext):
+        """:meth:`sparse_derivatives_floats` as source (the same float operations), on sines and
+        cosines computed once per step and shared with the model's (3.61) terms."""
+        a, b = x[self.i], x[self.j]
+        sa, ca = code.once(("quadrotor", "sin", a), f"math.sin({a})"), code.once(("quadrotor", "cos", a), f"math.cos({a})")
+        sb, cb = code.once(("quadrotor", "sin", b), f"math.sin({b})"), code.once(("quadrotor", "cos", b), f"math.cos({b})")
+        # the keys of the model's cφcθ and sφsθ (safe_envs.dynamics.quadrotor.attitude_source)
+        cc = code.once(("quadrotor", "cfct", a, b), f"{ca} * {cb}")
+        ss = code.once(("quadrotor", "sfst", a, b), f"{sa} * {sb}")
+        i, j = self.i, self.j
+        return (
+            f"{cc} - {code.constant(self.cos_alpha)}",
+            [(i, f"-{sa} * {cb}"), (j, f"-{ca} * {sb}")],
+            [(i, i, f"-{cc}"), (j, j, f"-{cc}"), (i, j, ss), (j, i, ss)],
         )
 
     def expression(self, x: list[str], code: SourceContext):
