@@ -46,7 +46,7 @@ CONTROL_NAMES = ("F", "tau_phi", "tau_theta", "tau_psi")
 def attitude_source(x: list[str], code: SourceContext) -> dict[str, str]:
     """Source names of the attitude terms of (3.61) at the state named ``x``, each computed once per
     step (shared by f, Δ, ∂f/∂χ and the tilt barrier): ``sf cf st ct sp cp`` (sin/cos of φ, θ, ψ),
-    ``tt`` = sθ/cθ, ``sfst`` = sφsθ, ``cfst`` = cφsθ, ``sfct`` = sφcθ, ``cfct`` = cφcθ and the
+    ``tt`` = sθ/cθ, ``sftt`` = sφ·tt, ``cftt`` = cφ·tt, ``sfst`` = sφsθ, ``cfst`` = cφsθ, ``sfct`` = sφcθ, ``cfct`` = cφcθ and the
     entries ``R00`` … ``R12`` of the first two rows of R(φ, θ, ψ) (its third row is sθ, −sφcθ, −cφcθ), written as :meth:`QuadrotorModel._drift` evaluates them
     (R01 = sφsθcψ − cφsψ is (sφsθ)cψ − cφsψ: the product sφsθ first, as Python's left-to-right
     evaluation of ``sf * st * cp`` does)."""
@@ -57,6 +57,8 @@ def attitude_source(x: list[str], code: SourceContext) -> dict[str, str]:
         n[name] = once(("quadrotor", fn, arg), f"math.{fn}({arg})")
     sf, cf, st, ct, sp, cp = (n[k] for k in ("sf", "cf", "st", "ct", "sp", "cp"))
     n["tt"] = once(("quadrotor", "tan", th), f"{st} / {ct}")
+    n["sftt"] = once(("quadrotor", "sftt", phi, th), f"{sf} * {n['tt']}")
+    n["cftt"] = once(("quadrotor", "cftt", phi, th), f"{cf} * {n['tt']}")
     for name, a, b in (("sfst", sf, st), ("cfst", cf, st), ("sfct", sf, ct), ("cfct", cf, ct)):
         n[name] = once(("quadrotor", name, phi, th), f"{a} * {b}")
     key = ("quadrotor", "R", phi, th, psi)
@@ -379,7 +381,7 @@ class QuadrotorModel(ControlAffineModel):
         u, v, w, p, q, r = x[3], x[4], x[5], x[9], x[10], x[11]
         c = code.constant
         grav = c(self.gravity)
-        sf, cf, st, ct, tt = a["sf"], a["cf"], a["st"], a["ct"], a["tt"]
+        sf, cf, st, ct = a["sf"], a["cf"], a["st"], a["ct"]
         f = [
             f"{a['R00']} * {u} + {a['R01']} * {v} + {a['R02']} * {w}",
             f"{a['R10']} * {u} + {a['R11']} * {v} + {a['R12']} * {w}",
@@ -387,7 +389,7 @@ class QuadrotorModel(ControlAffineModel):
             f"{r} * {v} - {q} * {w} - {grav} * {st}",
             f"{p} * {w} - {r} * {u} + {grav} * {ct} * {sf}",
             f"{q} * {u} - {p} * {v} + {grav} * {ct} * {cf}",
-            f"{p} + {sf} * {tt} * {q} + {cf} * {tt} * {r}",
+            f"{p} + {a['sftt']} * {q} + {a['cftt']} * {r}",
             f"{cf} * {q} - {sf} * {r}",
             f"({sf} * {q} + {cf} * {r}) / {ct}",
             f"{c((self.jy - self.jz) / self.jx)} * {q} * {r}",
@@ -466,10 +468,10 @@ class QuadrotorModel(ControlAffineModel):
             J[1][6], J[1][7] = f"{c(self.gravity)} * {ct} * {cf}", f"{ng} * {st} * {sf}"
             J[2][6], J[2][7] = f"{ng} * {ct} * {sf}", f"{ng} * {st} * {cf}"
         elif k == 2:  # Euler-angle rates T(φ, θ)ω
-            tt = a["tt"]
+            sftt, cftt = a["sftt"], a["cftt"]
             sec2 = code.once(("quadrotor", "sec2", x[7]), f"1.0 / ({ct} * {ct})")
-            J[0][6], J[0][7] = f"{cf} * {tt} * {q} - {sf} * {tt} * {r}", f"({sf} * {q} + {cf} * {r}) * {sec2}"
-            J[0][9], J[0][10], J[0][11] = "1.0", f"{sf} * {tt}", f"{cf} * {tt}"
+            J[0][6], J[0][7] = f"{cftt} * {q} - {sftt} * {r}", f"({sf} * {q} + {cf} * {r}) * {sec2}"
+            J[0][9], J[0][10], J[0][11] = "1.0", sftt, cftt
             J[1][6], J[1][10], J[1][11] = f"-{sf} * {q} - {cf} * {r}", cf, f"-{sf}"
             J[2][6], J[2][7] = f"({cf} * {q} - {sf} * {r}) / {ct}", f"({sf} * {q} + {cf} * {r}) * {st} * {sec2}"
             J[2][10], J[2][11] = f"{sf} / {ct}", f"{cf} / {ct}"

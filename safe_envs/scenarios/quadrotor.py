@@ -42,6 +42,11 @@ from safe_envs.spec import InputBounds, SafetySpec
 WIND_MODES = ("constant", "gusts")
 
 
+def _power(s: str, k: int) -> str:
+    """s**k as source; s**1 is written s (pow(s, 1) returns s exactly: s is representable)."""
+    return s if k == 1 else f"{s} ** {k}"
+
+
 class AltitudeBand(Constraint):
     """h₁ = 1 − ((z − c_z)/p_z)^{n_z} (3.63) on the altitude z = χ[2]; relative degree 2."""
 
@@ -84,14 +89,22 @@ class AltitudeBand(Constraint):
         """:meth:`sparse_derivatives_floats` as source in the state variables ``x`` (the same float
         operations; s once per step), for the compiled Remark 3.7 row."""
         n, pz, i = self.power, code.constant(self.half_width), self.index
-        s = code.once(("altitude", x[i], self.center, self.half_width), f"({x[i]} - {code.constant(self.center)}) / {pz}")
-        grad = f"{code.constant(-n)} * {s} ** {n - 1} / {pz}"
-        hess = f"{code.constant(-n * (n - 1))} * {s} ** {n - 2} / {code.constant(self.half_width * self.half_width)}"
+        s = self._scaled_source(x, code)
+        grad = f"{code.constant(-n)} * {_power(s, n - 1)} / {pz}"
+        pz2 = self.half_width * self.half_width
+        if n == 2:  # s**0 = 1.0 exactly: the second derivative is the constant −2·1.0/p_z², folded here
+            hess = code.constant(-2 * 1.0 / pz2)
+        else:
+            hess = f"{code.constant(-n * (n - 1))} * {_power(s, n - 2)} / {code.constant(pz2)}"
         return f"1.0 - {s} ** {n}", [(i, grad)], [(i, i, hess)]
 
+    def _scaled_source(self, x: list[str], code: SourceContext) -> str:
+        """s = (z − c_z)/p_z as a once-per-step variable."""
+        i, pz = self.index, code.constant(self.half_width)
+        return code.once(("altitude", x[i], self.center, self.half_width), f"({x[i]} - {code.constant(self.center)}) / {pz}")
+
     def expression(self, x: list[str], code: SourceContext):
-        c, pz = code.constant(self.center), code.constant(self.half_width)
-        s = f"(({x[self.index]} - {c}) / {pz})"
+        s, pz = self._scaled_source(x, code), code.constant(self.half_width)
         grad = ["0.0"] * len(x)
         grad[self.index] = f"{code.constant(-float(self.power))} * {s} ** {self.power - 1} / {pz}"
         return f"1.0 - {s} ** {self.power}", grad, "0.0"
@@ -145,8 +158,7 @@ class TiltLimit(Constraint):
         """:meth:`sparse_derivatives_floats` as source (the same float operations), on sines and
         cosines computed once per step and shared with the model's (3.61) terms."""
         a, b = x[self.i], x[self.j]
-        sa, ca = code.once(("quadrotor", "sin", a), f"math.sin({a})"), code.once(("quadrotor", "cos", a), f"math.cos({a})")
-        sb, cb = code.once(("quadrotor", "sin", b), f"math.sin({b})"), code.once(("quadrotor", "cos", b), f"math.cos({b})")
+        sa, ca, sb, cb = self._trig_source(x, code)
         # the keys of the model's cφcθ and sφsθ (safe_envs.dynamics.quadrotor.attitude_source)
         cc = code.once(("quadrotor", "cfct", a, b), f"{ca} * {cb}")
         ss = code.once(("quadrotor", "sfst", a, b), f"{sa} * {sb}")
@@ -157,12 +169,18 @@ class TiltLimit(Constraint):
             [(i, i, f"-{cc}"), (j, j, f"-{cc}"), (i, j, ss), (j, i, ss)],
         )
 
-    def expression(self, x: list[str], code: SourceContext):
+    def _trig_source(self, x: list[str], code: SourceContext) -> tuple[str, str, str, str]:
+        """(sin φ, cos φ, sin θ, cos θ) as once-per-step variables, under the keys of the model's
+        (3.61) terms (safe_envs.dynamics.quadrotor.attitude_source), so the step computes each once."""
         a, b = x[self.i], x[self.j]
+        return tuple(code.once(("quadrotor", fn, v), f"math.{fn}({v})") for v, fn in ((a, "sin"), (a, "cos"), (b, "sin"), (b, "cos")))
+
+    def expression(self, x: list[str], code: SourceContext):
+        sa, ca, sb, cb = self._trig_source(x, code)
         grad = ["0.0"] * len(x)
-        grad[self.i] = f"-math.sin({a}) * math.cos({b})"
-        grad[self.j] = f"-math.cos({a}) * math.sin({b})"
-        return f"math.cos({a}) * math.cos({b}) - {code.constant(self.cos_alpha)}", grad, "0.0"
+        grad[self.i] = f"-{sa} * {cb}"
+        grad[self.j] = f"-{ca} * {sb}"
+        return f"{ca} * {cb} - {code.constant(self.cos_alpha)}", grad, "0.0"
 
 
 class GeronoLemniscate:
