@@ -110,15 +110,18 @@ def test_the_remark_3_7_function_as_source_equals_its_float_path_and_differences
             np.testing.assert_allclose(got[2:], numeric, rtol=1e-6, atol=1e-6)
 
 
-def _filters(name, compile_step=True):
-    f = make_filter(_env(), name, compile_step=compile_step)
+def _filters(name, compile_step=True, **options):
+    f = make_filter(_env(), name, compile_step=compile_step, **options)
     f.reset(seed=0)
     return f
 
 
-@pytest.mark.parametrize("name", ["sp-cbf", "robust-cbf"])
-def test_the_compiled_steps_inline_the_model_and_the_remark_3_7_function(name):
-    source = _filters(name).compiled_step.source
+CASCADE = {"structure": "cascaded-hocbf"}  # sp-cbf with the Remark 3.7 rows of the author's code structure
+
+
+@pytest.mark.parametrize("name,options", [("sp-cbf", {}), ("robust-cbf", {}), ("sp-cbf", CASCADE)], ids=["sp-cbf", "robust-cbf", "cascaded"])
+def test_the_compiled_steps_inline_the_model_and_the_remark_3_7_function(name, options):
+    source = _filters(name, **options).compiled_step.source
     for call in ("model_evaluate", "model_regressor", "evaluate_"):
         assert call not in source, call
 
@@ -151,14 +154,15 @@ def test_sp_cbf_compiled_equals_the_general_path_byte_for_byte(rng):
     assert statuses.get("optimal", 0) > 50 and statuses.get("infeasible", 0) > 10, statuses
 
 
-def test_robust_cbf_inlined_step_equals_the_called_step_bit_for_bit(rng, monkeypatch):
+@pytest.mark.parametrize("name,options", [("robust-cbf", {}), ("sp-cbf", CASCADE)], ids=["robust-cbf", "cascaded"])
+def test_remark_3_7_inlined_step_equals_the_called_step_bit_for_bit(name, options, rng, monkeypatch):
     """Same answers, feasible and infeasible (the uncertified QP's hand-over included), as the compiled
     step that called the model's evaluate/evaluate_regressor and DriftDerivative.evaluate; and the
     general path's to round-off."""
-    inlined, general = _filters("robust-cbf"), _filters("robust-cbf", compile_step=False)
+    inlined, general = _filters(name, **options), _filters(name, compile_step=False, **options)
     with monkeypatch.context() as patch:
         _without_source_forms(patch)
-        called = _filters("robust-cbf")
+        called = _filters(name, **options)
     assert "evaluate_" in called.compiled_step.source and "evaluate_" not in inlined.compiled_step.source
     statuses = {}
     for t, x, u_nom in _random_queries(inlined, rng, 300):
