@@ -162,10 +162,13 @@ class TiltLimit(Constraint):
         # the keys of the model's cφcθ and sφsθ (safe_envs.dynamics.quadrotor.attitude_source)
         cc = code.once(("quadrotor", "cfct", a, b), f"{ca} * {cb}")
         ss = code.once(("quadrotor", "sfst", a, b), f"{sa} * {sb}")
+        # −sφ·cθ = −(sφcθ) and −cφ·sθ = −(cφsθ) exactly (negation commutes with rounding): the model's products
+        sc = code.once(("quadrotor", "sfct", a, b), f"{sa} * {cb}")
+        cs = code.once(("quadrotor", "cfst", a, b), f"{ca} * {sb}")
         i, j = self.i, self.j
         return (
             f"{cc} - {code.constant(self.cos_alpha)}",
-            [(i, f"-{sa} * {cb}"), (j, f"-{ca} * {sb}")],
+            [(i, f"-{sc}"), (j, f"-{cs}")],
             [(i, i, f"-{cc}"), (j, j, f"-{cc}"), (i, j, ss), (j, i, ss)],
         )
 
