@@ -374,7 +374,11 @@ def batched_plan_parts(plan, num_envs: int) -> tuple[list, list]:
     from wrappers.cbf.clf import FixedTimeCLF
     from wrappers.cbf.clf_batched import BatchedFixedTimeCLF
     from wrappers.cbf.exponential import ExponentialCBF
+    from wrappers.cbf.consolidated import ConsolidatedCBF
+    from wrappers.cbf.consolidated_batched import BatchedConsolidatedCBF
     from wrappers.cbf.exponential_batched import BatchedExponentialCBF
+    from wrappers.cbf.high_order import BreedenHighOrderCBF
+    from wrappers.cbf.high_order_batched import BatchedBreedenHighOrderCBF
     from wrappers.cbf.relaxed_first_order import RelaxedFirstOrderCBF
     from wrappers.cbf.robust_adaptive import RobustAdaptiveCBF
     from wrappers.cbf.robust_adaptive_batched import (
@@ -431,6 +435,8 @@ def batched_plan_parts(plan, num_envs: int) -> tuple[list, list]:
         RobustAdaptiveCBF: lambda c: BatchedRobustAdaptiveCBF(c, estimator_of(c), batched_treatment(c.parameters, estimators)),
         FixedTimeCLF: lambda c: BatchedFixedTimeCLF.from_single(c, batched_treatment(c.parameters, estimators)),
         ExponentialCBF: lambda c: BatchedExponentialCBF(c.constraint_names, c.l0, c.l1),
+        ConsolidatedCBF: lambda c: BatchedConsolidatedCBF(c, num_envs),
+        BreedenHighOrderCBF: lambda c: BatchedBreedenHighOrderCBF(c),
         AdaptiveBarrierCBF: lambda c: BatchedAdaptiveBarrierCBF(c, batched_treatment(c.parameters, estimators)),
         DisturbanceRobustCBF: lambda c: BatchedDisturbanceRobustCBF(c, estimator_of(c)),
         DisturbanceRobustCLF: lambda c: BatchedDisturbanceRobustCLF(c, estimator_of(c)),
