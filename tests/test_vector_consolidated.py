@@ -182,7 +182,7 @@ def test_the_single_c_cbf_amplifies_round_off():
 def test_batched_ho_cbf_equals_single_filters(options):
     venv = make_filter(gym.make_vec(DI, num_envs=2, vectorization_mode="vector_entry_point", config=DISC), "ho-cbf", **options)
     assert isinstance(venv.condition, BatchedBreedenHighOrderCBF)
-    statuses, stepped, worst = _run_pair(DI, "ho-cbf", DISC, options, _disc_nominal, steps=200, tol=1e-9)
+    _, stepped, worst = _run_pair(DI, "ho-cbf", DISC, options, _disc_nominal, steps=200, tol=1e-9)
     assert (~stepped).sum() >= 8 and worst["intervened"] >= 100  # the rows acted, often
 
 
@@ -280,7 +280,7 @@ def test_predictor_corrector_derivatives_match_finite_differences(env_id, rng):
         jet = BatchedJet(cond._constraints, model, t, xs, model.f(xs), model.g(xs))
         return law._viability(BatchedState(jet, ws, cond.alpha, cond._lower, cond._upper, cond.w_min, cond.w_max))
 
-    value, g_w, h_ww, g_x, g_wx = jet_at(x, w)
+    _, g_w, h_ww, g_x, g_wx = jet_at(x, w)
     eps = 1e-6
     for j in range(w.shape[1]):
         e = np.zeros_like(w)
@@ -357,3 +357,18 @@ def _same_data(env_id, config, options, nominal, steps, n=4, seed=5):
             cond.reset(ended, t, obs)
         statuses.append(step_status)
     return worst, np.asarray(statuses)
+
+
+def test_a_weight_law_without_a_batched_form_is_named():
+    """Forms are looked up by exact type: a subclass of the predictor–corrector law (which may change the law)
+    has none; sub-stepping has none."""
+    from wrappers.cbf.consolidated import ConsolidatedCBF
+    from wrappers.cbf.weight_adaptation import PredictorCorrector
+
+    class Tuned(PredictorCorrector):
+        pass
+
+    with pytest.raises(ConfigError, match="Tuned has no batched form"):
+        BatchedConsolidatedCBF(ConsolidatedCBF(Tuned()), 2)
+    with pytest.raises(ConfigError, match="substeps=3"):
+        BatchedConsolidatedCBF(ConsolidatedCBF(PredictorCorrector(), substeps=3), 2)

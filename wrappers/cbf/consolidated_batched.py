@@ -31,8 +31,10 @@ row forms ``alpha_multiplier`` (an extra QP variable a) and ``row_scaling = "via
 
 Exactness: every elementwise formula is the single one on stacked arrays; the contractions over
 constituents, states and controls are numpy ``einsum`` over the batch, which may sum in another order than
-the single condition's ``@`` — equal to round-off (tests: the closed loop against single filters, weights
-and controls to 10⁻⁹).
+the single condition's ``@``. Fed the single filters' states and inputs, the weights came out bit-identical
+in every configuration tested but one (1.8·10⁻¹⁴ there); in closed loop the predictor–corrector law amplifies
+the last-bit differences of the batched and single QP solvers (docs/scale.md §Batched consolidated and
+high-order filters).
 """
 
 from __future__ import annotations
@@ -43,7 +45,12 @@ import numpy as np
 
 from safe_envs.errors import ConfigError
 from wrappers.cbf.class_k import Cubic, Linear
-from wrappers.cbf.consolidated import ROW_SCALE_FLOOR, ConsolidatedCBF, ExponentialKernel, StaticWeights
+from wrappers.cbf.consolidated import (
+    ROW_SCALE_FLOOR,
+    ConsolidatedCBF,
+    ExponentialKernel,
+    StaticWeights,
+)
 from wrappers.cbf.qp_weight_adaptation import QPWeightAdaptation
 from wrappers.cbf.weight_adaptation import PredictorCorrector
 
@@ -174,7 +181,7 @@ class BatchedPredictorCorrector:
         scale = y ** (-barrier.power)
         r = (1.0 - barrier.power * log_y) * scale  # y·ψ'(y)
         qf = (barrier.power * (barrier.power + 1.0) * log_y - 2.0 * barrier.power - 1.0) * scale  # y²·ψ''(y)
-        r1, q1, b1 = r[:, None], qf[:, None], bb[:, None]
+        r1, b1 = r[:, None], bb[:, None]
         r2, q2, b2 = r[:, None, None], qf[:, None, None], bb[:, None, None]
         Phi_w = Jw - inv_s * (1.0 / lo - 1.0 / hi) - inv_s * (r1 * b_w) / b1
         diag = (1.0 / lo**2 + 1.0 / hi**2)[:, :, None] * np.eye(w.shape[1])

@@ -11,7 +11,7 @@ For every relative-degree-2 constraint h_i (L_g h_i ≡ 0) and every sub-env of 
 for time-invariant constraints (∂h/∂t = 0, so ∂ψ/∂t = 0; a time-varying constraint raises ConfigError: no vector
 env publishes one). The constraint values, gradients, Hessians and the model's drift Jacobian are evaluated on
 the stacked states in the single condition's order of operations; the products are numpy contractions over the
-batch, so a row equals the single row up to the summation order of those products (tests: to 10⁻¹²).
+batch, so a row equals the single row up to the summation order of those products (tests: to 10⁻¹³).
 """
 
 from __future__ import annotations
