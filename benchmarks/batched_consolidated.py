@@ -33,12 +33,12 @@ import safe_envs  # noqa: F401
 from wrappers import make_filter
 
 
-def _well_nominal(obs: np.ndarray, t: float, first: int) -> np.ndarray:
-    phase = 0.7 * (first + np.arange(len(obs)))
+def _well_nominal(obs: np.ndarray, t: float) -> np.ndarray:
+    phase = 0.7 * np.arange(len(obs))
     return np.clip(2.0 * (4.0 * np.sin(2.0 * np.pi * t / 5.0 + phase) - obs[:, 0]), -1.0, 1.0)[:, None]
 
 
-def _disc_nominal(obs: np.ndarray, t: float, first: int) -> np.ndarray:
+def _disc_nominal(obs: np.ndarray, t: float) -> np.ndarray:
     return np.clip(60.0 * (np.array([-2.5, 0.0]) - obs[:, 0:2]) - 4.0 * obs[:, 2:4], -100.0, 100.0)
 
 
@@ -55,13 +55,13 @@ def _batched(env_id, config, name, nominal, batch):
     obs, _ = venv.reset(seed=0)
     dt = venv.unwrapped.dt
     for k in range(WARM):
-        obs = venv.step(nominal(obs, k * dt, 0))[0]
+        obs = venv.step(nominal(obs, k * dt))[0]
 
     def run():
         nonlocal obs
         cpu, wall = process_time(), perf_counter()
         for k in range(STEPS):
-            obs = venv.step(nominal(obs, (WARM + k) * dt, 0))[0]
+            obs = venv.step(nominal(obs, (WARM + k) * dt))[0]
         return (process_time() - cpu) / (STEPS * batch), (perf_counter() - wall) / (STEPS * batch)
 
     return run
@@ -72,13 +72,13 @@ def _single(env_id, config, name, nominal):
     obs, _ = env.reset(seed=0)
     dt = env.unwrapped.dt
     for k in range(WARM):
-        obs = env.step(nominal(obs[None], k * dt, 0)[0])[0]
+        obs = env.step(nominal(obs[None], k * dt)[0])[0]
 
     def run():
         nonlocal obs
         cpu, wall = process_time(), perf_counter()
         for k in range(SINGLE_STEPS):
-            obs, _, terminated, truncated, _ = env.step(nominal(obs[None], (WARM + k) * dt, 0)[0])
+            obs, _, terminated, truncated, _ = env.step(nominal(obs[None], (WARM + k) * dt)[0])
             if terminated or truncated:  # as the vector env's autoreset (a state that fell into a well)
                 obs, _ = env.reset()
         return (process_time() - cpu) / SINGLE_STEPS, (perf_counter() - wall) / SINGLE_STEPS

@@ -59,8 +59,9 @@ def test_train_on_the_native_vector_env_writes_the_monitor_and_the_figure(tmp_pa
 
 def test_native_is_refused_for_a_filter_without_a_batched_form(tmp_path):
     with pytest.raises(ConfigError, match="no batched form"):
-        # c-cbf (adapted consolidation weights) has no batched form on the native PotentialWell env
-        train("safe_envs/PotentialWell-v0", "c-cbf", "PPO", timesteps=64, out=tmp_path, env_kwargs={"horizon": 0.1}, n_envs=2, vec_env="native", progress_bar=False)
+        # c-cbf with ẇ sub-stepped along the env step (substeps > 1) has no batched form on the native PotentialWell env
+        train("safe_envs/PotentialWell-v0", "c-cbf", "PPO", timesteps=64, out=tmp_path, env_kwargs={"horizon": 0.1},
+              filter_options={"substeps": 2}, n_envs=2, vec_env="native", progress_bar=False)
 
 
 def test_ppo_keeps_a_2048_step_rollout_whatever_k():
