@@ -1,6 +1,7 @@
 """Whether two checkouts give the intersection study the same trial records, bit for bit.
 
     python benchmarks/intersection_identity.py --against /work/main [--trials 10] [--profiles thesis,author,author-no-v4,author-nncomm]
+        [--scenarios straight,left_turn] [--controllers cbf,e-cbf,ff-cbf,rff-cbf]
 
 Stored study records (results/*/trials.jsonl) are reused by a resumed run, so a speed-up of the
 filter must not change a single trial. For every profile (the thesis-text config, the author-code
@@ -31,6 +32,7 @@ PROFILES = {
     "author-nncomm": ("configs/intersection-author.yaml", {"non_communicating_vehicles": [3]}),
 }
 CONTROLLERS = ("cbf", "e-cbf", "ff-cbf", "rff-cbf")
+SCENARIOS = ("straight", "left_turn")
 
 
 def trial_records(config: str, overrides: dict, scenario: str, controller: str, trials: int) -> list[tuple[dict, str]]:
@@ -75,6 +77,7 @@ def main() -> int:
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--profiles", default=",".join(PROFILES))
     ap.add_argument("--controllers", default=",".join(CONTROLLERS))
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     args = ap.parse_args()
     ours, theirs = TreeWorker(ROOT), TreeWorker(args.against)
     start = time.perf_counter()
@@ -85,7 +88,7 @@ def main() -> int:
     try:
         for profile in args.profiles.split(","):
             config, overrides = PROFILES[profile]
-            for scenario in ("straight", "left_turn"):
+            for scenario in args.scenarios.split(","):
                 for controller in args.controllers.split(","):
                     call = ("intersection_identity:trial_records", str(ROOT / config), overrides, scenario, controller, args.trials)
                     ours.submit(*call)
