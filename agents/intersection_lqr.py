@@ -72,8 +72,11 @@ class FastBicycleLQR(BicycleLQRTracker):
         q_star, Q = self.reference(z, t)
         return q_star.tolist(), diagonal_double_integrator_gain(np.diagonal(Q), np.diagonal(self.R)).tolist()
 
-    def _reference_and_gain_floats(self, zl: list[float], t: float):
-        return self.reference_and_gain(np.array(zl), t)
+    def _reference_terms(self, zl: list[float], t: float, vx: float, vy: float):
+        """(q*, K, μ_ff) for one vehicle given as floats (ṗ = (vx, vy)); a goal-seeking reference has no
+        feed-forward, μ_ff = 0."""
+        qs, K = self.reference_and_gain(np.array(zl), t)
+        return qs, K, 0.0, 0.0
 
     def act(self, x, t):
         zl = np.asarray(x, dtype=float)[self.agent_slice].tolist()
@@ -81,21 +84,16 @@ class FastBicycleLQR(BicycleLQRTracker):
 
     def act_floats(self, zl: list[float], t: float) -> tuple[float, float]:
         """(ω⁰, a⁰) for one vehicle's [x, y, ψ, β, v] given as floats (the Appendix-A law, saturated)."""
-        qs, K = self._reference_and_gain_floats(zl, t)
         px, py, psi, beta, v = zl
         c, s, tb = math.cos(psi), math.sin(psi), math.tan(beta)
         vx, vy = v * (c - s * tb), v * (s + c * tb)
+        qs, K, fx, fy = self._reference_terms(zl, t, vx, vy)
         e = (px - qs[0], py - qs[1], vx - qs[2], vy - qs[3])
-        fx, fy = self._feedforward_floats(zl, vx, vy)
         mux = fx - (K[0][0] * e[0] + K[0][2] * e[2])
         muy = fy - (K[1][1] * e[1] + K[1][3] * e[3])
         omega, accel = self.model.input_for_acceleration(zl, mux, muy, self.eps, self.signed_low_speed)
         lo, hi = self._bounds
         return min(max(omega, lo[0]), hi[0]), min(max(accel, lo[1]), hi[1])
-
-    def _feedforward_floats(self, zl: list[float], vx: float, vy: float) -> tuple[float, float]:
-        """The reference's acceleration added to the LQR input (none for a goal-seeking reference)."""
-        return 0.0, 0.0
 
     def bind(self, env):
         super().bind(env)
@@ -147,22 +145,20 @@ class RouteLQRTracker(FastBicycleLQR):
     def reference(self, z, t):
         return np.array(self._reference_floats(z)), self.Q
 
-    def _feedforward_floats(self, zl, vx, vy):
-        """κ·(ṗ·t)²·n at the closest route point (the projection of the same position is cached)."""
-        if not self.curvature_feedforward:
-            return 0.0, 0.0
-        proj = self.route.project(float(zl[0]), float(zl[1]))
-        if proj.curvature == 0.0:
-            return 0.0, 0.0
-        vt = vx * proj.tx + vy * proj.ty
-        c = proj.curvature * vt * vt
-        return -c * proj.ty, c * proj.tx
-
     def reference_and_gain(self, z, t):
         return self._reference_floats(z), self._K
 
-    def _reference_and_gain_floats(self, zl, t):
-        return self._reference_floats(zl), self._K
+    def _reference_terms(self, zl, t, vx, vy):
+        """q* (as :meth:`_reference_floats`), K and the feed-forward κ·(ṗ·t)²·n at the closest route
+        point, from one projection of the position."""
+        proj = self.route.project(zl[0], zl[1])
+        vd = self.desired_speed(proj.s)
+        qs = (proj.x, proj.y, vd * proj.tx, vd * proj.ty)
+        if not self.curvature_feedforward or proj.curvature == 0.0:
+            return qs, self._K, 0.0, 0.0
+        vt = vx * proj.tx + vy * proj.ty
+        c = proj.curvature * vt * vt
+        return qs, self._K, -c * proj.ty, c * proj.tx
 
 
 class IntersectionLQR(Policy):

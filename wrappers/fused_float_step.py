@@ -39,7 +39,6 @@ float64 tanh is not, which is why the pair rows use ``math.tanh`` there too, as 
 
 from __future__ import annotations
 
-import functools
 import math
 import re
 from dataclasses import dataclass
@@ -47,6 +46,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from safe_envs.dynamics.multi_bicycle import numpy_trig_is_libm
 from safe_envs.expressions import SourceBuilder, clipped, is_literal, publishes
 from wrappers.cbf.base import diagnostic_labels
 from wrappers.diagnostics import INTERVENTION_TOLERANCE, safety_info
@@ -82,18 +82,6 @@ class PairSource:
     af1: str
     agx: list[str]
     agy: list[str]
-
-
-@functools.cache
-def numpy_trig_is_libm(samples: int = 4096) -> bool:
-    """Whether numpy's float64 cos, sin, tan equal ``math``'s on a grid of angles (strided views, as
-    ``MultiBicycle.f`` reads them): the condition under which the generated f is ``MultiBicycle.f``."""
-    grid = np.linspace(-7.0, 7.0, 5 * samples)
-    view = grid[2::5]
-    for fn, ref in ((np.cos, math.cos), (np.sin, math.sin), (np.tan, math.tan)):
-        if fn(view).tolist() != [ref(v) for v in view.tolist()]:
-            return False
-    return True
 
 
 def product(a: str, b: str) -> str:

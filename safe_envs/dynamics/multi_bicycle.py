@@ -12,6 +12,9 @@ joint vectors ([x, y, ψ, v, β] per agent, docs/sources.md §0.1) convert with
 
 from __future__ import annotations
 
+import functools
+import math
+
 import numpy as np
 
 from safe_envs.dynamics.bicycle import ACCEL, BETA, OMEGA, PSI, V, X, Y, DynamicBicycle, from_code_order, to_code_order
@@ -51,6 +54,19 @@ def joint_from_code_order(z: np.ndarray) -> np.ndarray:
     return from_code_order(blocks).reshape(z.shape)
 
 
+@functools.cache
+def numpy_trig_is_libm(samples: int = 4096) -> bool:
+    """Whether numpy's float64 cos, sin, tan equal ``math``'s on a grid of angles (strided views, as
+    :meth:`MultiBicycle.f` reads them). Under it the float forms of f and ẋ (``math`` on Python floats)
+    are the numpy forms bit for bit; checked once per process, else the numpy forms run."""
+    grid = np.linspace(-7.0, 7.0, 5 * samples)
+    view = grid[2::5]
+    for fn, ref in ((np.cos, math.cos), (np.sin, math.sin), (np.tan, math.tan)):
+        if fn(view).tolist() != [ref(v) for v in view.tolist()]:
+            return False
+    return True
+
+
 class MultiBicycle(ControlAffineModel):
     """ż_i = f(z_i) + g(z_i) u_i for i = 1 … N, each block the dynamic bicycle (2.8)."""
 
@@ -76,8 +92,36 @@ class MultiBicycle(ControlAffineModel):
             raise ConfigError(f"joint state must have {self.state_dim} entries, got shape {z.shape}")
         return z.reshape(z.shape[:-1] + (self.n_agents, AGENT_STATE_DIM))
 
+    def f_floats(self, zl: list[float]) -> list[float]:
+        """f(z) of (2.8a–c) for one joint state given as floats: the operations of the numpy form of
+        :meth:`f` in its order ((v·tan β)/l_r, β̇ = v̇ = 0), on ``math`` (equal to numpy's under
+        :func:`numpy_trig_is_libm`)."""
+        cos, sin, tan, lr = math.cos, math.sin, math.tan, self.lr
+        out = []
+        for k in range(0, self.state_dim, AGENT_STATE_DIM):
+            psi, beta, v = zl[k + PSI], zl[k + BETA], zl[k + V]
+            c, s, tb = cos(psi), sin(psi), tan(beta)
+            out += (v * (c - s * tb), v * (s + c * tb), v * tb / lr, 0.0, 0.0)  # (2.8a–c)
+        return out
+
+    def xdot_floats(self, zl: list[float], ul: list[float]) -> list[float]:
+        """f(z) + g u for one joint state and control given as floats: as :meth:`xdot`, g adds ω_i to
+        β̇_i = 0.0 (2.8d) and a_i to v̇_i = 0.0 (2.8e) (the same 0.0 + u, so a −0.0 input gives 0.0)."""
+        out = self.f_floats(zl)
+        for i in range(self.n_agents):
+            k = AGENT_STATE_DIM * i
+            out[k + BETA] += ul[AGENT_CONTROL_DIM * i + OMEGA]
+            out[k + V] += ul[AGENT_CONTROL_DIM * i + ACCEL]
+        return out
+
+    def _float_form(self, z: np.ndarray) -> bool:
+        """Whether the float forms give this (1-D, float64, one joint state) input bit for bit."""
+        return z.ndim == 1 and z.shape[0] == self.state_dim and numpy_trig_is_libm()
+
     def f(self, z):
         z = np.asarray(z, dtype=float)
+        if self._float_form(z):  # one joint state: ~10 numpy calls on 4-element views cost more than the floats
+            return np.array(self.f_floats(z.tolist()))
         if z.ndim == 1 and z.shape[0] == self.state_dim:  # one joint state: strided views, no reshape
             psi, beta, v = z[PSI::AGENT_STATE_DIM], z[BETA::AGENT_STATE_DIM], z[V::AGENT_STATE_DIM]
             c, s, tb = np.cos(psi), np.sin(psi), np.tan(beta)
@@ -99,8 +143,11 @@ class MultiBicycle(ControlAffineModel):
         """f(z) + g u: g only routes ω_i to β̇_i (2.8d) and a_i to v̇_i (2.8e), so u is added there."""
         if theta is not None:
             return super().xdot(x, u, theta)
-        dx = self.f(x)
+        x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
+        if self._float_form(x) and u.shape == (self.control_dim,):
+            return np.array(self.xdot_floats(x.tolist(), u.tolist()))
+        dx = self.f(x)
         dx[..., BETA::AGENT_STATE_DIM] += u[..., OMEGA::AGENT_CONTROL_DIM]
         dx[..., V::AGENT_STATE_DIM] += u[..., ACCEL::AGENT_CONTROL_DIM]
         return dx

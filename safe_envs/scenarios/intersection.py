@@ -349,13 +349,32 @@ class IntersectionEnv(SafeControlEnv):
             return True
         window = int(round(float(self.config["stop_window"]) / self.dt))
         if self.config["terminate_on_deadlock"] and len(self._trajectory) > window:
-            past = self._trajectory[-window - 1]
-            moved = np.hypot(x[0::AGENT_STATE_DIM] - past[0::AGENT_STATE_DIM], x[1::AGENT_STATE_DIM] - past[1::AGENT_STATE_DIM]).tolist()
-            stop = float(self.config["stop_distance"])
-            if all(m < stop for m, e in zip(moved, self.exited) if not e):
+            if self._all_stopped(x, z, self._trajectory[-window - 1]):
                 self.deadlock = True
                 return True
         return False
+
+    def _all_stopped(self, x: np.ndarray, z: list[float], past: np.ndarray) -> bool:
+        """Whether every vehicle that has not exited moved less than ``stop_distance`` since ``past``.
+
+        The rule is hypot(Δx, Δy) < stop (numpy's hypot). Δx² + Δy² on floats decides it wherever it
+        lies outside stop²·(1 ± 10⁻⁹) — far beyond the few ulps by which it and hypot² can differ —, so
+        only a distance within that band needs numpy's hypot, and the answer is always the hypot rule's.
+        """
+        stop = float(self.config["stop_distance"])
+        lo, hi = stop * stop * (1.0 - 1e-9), stop * stop * (1.0 + 1e-9)
+        p = past.tolist()
+        for i, exited in enumerate(self.exited):
+            if exited:
+                continue
+            dx, dy = z[5 * i] - p[5 * i], z[5 * i + 1] - p[5 * i + 1]
+            d2 = dx * dx + dy * dy
+            if d2 > hi:
+                return False
+            if not d2 < lo:  # within the band (or NaN): the hypot rule itself
+                moved = np.hypot(x[0::AGENT_STATE_DIM] - past[0::AGENT_STATE_DIM], x[1::AGENT_STATE_DIM] - past[1::AGENT_STATE_DIM]).tolist()
+                return all(m < stop for m, e in zip(moved, self.exited) if not e)
+        return True
 
     def control_labels(self):
         """ω_i, a_i per vehicle i = 1…N (the joint input [ω₁, a₁, ω₂, a₂, …])."""

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from safe_envs.errors import ConfigError
 
@@ -90,8 +91,9 @@ class Arc:
         return self.cx + self.radius * math.cos(theta), self.cy + self.radius * math.sin(theta)
 
 
-@dataclass(frozen=True)
-class Projection:
+class Projection(NamedTuple):
+    """The closest route point (a tuple: built four times per step, cheaper than a frozen dataclass)."""
+
     s: float  # arc length of the closest route point
     x: float
     y: float
