@@ -105,13 +105,16 @@ class MultiBicycle(ControlAffineModel):
         return out
 
     def xdot_floats(self, zl: list[float], ul: list[float]) -> list[float]:
-        """f(z) + g u for one joint state and control given as floats: as :meth:`xdot`, g adds ω_i to
-        β̇_i = 0.0 (2.8d) and a_i to v̇_i = 0.0 (2.8e) (the same 0.0 + u, so a −0.0 input gives 0.0)."""
-        out = self.f_floats(zl)
+        """f(z) + g u for one joint state and control given as floats: as :meth:`xdot`, f of
+        :meth:`f_floats` with g adding ω_i to β̇_i = 0.0 (2.8d) and a_i to v̇_i = 0.0 (2.8e) (the same
+        0.0 + u, so a −0.0 input gives +0.0), in one pass."""
+        cos, sin, tan, lr = math.cos, math.sin, math.tan, self.lr
+        out = []
         for i in range(self.n_agents):
-            k = AGENT_STATE_DIM * i
-            out[k + BETA] += ul[AGENT_CONTROL_DIM * i + OMEGA]
-            out[k + V] += ul[AGENT_CONTROL_DIM * i + ACCEL]
+            k, j = AGENT_STATE_DIM * i, AGENT_CONTROL_DIM * i
+            psi, beta, v = zl[k + PSI], zl[k + BETA], zl[k + V]
+            c, s, tb = cos(psi), sin(psi), tan(beta)
+            out += (v * (c - s * tb), v * (s + c * tb), v * tb / lr, 0.0 + ul[j + OMEGA], 0.0 + ul[j + ACCEL])
         return out
 
     def _float_form(self, z: np.ndarray) -> bool:

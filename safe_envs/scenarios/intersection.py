@@ -318,9 +318,10 @@ class IntersectionEnv(SafeControlEnv):
         return self.safety_spec.model.xdot(x, u)
 
     def _post_step(self, x):
-        # wrap ψ_i to (−π, π] (docs/sources.md §0.2)
+        # wrap ψ_i to (−π, π] (docs/sources.md §0.2); read as floats, written only where it wraps
+        xl = x.tolist()
         for k in range(PSI, self.n_vehicles * AGENT_STATE_DIM, AGENT_STATE_DIM):
-            psi = x[k]
+            psi = xl[k]
             if psi > math.pi:
                 x[k] = psi - 2 * math.pi
             elif psi <= -math.pi:

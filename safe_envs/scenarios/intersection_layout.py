@@ -55,7 +55,11 @@ class Line:
     def closest(self, px: float, py: float):
         """(local s, point, unit tangent, curvature) of the closest point to p."""
         L, tx, ty = self._geom
-        s = min(max((px - self.x0) * tx + (py - self.y0) * ty, 0.0), L)
+        s = (px - self.x0) * tx + (py - self.y0) * ty
+        # min(max(s, 0.0), L) written out (the builtins' call costs more than the rule): max keeps s
+        # unless 0.0 > s, min keeps that unless L < it — the same result for −0.0 and NaN
+        s = 0.0 if 0.0 > s else s
+        s = L if L < s else s
         return s, self.x0 + s * tx, self.y0 + s * ty, tx, ty, 0.0
 
     def at(self, s: float):
@@ -116,6 +120,8 @@ class Route:
         self.s_exit = float(s_exit)
         self.approach, self.kind = approach, kind
         self._last = (None, None, None)
+        #: (start arc length, bound closest()) per segment: the projection loop runs 4× per step
+        self._pieces = tuple((start, seg.closest) for start, seg in zip(self.starts, self.segments))
 
     def project(self, px: float, py: float) -> Projection:
         """The closest route point to (px, py) (the last query is remembered: the env's progress and
@@ -128,14 +134,14 @@ class Route:
         return best
 
     def _project(self, px: float, py: float) -> Projection:
-        best, best_d = None, math.inf
-        for start, seg in zip(self.starts, self.segments):
-            c = seg.closest(px, py)
+        best, best_d, best_start = None, math.inf, 0.0
+        for start, closest in self._pieces:
+            c = closest(px, py)
             d = (px - c[1]) ** 2 + (py - c[2]) ** 2
             if d < best_d - 1e-12:
-                best, best_d = (start, c), d
-        start, (s, qx, qy, tx, ty, k) = best
-        return Projection(start + s, qx, qy, tx, ty, k)
+                best, best_d, best_start = c, d, start
+        s, qx, qy, tx, ty, k = best
+        return Projection(best_start + s, qx, qy, tx, ty, k)
 
     def point(self, s: float) -> tuple[float, float]:
         s = min(max(s, 0.0), self.length)
