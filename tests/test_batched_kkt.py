@@ -204,3 +204,19 @@ def test_the_enumeration_alone_gives_the_same_answers(rng, monkeypatch):
     alone = solve_qp_box_batch(d, z_nom, A, b, lb, ub)
     np.testing.assert_array_equal(both[1], alone[1])
     np.testing.assert_allclose(both[0][both[1]], alone[0][alone[1]], atol=1e-9, rtol=1e-10)
+
+
+def test_the_dual_stage_keeps_running_after_packing_finished_problems():
+    """A problem that finishes at once (its nominal is feasible) packs the batch; the others go on.
+    (Packing once returned the open count of the packed arrays as 0, ending every other problem OPEN.)"""
+    from wrappers.qp.batched_dual import OPTIMAL
+
+    n = 3
+    d, lb, ub = np.ones((2, n)), np.full((2, n), -5.0), np.full((2, n), 5.0)
+    z_nom = np.zeros((2, n))
+    A = np.array([[[1.0, 0, 0], [0, 1.0, 0]], [[1.0, 1.0, 0], [1.0, -1.0, 1.0]]])
+    b = np.array([[-1.0, -1.0], [2.0, 1.0]])  # problem 0: z_nom meets both rows; problem 1: both bind
+    z, state, certified = _dual_stage(d, z_nom, A, b, lb, ub)
+    np.testing.assert_array_equal(state, [OPTIMAL, OPTIMAL])
+    assert certified.all()
+    np.testing.assert_allclose(z[1], solve_qp_box_batch(d, z_nom, A, b, lb, ub)[0][1], atol=1e-12)

@@ -36,8 +36,9 @@ Diagnostics (``info["safety"]``, arrays over sub-envs): ``u_nominal``, ``u_safe`
 ``"zero"``, ``"raise"`` or ``"relax"``. One row: ``"relax"`` is the limit of the single-env relax
 fallback as its slack weight grows (the box point that does most for the row, i.e. each u_j at the
 bound the sign of a_j favours, u_j = clip(u_nom_j) where a_j = 0). Several rows: ``"relax"`` is the
-single-env relax fallback itself (every row softened by a slack penalized by ``relax_weight``·s²),
-solved by daqp for the infeasible sub-envs only; its slacks are reported.
+single-env relax fallback itself (every safety-critical row softened by a slack penalized by
+``relax_weight``·s²), solved for the infeasible sub-envs at once by the batched dual active-set method
+(:mod:`wrappers.qp.batched_relax`), by daqp for any problem it does not certify; its slacks are reported.
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ from wrappers.estimators.base_batched import BatchedMeasurement
 from wrappers.fallback import InfeasibleQPError
 from wrappers.qp import make_solver, solve_one_row_box_batch
 from wrappers.qp.batched import solve_rows_box_batch
+from wrappers.qp.batched_relax import solve_relaxed_batch
 
 BATCH_FALLBACKS = ("relax", "nominal", "zero", "raise")
 
@@ -127,6 +129,8 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         self._ub = np.concatenate([self._hi, [v.upper for v in extras]])
         self._z_target = np.array([v.target for v in extras], dtype=float)
         self._relax_solver = None if self._one_row else make_solver("daqp")
+        #: relaxed sub-env problems solved so far by the batched solver, and by daqp (those it did not certify)
+        self.relax_counts = {"batched": 0, "daqp": 0}
         self.totals = EpisodeTotals(n)
 
     @property
@@ -222,16 +226,37 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         return u, slack
 
     def _relaxed(self, bad, u_nominal, a, b, zero):
-        """The single-env relax fallback for the infeasible sub-envs: every safety-critical row gets a
-        slack s ≥ 0 penalized by ½·w·‖s‖², the objective and bounds of [u; z] unchanged (daqp, one
-        problem each); "zero" where even that fails."""
+        """The single-env relax fallback (:mod:`wrappers.fallback`, ``"relax"``) for the infeasible sub-envs:
+        every safety-critical row gets a slack s ≥ 0 penalized by ½·w·‖s‖², the objective and bounds of
+        [u; z] unchanged. All of them at once by :func:`wrappers.qp.batched_relax.solve_relaxed_batch`; a
+        problem it does not certify goes to daqp, the single filter's solver, one problem each (counted in
+        ``relax_counts``); "zero" where daqp fails too."""
         num, k = b.shape
-        n = self._d.size
         m = self._w.size
         hard = np.flatnonzero(self._hard)
-        ns = hard.size
         best = np.array(zero)
         slack = np.full((num, k), np.nan)
+        todo = np.flatnonzero(bad)
+        z_nom = np.concatenate([u_nominal[todo], np.broadcast_to(self._z_target, (todo.size, self._z_target.size))], axis=1)
+        solved = solve_relaxed_batch(self._d, z_nom, a[todo], b[todo], self._lb, self._ub, hard, self.relax_weight)
+        done = todo[solved.certified]
+        best[done] = solved.z[solved.certified, :m]
+        slack[done] = 0.0
+        slack[done[:, None], hard] = solved.slack[solved.certified]
+        rest = todo[~solved.certified]
+        self.relax_counts["batched"] += done.size
+        self.relax_counts["daqp"] += rest.size
+        if rest.size:
+            self._relaxed_by_daqp(rest, u_nominal, a, b, best, slack)
+        return best, slack
+
+    def _relaxed_by_daqp(self, rows, u_nominal, a, b, best, slack) -> None:
+        """The relaxed problems of the sub-envs ``rows`` by daqp, one each; writes ``best`` and ``slack``
+        where daqp finds the optimum (elsewhere they keep "zero" and NaN)."""
+        k = b.shape[1]
+        n, m = self._d.size, self._w.size
+        hard = np.flatnonzero(self._hard)
+        ns = hard.size
         P = np.zeros((n + ns, n + ns))
         P[:n, :n] = np.diag(self._d)
         P[n:, n:] = np.eye(ns) * self.relax_weight
@@ -240,14 +265,13 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         soft = np.zeros((k, ns))
         soft[hard, np.arange(ns)] = 1.0
         q_z = -self._d[m:] * self._z_target
-        for i in np.flatnonzero(bad):
+        for i in rows:
             q = np.concatenate([-self._w * u_nominal[i], q_z, np.zeros(ns)])
             sol = self._relax_solver.solve(P, q, np.hstack([a[i], soft]), b[i], lb, ub)
             if sol.status == "optimal":
                 best[i] = sol.x[:m]
                 slack[i] = 0.0
                 slack[i, hard] = sol.x[n:]
-        return best, slack
 
     def _conditions_info(self, a, b, z, values, feasible, slack) -> dict[str, dict[str, Any]]:
         if self.labels is None:

@@ -50,7 +50,8 @@ MULTIPLIER_RTOL = 1e-9
 """A certified multiplier counts as non-negative when λᵢ ≥ −MULTIPLIER_RTOL·(1 + max|λ|)."""
 
 SINGULAR_RTOL = 1e-12
-"""A working set's system counts as singular when Π pivot/diagonal ≤ SINGULAR_RTOL (its |det| ≤ this × Π diag)."""
+"""A working set's system counts as singular when Π pivot/diagonal ≤ SINGULAR_RTOL (its |det| ≤ this × Π diag);
+with ``pivotwise`` when some pivot/diagonal ≤ SINGULAR_RTOL (see :func:`_spd_solve`)."""
 
 DEPENDENT_RTOL = 1e-12
 """The pending constraint's normal n lies in the working set's span when nᵀ(projected D⁻¹)n ≤ this × nᵀD⁻¹n."""
@@ -112,20 +113,29 @@ def _working_system(AW: np.ndarray, A: np.ndarray, R: np.ndarray) -> np.ndarray:
     return g
 
 
-def _spd_solve(g: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _spd_solve(g: np.ndarray, v: np.ndarray, pivotwise: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """x (m, K) with g x = v for symmetric positive (semi)definite g (m, m, K), by Gaussian elimination
     without pivoting (stable for such g), and the mask (K,) of regular systems: Π pivot/diagonal >
-    :data:`SINGULAR_RTOL` (det g = Π pivot; Hadamard's bound is Π diag). Singular systems get x = 0."""
+    :data:`SINGULAR_RTOL` (det g = Π pivot; Hadamard's bound is Π diag), or with ``pivotwise`` every
+    pivot/diagonal > :data:`SINGULAR_RTOL` (pivot_k/g_kk is the squared sine of the angle between row k
+    and the rows before it, in the D⁻¹ metric). Singular systems get x = 0.
+
+    ``pivotwise`` is for the relax fallback's systems (:mod:`wrappers.qp.batched_relax`): a slack of
+    weight w adds 1/w to its row's diagonal, so no softened row is dependent, but k softened rows on
+    fewer free controls have pivot ratios ≈ 1/(w·g_kk) each, and their product falls below the
+    threshold while every row stays clearly independent (w = 10⁶, 5 rows on 2 controls: ≈ 10⁻¹⁸)."""
     m, _, count = g.shape
     g = g.copy()
     x = v.copy()
     ratio = np.ones(count)
+    worst = np.ones(count)
     original = [g[k, k].copy() for k in range(m)]
     pivots = []
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for k in range(m):
             pivot = g[k, k]
             ratio *= pivot / original[k]
+            worst = np.minimum(worst, pivot / original[k])
             pivot = np.where(pivot > 0.0, pivot, 1.0)
             pivots.append(pivot)
             for i in range(k + 1, m):
@@ -136,7 +146,7 @@ def _spd_solve(g: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             for j in range(k + 1, m):
                 x[k] -= g[k, j] * x[j]
             x[k] /= pivots[k]
-    regular = ratio > SINGULAR_RTOL
+    regular = (worst if pivotwise else ratio) > SINGULAR_RTOL
     x[:, ~regular] = 0.0
     return x, regular
 
@@ -190,9 +200,10 @@ class _DualSearch:
     and gathers cost several times a product on this layout, so the pending constraint is gathered
     once, when chosen, and the blocking constraints are found by comparison with their minimum."""
 
-    def __init__(self, problems: ColumnQPs) -> None:
+    def __init__(self, problems: ColumnQPs, pivotwise: bool = False) -> None:
         m, n, count = problems.A.shape
         self.m, self.n = m, n
+        self.pivotwise = pivotwise
         self.A, self.b, self.z_nom, self.d = problems.A, problems.b, problems.z_nom, problems.d
         self.inv_d = 1.0 / problems.d
         self.lb, self.ub = np.maximum(problems.lb, -BIG), np.minimum(problems.ub, BIG)
@@ -238,13 +249,14 @@ class _DualSearch:
     def pack(self) -> int:
         """Drop the finished columns once :data:`COMPRESS_FRACTION` of them has finished; the columns still open."""
         done = int(self.done.sum())
+        still_open = self.done.size - done  # counted before packing (which shrinks self.done to the open ones)
         if done and done >= COMPRESS_FRACTION * self.done.size:
             keep = np.flatnonzero(~self.done)
             for name in self._SHARED:
                 setattr(self, name, take_shared(getattr(self, name), keep))
             for name in self._PER_PROBLEM:
                 setattr(self, name, take_columns(getattr(self, name), keep))
-        return self.done.size - done
+        return still_open
 
     def choose(self) -> None:
         """For every open problem without a pending constraint: the most violated one (violation over
@@ -290,7 +302,7 @@ class _DualSearch:
         W = self.inv_d * ~clamped
         AW = self.A * W
         # the rates r at which the working multipliers fall as q's rises: rows (A_RF D_F⁻¹ A_RFᵀ) r_R = A_RF D_F⁻¹ n
-        r_rows, regular = _spd_solve(_working_system(AW, self.A, rows), _rows_times(AW, self.normal) * rows)
+        r_rows, regular = _spd_solve(_working_system(AW, self.A, rows), _rows_times(AW, self.normal) * rows, self.pivotwise)
         r_rows *= rows
         residual = self.normal - _transpose_times(self.A, r_rows)
         dz = W * residual  # the primal step per unit of q's multiplier (0 on clamped coordinates)
@@ -321,15 +333,16 @@ class _DualSearch:
         self.finish((infeasible | ~regular) & ~self.done, np.where(infeasible, INFEASIBLE, OPEN))
 
 
-def dual_active_set(problems: ColumnQPs) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The Goldfarb–Idnani method (module docstring) on every problem at once.
+def dual_active_set(problems: ColumnQPs, pivotwise: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The Goldfarb–Idnani method (module docstring) on every problem at once (``pivotwise``: the
+    regularity test of :func:`_spd_solve` for the relax fallback's systems).
 
     Returns the final working sets R (m, K), lo, hi (n, K) and each problem's state (K,): OPTIMAL (no
     constraint violated at the method's point: the working set is to be certified), INFEASIBLE (the
     method's proof, in floating point), OPEN (a singular working system, or the rounds ran out).
     """
     m, n, _ = problems.A.shape
-    search = _DualSearch(problems)
+    search = _DualSearch(problems, pivotwise)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for _ in range(ITERATIONS_PER_CONSTRAINT * (m + 2 * n)):
             search.choose()
@@ -340,16 +353,17 @@ def dual_active_set(problems: ColumnQPs) -> tuple[np.ndarray, np.ndarray, np.nda
     return search.active_out[:m], clamped & search.lo_out, clamped & ~search.lo_out, search.state
 
 
-def certify(problems: ColumnQPs, R: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def certify(problems: ColumnQPs, R: np.ndarray, lo: np.ndarray, hi: np.ndarray, pivotwise: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """The equality-constrained minimizer of each working set (module docstring), recomputed from the
-    working set alone, and whether it passes the KKT test: a regular system, every multiplier ≥ 0
-    (rows and bounds), every row and bound met. Returns (z (n, K), certified (K,))."""
+    working set alone, and whether it passes the KKT test: a regular system (``pivotwise``: as in
+    :func:`_spd_solve`), every multiplier ≥ 0 (rows and bounds), every row and bound met. Returns
+    (z (n, K), certified (K,))."""
     clamped = lo | hi
     z_bar = np.where(lo, problems.lb, np.where(hi, problems.ub, problems.z_nom))
     W = np.where(clamped, 0.0, 1.0 / problems.d)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         g = _working_system(problems.A * W, problems.A, R)
-        lam, regular = _spd_solve(g, np.where(R, problems.b - _rows_times(problems.A, z_bar), 0.0))
+        lam, regular = _spd_solve(g, np.where(R, problems.b - _rows_times(problems.A, z_bar), 0.0), pivotwise)
         lam = np.where(R, lam, 0.0)
         pull = _transpose_times(problems.A, lam)
         z = z_bar + W * pull
