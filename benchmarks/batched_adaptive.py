@@ -12,7 +12,10 @@ Both start from ``reset(seed=0)`` (sub-env i of the vector env is the single env
 ``initial_state_noise`` 0.3 and Δt = 10⁻³, take ``WARM`` untimed steps with the zero nominal input (the
 thesis's), and are then timed over ``STEPS`` steps; the rounds interleave the candidates, and each keeps its
 best process CPU time (and wall time) per state-step. The fraction of infeasible sub-env steps in the timed
-steps is reported: an infeasible sub-env goes to the relax fallback, one DAQP problem each.
+steps is reported: an infeasible sub-env goes to the relax fallback — in the batched filter all of them at
+once (:mod:`wrappers.qp.batched_relax`), DAQP for any problem that solver does not certify; the batched
+cells give the fallback's share of the process CPU time and how many relaxed problems each solver took
+(over the warm-up and the timed steps).
 
 Run ``python benchmarks/batched_adaptive.py`` (``--quick``: B = 100, one round).
 """
@@ -45,24 +48,40 @@ CASES = {
     "robust-adaptive-cbf (3.60)": ("robust-adaptive-cbf", {}),
 }
 SIZES = (1000, 10_000)
-#: the thesis QP batched costs ~100 µs per state (docs/scale.md): only at B = 10³
-THESIS_QP_MAX = 1000
 WARM, STEPS, SINGLE_STEPS, ROUNDS = 20, 3, 300, 3
 
 
 def _batched(name, options, batch):
     venv = make_filter(gym.make_vec(ENV_ID, num_envs=batch, vectorization_mode="vector_entry_point", config=CONFIG), name, **options)
+    _time_fallback(venv)
     venv.reset(seed=0)
     zero = np.zeros((batch, 2))
     for _ in range(WARM):
         venv.step(zero)
+    venv.fallback_cpu = 0.0  # the timed rounds only
     infeasible = []
 
     def run():
         for _ in range(STEPS):
             infeasible.append(float(np.mean(venv.step(zero)[4]["safety"]["status"] == "infeasible")))
 
-    return run, batch * STEPS, infeasible
+    return run, batch * STEPS, infeasible, venv
+
+
+def _time_fallback(venv) -> None:
+    """Accumulate the process CPU time of the batched filter's relax fallback in ``venv.fallback_cpu``
+    (one timer per call, on the instance only)."""
+    relaxed = venv._relaxed
+    venv.fallback_cpu = 0.0
+
+    def timed(*args):
+        start = process_time()
+        try:
+            return relaxed(*args)
+        finally:
+            venv.fallback_cpu += process_time() - start
+
+    venv._relaxed = timed
 
 
 def _single(name, options):
@@ -81,7 +100,7 @@ def _single(name, options):
         infeasible.append(bad / SINGLE_STEPS)
         return perf_counter() - start, process_time() - start_cpu  # the timed steps only
 
-    return run, SINGLE_STEPS, infeasible
+    return run, SINGLE_STEPS, infeasible, None
 
 
 def main(quick: bool = False) -> None:
@@ -92,23 +111,29 @@ def main(quick: bool = False) -> None:
     for label, (name, options) in CASES.items():
         runs = {"single": _single(name, options)}
         for batch in sizes:
-            if options == {} and batch > THESIS_QP_MAX:
-                continue
             runs[f"B={batch}"] = _batched(name, options, batch)
         best = {key: (np.inf, np.inf) for key in runs}
+        spent = dict.fromkeys(runs, 0.0)
+        case_cpu = process_time()
         for _ in range(rounds):
-            for key, (run, per, _) in runs.items():
+            for key, (run, per, _, _) in runs.items():
                 start, start_cpu = perf_counter(), process_time()
                 inner = run()
+                spent[key] += process_time() - start_cpu
                 wall, cpu = inner if inner is not None else (perf_counter() - start, process_time() - start_cpu)
                 best[key] = (min(best[key][0], wall / per * 1e6), min(best[key][1], cpu / per * 1e6))
         single_cpu = best["single"][1]
         cells = []
         for key, (wall, cpu) in best.items():
-            infeasible = float(np.mean(runs[key][2])) if runs[key][2] else float("nan")
-            ratio = "" if key == "single" else f", single/batched {single_cpu / cpu:.2f}x"
-            cells.append(f"{key}: {cpu:.3g} µs CPU ({wall:.3g} wall), infeasible {infeasible:.2f}{ratio}")
-        print(f"{label}: " + "; ".join(cells), flush=True)
+            _, _, infeasible, venv = runs[key]
+            cell = f"{key}: {cpu:.3g} µs CPU ({wall:.3g} wall), infeasible {float(np.mean(infeasible)):.2f}"
+            if venv is not None:
+                cell += (
+                    f", single/batched {single_cpu / cpu:.2f}x, fallback {venv.fallback_cpu / spent[key]:.0%} of its CPU"
+                    f" (timed rounds), relaxed problems batched {venv.relax_counts['batched']} / daqp {venv.relax_counts['daqp']}"
+                )
+            cells.append(cell)
+        print(f"{label}: " + "; ".join(cells) + f"; case CPU {process_time() - case_cpu:.1f} s (timed rounds)", flush=True)
     print(f"benchmark process CPU {process_time() - total:.1f} s", flush=True)
 
 

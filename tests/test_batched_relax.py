@@ -182,6 +182,7 @@ def test_batched_fallback_equals_the_per_sub_env_daqp_fallback(monkeypatch, name
     fallback equals the one whose fallback solves each infeasible sub-env by DAQP — statuses, fallbacks
     and which slacks exist equal, u_safe and slacks to 10⁻⁹, states to 10⁻¹⁰."""
     batch, steps = 24, 25
+    monkeypatch.setattr(vector_filter, "BATCHED_RELAX_MIN", 1)  # batched however few are infeasible
     new, counts = _rollout(name, options, batch, steps)
     monkeypatch.setattr(vector_filter, "solve_relaxed_batch", _nothing_certified)
     old, old_counts = _rollout(name, options, batch, steps)
@@ -195,3 +196,13 @@ def test_batched_fallback_equals_the_per_sub_env_daqp_fallback(monkeypatch, name
     np.testing.assert_allclose(np.nan_to_num(new["slack"]), np.nan_to_num(old["slack"]), atol=1e-9, rtol=0)
     np.testing.assert_allclose(new["x"], old["x"], atol=1e-10, rtol=0)
     assert np.nanmax(new["slack"]) > 1e-3  # the fallback relaxed the rows by more than rounding
+
+
+def test_few_infeasible_sub_envs_go_to_daqp(monkeypatch):
+    """Below BATCHED_RELAX_MIN infeasible sub-envs the fallback is the DAQP loop (faster there); at it, batched."""
+    options = {"relaxation": None, "clf": None}
+    _, counts = _rollout("bla", options, 8, 3)
+    assert counts == {"batched": 0, "daqp": 24}
+    monkeypatch.setattr(vector_filter, "BATCHED_RELAX_MIN", 8)
+    _, counts = _rollout("bla", options, 8, 3)
+    assert counts == {"batched": 24, "daqp": 0}

@@ -59,6 +59,12 @@ from wrappers.qp.batched_relax import solve_relaxed_batch
 
 BATCH_FALLBACKS = ("relax", "nominal", "zero", "raise")
 
+BATCHED_RELAX_MIN = 128
+"""From this many infeasible sub-envs in one step the relax fallback solves them batched; fewer go to daqp one
+by one, which is faster there: the batched solver costs ≈ 4–6 ms per call whatever the count (CPU per
+problem, batched / daqp: 48 / 62 µs at 100 problems of BLA's rows (3.51), 75 / 69 µs on the thesis QP
+(3.60); 6.5 / 58 and 14 / 67 µs at 1000; docs/scale.md). Both give the same answer (tests/test_batched_relax.py)."""
+
 
 class VectorSafetyFilter(gym.vector.VectorWrapper):
     """Minimally modify every sub-env's nominal action so that its CBF rows hold (exact batch QP).
@@ -230,13 +236,18 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         every safety-critical row gets a slack s ≥ 0 penalized by ½·w·‖s‖², the objective and bounds of
         [u; z] unchanged. All of them at once by :func:`wrappers.qp.batched_relax.solve_relaxed_batch`; a
         problem it does not certify goes to daqp, the single filter's solver, one problem each (counted in
-        ``relax_counts``); "zero" where daqp fails too."""
+        ``relax_counts``), as are all of them when they are fewer than :data:`BATCHED_RELAX_MIN`; "zero"
+        where daqp fails too."""
         num, k = b.shape
         m = self._w.size
         hard = np.flatnonzero(self._hard)
         best = np.array(zero)
         slack = np.full((num, k), np.nan)
         todo = np.flatnonzero(bad)
+        if todo.size < BATCHED_RELAX_MIN:
+            self.relax_counts["daqp"] += todo.size
+            self._relaxed_by_daqp(todo, u_nominal, a, b, best, slack)
+            return best, slack
         z_nom = np.concatenate([u_nominal[todo], np.broadcast_to(self._z_target, (todo.size, self._z_target.size))], axis=1)
         solved = solve_relaxed_batch(self._d, z_nom, a[todo], b[todo], self._lb, self._ub, hard, self.relax_weight)
         done = todo[solved.certified]

@@ -49,6 +49,11 @@ from wrappers.qp.batched_kkt import (
     columns,
 )
 
+CANCELLATION_RTOL = 1e-14
+"""A certified point is kept when its estimated rounding (:func:`_cancels`) is below this, relative to 1 + |z_j|;
+else it is recomputed by :func:`primal_point` (two SVDs per problem, ≈ 40 % of the fallback's time when
+done for every problem, measured on 4000 (3.60) problems)."""
+
 RANK_RTOL = 1e-13
 """A singular value counts as 0 at or below this fraction of the largest (≈ 500 ε: what rounding leaves of
 an exact 0). Both decompositions drop such values: one left in the second would enter with the gain
@@ -111,11 +116,14 @@ def solve_relaxed_batch(d, z_nom, A, b, lb, ub, soft, weight: float) -> RelaxedS
         R, lo, hi, state = dual_active_set(block, pivotwise=True)
         found = np.flatnonzero(state == OPTIMAL)
         working = [take_columns(v, found) for v in (R, lo, hi)]
-        _, ok = certify(block.take(found), *working, pivotwise=True)
-        accepted = found[ok]
-        working = [take_columns(v, np.flatnonzero(ok)) for v in working]
-        where = todo[start + accepted]
-        x[:, where] = primal_point(block.take(accepted), *working, n, soft, float(weight))
+        point, ok = certify(block.take(found), *working, pivotwise=True)
+        where = todo[start + found[ok]]
+        point, working = take_columns(point, np.flatnonzero(ok)), [take_columns(v, np.flatnonzero(ok)) for v in working]
+        # where the multipliers' sum may have cancelled beyond CANCELLATION_RTOL, the primal computation
+        redo = np.flatnonzero(_cancels(block.take(found[ok]), point, working[1] | working[2], n, soft, float(weight)))
+        if redo.size:
+            point[:, redo] = primal_point(block.take(found[ok][redo]), *(take_columns(v, redo) for v in working), n, soft, float(weight))
+        x[:, where] = point
         certified[where] = True
     # a certified point may sit outside the box by the feasibility tolerance: the returned one never does
     x = np.ascontiguousarray(np.minimum(np.maximum(x, lb_x), ub_x).T)
@@ -125,6 +133,18 @@ def solve_relaxed_batch(d, z_nom, A, b, lb, ub, soft, weight: float) -> RelaxedS
 def _extended(v: np.ndarray, value: float, ns: int) -> np.ndarray:
     """A coordinate-major (n, K) d, lb or ub with ``ns`` coordinates of ``value`` appended: (n + ns, K)."""
     return np.concatenate([v, np.full((ns, v.shape[1]), value)])
+
+
+def _cancels(problems: ColumnQPs, x: np.ndarray, held: np.ndarray, n: int, soft: np.ndarray, weight: float) -> np.ndarray:
+    """(K,) mask: the point x = z̄ + D_F⁻¹A_Rᵀλ of :func:`~wrappers.qp.batched_dual.certify` may be off by
+    more than CANCELLATION_RTOL·(1 + |z_j|) in a free coordinate j of z. Its rounding is ≈ ε·Σ_i|a_ij·λ_i|/d_j;
+    the softened rows' multipliers are λ_i = w·s_i (the stationarity of s_i), the others' are not large
+    (the CLF row's λ = w₀δ₀), so the bound is taken over the softened rows: ε·Σ_{i∈S}|a_ij|·w·s_i/d_j."""
+    pull = np.zeros((n, x.shape[1]))
+    for k, i in enumerate(soft):
+        pull += np.abs(problems.A[i, :n]) * (weight * np.abs(x[n + k]))
+    bound = np.finfo(float).eps * pull / problems.d[:n]
+    return (~held[:n] & (bound > CANCELLATION_RTOL * (1.0 + np.abs(x[:n])))).any(axis=0)
 
 
 def primal_point(problems: ColumnQPs, R: np.ndarray, lo: np.ndarray, hi: np.ndarray, n: int, soft: np.ndarray, weight: float) -> np.ndarray:
