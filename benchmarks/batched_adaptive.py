@@ -6,7 +6,10 @@ error box), the QP, the fallback on infeasible sub-envs, the env step and the es
 adaptive filter costs per step, since its estimator advances every step. Candidates per filter:
 
 * ``batched``: ``make_filter(vector_env, name).step`` on B sub-envs, µs per sub-env;
-* ``single``: ``make_filter(env, name).step`` of one single env (compiled step), µs per step.
+* ``single``: ``make_filter(env, name).step`` of one single env (compiled step), µs per step;
+* with ``--daqp-fallback``, also ``B=… daqp fallback``: the batched filter whose relax fallback solves every
+  infeasible sub-env by DAQP, one problem each (``batched_relax_min`` = ∞) — the fallback before the
+  batched one, interleaved with it.
 
 Both start from ``reset(seed=0)`` (sub-env i of the vector env is the single env seeded i) with
 ``initial_state_noise`` 0.3 and Δt = 10⁻³, take ``WARM`` untimed steps with the zero nominal input (the
@@ -17,7 +20,7 @@ once (:mod:`wrappers.qp.batched_relax`), DAQP for any problem that solver does n
 cells give the fallback's share of the process CPU time and how many relaxed problems each solver took
 (over the warm-up and the timed steps).
 
-Run ``python benchmarks/batched_adaptive.py`` (``--quick``: B = 100, one round).
+Run ``python benchmarks/batched_adaptive.py [--quick] [--daqp-fallback]`` (``--quick``: B = 100, one round).
 """
 
 from __future__ import annotations
@@ -51,8 +54,10 @@ SIZES = (1000, 10_000)
 WARM, STEPS, SINGLE_STEPS, ROUNDS = 20, 3, 300, 3
 
 
-def _batched(name, options, batch):
+def _batched(name, options, batch, daqp_fallback=False):
     venv = make_filter(gym.make_vec(ENV_ID, num_envs=batch, vectorization_mode="vector_entry_point", config=CONFIG), name, **options)
+    if daqp_fallback:
+        venv.batched_relax_min = np.inf
     _time_fallback(venv)
     venv.reset(seed=0)
     zero = np.zeros((batch, 2))
@@ -103,7 +108,7 @@ def _single(name, options):
     return run, SINGLE_STEPS, infeasible, None
 
 
-def main(quick: bool = False) -> None:
+def main(quick: bool = False, daqp_fallback: bool = False) -> None:
     sizes = (100,) if quick else SIZES
     rounds = 1 if quick else ROUNDS
     print(f"load average at start: {Path('/proc/loadavg').read_text().split()[:3]}", flush=True)
@@ -112,6 +117,8 @@ def main(quick: bool = False) -> None:
         runs = {"single": _single(name, options)}
         for batch in sizes:
             runs[f"B={batch}"] = _batched(name, options, batch)
+            if daqp_fallback:
+                runs[f"B={batch} daqp fallback"] = _batched(name, options, batch, daqp_fallback=True)
         best = {key: (np.inf, np.inf) for key in runs}
         spent = dict.fromkeys(runs, 0.0)
         case_cpu = process_time()
@@ -138,4 +145,4 @@ def main(quick: bool = False) -> None:
 
 
 if __name__ == "__main__":
-    main(quick="--quick" in sys.argv)
+    main(quick="--quick" in sys.argv, daqp_fallback="--daqp-fallback" in sys.argv)

@@ -38,7 +38,9 @@ fallback as its slack weight grows (the box point that does most for the row, i.
 bound the sign of a_j favours, u_j = clip(u_nom_j) where a_j = 0). Several rows: ``"relax"`` is the
 single-env relax fallback itself (every safety-critical row softened by a slack penalized by
 ``relax_weight``·s²), solved for the infeasible sub-envs at once by the batched dual active-set method
-(:mod:`wrappers.qp.batched_relax`), by daqp for any problem it does not certify; its slacks are reported.
+(:mod:`wrappers.qp.batched_relax`) when there are at least :data:`BATCHED_RELAX_MIN` of them, by daqp
+one sub-env each otherwise and for any problem the batched solver does not certify; its slacks are
+reported.
 """
 
 from __future__ import annotations
@@ -135,8 +137,10 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         self._ub = np.concatenate([self._hi, [v.upper for v in extras]])
         self._z_target = np.array([v.target for v in extras], dtype=float)
         self._relax_solver = None if self._one_row else make_solver("daqp")
-        #: relaxed sub-env problems solved so far by the batched solver, and by daqp (those it did not certify)
+        #: relaxed sub-env problems solved so far by the batched solver, and by daqp (too few to batch, or not certified)
         self.relax_counts = {"batched": 0, "daqp": 0}
+        #: fewest infeasible sub-envs whose relaxed problems are solved batched (:data:`BATCHED_RELAX_MIN`)
+        self.batched_relax_min = BATCHED_RELAX_MIN
         self.totals = EpisodeTotals(n)
 
     @property
@@ -236,7 +240,7 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         every safety-critical row gets a slack s ≥ 0 penalized by ½·w·‖s‖², the objective and bounds of
         [u; z] unchanged. All of them at once by :func:`wrappers.qp.batched_relax.solve_relaxed_batch`; a
         problem it does not certify goes to daqp, the single filter's solver, one problem each (counted in
-        ``relax_counts``), as are all of them when they are fewer than :data:`BATCHED_RELAX_MIN`; "zero"
+        ``relax_counts``), as are all of them when they are fewer than ``batched_relax_min``; "zero"
         where daqp fails too."""
         num, k = b.shape
         m = self._w.size
@@ -244,7 +248,7 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         best = np.array(zero)
         slack = np.full((num, k), np.nan)
         todo = np.flatnonzero(bad)
-        if todo.size < BATCHED_RELAX_MIN:
+        if todo.size < self.batched_relax_min:
             self.relax_counts["daqp"] += todo.size
             self._relaxed_by_daqp(todo, u_nominal, a, b, best, slack)
             return best, slack
