@@ -404,6 +404,17 @@ def batched_plan_parts(plan, num_envs: int) -> tuple[list, list]:
         StatePredictorEstimator,
     )
     from wrappers.estimators.state_predictor_batched import BatchedFrozenEstimate
+    from wrappers.cbf.koopman import KoopmanCBF
+    from wrappers.cbf.koopman_batched import BatchedKoopmanCBF
+    from wrappers.estimators.data_driven_koopman import (
+        DataDrivenKoopmanGenerator,
+        DataDrivenKoopmanMatrix,
+    )
+    from wrappers.estimators.koopman import KoopmanGeneratorEstimator
+    from wrappers.estimators.koopman_batched import (
+        BatchedDataDrivenKoopman,
+        BatchedKoopmanGeneratorEstimator,
+    )
 
     estimator_forms = {
         RegressionFixedTimeEstimator: BatchedRegressionFixedTimeEstimator,
@@ -413,6 +424,9 @@ def batched_plan_parts(plan, num_envs: int) -> tuple[list, list]:
         PiecewiseConstantDisturbanceEstimator: BatchedPiecewiseConstantDisturbanceEstimator,
         StatePredictorEstimator: BatchedRegressionFixedTimeEstimator,  # (3.35) on the predictor, on floats
         FrozenEstimate: BatchedFrozenEstimate,
+        KoopmanGeneratorEstimator: BatchedKoopmanGeneratorEstimator,
+        DataDrivenKoopmanMatrix: BatchedDataDrivenKoopman,
+        DataDrivenKoopmanGenerator: BatchedDataDrivenKoopman,
     }
     estimators: dict[int, Any] = {}
     for est in plan.estimators:
@@ -437,6 +451,7 @@ def batched_plan_parts(plan, num_envs: int) -> tuple[list, list]:
         RelaxedFirstOrderCBF: lambda c: BatchedRobustAdaptiveCBF.from_relaxed_first_order(
             c, estimator_of(c), batched_treatment(c.parameters, estimators)
         ),
+        KoopmanCBF: lambda c: BatchedKoopmanCBF(c, None if c.estimator is None else estimator_of(c)),
     }
     conditions = []
     for cond in plan.conditions:

@@ -13,6 +13,11 @@ horizon unless ``horizon`` or the scenario's ``filter_facts["koopman"]`` say oth
 ``estimator_options`` (see :class:`~wrappers.estimators.koopman.KoopmanGeneratorEstimator`,
 :mod:`wrappers.estimators.data_driven_koopman`). When the env publishes a noisy sensor reading
 (``measurement_noisy``), the estimator reads it.
+
+On a native vector env the plan is the single-env plan of its template (the same config, facts and
+spec), except that a noisy env's estimator is handed the vector env's stacked sensor reading: the
+vector front-end replaces its parts by their batched forms (:mod:`wrappers.cbf.koopman_batched`,
+:mod:`wrappers.estimators.koopman_batched`), whose estimators read that reading per sub-env.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from safe_envs.config import merge_config
 from safe_envs.constraints.future_focused import Horizon
 from safe_envs.errors import ConfigError
 from wrappers.builders.adaptive import make_estimator
+from wrappers.builders.stochastic import batch_template
 from wrappers.cbf.class_k import Linear
 from wrappers.cbf.koopman import KoopmanCBF, koopman_barriers
 from wrappers.plan import FilterPlan, QPOptions, filter_target, qp_option_defaults, resolve_plan_options
@@ -43,14 +49,15 @@ def _defaults(**extra: Any) -> dict[str, Any]:
 
 
 def _plan(env, name: str, mode: str, estimator: str, options: dict, extra: dict | None = None) -> FilterPlan:
-    base = filter_target(env, name)
+    target, batched = batch_template(env)
+    base = filter_target(target, name)
     spec = base.safety_spec
     if spec.model.has_regressor or spec.model.is_stochastic:
         raise ConfigError(
             f"{name!r} identifies an additive disturbance d(x) of a deterministic plant (4.28); "
             f"{type(base).__name__}'s model has a parametric or stochastic term"
         )
-    opts = resolve_plan_options(env, name, _defaults(**(extra or {})), options, groups=("koopman",))
+    opts = resolve_plan_options(target, name, _defaults(**(extra or {})), options, groups=("koopman",))
     horizon = Horizon(**merge_config(_HORIZON, opts["horizon"], where=f"{name}.horizon"))
     try:
         barriers = koopman_barriers(spec, horizon, opts["constraints"])
@@ -58,7 +65,7 @@ def _plan(env, name: str, mode: str, estimator: str, options: dict, extra: dict 
         raise ConfigError(f"{name!r} does not apply to {type(base).__name__}: {exc}") from exc
     est_options = dict(opts["estimator_options"])
     if getattr(base, "measurement_noisy", False):
-        est_options.setdefault("sensor", base.sensor)
+        est_options.setdefault("sensor", env.unwrapped.sensor if batched else base.sensor)
     estimator = make_estimator(estimator, spec, est_options, f"{name}.estimator_options")
     kwargs = {"omega": opts["omega"]} if "omega" in opts else {}
     cond = KoopmanCBF(barriers, estimator, mode, alpha=Linear(float(opts["alpha"])), **kwargs)
