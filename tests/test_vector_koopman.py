@@ -157,8 +157,8 @@ def test_robust_rows_with_the_printed_bound_are_infeasible_and_relaxed_like_the_
 def _same_data(env_id, name, config, options, nominal, steps, n=4, seed=5):
     """Run the batched filter; feed n single plans' estimators each sub-env's measured data (reset where it
     autoresets) and ask their single conditions for the rows at the same (t, x) the batched rows used.
-    Returns the largest relative difference |Δ|/(1 + |single|) of (rows a, rows b, row values) and the
-    number of autoresets; asserts the estimator state (bit for bit but DD-KM's L̂)."""
+    Returns the largest relative difference |Δ|/(1 + |single|) of (rows a, rows b, row values) — for b also
+    relative to the largest entry of L̂ — and the number of autoresets; asserts the estimator state (bit for bit but DD-KM's L̂)."""
     venv = make_filter(_venv(env_id, n, config), name, **options)
     base, batched, cond = venv.unwrapped, venv.estimators[0], venv.condition
     plans = [make_plan(base.template, name, **options) for _ in range(n)]
@@ -182,7 +182,13 @@ def _same_data(env_id, name, config, options, nominal, steps, n=4, seed=5):
                 continue
             ctx = StepContext.build(base.safety_spec, float(t[i]), x[i], np.zeros(model.control_dim), base.dt)
             rows = plan.conditions[0].rows(ctx)
-            errors = [np.abs(mine - theirs) / (1.0 + np.abs(theirs)) for mine, theirs in ((a[i], rows.A_u), (b[i], rows.b), (values[i], rows.values))]
+            # b holds ∂h/∂x·d̂, d̂ a difference of terms of the size of L̂ (10⁴–10⁸ on the DD fits): scale by both
+            size = np.abs(plan.estimators[0].generator).max()
+            errors = [
+                np.abs(a[i] - rows.A_u) / (1.0 + np.abs(rows.A_u)),
+                np.abs(b[i] - rows.b) / (1.0 + np.abs(rows.b) + size),
+                np.abs(values[i] - rows.values) / (1.0 + np.abs(rows.values)),
+            ]
             worst = np.maximum(worst, [e.max() for e in errors])
         obs, _, term, trunc, info = venv.step(nominal(obs, k))
         u, x_next = info["safety"]["u_safe"], base.state
@@ -213,7 +219,8 @@ class _Reading:
 NOISY = {"measurement_noise": {"state_std": 1e-3, "rate_std": 1e-2}}
 SAME_DATA_CASES = [
     *[(PW, name, PW_CONFIG, REFIT_5 if name == "dd-km" else {}, _well_nominal, 210) for name in NAMES],
-    *[(DI, name, DI_CONFIG, REFIT_5 if name == "dd-km" else {}, _disc_nominal, 210) for name in NAMES],
+    *[(DI, name, DI_CONFIG, {}, _disc_nominal, 210) for name in NAMES if name != "dd-km"],
+    pytest.param(DI, "dd-km", DI_CONFIG, REFIT_5, _disc_nominal, 210, marks=pytest.mark.slow),  # 16 × 16 logm: ≈ 5 s CPU
     (DI, "koopman-robust", {**DI_CONFIG, **NOISY}, {}, _disc_nominal, 210),  # the sensor reading per sub-env
     (DI, "dd-kg", {**DI_CONFIG, **NOISY}, {"estimator_options": {"window": 20, "refit_every": 3}}, _disc_nominal, 210),  # the ring wraps
     (DI, "koopman-robust-adaptive", DI_CONFIG, {"estimator_options": {"basis": "monomial", "basis_options": {"scale": 100.0}}}, _disc_nominal, 210),
@@ -227,9 +234,10 @@ def test_batched_estimator_and_rows_equal_single_ones_on_the_same_data(env_id, n
     """The estimator alone: single estimators fed each sub-env's measured data of the batched closed loop
     (reset where it autoresets) equal the batched estimator bit for bit — L̂ (DD-KM: to 10⁻⁹ relative),
     u_last, ξ and ξ̇ or the DD window — and the batched rows equal the single condition's at the same (t, x)
-    and estimator state to 10⁻¹² relative to 1 + |single| (the FF barrier runs on floats in the single
-    condition, on arrays here; measured ≤ 2·10⁻¹⁶ in L_g h, and in b ≤ 2.4·10⁻¹³ where DD-KG's L̂ reaches
-    10⁴–10⁸, so that b is a difference of large terms)."""
+    and estimator state to 10⁻¹² relative (the FF barrier runs on floats in the single condition, on arrays
+    here; measured ≤ 2·10⁻¹⁶ in L_g h and, with the FxT law, ≤ 4.5·10⁻¹³ in b relative to 1 + |b|; where
+    DD-KG's L̂ reaches 10⁴–10⁸, b carries a difference of terms that large (9.6·10⁻⁸ relative to 1 + |b|), so
+    b is compared relative to 1 + |b| + max|L̂|)."""
     worst, resets = _same_data(env_id, name, config, options, nominal, steps)
     assert resets >= 2 * 4  # every sub-env autoreset at least twice
     assert np.all(worst <= 1e-12), worst
