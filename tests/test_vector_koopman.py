@@ -25,12 +25,12 @@ from safe_envs.errors import ConfigError
 from wrappers import make_filter
 from wrappers.cbf.base import Measurement, StepContext
 from wrappers.cbf.koopman_batched import BatchedKoopmanCBF
+from wrappers.estimators.koopman import Basis, LiftedState
 from wrappers.estimators.koopman_batched import (
     BatchedDataDrivenKoopman,
     BatchedKoopmanGeneratorEstimator,
     BatchedLift,
 )
-from wrappers.estimators.koopman import Basis, LiftedState
 from wrappers.registry import make_plan
 from wrappers.vector_filter import VectorSafetyFilter
 
