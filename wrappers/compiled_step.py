@@ -30,6 +30,7 @@ code.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from time import perf_counter
 from typing import TYPE_CHECKING
@@ -93,12 +94,18 @@ class CompiledFilterStep:
         self._labels = tuple(row.label for _, row in rows)
         self._failure: tuple[str, str] = (ERROR, "")
         self._P = layout.P
-        # daqp's data; entries the generated code never writes (constants) are set here once
-        self._q = np.zeros(self._n)
+        # daqp's data, as views of one buffer laid out [blower (box, rows) | A | q (free controls, extras)]:
+        # the entries a step writes — the row bounds, A, the free controls' q — are then one contiguous
+        # block, which the generated step fills with one struct.pack_into (a numpy item assignment costs
+        # more than the row's arithmetic); the box bounds and the extras' q are set here once
+        n = self._n
+        self._data = np.zeros(n + k + k * n + n)
+        self._blower = self._data[: n + k]
+        self._A = self._data[n + k : n + k + k * n].reshape(k, n)
+        self._q = self._data[n + k + k * n :]
+        self._blower[:n] = layout.lb
         self._q[layout.m :] = layout.q_extra
-        self._A = np.zeros((k, self._n))
         self._bupper = np.concatenate([layout.ub, np.full(k, np.inf)])
-        self._blower = np.concatenate([layout.lb, np.zeros(k)])
         self._daqp_settings = dict(solver_options or {})
         self._daqp_model: daqp.Model | None = None
         #: whether the generated step solves with the DAQP model (else the closed form)
@@ -320,20 +327,11 @@ class CompiledFilterStep:
         if closed_form:  # no rows: the minimizer is the clipped nominal point
             src.add(f"z = [{', '.join(clipped(v, c(lo), c(hi)) for v, lo, hi in zip(x_u, lb, ub))}]")
             return
-        n = self._n
-        q, A, blower = src.bind("q", self._q), src.bind("A", self._A), src.bind("blower", self._blower)
-        for j, (w, v) in enumerate(zip(np.diag(layout.P)[: layout.m].tolist(), x_u)):
-            src.add(f"{q}[{j}] = {-w!r} * {v}")
-        for r, (row, b) in enumerate(zip(entries, b_terms)):
-            for j, a in enumerate(row):
-                if is_literal(a):
-                    self._A[r, j] = float(a)
-                else:
-                    src.add(f"{A}[{r}, {j}] = {a}")
-            if is_literal(b):
-                self._blower[n + r] = float(b)
-            else:
-                src.add(f"{blower}[{n + r}] = {b}")
+        # the written block of the buffer (see __init__): row bounds, A row by row, the free controls' q
+        q_free = [f"{-w!r} * {v}" for w, v in zip(np.diag(layout.P)[: layout.m].tolist(), x_u)]
+        block = [*b_terms, *(a for row in entries for a in row), *q_free]
+        pack = src.bind("pack_data", struct.Struct(f"{len(block)}d").pack_into)
+        src.add(f"{pack}({src.bind('data', self._data)}, {self._n * 8}, {', '.join(block)})")
         src.add(f"z = {src.bind('solve_daqp', self._solve_daqp)}()")
         src.add("if z is None:")
         src.add(f"    return {failed}")

@@ -33,7 +33,8 @@ class FixedTimeRate(ClassK):
         return self.c1 * self.gamma1 * Vp ** (self.gamma1 - 1.0) + self.c2 * self.gamma2 * Vp ** (self.gamma2 - 1.0)
 
     def expression(self, V, code):
-        c, Vp = code.constant, f"max({V}, 0.0)"
+        # the positive part once per row, as a branch (max's value, without a builtin call per use)
+        c, Vp = code.constant, code.once(("positive-part", V), f"(0.0 if 0.0 > {V} else {V})")
         return f"{c(self.c1)} * {Vp} ** {c(self.gamma1)} + {c(self.c2)} * {Vp} ** {c(self.gamma2)}"
 
 

@@ -54,6 +54,7 @@ from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow
 from wrappers.cbf.class_k import ClassK, Linear
 from wrappers.cbf.second_order import DriftDerivative
 from wrappers.cbf.uncertainty import ParameterTreatment, box_extremum
+from wrappers.estimators.base import STEP_FLOATS, reads_step_floats, step_float_index
 from wrappers.estimators.fixed_time import AssumptionError
 
 
@@ -130,29 +131,27 @@ class ShrinkShift:
     def expression(self, code) -> tuple[str, str] | None:
         """(s, ṡ) as source, or None (then the compiled step calls this object) for p ≥ 8 parameters."""
         est, second = self.estimator, self.lambda1 is not None
-        bound = estimator_floats(est, "error_bound", code)
         p = getattr(est, "p", None)
         if has_scalar_error_bound(est):
-            trace = estimator_floats(est, "gamma_inverse_trace", code)
-            e, ed = f"{bound}[0][0]", f"{bound}[1][0]"
+            trace = estimator_entry(est, "gamma_inverse_trace", code)
+            e, ed = estimator_entry(est, "eta", code), estimator_entry(est, "eta_rate", code)
             shrink = code.once(("shrink", id(est)), f"0.5 * {trace} * {e} * {e}")
             rate = code.once(("shrink-rate", id(est)), f"{trace} * {e} * {ed}")
             if second:
-                ea = f"{estimator_floats(est, 'error_bound_accel', code)}[0]"
+                ea = estimator_entry(est, "eta_accel", code)
                 accel = code.once(("shrink-accel", id(est)), f"{trace} * ({ed} * {ed} + {e} * {ea})")
         else:
             if p is None or p >= SEQUENTIAL_SUM_LIMIT:
                 return None
-            ginv = estimator_floats(est, "gamma_inverse", code)
             k = range(p)
-            g, e, ed = [f"{ginv}[{i}]" for i in k], [f"{bound}[0][{i}]" for i in k], [f"{bound}[1][{i}]" for i in k]
+            g = [estimator_entry(est, "gamma_inverse", code, i) for i in k]
+            e = [estimator_entry(est, "eta", code, i) for i in k]
+            ed = [estimator_entry(est, "eta_rate", code, i) for i in k]
             shrink = code.once(("shrink", id(est)), f"0.5 * ({' + '.join(f'{g[i]} * {e[i]} * {e[i]}' for i in k)})")
             rate = code.once(("shrink-rate", id(est)), " + ".join(f"{g[i]} * {e[i]} * {ed[i]}" for i in k))
             if second:
-                eddot = estimator_floats(est, "error_bound_accel", code)
-                accel = code.once(
-                    ("shrink-accel", id(est)), " + ".join(f"{g[i]} * ({ed[i]} * {ed[i]} + {e[i]} * {eddot}[{i}])" for i in k)
-                )
+                ea = [estimator_entry(est, "eta_accel", code, i) for i in k]
+                accel = code.once(("shrink-accel", id(est)), " + ".join(f"{g[i]} * ({ed[i]} * {ed[i]} + {e[i]} * {ea[i]})" for i in k))
         if not second:
             return shrink, rate
         lam = code.constant(self.lambda1)
@@ -178,6 +177,34 @@ def estimator_floats(estimator, name: str, code) -> str:
     read once per step and shared by every row and treatment that uses it."""
     method, args = _FLOAT_FORMS[name]
     return code.once((name, id(estimator)), f"{code.bind(name, getattr(estimator, method))}({args})")
+
+
+_ENTRIES = {
+    # entry name → (the float form holding it, its index into that form's value given the entry's i)
+    "eta": ("error_bound", "[0][{i}]"),
+    "eta_rate": ("error_bound", "[1][{i}]"),
+    "eta_accel": ("error_bound_accel", "[{i}]"),
+    "theta_hat": ("theta_hat", "[{i}]"),
+    "gamma_inverse": ("gamma_inverse", "[{i}]"),
+    "gamma_inverse_trace": ("gamma_inverse_trace", ""),
+    "lower": ("box", "[0][{i}]"),
+    "upper": ("box", "[1][{i}]"),
+}
+
+
+def estimator_entry(estimator, name: str, code, i: int = 0) -> str:
+    """A local of the compiled step holding entry ``i`` of the estimator's per-step quantity ``name``
+    (:data:`_ENTRIES`: η_i, η̇_i, η̈_i, θ̂_i, (Γ⁻¹)_ii, Tr Γ⁻¹, the box's lower_i / upper_i), set once per step.
+
+    From an estimator that pushes its floats (:func:`~wrappers.estimators.base.reads_step_floats`) the
+    step makes one call, ``step_floats(t)``, and unpacks the entries it uses from that tuple; from any
+    other, it calls each float form once (:func:`estimator_floats`) and indexes it."""
+    key = ("estimator-entry", id(estimator), name, i)
+    if name in STEP_FLOATS and reads_step_floats(estimator):
+        floats = code.once(("step-floats", id(estimator)), f"{code.bind('step_floats', estimator.step_floats)}(t)")
+        return code.once(key, f"{floats}[{step_float_index(name, i, estimator.p)}]")
+    form, index = _ENTRIES[name]
+    return code.once(key, f"{estimator_floats(estimator, form, code)}{index.format(i=i)}")
 
 
 class ErrorBoxParameters(ParameterTreatment):
@@ -217,17 +244,16 @@ class ErrorBoxParameters(ParameterTreatment):
         """(3.53) on the estimator's float forms: P_Θ(θ̂ ∓ η) per component written out (the clipping of
         :func:`project_onto_box`), once per step for all rows."""
         est = self.estimator
-        theta, bound = estimator_floats(est, "theta_hat", code), estimator_floats(est, "error_bound", code)
         fixed = est.fixed_box_floats()
-        box = None if fixed is not None else estimator_floats(est, "box", code)
         ends = []
         for i in range(len(c)):
             if fixed is not None:  # Θ never moves: its bounds are constants of the generated step
                 lo, hi = code.constant(fixed[0][i]), code.constant(fixed[1][i])
             else:
-                lo, hi = f"{box}[0][{i}]", f"{box}[1][{i}]"
+                lo, hi = estimator_entry(est, "lower", code, i), estimator_entry(est, "upper", code, i)
+            theta, eta = estimator_entry(est, "theta_hat", code, i), estimator_entry(est, "eta", code, i)
             for side, op in (("lower", "-"), ("upper", "+")):
-                shifted = code.once(("error-box-shifted", id(est), side, i), f"{theta}[{i}] {op} {bound}[0][{i}]")
+                shifted = code.once(("error-box-shifted", id(est), side, i), f"{theta} {op} {eta}")
                 ends.append(code.once(("error-box", id(est), side, i), clipped(shifted, lo, hi)))
         return box_extremum(c, ends[0::2], ends[1::2], lower)
 
@@ -245,8 +271,7 @@ class EstimatedParameters(ParameterTreatment):
         return float(c @ self.estimator.theta_hat)
 
     def expression(self, c, lower, code):
-        theta = estimator_floats(self.estimator, "theta_hat", code)
-        return " + ".join(f"{ci} * {theta}[{i}]" for i, ci in enumerate(c) if ci != "0.0") or "0.0"
+        return " + ".join(f"{ci} * {estimator_entry(self.estimator, 'theta_hat', code, i)}" for i, ci in enumerate(c) if ci != "0.0") or "0.0"
 
     def __repr__(self) -> str:
         return f"EstimatedParameters({self.estimator.name})"

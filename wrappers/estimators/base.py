@@ -10,6 +10,7 @@ say so in its name.
 from __future__ import annotations
 
 import abc
+import functools
 
 import numpy as np
 
@@ -72,3 +73,49 @@ class Estimator(abc.ABC):
     def gamma_inverse_trace(self) -> float:
         """Tr(Γ⁻¹), for estimators with a diagonal gain ``gamma``."""
         return float(np.sum(1.0 / np.diag(self.gamma)))
+
+
+STEP_FLOATS = ("eta", "eta_rate", "theta_hat", "gamma_inverse", "gamma_inverse_trace", "lower", "upper")
+"""The layout of :meth:`~wrappers.estimators.fixed_time.DiagonalGainEstimator.step_floats`: these
+forms in this order, p entries each (one for the trace Tr(Γ⁻¹))."""
+
+
+def step_float_index(name: str, i: int, p: int) -> int:
+    """The position of entry ``i`` of the float form ``name`` (:data:`STEP_FLOATS`) in a step-floats tuple."""
+    k = STEP_FLOATS.index(name)
+    return k * p + i if k <= STEP_FLOATS.index("gamma_inverse_trace") else k * p + i - (p - 1)
+
+
+def refreshes_step_floats(method):
+    """Mark an estimator's ``reset(t, x)`` or ``update(measurement)`` as ending with the refresh of its
+    step-floats snapshot (``_publish_floats(t)``, at the reset time or at the time after the
+    measured step): the estimator then pushes its per-step floats once per update, and the
+    compiled filter step reads one prebuilt tuple per step instead of calling the float forms.
+
+    The compiled step reads the snapshot only from an estimator whose class's ``reset`` and
+    ``update`` both carry this mark (:func:`reads_step_floats`), so a subclass that overrides
+    either without it is read through the separate float forms, never through a stale snapshot."""
+
+    if method.__name__ == "reset":
+
+        @functools.wraps(method)
+        def reset(self, t, x):
+            method(self, t, x)
+            self._publish_floats(float(t))
+
+        reset.refreshes_step_floats = True
+        return reset
+
+    @functools.wraps(method)
+    def update(self, measurement):
+        method(self, measurement)
+        self._publish_floats(measurement.t + measurement.dt)
+
+    update.refreshes_step_floats = True
+    return update
+
+
+def reads_step_floats(estimator) -> bool:
+    """Whether the compiled step may read ``estimator.step_floats(t)`` (see :func:`refreshes_step_floats`)."""
+    cls = type(estimator)
+    return hasattr(estimator, "step_floats") and all(getattr(getattr(cls, m, None), "refreshes_step_floats", False) for m in ("reset", "update"))

@@ -25,7 +25,7 @@ import numpy as np
 from safe_envs.errors import ConfigError
 from safe_envs.spec import SafetySpec
 from wrappers.cbf.base import Measurement
-from wrappers.estimators.base import Estimator
+from wrappers.estimators.base import Estimator, refreshes_step_floats
 from wrappers.estimators.fixed_time import CriticallyDampedFilter, DiagonalGainEstimator, _theta_box
 
 
@@ -55,9 +55,11 @@ class CLFGradientAdaptation(_GainEstimator):
         if spec.lyapunov is None:
             raise ConfigError("the aCLF adaptation needs a goal Lyapunov function (spec.lyapunov)")
 
+    @refreshes_step_floats
     def reset(self, t, x):
         self._reset_gain(t, x)
 
+    @refreshes_step_floats
     def update(self, m: Measurement) -> None:
         V = self.spec.lyapunov
         c = V.grad(m.t, m.x) @ self.spec.model.regressor(m.x)
@@ -120,6 +122,7 @@ class RaCBFAdaptation(_GainEstimator):
         """Θ itself without SMID (reset restores it and nothing moves it); None with SMID."""
         return None if self.smid is not None else (self.theta_lower.tolist(), self.theta_upper.tolist())
 
+    @refreshes_step_floats
     def reset(self, t, x):
         self._reset_gain(t, x)
         self._lo, self._hi = self.theta_lower.copy(), self.theta_upper.copy()
@@ -134,6 +137,7 @@ class RaCBFAdaptation(_GainEstimator):
             Phif.reset(np.zeros((n, self.p)))
             self._samples: deque = deque(maxlen=int(self.smid["window"]))
 
+    @refreshes_step_floats
     def update(self, m: Measurement) -> None:
         model, spec = self.spec.model, self.spec
         # the smallest h_r = h − ½ϑᵀΓ⁻¹ϑ is the smallest h (same shrink for all), with ∂h_r/∂x = ∂h/∂x

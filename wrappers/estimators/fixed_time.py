@@ -39,7 +39,7 @@ import numpy as np
 from safe_envs.errors import ConfigError
 from safe_envs.spec import SafetySpec
 from wrappers.cbf.base import Measurement
-from wrappers.estimators.base import Estimator
+from wrappers.estimators.base import Estimator, refreshes_step_floats
 
 
 class AssumptionError(ConfigError):
@@ -363,6 +363,8 @@ class DiagonalGainEstimator(Estimator):
         self.gamma: np.ndarray | None = None
         self._theta: np.ndarray | None = None
         self._box_floats = (self.theta_lower.tolist(), self.theta_upper.tolist())
+        #: the snapshot :meth:`step_floats` returns, rebuilt by :meth:`_publish_floats`; None before reset
+        self._step_floats: tuple[float, ...] | None = None
 
     def _reset_gain(self, t: float, x: np.ndarray) -> None:
         opt = self._gamma_option
@@ -398,6 +400,32 @@ class DiagonalGainEstimator(Estimator):
         """The box Θ of :attr:`lower`/:attr:`upper` as lists (a subclass whose box moves overrides these
         and :meth:`fixed_box_floats`)."""
         return self._box_floats
+
+    def step_floats(self, t: float) -> tuple[float, ...]:
+        """(η(t), η̇(t), θ̂, diag Γ⁻¹, Tr Γ⁻¹, lower, upper) in one flat tuple, p entries per form
+        (:data:`~wrappers.estimators.base.STEP_FLOATS`): the values of the separate float forms,
+        read by the compiled step once per step. Here a snapshot taken at the end of the last
+        reset or update (:func:`~wrappers.estimators.base.refreshes_step_floats`): θ̂, Γ, the box
+        and — unless :meth:`_FixedTimeEstimator.step_floats` says otherwise — η, η̇ only change there."""
+        floats = self._step_floats
+        if floats is None:
+            raise RuntimeError(f"{self.name}: call reset() before reading the step floats")
+        return floats
+
+    def _bound_moves_with_time(self) -> bool:
+        """Whether η(t), η̇(t) change between updates (then :meth:`step_floats` evaluates them at t)."""
+        return False
+
+    def _publish_floats(self, t: float) -> None:
+        """Rebuild the :meth:`step_floats` snapshot from the float forms (after a reset or update at time
+        t); without η, η̇ when they move with time."""
+        lower, upper = self.box_floats()
+        tail = (*self.theta_hat_floats(), *self._gamma_inverse, self._gamma_inverse_trace, *lower, *upper)
+        if self._bound_moves_with_time():
+            self._step_floats = tail
+        else:
+            eta, rate = self.error_bound_floats(t)
+            self._step_floats = (*eta, *rate, *tail)
 
     def fixed_box_floats(self) -> tuple[list[float], list[float]] | None:
         return self._box_floats
@@ -490,6 +518,29 @@ class _FixedTimeEstimator(DiagonalGainEstimator):
     def error_bound_accel_floats(self, t: float) -> list[float]:
         return [self.error_bound_model().eta_accel(t)] * self.p
 
+    def _bound_moves_with_time(self) -> bool:
+        """The continuous η (3.44)/(3.48) moves with t between updates; the sampled one does not."""
+        return getattr(self, "error_bound_kind", "continuous") == "continuous"
+
+    def step_floats(self, t: float) -> tuple[float, ...]:
+        """As :meth:`DiagonalGainEstimator.step_floats`; with the continuous bound, η(t) and η̇(t) are
+        evaluated at t (:meth:`FixedTimeErrorBound.eta_and_rate`, as :meth:`error_bound_floats`) in
+        front of the snapshot's θ̂, Γ⁻¹ and box."""
+        floats = self._step_floats
+        if floats is None:
+            raise RuntimeError(f"{self.name}: call reset() before reading the step floats")
+        if not self._snapshot_moves:
+            return floats
+        bound = self._bound if self._bound is not None else self.error_bound_model()
+        eta, rate = bound.eta_and_rate(t)
+        p = self.p
+        return (eta,) * p + (rate,) * p + floats
+
+    def _publish_floats(self, t: float) -> None:
+        super()._publish_floats(t)
+        #: whether the snapshot lacks η, η̇ (the continuous bound, evaluated by step_floats at t)
+        self._snapshot_moves = self._bound_moves_with_time()
+
     @abc.abstractmethod
     def _bound_gains(self) -> tuple[float, float, float]:
         """(c_lo, c_hi, μ) of the Lyapunov decrease the law guarantees."""
@@ -568,6 +619,7 @@ class FilteredFixedTimeEstimator(_FixedTimeEstimator):
             )
         return self.c1, self.c2, mu
 
+    @refreshes_step_floats
     def reset(self, t, x):
         self._reset_common(t, x)
         n, p = self.spec.model.state_dim, self.p
@@ -577,6 +629,7 @@ class FilteredFixedTimeEstimator(_FixedTimeEstimator):
         self.P = np.zeros((p, p))
         self.Q = np.zeros(p)
 
+    @refreshes_step_floats
     def update(self, m: Measurement) -> None:
         model = self.spec.model
         phi = model.f(m.x) + model.g(m.x) @ m.u
@@ -697,6 +750,7 @@ class RegressionFixedTimeEstimator(_FixedTimeEstimator):
         kv, mu = self.k_v, self.mu
         return self.b * kv ** (2.0 - 2.0 / mu), self.a * kv ** (2.0 + 2.0 / mu), mu
 
+    @refreshes_step_floats
     def reset(self, t, x):
         self._reset_common(t, x)
         n = self.spec.model.state_dim
@@ -761,6 +815,7 @@ class RegressionFixedTimeEstimator(_FixedTimeEstimator):
         Delta = model.regressor(m.x)
         return Delta, xdot - model.f(m.x) - model.g(m.x) @ m.u - Delta @ self._theta
 
+    @refreshes_step_floats
     def update(self, m: Measurement) -> None:
         model = self.spec.model
         M, v = self.regression(m)

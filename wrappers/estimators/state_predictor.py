@@ -27,6 +27,7 @@ import numpy as np
 from safe_envs.errors import ConfigError
 from safe_envs.spec import SafetySpec
 from wrappers.cbf.base import Measurement
+from wrappers.estimators.base import refreshes_step_floats
 from wrappers.estimators.fixed_time import DiagonalGainEstimator, RegressionFixedTimeEstimator, smallest_nonzero_singular_value
 from wrappers.estimators.robust_fixed_time import RobustFxTSBounds, robust_fxts_bounds
 
@@ -62,6 +63,7 @@ class StatePredictorEstimator(RegressionFixedTimeEstimator):
         super().__init__(spec, "predictor", a, b, mu, sigma_min, k_e, gamma, k_gamma, theta0, project, cap_error_bound, warmup, error_bound)
         self.name = "sp"
 
+    @refreshes_step_floats
     def reset(self, t, x):
         super().reset(t, x)
         self._z = [float(v) for v in x]
@@ -83,6 +85,7 @@ class StatePredictorEstimator(RegressionFixedTimeEstimator):
         """W of (3.27), shape (n, p)."""
         return np.array(self._W)
 
+    @refreshes_step_floats
     def update(self, m: Measurement) -> None:
         """One Euler step of (3.35), (3.27), (3.26) with M = W, v = e = χ − z, on floats, in the
         order of the parent's array update (it runs 150 000 times per study run):
@@ -169,9 +172,11 @@ class FrozenEstimate(DiagonalGainEstimator):
         width = float(np.max(self.upper - self.lower))
         self._eta = width if error_bound == "box" else 0.0
 
+    @refreshes_step_floats
     def reset(self, t: float, x: np.ndarray) -> None:
         self._reset_gain(t, x)
 
+    @refreshes_step_floats
     def update(self, measurement: Measurement) -> None:
         """Ċ_d = 0: nothing to do."""
 
