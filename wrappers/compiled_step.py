@@ -62,6 +62,13 @@ general path's numpy matmuls (benchmarks/filter_step.py measured the compiled st
 path there). Above this count the filter keeps the general path."""
 
 
+
+def _variable(src: SourceBuilder, name: str, expr: str) -> str:
+    """``expr`` itself when it already names a variable of the step (no copy per step: each costs a
+    store and a load), else ``src.let(name, expr)``."""
+    return expr if expr.isidentifier() else src.let(name, expr)
+
+
 @dataclass(frozen=True)
 class UncertifiedStep:
     """A QP the compiled step built but could not certify: the general path's (P, q, A, b, lb, ub) and
@@ -215,7 +222,7 @@ class CompiledFilterStep:
             coefficients = ["0.0"] * n
             for j, col in enumerate(g_free):
                 lg = linear_combination(grad, col)
-                coefficients[j] = src.let(f"a{r}_{j}", lg if row.sign > 0 else negate(lg))
+                coefficients[j] = _variable(src, f"a{r}_{j}", lg if row.sign > 0 else negate(lg))
             for index, coefficient in row.z_coefficients:
                 coefficients[offset + index] = v if coefficient is None else c(coefficient)
             entries.append(coefficients)
@@ -249,7 +256,13 @@ class CompiledFilterStep:
         u_safe = list(ub)
         for i, j in enumerate(free):
             u_safe[j] = zs[i]
-        src.add(f"scale = {INTERVENTION_TOLERANCE!r} * (1.0 + max({', '.join(f'abs({u})' for u in ub)}, 0.0))")
+        # the general path's 1e-6·(1 + max|u_b|): the bounded nominal values are finite here (checked
+        # above), so their absolute values are ≥ +0.0 and the max is a chain of branches (no builtin call)
+        largest = src.let("au0", f"abs({ub[0]})")
+        for j, u in enumerate(ub[1:], 1):
+            a = src.let(f"au{j}", f"abs({u})")
+            largest = src.let(f"aumax{j}", f"({a} if {a} > {largest} else {largest})")
+        src.add(f"scale = {INTERVENTION_TOLERANCE!r} * (1.0 + {largest})")
         changed = " or ".join(f"abs({zs[i]} - {ub[j]}) > scale" for i, j in enumerate(free))
         conditions = []
         for r, (label, coefficients) in enumerate(zip(diagnostic_labels(row.label for _, row in rows), entries)):
@@ -273,8 +286,8 @@ class CompiledFilterStep:
             src.add(f"({', '.join(f)},), ({g_rows},) = {src.bind('model_evaluate', model.evaluate)}(xs)")
             return f, g
         f_expr, g_expr = terms
-        f = [src.let(f"f{i}", e) for i, e in enumerate(f_expr)]
-        g = [[src.let(f"g{i}_{j}", e) for j, e in enumerate(row)] for i, row in enumerate(g_expr)]
+        f = [_variable(src, f"f{i}", e) for i, e in enumerate(f_expr)]
+        g = [[_variable(src, f"g{i}_{j}", e) for j, e in enumerate(row)] for i, row in enumerate(g_expr)]
         return f, g
 
     @staticmethod
@@ -296,7 +309,7 @@ class CompiledFilterStep:
             D_rows = ", ".join(f"({', '.join(row)},)" for row in D)
             src.add(f"({D_rows},) = {src.bind('model_regressor', model.evaluate_regressor)}(xs)")
             return D
-        return [[src.let(f"D{i}_{k}", e) for k, e in enumerate(row)] for i, row in enumerate(terms)]
+        return [[_variable(src, f"D{i}_{k}", e) for k, e in enumerate(row)] for i, row in enumerate(terms)]
 
     @staticmethod
     def _function_terms(src: SourceBuilder, fn, xs: list[str], e: int) -> tuple[str, list[str], str]:
@@ -308,9 +321,9 @@ class CompiledFilterStep:
             return f"v{e}", grad, f"dt{e}"
         value, grad, dt = terms
         return (
-            src.let(f"v{e}", value),
-            [src.let(f"d{e}_{i}", expr) for i, expr in enumerate(grad)],
-            src.let(f"dt{e}", dt),
+            _variable(src, f"v{e}", value),
+            [_variable(src, f"d{e}_{i}", expr) for i, expr in enumerate(grad)],
+            _variable(src, f"dt{e}", dt),
         )
 
     def _emit_solve(self, src: SourceBuilder, layout: "QPLayout", entries, b_terms, x_u, closed_form: bool, failed: str) -> None:

@@ -295,15 +295,16 @@ class TrafficBarrierTerms:
         c1 = let("c1", f"-{dtau} / {den}")
         c2 = let("c2", f"2.0 * {a} * {dtau} / ({den} * {den})")
         h0 = let("h0", f"{x0} * {x0} + {x1} * {x1} - {c(self.distance**2)}")
-        w = let("w", f"2.0 * {a} + 2.0 * {tau} * {b}")
+        # 2.0·τ once: "2.0 * τ * b" is (2.0·τ)·b, the same product (left to right)
         t2 = let("t2", f"2.0 * {tau}")
+        w = let("w", f"2.0 * {a} + {t2} * {b}")
         t22 = let("t22", f"{t2} * {tau}")
         g2 = c(2.0 * gain)
         hx0 = let("hx0", f"2.0 * {x0} + {t2} * {n0} + {w} * ({c1} * {n0}) + {g2} * {x0}")
         hx1 = let("hx1", f"2.0 * {x1} + {t2} * {n1} + {w} * ({c1} * {n1}) + {g2} * {x1}")
         hn0 = let("hn0", f"{t2} * {x0} + {t22} * {n0} + {w} * ({c1} * {x0} + {c2} * {n0})")
         hn1 = let("hn1", f"{t2} * {x1} + {t22} * {n1} + {w} * ({c1} * {x1} + {c2} * {n1})")
-        value = f"{h0} + 2.0 * {tau} * {a} + {tau} * {tau} * {b} + {c(gain)} * {h0}"
+        value = f"{h0} + {t2} * {a} + {tau} * {tau} * {b} + {c(gain)} * {h0}"
         # ∂h/∂(ψ, β, v) = ∂h/∂ν·∂ṗ_e/∂(ψ, β, v) with the entries of planar_velocity's J
         J = {n: (bike[f"dx_d{n}"], bike[f"dy_d{n}"]) for n in ("psi", "beta", "v")}
         grad = [hx0, hx1] + [f"{hn0} * {J[n][0]} + {hn1} * {J[n][1]}" for n in ("psi", "beta", "v")]
