@@ -17,6 +17,7 @@ from wrappers import make_filter
 from wrappers.cbf import Cubic, Linear
 from wrappers.cbf.clf import FixedTimeRate
 from wrappers.compiled_step import CompiledFilterStep, UncertifiedStep
+from wrappers.estimators.base import reads_step_floats
 from wrappers.filter import SafetyFilter, find_filter
 from wrappers.plan import FilterPlan, QPOptions
 
@@ -501,7 +502,42 @@ def test_estimator_float_forms_equal_the_array_forms(name, rng):
             expected = (0.5 * float(np.sum(ginv * e * e)), float(np.sum(ginv * e * r)))
         assert shrink_terms(est, t)[:2] == expected
         assert shift(t) == expected
+        # the one tuple the compiled step reads per step: the same floats, refreshed by every update
+        lower, upper = est.box_floats()
+        assert reads_step_floats(est) and "step_floats(t)" in env.compiled_step.source
+        assert est.step_floats(t) == (*eta, *eta_dot, *est.theta_hat_floats(), *est.gamma_inverse_floats(), est.gamma_inverse_trace(), *lower, *upper)
         env.step(rng.uniform(-2.5, 2.5, 2))
+
+
+def test_an_estimator_subclass_with_an_unmarked_update_is_read_through_its_float_forms(rng):
+    """A subclass that overrides update without @refreshes_step_floats would leave the snapshot stale:
+    the compiled step then calls the separate float forms, and still equals the general path."""
+    from wrappers.estimators.base import refreshes_step_floats
+    from wrappers.estimators.fixed_time import RegressionFixedTimeEstimator
+
+    class HalfStep(RegressionFixedTimeEstimator):
+        def update(self, m):  # θ̂ moves, the snapshot is not refreshed
+            super().update(m)
+            self._theta = 0.5 * self._theta
+
+    class MarkedHalfStep(HalfStep):
+        update = refreshes_step_floats(HalfStep.update)
+
+    assert not reads_step_floats(HalfStep.__new__(HalfStep)) and reads_step_floats(MarkedHalfStep.__new__(MarkedHalfStep))
+    for cls, reads in ((HalfStep, False), (MarkedHalfStep, True)):
+        compiled, general = _pair(STG, {}, "pro", {})
+        for f in (compiled, general):  # the same estimator type in both filters, before the compiled step is built
+            est = f.estimators[0]
+            est.__class__ = cls
+            f.compiled_step = f._compile_step()
+        assert general.compiled_step is None and ("step_floats(t)" in compiled.compiled_step.source) == reads
+        compiled.reset(seed=0)
+        general.reset(seed=0)
+        for _ in range(100):
+            u_nom = rng.uniform(-2.5, 2.5, 2)
+            a, b = compiled.step(u_nom)[4]["safety"], general.step(u_nom)[4]["safety"]
+            np.testing.assert_allclose(compiled.unwrapped.state, general.unwrapped.state, atol=1e-6)
+            _assert_same((a["u_safe"], a), (b["u_safe"], b))
 
 
 def test_the_inlined_shift_and_disturbance_magnitude_equal_their_calls(rng):
