@@ -62,7 +62,6 @@ general path's numpy matmuls (benchmarks/filter_step.py measured the compiled st
 path there). Above this count the filter keeps the general path."""
 
 
-
 def _variable(src: SourceBuilder, name: str, expr: str) -> str:
     """``expr`` itself when it already names a variable of the step (no copy per step: each costs a
     store and a load), else ``src.let(name, expr)``."""
