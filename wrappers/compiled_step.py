@@ -30,6 +30,7 @@ code.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from time import perf_counter
 from typing import TYPE_CHECKING
@@ -59,6 +60,12 @@ publish no expressions are dense (every ∂h/∂xᵢ·g_ij written out): for the
 6 inputs and 27 rows that is 7777 products, and CPython's float arithmetic is then slower than the
 general path's numpy matmuls (benchmarks/filter_step.py measured the compiled step at 13× the general
 path there). Above this count the filter keeps the general path."""
+
+
+def _variable(src: SourceBuilder, name: str, expr: str) -> str:
+    """``expr`` itself when it already names a variable of the step (no copy per step: each costs a
+    store and a load), else ``src.let(name, expr)``."""
+    return expr if expr.isidentifier() else src.let(name, expr)
 
 
 @dataclass(frozen=True)
@@ -93,12 +100,18 @@ class CompiledFilterStep:
         self._labels = tuple(row.label for _, row in rows)
         self._failure: tuple[str, str] = (ERROR, "")
         self._P = layout.P
-        # daqp's data; entries the generated code never writes (constants) are set here once
-        self._q = np.zeros(self._n)
+        # daqp's data, as views of one buffer laid out [blower (box, rows) | A | q (free controls, extras)]:
+        # the entries a step writes — the row bounds, A, the free controls' q — are then one contiguous
+        # block, which the generated step fills with one struct.pack_into (a numpy item assignment costs
+        # more than the row's arithmetic); the box bounds and the extras' q are set here once
+        n = self._n
+        self._data = np.zeros(n + k + k * n + n)
+        self._blower = self._data[: n + k]
+        self._A = self._data[n + k : n + k + k * n].reshape(k, n)
+        self._q = self._data[n + k + k * n :]
+        self._blower[:n] = layout.lb
         self._q[layout.m :] = layout.q_extra
-        self._A = np.zeros((k, self._n))
         self._bupper = np.concatenate([layout.ub, np.full(k, np.inf)])
-        self._blower = np.concatenate([layout.lb, np.zeros(k)])
         self._daqp_settings = dict(solver_options or {})
         self._daqp_model: daqp.Model | None = None
         #: whether the generated step solves with the DAQP model (else the closed form)
@@ -208,7 +221,7 @@ class CompiledFilterStep:
             coefficients = ["0.0"] * n
             for j, col in enumerate(g_free):
                 lg = linear_combination(grad, col)
-                coefficients[j] = src.let(f"a{r}_{j}", lg if row.sign > 0 else negate(lg))
+                coefficients[j] = _variable(src, f"a{r}_{j}", lg if row.sign > 0 else negate(lg))
             for index, coefficient in row.z_coefficients:
                 coefficients[offset + index] = v if coefficient is None else c(coefficient)
             entries.append(coefficients)
@@ -242,7 +255,13 @@ class CompiledFilterStep:
         u_safe = list(ub)
         for i, j in enumerate(free):
             u_safe[j] = zs[i]
-        src.add(f"scale = {INTERVENTION_TOLERANCE!r} * (1.0 + max({', '.join(f'abs({u})' for u in ub)}, 0.0))")
+        # the general path's 1e-6·(1 + max|u_b|): the bounded nominal values are finite here (checked
+        # above), so their absolute values are ≥ +0.0 and the max is a chain of branches (no builtin call)
+        largest = src.let("au0", f"abs({ub[0]})")
+        for j, u in enumerate(ub[1:], 1):
+            a = src.let(f"au{j}", f"abs({u})")
+            largest = src.let(f"aumax{j}", f"({a} if {a} > {largest} else {largest})")
+        src.add(f"scale = {INTERVENTION_TOLERANCE!r} * (1.0 + {largest})")
         changed = " or ".join(f"abs({zs[i]} - {ub[j]}) > scale" for i, j in enumerate(free))
         conditions = []
         for r, (label, coefficients) in enumerate(zip(diagnostic_labels(row.label for _, row in rows), entries)):
@@ -266,8 +285,8 @@ class CompiledFilterStep:
             src.add(f"({', '.join(f)},), ({g_rows},) = {src.bind('model_evaluate', model.evaluate)}(xs)")
             return f, g
         f_expr, g_expr = terms
-        f = [src.let(f"f{i}", e) for i, e in enumerate(f_expr)]
-        g = [[src.let(f"g{i}_{j}", e) for j, e in enumerate(row)] for i, row in enumerate(g_expr)]
+        f = [_variable(src, f"f{i}", e) for i, e in enumerate(f_expr)]
+        g = [[_variable(src, f"g{i}_{j}", e) for j, e in enumerate(row)] for i, row in enumerate(g_expr)]
         return f, g
 
     @staticmethod
@@ -289,7 +308,7 @@ class CompiledFilterStep:
             D_rows = ", ".join(f"({', '.join(row)},)" for row in D)
             src.add(f"({D_rows},) = {src.bind('model_regressor', model.evaluate_regressor)}(xs)")
             return D
-        return [[src.let(f"D{i}_{k}", e) for k, e in enumerate(row)] for i, row in enumerate(terms)]
+        return [[_variable(src, f"D{i}_{k}", e) for k, e in enumerate(row)] for i, row in enumerate(terms)]
 
     @staticmethod
     def _function_terms(src: SourceBuilder, fn, xs: list[str], e: int) -> tuple[str, list[str], str]:
@@ -301,9 +320,9 @@ class CompiledFilterStep:
             return f"v{e}", grad, f"dt{e}"
         value, grad, dt = terms
         return (
-            src.let(f"v{e}", value),
-            [src.let(f"d{e}_{i}", expr) for i, expr in enumerate(grad)],
-            src.let(f"dt{e}", dt),
+            _variable(src, f"v{e}", value),
+            [_variable(src, f"d{e}_{i}", expr) for i, expr in enumerate(grad)],
+            _variable(src, f"dt{e}", dt),
         )
 
     def _emit_solve(self, src: SourceBuilder, layout: "QPLayout", entries, b_terms, x_u, closed_form: bool, failed: str) -> None:
@@ -320,20 +339,11 @@ class CompiledFilterStep:
         if closed_form:  # no rows: the minimizer is the clipped nominal point
             src.add(f"z = [{', '.join(clipped(v, c(lo), c(hi)) for v, lo, hi in zip(x_u, lb, ub))}]")
             return
-        n = self._n
-        q, A, blower = src.bind("q", self._q), src.bind("A", self._A), src.bind("blower", self._blower)
-        for j, (w, v) in enumerate(zip(np.diag(layout.P)[: layout.m].tolist(), x_u)):
-            src.add(f"{q}[{j}] = {-w!r} * {v}")
-        for r, (row, b) in enumerate(zip(entries, b_terms)):
-            for j, a in enumerate(row):
-                if is_literal(a):
-                    self._A[r, j] = float(a)
-                else:
-                    src.add(f"{A}[{r}, {j}] = {a}")
-            if is_literal(b):
-                self._blower[n + r] = float(b)
-            else:
-                src.add(f"{blower}[{n + r}] = {b}")
+        # the written block of the buffer (see __init__): row bounds, A row by row, the free controls' q
+        q_free = [f"{-w!r} * {v}" for w, v in zip(np.diag(layout.P)[: layout.m].tolist(), x_u)]
+        block = [*b_terms, *(a for row in entries for a in row), *q_free]
+        pack = src.bind("pack_data", struct.Struct(f"{len(block)}d").pack_into)
+        src.add(f"{pack}({src.bind('data', self._data)}, {self._n * 8}, {', '.join(block)})")
         src.add(f"z = {src.bind('solve_daqp', self._solve_daqp)}()")
         src.add("if z is None:")
         src.add(f"    return {failed}")
