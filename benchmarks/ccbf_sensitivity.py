@@ -88,8 +88,9 @@ class Run:
 
 
 def closed_loop(dt: float, horizon: float, gamma: float, theta: float, gain: float, substeps: int,
-                perturb: str | None) -> Run:
-    """One run of the study's loop (the scenario's nominal agent) with Δt = ``dt``; ``perturb`` in (None, "w", "x", "x0")."""
+                perturb: str | None, stop_unviable: bool = False) -> Run:
+    """One run of the study's loop (the scenario's nominal agent) with Δt = ``dt``; ``perturb`` in (None, "w", "x", "x0");
+    ``stop_unviable``: stop at the first step whose b_{2c+1} (6.40) is positive (outside 𝒲)."""
     from agents.registry import make_agent
 
     opts = {"alpha": f"cubic:{gamma}", "substeps": substeps, "adaptation": {"gain": gain}}
@@ -118,6 +119,8 @@ def closed_loop(dt: float, horizon: float, gamma: float, theta: float, gain: flo
         status.append(s["status"])
         b.append(s["consolidated"]["b_viability"])
         if not math.isfinite(x[-1]) or abs(x[-1]) > 3.0:  # past a well: the state escapes to ±∞
+            break
+        if stop_unviable and b[-1] > 0.0:
             break
     return Run(np.asarray(t), np.asarray(x), np.asarray(w), status, np.asarray(b), np.asarray(recorder.conds))
 
@@ -201,28 +204,50 @@ def study_metrics(dt: float | None, variants: list[str] | None) -> None:
           f"feasible steps {changed['feasible_steps']}/{total}, any metric {changed['any']}/{total}")
 
 
+def first_exit(dts, horizon: float, gamma: float, theta: float) -> None:
+    """The first time b_{2c+1} > 0 (the state of the law leaves 𝒲) at each Δt: if it converges as Δt → 0, the
+    exit is the continuous law's (Int 𝒲 ≠ ∅ fails along the flow), not the step's."""
+    print(f"first exit from 𝒲 (b_{{2c+1}} > 0), γ = {gamma}, θ = {theta}, P = 100, horizon {horizon} s")
+    print("| Δt | t_exit [s] | x(t_exit) | w(t_exit) | min b before | max cond ∇²_wΦ before | infeasible before |")
+    print("|---|---|---|---|---|---|---|")
+    for dt in dts:
+        r = closed_loop(dt, horizon, gamma, theta, 100.0, 1, None, stop_unviable=True)
+        out = r.b[-1] > 0.0
+        before = r.b[:-1] if out else r.b
+        k = len(r.b) - 1  # b[k] is the row's at the start of step k: at t[k], x[k], w[k]
+        print(f"| {dt:g} | {r.t[k]:.4f}{'' if out else ' (none)'} | {r.x[k]:.4f} | {np.round(r.w[k], 3).tolist()} | "
+              f"{before.min():.3g} | {r.cond[:len(before)].max():.3g} | {sum(s != 'optimal' for s in r.status[:len(before)])} |",
+              flush=True)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="Δt ∈ {1e-2, 1e-3}, horizon 0.5 s, P = 100 only")
     ap.add_argument("--horizon", type=float, default=1.0)
     ap.add_argument("--gamma", type=float, default=0.1, help="α(H) = γH³ (the scenario's default γ)")
     ap.add_argument("--theta", type=float, default=0.0)
+    ap.add_argument("--dts", type=float, nargs="+", default=None,
+                    help="only these Δt, at the thesis gain P = 100 without sub-steps (default: the full case list)")
+    ap.add_argument("--first-exit", action="store_true", help="the first time b_{2c+1} > 0 at each of --dts instead")
     ap.add_argument("--study", action="store_true", help="the study's metrics at x(0) = 0, ±1e-15 instead")
     ap.add_argument("--dt", type=float, default=None, help="--study: Δt (default: the scenario's 1e-2)")
     ap.add_argument("--variants", nargs="*", default=None, help="--study: variants (default: all of the config)")
     args = ap.parse_args(argv)
-    if args.study:
+    if args.study or args.first_exit:
         start = resource.getrusage(resource.RUSAGE_SELF)
-        study_metrics(args.dt, args.variants)
+        if args.study:
+            study_metrics(args.dt, args.variants)
+        else:
+            first_exit(args.dts or (1e-3, 3e-4, 1e-4), args.horizon, args.gamma, args.theta)
         used = resource.getrusage(resource.RUSAGE_SELF)
         print(f"process CPU: {used.ru_utime - start.ru_utime:.1f} s user + {used.ru_stime - start.ru_stime:.1f} s system; "
               f"load average {Path('/proc/loadavg').read_text().split()[0]}")
         return
     horizon = 0.5 if args.quick else args.horizon
-    dts = (1e-2, 1e-3) if args.quick else (1e-2, 1e-3, 1e-4)
-    # (Δt, P, substeps): the thesis gain at three Δt, sub-stepped ẇ at the thesis Δt, and smaller gains
+    dts = tuple(args.dts) if args.dts else (1e-2, 1e-3) if args.quick else (1e-2, 1e-3, 1e-4)
+    # (Δt, P, substeps): the thesis gain at three Δt, sub-stepped ẇ at the author's Δt, and smaller gains
     cases = [(dt, 100.0, 1) for dt in dts]
-    if not args.quick:
+    if not (args.quick or args.dts):
         cases += [(1e-2, 100.0, 10), (1e-2, 100.0, 100), (1e-2, 10.0, 1), (1e-2, 1.0, 1), (1e-3, 10.0, 1)]
     start = resource.getrusage(resource.RUSAGE_SELF)
     print(f"c-cbf on {ENV_ID}: γ = {args.gamma}, θ = {args.theta}, horizon {horizon} s, τ = {THRESHOLD:g}")
