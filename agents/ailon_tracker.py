@@ -33,46 +33,84 @@ from agents.waypoint_reference import TimeScheduledReference, waypoint_schedule,
 from safe_envs.errors import ConfigError
 
 _QUARTER = 0.25 * math.pi
+_THREE_QUARTERS = 3 * _QUARTER
+_HALF_PI = 0.5 * math.pi
+_TWO_PI = 2.0 * math.pi
+#: |y| below 2⁵²: every integer is a double and y − ⌊y⌋ is exact
+_EXACT_INTEGERS = 2.0**52
+#: fl(x·10ⁿ) is within |y|·2⁻⁵³ of the exact x·10ⁿ; twice that decides which side of a half it lies
+_TIE_BAND = 2.0**-52
 
 
 def _sgn(x: float) -> float:
     return (x > 0) - (x < 0)
 
 
+def round_decimal(x: float, scale: float, ndigits: int) -> float:
+    """``round(x, ndigits)`` for ``scale = 10.0**ndigits`` (an exact double: ndigits ≤ 22), bit for bit.
+
+    Python's round returns the double nearest to x's exact value rounded half-even to ``ndigits``
+    decimals, through a correctly rounded decimal string (~1 µs). Here: y = fl(x·scale) lies within
+    |y|·2⁻⁵³ of the exact x·scale, so where y is farther than twice that from a half-integer, the
+    nearest integer r of y is the exact value's; r / scale is then one correctly rounded IEEE
+    division of two exact doubles, i.e. the double nearest to r·10⁻ⁿ — round's result. A zero
+    keeps x's sign, as round's does. Near a half (a possible exact tie), beyond 2⁵² and for NaN/inf
+    it is ``round`` itself.
+    """
+    y = x * scale
+    if -_EXACT_INTEGERS < y < _EXACT_INTEGERS:
+        n = math.floor(y)
+        f = y - n
+        if abs(f - 0.5) > abs(y) * _TIE_BAND:
+            if f > 0.5:
+                n += 1
+            return n / scale if n else math.copysign(0.0, x)
+    return round(x, ndigits)
+
+
+def _wrap(a: float) -> float:
+    """:func:`~agents.waypoint_reference.wrap_angle`'s operations, with its constants bound."""
+    return a - _TWO_PI * math.ceil((a - math.pi) / _TWO_PI)
+
+
 def ailon_fxts_control(
     z: list[float], r: tuple, rdot: tuple, r2dot: tuple, lr: float, a: tuple[float, float, float, float], k: tuple[float, float]
 ) -> tuple[float, float]:
-    """(β̇, a) of the FxTS tracker (module docstring, steps 1–7 before saturation) for one vehicle on floats."""
+    """(β̇, a) of the FxTS tracker (module docstring, steps 1–7 before saturation) for one vehicle on floats.
+
+    The roundings round₁₂/round₂ are :func:`round_decimal` (round's results, faster).
+    """
     px, py, psi, beta, v = z
     a1, a2, a3, a4 = a
     k1, k2 = k
-    phi_d = math.atan2(rdot[1], rdot[0])
-    v_d = math.hypot(rdot[0], rdot[1])
-    V = v / math.cos(beta)
-    e1, e2 = round(px - r[0], 12), round(py - r[1], 12)
     xd, yd = rdot
     xdd, ydd = r2dot
-    if _QUARTER < psi < 3 * _QUARTER or -3 * _QUARTER < psi < -_QUARTER:
+    cos, sin = math.cos, math.sin
+    phi_d = math.atan2(yd, xd)
+    v_d = math.hypot(xd, yd)
+    V = v / cos(beta)
+    e1, e2 = round_decimal(px - r[0], 1e12, 12), round_decimal(py - r[1], 1e12, 12)
+    if _QUARTER < psi < _THREE_QUARTERS or -_THREE_QUARTERS < psi < -_QUARTER:
         e1, e2 = e2, -e1
         xd, yd = yd, -xd
         xdd, ydd = ydd, -xdd
-        psi = wrap_angle(psi - 0.5 * math.pi)
-        phi_d = wrap_angle(phi_d - 0.5 * math.pi)
+        psi = _wrap(psi - _HALF_PI)
+        phi_d = _wrap(phi_d - _HALF_PI)
         k1, k2 = k2, k1
-    beta_d = wrap_angle(math.atan2(round(yd, 2), round(xd, 2)) - phi_d)
+    beta_d = _wrap(math.atan2(round_decimal(yd, 100.0, 2), round_decimal(xd, 100.0, 2)) - phi_d)
     p1, p2 = xd - k1 * e1, yd - k2 * e2
-    c, s, tb = math.cos(psi), math.sin(psi), math.tan(beta)
-    cd, sd, tbd = math.cos(phi_d), math.sin(phi_d), math.tan(beta_d)
+    c, s, tb = cos(psi), sin(psi), math.tan(beta)
+    cd, sd, tbd = cos(phi_d), sin(phi_d), math.tan(beta_d)
     ed1 = V * (c - s * tb) - v_d * (cd - sd * tbd)
     ed2 = V * (s + c * tb) - v_d * (sd + cd * tbd)
     pd1, pd2 = xdd - k1 * ed1, ydd - k2 * ed2
     pn2 = p1 * p1 + p2 * p2
     pn = math.sqrt(pn2)
-    theta_s = math.atan2(round(p2, 2), round(p1, 2))
+    theta_s = math.atan2(round_decimal(p2, 100.0, 2), round_decimal(p1, 100.0, 2))
     theta_s_dot = (pd2 * p1 - pd1 * p2) / pn2 if pn2 > 0 else 0.0
-    e3 = wrap_angle(psi + beta - theta_s)
+    e3 = _wrap(psi + beta - theta_s)
     e3_dot = -_sgn(e3) * (a1 * abs(e3) ** 0.5 + a2 * abs(e3) ** 1.5)
-    beta_dot = round(e3_dot + theta_s_dot - V * tb / lr, 2)
+    beta_dot = round_decimal(e3_dot + theta_s_dot - V * tb / lr, 100.0, 2)
     if e1 == 0.0 and e2 == 0.0:
         b_dot = 0.0
     else:

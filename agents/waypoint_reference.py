@@ -81,6 +81,9 @@ class TimeScheduledReference:
         if not segments:
             raise ConfigError("a waypoint reference needs at least one segment")
         self.segments = segments
+        #: per step the switching test reads w_g, w_{g+1} (capped) and ‖w_g‖: looked up, not recomputed
+        last = len(segments) - 1
+        self._targets = tuple((seg.target, segments[min(g + 1, last)].target, math.hypot(*seg.target)) for g, seg in enumerate(segments))
         self.tolerance = float(tolerance)
         self.pull_tolerance = float(pull_tolerance)
         self.g = 0
@@ -92,17 +95,15 @@ class TimeScheduledReference:
         return self.g == len(self.segments) - 1
 
     def _advance(self, px: float, py: float) -> bool:
-        n = len(self.segments)
-        wx, wy = self.segments[self.g].target
-        nx, ny = self.segments[min(self.g + 1, n - 1)].target
+        (wx, wy), (nx, ny), nw = self._targets[self.g]
         d = math.hypot(wx - px, wy - py)
-        if d < self.tolerance or math.hypot(nx - px, ny - py) < d or self._past(wx, wy, px, py):
-            self.g = min(self.g + 1, n - 1)
+        if d < self.tolerance or math.hypot(nx - px, ny - py) < d or self._past(wx, wy, nw, px, py):
+            self.g = min(self.g + 1, len(self.segments) - 1)
             return True
         return False
 
-    def _past(self, wx: float, wy: float, px: float, py: float) -> bool:
-        nw, np_, n0 = math.hypot(wx, wy), math.hypot(px, py), math.hypot(*self._p0)
+    def _past(self, wx: float, wy: float, nw: float, px: float, py: float) -> bool:
+        np_, n0 = math.hypot(px, py), self._n0
         if not (np_ > nw and nw > 0 and n0 > 0):
             return False
         cos_p = (wx * px + wy * py) / (nw * np_)
@@ -114,6 +115,7 @@ class TimeScheduledReference:
         if not self._started:
             self._started = True
             self._p0 = (px, py)
+            self._n0 = math.hypot(px, py)
             switched = True
             self._advance(px, py)
         else:

@@ -21,7 +21,9 @@ The env owns the physics and the constraint functions; it never imports ``wrappe
 from __future__ import annotations
 
 import abc
+import itertools
 import math
+import operator
 from typing import Any
 
 import gymnasium as gym
@@ -35,6 +37,10 @@ from safe_envs.errors import ConfigError, EpisodeOverError, InvalidActionError
 from safe_envs.spec import SafetySpec
 
 _INTEGRATORS = {"euler": euler_step, "rk4": rk4_step}
+#: up to this many entries an action's finiteness test sums Python floats instead of calling numpy
+_SMALL_ACTION = 64
+#: the right-hand operands of the cost flag's comparisons h < 0.0
+_ZEROS = itertools.repeat(0.0)
 
 
 def validate_action(action: Any, shape: tuple[int, ...], what: str = "action") -> np.ndarray:
@@ -54,8 +60,10 @@ def validate_action(action: Any, shape: tuple[int, ...], what: str = "action") -
     a = np.asarray(action, dtype=float)
     if a.shape != shape:
         raise InvalidActionError(f"{what} must have shape {shape}, got {a.shape}")
-    # a finite sum proves every entry finite; only an overflowing or non-finite sum needs the full test
-    if not math.isfinite(a.sum()) and not np.all(np.isfinite(a)):
+    # a finite sum proves every entry finite; only an overflowing or non-finite sum needs the full
+    # test. A small action is summed on Python floats: numpy's reduction costs ~1.5 µs, ten times more.
+    total = sum(a.ravel().tolist()) if a.size <= _SMALL_ACTION else a.sum()
+    if not math.isfinite(total) and not np.all(np.isfinite(a)):
         raise InvalidActionError(f"{what} must be finite, got {a}")
     return a
 
@@ -102,6 +110,8 @@ class SafeControlEnv(gym.Env, abc.ABC):
         #: the true ẋ at the start of the last step (a "perfect rate sensor"; only estimators that say so by name read it)
         self.state_derivative: np.ndarray | None = None
         self._trajectory: list[np.ndarray] = []
+        #: the one action object the next step may take unvalidated (see :meth:`trust_next_action`)
+        self._trusted_action: np.ndarray | None = None
 
     # ------------------------------------------------------------------ configuration
     @classmethod
@@ -193,6 +203,17 @@ class SafeControlEnv(gym.Env, abc.ABC):
         """Validate an action: numeric, the action space's shape, finite. Raises :class:`InvalidActionError`."""
         return validate_action(action, self.action_space.shape)
 
+    def trust_next_action(self, action: np.ndarray) -> None:
+        """Let the next :meth:`step` take ``action`` — this very object — without :meth:`check_action`.
+
+        The trusted-input path of a safety filter, which has validated the agent's action at its own
+        boundary and computed ``action`` from it (a float64 array of the action space's shape with
+        finite entries); validating it again costs a few µs per step. The trust is spent by the next
+        step whatever it is given, and a step given any other object (e.g. one an action wrapper
+        mapped) validates it as always, so a direct ``step`` is never unchecked.
+        """
+        self._trusted_action = action
+
     # ------------------------------------------------------------------ Gymnasium API
     @property
     def state(self) -> np.ndarray:
@@ -205,13 +226,10 @@ class SafeControlEnv(gym.Env, abc.ABC):
 
     def _info(self) -> dict[str, Any]:
         constraints = self.constraint_values()
-        info = {
-            "t": self.t,
-            "constraints": constraints,
-            "cost": 1.0 if any(h < 0.0 for h in constraints.values()) else 0.0,
-        }
-        info.update(self._extra_info())
-        return info
+        # cost = 1 iff some h < 0 (NaN counts as not violated, as h < 0.0 says); the comparisons run in
+        # C through map, a generator expression costs ~1 µs more per step
+        violated = any(map(operator.lt, constraints.values(), _ZEROS))
+        return {"t": self.t, "constraints": constraints, "cost": 1.0 if violated else 0.0, **self._extra_info()}
 
     def control_labels(self) -> list[str]:
         """A short name per control input, for figure legends (scenarios with named inputs override)."""
@@ -234,9 +252,11 @@ class SafeControlEnv(gym.Env, abc.ABC):
         self.steps = 0
         self.state_derivative = None
         self._trajectory = [self._state.copy()]
+        self._trusted_action = None
         return self._observation(), self._info()
 
     def step(self, action):
+        trusted, self._trusted_action = self._trusted_action, None  # spent by this step, even one that raises
         if self._state is None:
             raise RuntimeError("call reset() before step()")
         if self._episode_over:
@@ -245,7 +265,8 @@ class SafeControlEnv(gym.Env, abc.ABC):
             raise EpisodeOverError(
                 f"{type(self).__name__}: the episode ended at t = {self.t:.6g} (terminated or truncated); call reset() before step()"
             )
-        u = np.minimum(np.maximum(self.action_to_control(self.check_action(action)), self._u_lo), self._u_hi)
+        action = action if action is trusted else self.check_action(action)
+        u = np.minimum(np.maximum(self.action_to_control(action), self._u_lo), self._u_hi)
         x = self._state
         self.state_derivative = self.plant_derivative(x, u)
         x_next = self._post_step(self._integrate(x, u))

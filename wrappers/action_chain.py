@@ -40,6 +40,8 @@ class ActionChain:
 
     def __init__(self, env: gym.Env) -> None:
         self.base = env.unwrapped
+        #: the base env's trusted-input path (``SafeControlEnv.trust_next_action``), if it has one
+        self._trust: Callable[[np.ndarray], None] | None = getattr(self.base, "trust_next_action", None)
         self._down: list[Callable[[Any], Any]] = []
         self._up: list[Callable[[np.ndarray], np.ndarray]] = []
         layer = env
@@ -61,4 +63,14 @@ class ActionChain:
         action = self.base.control_to_action(u)
         for up in self._up:
             action = up(action)
+        return action
+
+    def to_trusted_action(self, u: np.ndarray) -> Any:
+        """:meth:`to_action` of a control the filter computed from a validated action (finite, of the
+        control's shape), offered to the base env's trusted-input path: the env then skips validating
+        the action again if it arrives as this very object, i.e. when no action wrapper maps it on
+        the way down (any that does hands the env a new array, which it validates as always)."""
+        action = self.to_action(u)
+        if self._trust is not None:
+            self._trust(action)
         return action

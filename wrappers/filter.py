@@ -280,7 +280,12 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         u_nom = self.actions.to_control(action)
         t, x = target.t, target.state
         u, diag = self.filter(t, x, u_nom)
-        obs, reward, terminated, truncated, info = self.env.step(self.actions.to_action(u))
+        # the agent's action was validated above (the outer boundary), and a certified QP solution or
+        # a built-in fallback derives u from it: the env need not validate it again; a user's backup
+        # control is validated by the env as any action
+        own = self._backup is None or diag["fallback"] is None
+        action_down = self.actions.to_trusted_action(u) if own else self.actions.to_action(u)
+        obs, reward, terminated, truncated, info = self.env.step(action_down)
         if self.estimators or self.observers:
             measurement = Measurement(t=t, x=x, u=u, x_next=target.state, dt=target.dt, xdot=target.state_derivative)
             for est in self.estimators:
