@@ -14,6 +14,9 @@ Contract of every subclass:
 * Actions are in the env's action space. With ``normalize_actions=True`` that space is [-1, 1]^m
   and :meth:`action_to_control` / :meth:`control_to_action` map to and from physical units;
   otherwise the action *is* the physical control. The plant saturates u to the input bounds.
+* ``step`` validates its action (``check_action``: numeric, the action space's shape, finite), except
+  the one object a safety filter announced by ``trust_next_action`` after validating the agent's
+  action itself (its trusted-input path: one validation per filtered step).
 
 The env owns the physics and the constraint functions; it never imports ``wrappers``.
 """

@@ -52,7 +52,8 @@ class ActionChain:
             layer = layer.env
 
     def to_control(self, action: Any) -> np.ndarray:
-        """The physical control of an action in the top wrapper's space (validated by the env)."""
+        """The physical control of an action in the top wrapper's space, validated by the base env's
+        ``check_action`` (the filter's outer boundary: NaN, inf, wrong shapes and non-numbers fail here)."""
         for down in self._down:
             action = down(action)
         base = self.base
