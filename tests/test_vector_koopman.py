@@ -7,9 +7,9 @@ action).
 Two levels (docs/koopman.md §Batched):
 
 * on the same data — single estimators fed each sub-env's measured data of the batched closed loop — the
-  batched estimator state is bit for bit the single one's (L̂, u_last, ξ and ξ̇, the DD window) except
-  DD-KM's L̂ (scipy's logm is not bit-reproducible from call to call, even on one array), and the batched
-  rows equal the single condition's to round-off (its FF barrier runs on floats with math.tanh);
+  batched estimator state is bit for bit the single one's (L̂, u_last, ξ and ξ̇, the DD window; DD-KM's
+  matrix logarithm is a deterministic function of its window, tests/test_koopman_determinism.py), and the
+  batched rows equal the single condition's to round-off (its FF barrier runs on floats with math.tanh);
 * the closed loop: statuses and fallbacks equal on every step, u_safe, states, the estimator state and the
   reported d̂, ξ to 10⁻⁹, where the loop does not amplify round-off. Where it does (the robust filters with
   the printed ξ(t) and DD-KM / DD-KG on the double integrator), a single filter departs from itself after
@@ -108,9 +108,8 @@ def _close(actual, expected, tol, msg, rtol=0.0):
 def _compare_estimators(batched, single, i, t, x, tol):
     """Sub-env i of the batched estimator against its single estimator: L̂ (relative to its largest entry:
     it reaches 10⁸ on the DD fits), u_last, and ξ, ξ̇ (FxT law) or the DD window."""
-    logm = single.name == "dd-km"  # scipy's logm: not bit-reproducible from call to call
     scale = 1.0 + np.abs(single.generator).max()
-    _close(batched.L[i], single.generator, max(tol, 1e-9 if logm else 0.0) * scale, "L̂")
+    _close(batched.L[i], single.generator, tol * scale, "L̂")
     _close(batched.u_last[i], single._u_last, tol, "u_last")
     if isinstance(batched, BatchedKoopmanGeneratorEstimator):
         xi, xi_rate = batched.bound(t, x)
@@ -158,7 +157,7 @@ def _same_data(env_id, name, config, options, nominal, steps, n=4, seed=5):
     """Run the batched filter; feed n single plans' estimators each sub-env's measured data (reset where it
     autoresets) and ask their single conditions for the rows at the same (t, x) the batched rows used.
     Returns the largest relative difference |Δ|/(1 + |single|) of (rows a, rows b, row values) — for b also
-    relative to the largest entry of L̂ — and the number of autoresets; asserts the estimator state (bit for bit but DD-KM's L̂)."""
+    relative to the largest entry of L̂ — and the number of autoresets; asserts the estimator state bit for bit."""
     venv = make_filter(_venv(env_id, n, config), name, **options)
     base, batched, cond = venv.unwrapped, venv.estimators[0], venv.condition
     plans = [make_plan(base.template, name, **options) for _ in range(n)]
@@ -232,8 +231,7 @@ SAME_DATA_CASES = [
 @pytest.mark.parametrize("env_id,name,config,options,nominal,steps", SAME_DATA_CASES)
 def test_batched_estimator_and_rows_equal_single_ones_on_the_same_data(env_id, name, config, options, nominal, steps):
     """The estimator alone: single estimators fed each sub-env's measured data of the batched closed loop
-    (reset where it autoresets) equal the batched estimator bit for bit — L̂ (DD-KM: to 10⁻⁹ relative),
-    u_last, ξ and ξ̇ or the DD window — and the batched rows equal the single condition's at the same (t, x)
+    (reset where it autoresets) equal the batched estimator bit for bit — L̂, u_last, ξ and ξ̇ or the DD window — and the batched rows equal the single condition's at the same (t, x)
     and estimator state to 10⁻¹² relative (the FF barrier runs on floats in the single condition, on arrays
     here; measured ≤ 2·10⁻¹⁶ in L_g h and, with the FxT law, ≤ 4.5·10⁻¹³ in b relative to 1 + |b|; where
     DD-KG's L̂ reaches 10⁴–10⁸, b carries a difference of terms that large (9.6·10⁻⁸ relative to 1 + |b|), so

@@ -34,12 +34,39 @@ def koopman_matrix(PX: np.ndarray, PY: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(PX, PY, rcond=None)[0]
 
 
+LOGM_NORM_SEED = 0
+"""Seed of numpy's legacy global generator while :func:`reproducible_logm` runs (see there)."""
+
+
+def reproducible_logm(U: np.ndarray) -> np.ndarray:
+    """``scipy.linalg.logm(U)`` as a deterministic function of U, leaving ``np.random`` as it was.
+
+    scipy's logm (inverse scaling and squaring, Al-Mohy & Higham 2012) picks the number of square roots
+    and the Padé degree from estimates of ‖(T − I)^p‖₁, p = 2…5 (T the Schur factor), made by
+    ``scipy.sparse.linalg.onenormest``, the Higham–Tisseur block estimator, whose starting and resampled
+    columns are random ±1 vectors drawn from numpy's *legacy global* generator (``np.random.randint``).
+    So the result depended on that generator's state (unseeded in a fresh process; advanced by every
+    call), in the last bits or, where an estimate crosses a threshold, more; and DD-KM drew from a
+    generator the env does not own. Here the global generator is seeded with :data:`LOGM_NORM_SEED` for
+    the call and the caller's state is restored after it: the same U gives the same bits, whatever ran
+    before (thread settings do not matter: tests/test_koopman_determinism.py).
+    """
+    saved = np.random.get_state()
+    try:
+        np.random.seed(LOGM_NORM_SEED)
+        return scipy.linalg.logm(U)
+    finally:
+        np.random.set_state(saved)
+
+
 def generator_from_matrix(U: np.ndarray, dt: float) -> np.ndarray | None:
-    """L = log(U)/Δt (4.27), the real part of the principal logarithm; None if it does not exist."""
+    """L = log(U)/Δt (4.27), the real part of the principal logarithm; None if it does not exist.
+
+    A deterministic function of U (:func:`reproducible_logm`)."""
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # scipy: "logm result may be inaccurate", "input matrix is exactly singular"
         try:
-            logU = scipy.linalg.logm(U)
+            logU = reproducible_logm(U)
         except (ValueError, np.linalg.LinAlgError):
             return None
     L = np.real(logU) / dt
