@@ -60,7 +60,7 @@ def _run_pair(name, options, config, tol, theta_tol=None, n=4, steps=210, seed=5
         for i, env in enumerate(singles):
             if done[i]:  # NEXT_STEP autoreset: this step reset sub-env i (its generator continues)
                 single_obs[i], _ = env.reset()
-                assert safety["status"][i] == "optimal"
+                assert safety["status"][i] == "autoreset"  # its action is ignored: no QP (wrappers/vector_filter.py)
             else:
                 single_obs[i], _, te, tr, one = env.step(act[i])
                 assert one["safety"]["status"] == safety["status"][i], (k, i)

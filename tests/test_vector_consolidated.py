@@ -78,7 +78,7 @@ def _run_pair(env_id, name, config, options, nominal, steps, tol, w_tol=None, n=
         for i, env in enumerate(singles):
             if done[i]:  # NEXT_STEP autoreset: this step reset sub-env i
                 single_obs[i], _ = env.reset()
-                assert safety["status"][i] == "optimal"
+                assert safety["status"][i] == "autoreset"  # its action is ignored: no QP (wrappers/vector_filter.py)
             else:
                 single_obs[i], _, te, tr, one = env.step(act[i])
                 assert one["safety"]["status"] == safety["status"][i], (k, i)

@@ -41,6 +41,17 @@ single-env relax fallback itself (every safety-critical row softened by a slack 
 (:mod:`wrappers.qp.batched_relax`) when there are at least :data:`BATCHED_RELAX_MIN` of them, by daqp
 one sub-env each otherwise and for any problem the batched solver does not certify; its slacks are
 reported.
+
+**Sub-envs pending autoreset.** On the step after a sub-env ends, Gymnasium's NEXT_STEP autoreset resets
+it and ignores its action, and its state is the one it ended in — possibly diverged (PotentialWell's
+e^{kx²} overflows there). For those sub-envs the filter neither evaluates the model at that state nor
+solves their QP: the rows are evaluated at the sub-env's episode start state instead (where its
+conditions were reset, so every model and condition accepts it; those rows are discarded — the conditions'
+rows are per sub-env, so no other sub-env's row changes), only the other sub-envs' QPs are solved, and
+the estimators read that stand-in state (they skip those sub-envs anyway). Their diagnostics:
+``status`` ``"autoreset"``, ``fallback`` None, ``u_safe`` = the nominal control clipped to the input
+box (what was sent; ignored), ``intervened`` False, and NaN ``value``, ``residual`` and (where reported)
+``slack``. Every other sub-env's output is bit for bit what it would be without them (tests/test_vector_autoreset.py).
 """
 
 from __future__ import annotations
@@ -142,6 +153,8 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         #: fewest infeasible sub-envs whose relaxed problems are solved batched (:data:`BATCHED_RELAX_MIN`)
         self.batched_relax_min = BATCHED_RELAX_MIN
         self.totals = EpisodeTotals(n)
+        #: each sub-env's state at its last (auto)reset: where its rows are evaluated while it awaits autoreset
+        self._start_states: np.ndarray | None = None
 
     @property
     def condition(self):
@@ -162,11 +175,24 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         """New episodes of the masked sub-envs: estimators first, then conditions (the single filter's
         order: a condition's reset check reads the estimator's η(0)), then the episode totals."""
         t, x = self.base.t, self.base.state
+        if self._start_states is None:
+            self._start_states = np.array(x, dtype=float)
+        self._start_states[mask] = x[mask]
         for estimator in self.estimators:
             estimator.reset(mask, t, x)
         for condition in self.conditions:
             condition.reset(mask, t, x)
         self.totals.reset(mask)
+
+    def evaluation_states(self, pending: np.ndarray) -> np.ndarray:
+        """The stacked states the rows are evaluated at: the env's, with each sub-env pending autoreset at
+        its episode start state (module docstring, *Sub-envs pending autoreset*)."""
+        x = self.base.state
+        if not pending.any():
+            return x
+        x = np.array(x, dtype=float)
+        x[pending] = self._start_states[pending]
+        return x
 
     def rows(self, t: np.ndarray, x: np.ndarray):
         """Every condition's rows at the stacked states, over the decision vector [u; z]:
@@ -197,24 +223,48 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
             r += k
         return a, b, values
 
-    def filter(self, t: np.ndarray, x: np.ndarray, u_nominal: np.ndarray):
+    def filter(self, t: np.ndarray, x: np.ndarray, u_nominal: np.ndarray, pending: np.ndarray | None = None):
         """Safe controls (N, m), feasibility mask, the rows (a, b) over [u; z], their diagnostic values,
         the decision vectors z (N, m + e) of the QP (NaN where infeasible), the fallback's slacks (N, K)
-        or None, and the solve time."""
+        or None, and the solve time.
+
+        ``pending`` (N,) marks sub-envs whose action is ignored (pending autoreset): their QP is not solved
+        (u = u_nominal clipped to the box, feasible, z NaN); x should hold a state their rows accept
+        (:meth:`evaluation_states`)."""
         a, b, values = self.rows(t, x)
+        if pending is None or not pending.any():
+            u, feasible, z, slack, elapsed = self._solve(u_nominal, a, b)
+            return u, feasible, a, b, values, z, slack, elapsed
+        live = np.flatnonzero(~pending)
+        u = np.minimum(np.maximum(u_nominal, self._lo), self._hi)
+        feasible = np.ones(len(x), dtype=bool)
+        z = np.full((len(x), self._d.size), np.nan)
+        slack = None
+        elapsed = 0.0
+        if live.size:
+            u_l, feasible_l, z_l, slack_l, elapsed = self._solve(u_nominal[live], a[live], b[live])
+            u[live], feasible[live], z[live] = u_l, feasible_l, z_l
+            if slack_l is not None:
+                slack = np.full(b.shape, np.nan)
+                slack[live] = slack_l
+        return u, feasible, a, b, values, z, slack, elapsed
+
+    def _solve(self, u_nominal: np.ndarray, a: np.ndarray, b: np.ndarray):
+        """(u, feasible, z, slack, solve time) of the batch QP on the given sub-envs' rows, the fallback applied."""
         start = time.perf_counter()
         if self._one_row:
-            u, feasible = solve_one_row_box_batch(self._d_u, u_nominal, a[:, 0], b[:, 0], self._lo, self._hi)
+            d_u = self._d_u if len(u_nominal) == len(self._d_u) else np.broadcast_to(self._w, u_nominal.shape)
+            u, feasible = solve_one_row_box_batch(d_u, u_nominal, a[:, 0], b[:, 0], self._lo, self._hi)
             z = u
         else:
-            z_nom = np.concatenate([u_nominal, np.broadcast_to(self._z_target, (len(x), self._z_target.size))], axis=1)
+            z_nom = np.concatenate([u_nominal, np.broadcast_to(self._z_target, (len(u_nominal), self._z_target.size))], axis=1)
             z, feasible = solve_rows_box_batch(self._d, z_nom, a, b, self._lb, self._ub)
             u = z[:, : self._w.size].copy()
         elapsed = time.perf_counter() - start
         slack = None
         if not feasible.all():
             u, slack = self._fallback(u, feasible, u_nominal, a, b)
-        return u, feasible, a, b, values, z, slack, elapsed
+        return u, feasible, z, slack, elapsed
 
     def _fallback(self, u, feasible, u_nominal, a, b):
         bad = ~feasible
@@ -288,12 +338,16 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
                 slack[i] = 0.0
                 slack[i, hard] = sol.x[n:]
 
-    def _conditions_info(self, a, b, z, values, feasible, slack) -> dict[str, dict[str, Any]]:
+    def _conditions_info(self, a, b, z, values, feasible, slack, pending) -> dict[str, dict[str, Any]]:
+        """Each row's value and residual a·z − b (NaN where infeasible or pending autoreset) and slack."""
+        solved = feasible & ~pending
+        if pending.any():  # rows evaluated at the stand-in state say nothing about the sub-env
+            values = np.where(pending[:, None], np.nan, values)
         if self.labels is None:
             residual = np.einsum("ij,ij->i", a[:, 0], z) - b[:, 0]
-            return {self._label: {"value": values[:, 0], "residual": np.where(feasible, residual, np.nan), "slack": None}}
+            return {self._label: {"value": values[:, 0], "residual": np.where(solved, residual, np.nan), "slack": None}}
         residual = np.einsum("ikj,ij->ik", a, z) - b
-        residual = np.where(feasible[:, None], residual, np.nan)
+        residual = np.where(solved[:, None], residual, np.nan)
         return {
             label: {"value": values[:, r], "residual": residual[:, r], "slack": None if slack is None else slack[:, r]}
             for r, label in enumerate(self.labels)
@@ -304,10 +358,9 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         u_nom = base.action_to_control(base.check_actions(actions))
         resetting = base.pending_reset.copy()
         stepped = ~resetting
-        x, t = base.state, base.t
-        u, feasible, a, b, values, z, slack, elapsed = self.filter(t, x, u_nom)
+        x, t = self.evaluation_states(resetting), base.t
+        u, feasible, a, b, values, z, slack, elapsed = self.filter(t, x, u_nom, resetting)
         clipped = np.minimum(np.maximum(u_nom, self._lo), self._hi)
-        u[resetting] = clipped[resetting]
         obs, reward, terminated, truncated, info = self.env.step(base.control_to_action(u))
         if self.estimators:
             measured = BatchedMeasurement(t, x, u, base.state, base.dt, getattr(base, "state_derivative", None))
@@ -324,10 +377,10 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
             u_nom,
             u,
             changed,
-            np.where(feasible | resetting, "optimal", "infeasible"),
+            np.where(resetting, "autoreset", np.where(feasible, "optimal", "infeasible")),
             np.where(infeasible, self.fallback, None) if infeasible.any() else np.full(base.num_envs, None, dtype=object),
             elapsed if self.record_timing else None,
-            self._conditions_info(a, b, z, values, feasible, slack),
+            self._conditions_info(a, b, z, values, feasible, slack, resetting),
         )
         info["_safety"] = np.ones(base.num_envs, dtype=bool)
         done = terminated | truncated
