@@ -571,3 +571,69 @@ def test_the_inlined_shift_and_disturbance_magnitude_equal_their_calls(rng):
         for _ in range(200):
             x = rng.uniform(-5.0, 5.0, 2)
             assert fn(*x.tolist()) == est.disturbance_magnitude(x)
+
+
+def test_the_error_bound_stands_still_exactly_on_its_constant_spans():
+    """FixedTimeErrorBound.constant_span: before t_start and from settled_from on, the (η, η̇) it
+    states are eta_and_rate's bit for bit; None in the transient."""
+    from wrappers.estimators.fixed_time import FixedTimeErrorBound
+
+    for c_lo, c_hi, mu, t_start in [(50.0, 50.0, 5.000000000000001, 0.1), (0.3, 2.0, 3.0, 0.0), (7.0, 0.2, 9.5, 1.25)]:
+        bound = FixedTimeErrorBound(c_lo, c_hi, mu, np.array([0.4, 2.5]), np.array([20.0, 20.0]), t_start)
+        T = bound.settled_from
+        assert abs(T - bound.zero_time) <= 1e-12 * (1.0 + T)
+        for t in [-5.0, t_start - 1e-9, math.nextafter(t_start, -math.inf), T, math.nextafter(T, math.inf), T + 1e-9, T + 3.0, 1e6]:
+            span = bound.constant_span(t)
+            assert span is not None and span[2] <= t < span[3], t
+            assert span[:2] == bound.eta_and_rate(t), t
+        for t in np.linspace(t_start, T, 50)[1:-1].tolist():
+            assert bound.constant_span(t) is None and bound.eta_and_rate(t)[0] > 0.0
+        assert bound.constant_span(math.nan) is None
+
+
+@pytest.mark.parametrize("name", ["bla", "pro"])
+def test_step_floats_equal_the_float_forms_before_during_and_after_the_transient(name, rng):
+    """The step-floats tuple of an estimator with the continuous bound, after updates in each part of
+    η(t) (before t_start, in the transient, after η reached 0), at times in every part: the separate
+    float forms' values exactly, whether the snapshot's span holds them or step_floats evaluates η."""
+    env = make_filter(gym.make(STG, disable_env_checker=True), name)
+    env.reset(seed=0)
+    est = env.estimators[0]
+    bound = est.error_bound_model()
+    probes = [0.0, 0.5 * bound.t_start, math.nextafter(bound.t_start, -math.inf), bound.t_start,
+              0.5 * (bound.t_start + bound.settled_from), math.nextafter(bound.settled_from, -math.inf), bound.settled_from, 3.0]
+    hits = set()
+    for step in range(int(math.ceil((bound.settled_from + 0.002) / env.unwrapped.dt))):
+        assert not any(env.step(rng.uniform(-2.5, 2.5, 2))[2:4])
+        if step % 10:
+            continue
+        span = bound.constant_span(env.unwrapped.t)
+        hits.add("transient" if span is None else ("before" if span[1] == 0.0 and span[0] > 0.0 else "settled"))
+        for t in probes + [env.unwrapped.t]:
+            eta, eta_dot = est.error_bound_floats(t)
+            lower, upper = est.box_floats()
+            assert est.step_floats(t) == (*eta, *eta_dot, *est.theta_hat_floats(), *est.gamma_inverse_floats(), est.gamma_inverse_trace(), *lower, *upper)
+    # PRO has no warm-up (t_start = t₀): no update ends before it
+    assert hits == ({"before", "transient", "settled"} if bound.t_start > 0.0 else {"transient", "settled"}), hits
+
+
+def test_zha_reads_one_snapshot_and_writes_its_bound_out(rng):
+    """ZHA's compiled step: no bound_from_magnitude call and no d̂.tolist(), one step_floats() call;
+    the snapshot is (t₀, d̂) after every update, and the inlined γ equals bound_from_magnitude."""
+    from safe_envs.expressions import SourceBuilder
+
+    env = make_filter(gym.make(STG, disable_env_checker=True), "zha")
+    source = env.compiled_step.source
+    assert "bound_from_magnitude" not in source and "tolist()" not in source.split("u_nominal.tolist()")[1]
+    assert source.count("zha_step_floats()") == 1
+    env.reset(seed=0)
+    est = env.estimators[0]
+    src = SourceBuilder()
+    src.add("return " + est.bound_expression("t", "t0", "d", src))
+    gamma = src.compile(src.function("f(t, t0, d)"), "f", "<gamma>")
+    for _ in range(40):
+        assert est.step_floats() == (est.t0, *est.d_hat.tolist())
+        env.step(rng.uniform(-2.5, 2.5, 2))
+    for _ in range(300):
+        t, d = float(rng.uniform(0.0, 0.01)), float(rng.uniform(0.0, 50.0))
+        assert gamma(t, est.t0, d) == est.bound_from_magnitude(t, d)

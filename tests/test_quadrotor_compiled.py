@@ -208,3 +208,48 @@ def test_closed_loop_runs_are_bit_identical_to_the_called_step(name, monkeypatch
         if out[2] or out[3]:
             break
     assert math.isfinite(float(inlined.unwrapped.state[2]))
+
+
+def _with_the_shift(monkeypatch):
+    """robust-cbf's compiled step as it was before its η ≡ 0 shift was folded: the frozen estimate states
+    no fixed bound, so the step reads η, η̇, η̈ and Γ⁻¹ and computes ½ηᵀΓ⁻¹η and its derivatives."""
+    from wrappers.estimators.base import Estimator
+    from wrappers.estimators.state_predictor import FrozenEstimate
+
+    monkeypatch.setattr(FrozenEstimate, "fixed_error_bound_floats", Estimator.fixed_error_bound_floats)
+
+
+def test_robust_cbf_writes_its_zero_shift_as_nothing_and_answers_bit_for_bit_as_before(rng, monkeypatch):
+    """η ≡ 0 (the frozen estimate with error_bound "none"): the generated step reads nothing of the
+    estimator and carries no shift, and answers every query — feasible, infeasible, the handed-over
+    QP — and a 300-step closed loop exactly as the step that computed the shift."""
+    folded = _filters("robust-cbf")
+    with monkeypatch.context() as patch:
+        _with_the_shift(patch)
+        shifted = _filters("robust-cbf")
+    assert "step_floats" in shifted.compiled_step.source and "h0 = " in shifted.compiled_step.source
+    assert "step_floats" not in folded.compiled_step.source and "h0 = " not in folded.compiled_step.source
+    assert folded.compiled_step.source.count("\n") < shifted.compiled_step.source.count("\n")
+    statuses = {}
+    for t, x, u_nom in _random_queries(folded, rng, 300):
+        step, step_ref = folded.compiled_step.step(t, x, u_nom), shifted.compiled_step.step(t, x, u_nom)
+        assert type(step) is type(step_ref)
+        if isinstance(step, UncertifiedStep):
+            for got, ref in zip(step.qp, step_ref.qp):
+                assert np.asarray(got).tobytes() == np.asarray(ref).tobytes()
+        (u, diag), (u_ref, diag_ref) = folded.filter(t, x, u_nom), shifted.filter(t, x, u_nom)
+        assert u.tobytes() == u_ref.tobytes()
+        assert repr(_strip(diag)) == repr(_strip(diag_ref))
+        statuses[diag["status"]] = statuses.get(diag["status"], 0) + 1
+    assert statuses.get("optimal", 0) > 50 and statuses.get("infeasible", 0) > 10, statuses
+    folded.reset(seed=3)
+    shifted.reset(seed=3)
+    agent = make_agent(None, folded)
+    agent.reset()
+    for _ in range(300):
+        action = agent.act(folded.unwrapped.state, folded.unwrapped.t)
+        out, out_ref = folded.step(action), shifted.step(action)
+        assert folded.unwrapped.state.tobytes() == shifted.unwrapped.state.tobytes()
+        assert repr(_strip(out[4]["safety"])) == repr(_strip(out_ref[4]["safety"]))
+        if out[2] or out[3]:
+            break

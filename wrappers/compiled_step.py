@@ -68,6 +68,19 @@ def _variable(src: SourceBuilder, name: str, expr: str) -> str:
     return expr if expr.isidentifier() else src.let(name, expr)
 
 
+def _safety_info_source(src: SourceBuilder, *args: str) -> str:
+    """``safety_info(*args)`` as source: the dict literal it builds (one call less per step), its keys
+    read from :func:`~wrappers.diagnostics.safety_info` itself (called once on placeholders, so that
+    function stays the one definition of ``info["safety"]``), or the call if it does more than place
+    its arguments."""
+    placeholders = [f"<argument {i}>" for i in range(len(args))]
+    template = safety_info(*placeholders)
+    values = list(template.values())
+    if not (all(type(v) is str for v in values) and sorted(values) == sorted(placeholders)):
+        return f"{src.bind('safety_info', safety_info)}({', '.join(args)})"
+    return "{" + ", ".join(f"{key!r}: {args[placeholders.index(value)]}" for key, value in template.items()) + "}"
+
+
 @dataclass(frozen=True)
 class UncertifiedStep:
     """A QP the compiled step built but could not certify: the general path's (P, q, A, b, lb, ub) and
@@ -201,8 +214,12 @@ class CompiledFilterStep:
             if id(row.function) not in evaluated:
                 evaluated[id(row.function)] = self._function_terms(src, row.function, xs, len(evaluated))
             v, grad, dt = evaluated[id(row.function)]
-            if row.shift is not None:  # φ − s(t): the value moves by s, ∂φ/∂t by −ṡ
-                s, s_dot = self._shift_terms(src, row.shift)
+            shift = None if row.shift is None else self._shift_terms(src, row.shift)
+            # φ − s(t): the value moves by s, ∂φ/∂t by −ṡ; a shift that is the literal +0.0 (an error
+            # bound fixed at η ≡ 0) is left out, since φ − (+0.0) and ∂φ/∂t + (−0.0) equal φ and
+            # ∂φ/∂t bit for bit (IEEE 754, for every float including ±0.0 and NaN)
+            if shift is not None and shift != ("0.0", "0.0"):
+                s, s_dot = shift
                 v = src.let(f"h{r}", f"{v} - {s}")
                 dt = total(dt, f"-{s_dot}")
             drift = [linear_combination(grad, f), dt]
@@ -268,9 +285,9 @@ class CompiledFilterStep:
             residual = linear_combination(coefficients, zs)
             conditions.append(f"{label!r}: {{'value': {values[r]}, 'residual': {residual} - {b_terms[r]}, 'slack': None}}")
         src.add(f"u = array(({', '.join(u_safe)},))")
-        info = src.bind("safety_info", safety_info)
         timing = "solve_time" if self._record_timing else "None"
-        src.add(f"return u, {info}(u_nominal.copy(), u.copy(), {changed}, 'optimal', None, {timing}, {{{', '.join(conditions)}}})")
+        info = _safety_info_source(src, "u_nominal.copy()", "u.copy()", changed, "'optimal'", "None", timing, f"{{{', '.join(conditions)}}}")
+        src.add(f"return u, {info}")
         return src.function("step(t, x, u_nominal)")
 
     @staticmethod
@@ -297,7 +314,7 @@ class CompiledFilterStep:
         if inline is None:
             call = src.once(("shift", id(shift)), f"{src.bind('shift', shift)}(t)")
             return f"{call}[0]", f"{call}[1]"
-        return tuple(e if e.isidentifier() else src.once((key, id(shift)), e) for key, e in zip(("shift-value", "shift-rate"), inline))
+        return tuple(e if e.isidentifier() or is_literal(e) else src.once((key, id(shift)), e) for key, e in zip(("shift-value", "shift-rate"), inline))
 
     @staticmethod
     def _regressor_terms(src: SourceBuilder, model, xs: list[str]) -> list[list[str]]:

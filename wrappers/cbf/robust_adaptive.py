@@ -46,10 +46,12 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import math
+
 import numpy as np
 
 from safe_envs.errors import ConfigError
-from safe_envs.expressions import clipped
+from safe_envs.expressions import clipped, publishes
 from wrappers.cbf.base import Condition, ConditionRows, DecisionVariable, LieRow, StepContext, relaxation_gains
 from wrappers.cbf.class_k import ClassK, Linear
 from wrappers.cbf.second_order import DriftDerivative
@@ -129,8 +131,15 @@ class ShrinkShift:
         return rate + self.lambda1 * shrink, accel + self.lambda1 * rate
 
     def expression(self, code) -> tuple[str, str] | None:
-        """(s, ṡ) as source, or None (then the compiled step calls this object) for p ≥ 8 parameters."""
+        """(s, ṡ) as source, or None (then the compiled step calls this object) for p ≥ 8 parameters;
+        the literals ("0.0", "0.0") for an error bound fixed at η = η̇ (= η̈) = +0.0, where every term
+        of :func:`shrink_terms` is a product with a finite Γ⁻¹ entry (Γ is positive definite,
+        :func:`~wrappers.estimators.fixed_time.diagonal_gain`) and a +0.0, so s and ṡ are +0.0 at
+        every step (and ṡ + λ₁s, s̈ + λ₁ṡ with them)."""
         est, second = self.estimator, self.lambda1 is not None
+        fixed = fixed_error_bound(est)
+        if fixed is not None and all(v == 0.0 and math.copysign(1.0, v) > 0 for v in [*fixed[0], *fixed[1], *(fixed[2] if second else ())]):
+            return "0.0", "0.0"
         p = getattr(est, "p", None)
         if has_scalar_error_bound(est):
             trace = estimator_entry(est, "gamma_inverse_trace", code)
@@ -192,13 +201,29 @@ _ENTRIES = {
 }
 
 
+def fixed_error_bound(estimator) -> tuple[list[float], list[float], list[float]] | None:
+    """The estimator's :meth:`~wrappers.estimators.base.Estimator.fixed_error_bound_floats` (η, η̇, η̈), or
+    None — also when a subclass redefines the bound but inherits that statement of it."""
+    if not publishes(estimator, "fixed_error_bound_floats", "error_bound", "error_bound_rate", "error_bound_floats", "error_bound_accel_floats"):
+        return None
+    return estimator.fixed_error_bound_floats()
+
+
+_FIXED_BOUND_ENTRIES = {"eta": 0, "eta_rate": 1, "eta_accel": 2}
+
+
 def estimator_entry(estimator, name: str, code, i: int = 0) -> str:
     """A local of the compiled step holding entry ``i`` of the estimator's per-step quantity ``name``
     (:data:`_ENTRIES`: η_i, η̇_i, η̈_i, θ̂_i, (Γ⁻¹)_ii, Tr Γ⁻¹, the box's lower_i / upper_i), set once per step.
 
     From an estimator that pushes its floats (:func:`~wrappers.estimators.base.reads_step_floats`) the
     step makes one call, ``step_floats(t)``, and unpacks the entries it uses from that tuple; from any
-    other, it calls each float form once (:func:`estimator_floats`) and indexes it."""
+    other, it calls each float form once (:func:`estimator_floats`) and indexes it. η, η̇ and η̈ of an
+    error bound that never moves (:func:`fixed_error_bound`) are constants of the step."""
+    if name in _FIXED_BOUND_ENTRIES:
+        fixed = fixed_error_bound(estimator)
+        if fixed is not None:
+            return code.constant(fixed[_FIXED_BOUND_ENTRIES[name]][i])
     key = ("estimator-entry", id(estimator), name, i)
     if name in STEP_FLOATS and reads_step_floats(estimator):
         floats = code.once(("step-floats", id(estimator)), f"{code.bind('step_floats', estimator.step_floats)}(t)")

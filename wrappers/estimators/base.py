@@ -66,6 +66,11 @@ class Estimator(abc.ABC):
         """:meth:`box_floats` when the box never moves (then the compiled step writes it as constants), else None."""
         return None
 
+    def fixed_error_bound_floats(self) -> tuple[list[float], list[float], list[float]] | None:
+        """(η, η̇, η̈) when the error bound is the same at every t of every episode (then the compiled step
+        writes it as constants, and a shrink ½ηᵀΓ⁻¹η of an η ≡ 0 not at all), else None."""
+        return None
+
     def gamma_inverse_floats(self) -> list[float]:
         """diag(Γ)⁻¹ as a list, for estimators with a diagonal gain ``gamma``."""
         return (1.0 / np.diag(self.gamma)).tolist()

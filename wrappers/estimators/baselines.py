@@ -201,6 +201,8 @@ class PiecewiseConstantDisturbanceEstimator(Estimator):
         # the factor √n(1 − e^{−aT_s}) of γ's second term, as the formula evaluates it
         self._sampling_factor = math.sqrt(spec.model.state_dim) * (1.0 - math.exp(-self.a * self.sample_time))
         self.d_hat: np.ndarray | None = None
+        #: (t₀, d̂ as floats): what :meth:`step_floats` returns, rebuilt where t₀ or d̂ change; None before reset
+        self._step_floats: tuple[float, ...] | None = None
 
     @property
     def theta_hat(self) -> np.ndarray:
@@ -218,6 +220,7 @@ class PiecewiseConstantDisturbanceEstimator(Estimator):
         self.d_hat = np.zeros(n)
         self.t0 = float(t)
         self._next_sample = self.t0 + self.sample_time
+        self._step_floats = (self.t0, *self.d_hat.tolist())
 
     def update(self, m: Measurement) -> None:
         model = self.spec.model
@@ -227,6 +230,18 @@ class PiecewiseConstantDisturbanceEstimator(Estimator):
         if t >= self._next_sample - 1e-12:
             self.d_hat = -self.a / math.expm1(self.a * self.sample_time) * (self.x_hat - m.x_next)
             self._next_sample += self.sample_time
+            # d̂ changes only here, once per T_s (every 10th step at T_s = 10Δt): its floats with it
+            self._step_floats = (self.t0, *self.d_hat.tolist())
+
+    def step_floats(self) -> tuple[float, ...]:
+        """(t₀, d̂₁, …, d̂ₙ) on floats, the per-step state the compiled filter step reads (one call; see
+        :class:`~wrappers.cbf.baselines.DisturbanceTerm`). A snapshot taken where :meth:`reset` and
+        :meth:`update` set t₀ and d̂, so the compiled step reads it only from an estimator whose class
+        defines those two with this method (:func:`~safe_envs.expressions.publishes`)."""
+        floats = self._step_floats
+        if floats is None:
+            raise RuntimeError(f"{self.name}: call reset() before reading the step floats")
+        return floats
 
     def disturbance_bound(self, t: float, x: np.ndarray) -> float:
         """γ(t) with the disturbance magnitude D̄ evaluated at the current x."""
@@ -247,3 +262,15 @@ class PiecewiseConstantDisturbanceEstimator(Estimator):
         if t - self.t0 < self.sample_time:
             return theta_z
         return 2.0 * math.sqrt(eta) * eta * self.sample_time + self._sampling_factor * theta_z
+
+    def bound_expression(self, t: str, t0: str, d_max: str, code) -> str:
+        """γ of :meth:`bound_from_magnitude` as source on the step's variables ``t``, ``t0`` (t₀) and
+        ``d_max`` (D̄): the same float operations in the same order, its constants as literals, the
+        intermediate values once per step."""
+        c = code.constant
+        l_d = code.once(("zha-l_d", id(self)), f"{d_max} / {c(self.span)} * {c(self.xi)}")
+        l_t = code.once(("zha-l_t", id(self)), f"{d_max} / {c(self.horizon)} * {c(self.xi)}")
+        theta_z = code.once(("zha-theta_z", id(self)), f"{l_d} * {c(self.span)} + {c(self.xi)} * {d_max}")
+        eta = code.once(("zha-eta", id(self)), f"{l_t} + {l_d} * ({c(self.u_norm)} + {theta_z})")
+        sampled = f"2.0 * math.sqrt({eta}) * {eta} * {c(self.sample_time)} + {c(self._sampling_factor)} * {theta_z}"
+        return f"({theta_z} if {t} - {t0} < {c(self.sample_time)} else {sampled})"

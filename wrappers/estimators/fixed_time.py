@@ -178,6 +178,22 @@ class FixedTimeErrorBound:
         self._rate_gain = -self.c_lo * math.sqrt(self.lam_max / 2.0)
         self._rate_power = self.mu / 2.0 - 1.0
         self._initial = self._capped(self._shape(self._A(self.t_start - 1.0))[1]), 0.0  # A = Ξ: the bound before t_start
+        self.settled_from = self._first_settled_time()
+
+    def _first_settled_time(self) -> float:
+        """A time T from which A(t) = 0, hence η = η̇ = 0, for every t ≥ T exactly in float arithmetic
+        (math.inf if none is found): :attr:`zero_time`, moved up until A(T) == 0.
+
+        Every operation of :meth:`_A` is monotone in t under rounding (t − t_start, the branches, the
+        product with rate > 0 and Ξ minus it), so A(T) == 0 gives A(t) == 0 for all t ≥ T."""
+        T = self.zero_time
+        if not math.isfinite(T):
+            return math.inf
+        step = math.ulp(T)
+        while self._A(T) != 0.0:
+            T += step
+            step *= 2.0
+        return T
 
     @property
     def zero_time(self) -> float:
@@ -203,6 +219,16 @@ class FixedTimeErrorBound:
     def _capped(self, raw: float) -> float:
         """min(raw, ϑ) with the cap, as a branch."""
         return (self.theta_range if self.theta_range < raw else raw) if self.cap else raw
+
+    def constant_span(self, t: float) -> tuple[float, float, float, float] | None:
+        """(η, η̇, lo, hi) when t lies in one of the two spans where the bound does not move — before
+        t_start (η(0), 0) and from :attr:`settled_from` on (0, 0) —, with that span [lo, hi); None in
+        the transient (and for a NaN t). :meth:`eta_and_rate` is exactly (η, η̇) at every t of the span."""
+        if t < self.t_start:
+            return (*self._initial, -math.inf, self.t_start)
+        if t >= self.settled_from:
+            return 0.0, 0.0, self.settled_from, math.inf
+        return None
 
     def eta(self, t: float) -> float:
         """η(t) (3.44)/(3.48), capped by ϑ."""
@@ -525,12 +551,16 @@ class _FixedTimeEstimator(DiagonalGainEstimator):
     def step_floats(self, t: float) -> tuple[float, ...]:
         """As :meth:`DiagonalGainEstimator.step_floats`; with the continuous bound, η(t) and η̇(t) are
         evaluated at t (:meth:`FixedTimeErrorBound.eta_and_rate`, as :meth:`error_bound_floats`) in
-        front of the snapshot's θ̂, Γ⁻¹ and box."""
+        front of the snapshot's θ̂, Γ⁻¹ and box — except for a t in the span where the bound stood
+        still at the snapshot's time (:meth:`FixedTimeErrorBound.constant_span`), whose whole tuple
+        the snapshot holds."""
         floats = self._step_floats
         if floats is None:
             raise RuntimeError(f"{self.name}: call reset() before reading the step floats")
         if not self._snapshot_moves:
             return floats
+        if self._span_lower <= t < self._span_upper:
+            return self._span_floats
         bound = self._bound if self._bound is not None else self.error_bound_model()
         eta, rate = bound.eta_and_rate(t)
         p = self.p
@@ -540,6 +570,16 @@ class _FixedTimeEstimator(DiagonalGainEstimator):
         super()._publish_floats(t)
         #: whether the snapshot lacks η, η̇ (the continuous bound, evaluated by step_floats at t)
         self._snapshot_moves = self._bound_moves_with_time()
+        # Before t_start and after η reached 0 the bound stands still: then the whole tuple for the
+        # span containing t is built here, once per update, and step_floats at any t of that span
+        # (the next filter step's) returns it without evaluating η. Only from a bound model that
+        # exists already (a reader made it): building one here would check its premises at reset.
+        self._span_lower, self._span_upper, self._span_floats = math.inf, -math.inf, None
+        span = self._bound.constant_span(t) if self._snapshot_moves and self._bound is not None else None
+        if span is not None:
+            eta, rate, self._span_lower, self._span_upper = span
+            p = self.p
+            self._span_floats = (eta,) * p + (rate,) * p + self._step_floats
 
     @abc.abstractmethod
     def _bound_gains(self) -> tuple[float, float, float]:

@@ -194,3 +194,7 @@ class FrozenEstimate(DiagonalGainEstimator):
 
     def error_bound_accel_floats(self, t: float) -> list[float]:
         return [0.0] * self.p
+
+    def fixed_error_bound_floats(self) -> tuple[list[float], list[float], list[float]]:
+        """η, η̇ = η̈ = 0 never move (``"none"``: η ≡ 0, the shrink of ``robust-cbf`` vanishes)."""
+        return [self._eta] * self.p, [0.0] * self.p, [0.0] * self.p
