@@ -357,7 +357,8 @@ class CompiledFilterStep:
             src.add(f"z = [{', '.join(clipped(v, c(lo), c(hi)) for v, lo, hi in zip(x_u, lb, ub))}]")
             return
         # the written block of the buffer (see __init__): row bounds, A row by row, the free controls' q
-        q_free = [f"{-w!r} * {v}" for w, v in zip(np.diag(layout.P)[: layout.m].tolist(), x_u)]
+        # q = −w·u_nom; for w = 1 that is −u_nom exactly (a product with −1.0 only flips the sign)
+        q_free = [f"-{v}" if w == 1.0 else f"{-w!r} * {v}" for w, v in zip(np.diag(layout.P)[: layout.m].tolist(), x_u)]
         block = [*b_terms, *(a for row in entries for a in row), *q_free]
         pack = src.bind("pack_data", struct.Struct(f"{len(block)}d").pack_into)
         src.add(f"{pack}({src.bind('data', self._data)}, {self._n * 8}, {', '.join(block)})")
