@@ -188,22 +188,22 @@ class DisturbanceTerm:
         est = self.estimator
         magnitude = self._magnitude_expression(x, code)
         nonzero = [(i, g) for i, g in enumerate(grad) if g != "0.0"]
-        if publishes(est, "step_floats", "reset", "update") and publishes(est, "bound_expression", "bound_from_magnitude"):
-            # t₀ and d̂ from the estimator's one snapshot, γ written out (no call beyond the snapshot's)
+        # t₀ and d̂ from the estimator's one snapshot and γ written out, unless a subclass redefines what
+        # the snapshot or the source restate (then the attribute and the float call, as before)
+        snapshot = publishes(est, "step_floats", "reset", "update") and publishes(est, "bound_expression", "bound_from_magnitude")
+        if snapshot:
             floats = code.once(("zha-step-floats", id(est)), f"{code.bind('zha_step_floats', est.step_floats)}()")
             d_hat = {i: code.once(("zha-d-hat", id(est), i), f"{floats}[{1 + i}]") for i, _ in nonzero}
-            if magnitude is None:
-                gamma = code.once(("zha-bound", id(est)), f"{code.bind('disturbance_bound', est.disturbance_bound)}(t, x)")
-            else:
-                t0 = code.once(("zha-t0", id(est)), f"{floats}[0]")
-                gamma = code.once(("zha-bound", id(est)), est.bound_expression("t", t0, magnitude, code))
         else:
-            if magnitude is None:
-                gamma = code.once(("zha-bound", id(est)), f"{code.bind('disturbance_bound', est.disturbance_bound)}(t, x)")
-            else:
-                gamma = code.once(("zha-bound", id(est)), f"{code.bind('bound_from_magnitude', est.bound_from_magnitude)}(t, {magnitude})")
             d_list = code.once(("zha-d-hat", id(est)), f"{code.bind('zha_estimator', est)}.d_hat.tolist()")
             d_hat = {i: f"{d_list}[{i}]" for i, _ in nonzero}
+        if magnitude is None:
+            gamma = code.once(("zha-bound", id(est)), f"{code.bind('disturbance_bound', est.disturbance_bound)}(t, x)")
+        elif snapshot:
+            t0 = code.once(("zha-t0", id(est)), f"{floats}[0]")
+            gamma = code.once(("zha-bound", id(est)), est.bound_expression("t", t0, magnitude, code))
+        else:
+            gamma = code.once(("zha-bound", id(est)), f"{code.bind('bound_from_magnitude', est.bound_from_magnitude)}(t, {magnitude})")
         dot = " + ".join(f"{g} * {d_hat[i]}" for i, g in nonzero) or "0.0"
         norm = f"math.sqrt({' + '.join(f'{g} * {g}' for _, g in nonzero) or '0.0'})"
         return f"({dot}) + {code.constant(self.sign)} * {norm} * {gamma}"

@@ -44,9 +44,8 @@ the general path, which checks it every step.
 
 from __future__ import annotations
 
-from typing import Sequence
-
 import math
+from typing import Sequence
 
 import numpy as np
 

@@ -182,7 +182,7 @@ class FixedTimeErrorBound:
 
     def _first_settled_time(self) -> float:
         """A time T from which A(t) = 0, hence η = η̇ = 0, for every t ≥ T exactly in float arithmetic
-        (math.inf if none is found): :attr:`zero_time`, moved up until A(T) == 0.
+        (math.inf for a non-finite zero time): :attr:`zero_time`, moved up in growing steps until A(T) == 0.
 
         Every operation of :meth:`_A` is monotone in t under rounding (t − t_start, the branches, the
         product with rate > 0 and Ξ minus it), so A(T) == 0 gives A(t) == 0 for all t ≥ T."""
