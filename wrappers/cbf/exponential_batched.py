@@ -23,22 +23,21 @@ from safe_envs.errors import ConfigError
 from wrappers.cbf.exponential import ExponentialCBF
 
 
-class BatchedExponentialCBF:
-    """The rows of :class:`~wrappers.cbf.exponential.ExponentialCBF` for every sub-env (stateless)."""
+class BatchedSecondOrderRows:
+    """What the stateless batched conditions on relative-degree-2 constraints share: the single condition
+    (``self._single``, set by the subclass) validates the gains and, at bind, the constraints and the model's
+    terms; only time-invariant constraints are batched (no vector env publishes a time-varying one); one row
+    per constraint, labelled as the single condition labels it."""
 
-    name = ExponentialCBF.name
-
-    def __init__(self, constraint_names: Sequence[str] | None = None, l0: float = 10.0, l1: float = float(np.sqrt(60.0))) -> None:
-        #: the single condition validates the gains and, at bind, the constraints and model terms
-        self._single = ExponentialCBF(constraint_names, l0, l1)
-        self.l0, self.l1 = self._single.l0, self._single.l1
+    name: str
+    _single: object
 
     def bind(self, spec, num_envs: int) -> None:
         self._single.bind(spec)
         self._constraints = self._single._constraints
         varying = [c.name for c in self._constraints if c.time_varying]
         if varying:
-            raise ConfigError(f"the batched exponential CBF has rows for time-invariant constraints only; {varying} vary in time")
+            raise ConfigError(f"the batched {self.name} has rows for time-invariant constraints only; {varying} vary in time")
         self.model = spec.model
         self.labels = tuple(f"{self.name}:{c.name}" for c in self._constraints)
 
@@ -47,6 +46,17 @@ class BatchedExponentialCBF:
 
     def observe(self, stepped: np.ndarray, dt: float, u: np.ndarray) -> None:
         """Stateless."""
+
+
+class BatchedExponentialCBF(BatchedSecondOrderRows):
+    """The rows of :class:`~wrappers.cbf.exponential.ExponentialCBF` for every sub-env (stateless)."""
+
+    name = ExponentialCBF.name
+
+    def __init__(self, constraint_names: Sequence[str] | None = None, l0: float = 10.0, l1: float = float(np.sqrt(60.0))) -> None:
+        #: the single condition validates the gains and, at bind, the constraints and model terms
+        self._single = ExponentialCBF(constraint_names, l0, l1)
+        self.l0, self.l1 = self._single.l0, self._single.l1
 
     def row(self, t: np.ndarray, x: np.ndarray, f: np.ndarray, g: np.ndarray):
         """(a (N, k, m), b (N, k), h (N, k)) for the k constraints."""

@@ -18,11 +18,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from safe_envs.errors import ConfigError
+from wrappers.cbf.exponential_batched import BatchedSecondOrderRows
 from wrappers.cbf.high_order import BreedenHighOrderCBF
 
 
-class BatchedBreedenHighOrderCBF:
+class BatchedBreedenHighOrderCBF(BatchedSecondOrderRows):
     """The rows of :class:`~wrappers.cbf.high_order.BreedenHighOrderCBF` for every sub-env (stateless)."""
 
     name = BreedenHighOrderCBF.name
@@ -31,21 +31,6 @@ class BatchedBreedenHighOrderCBF:
         #: the single condition holds the validated gain k, a_max and, after bind, the checked constraints
         self._single = BreedenHighOrderCBF(single.constraint_names, single.gain, single.a_max)
         self.constraint_names, self.gain, self.a_max = single.constraint_names, single.gain, single.a_max
-
-    def bind(self, spec, num_envs: int) -> None:
-        self._single.bind(spec)  # known model, relative degree 2, at least one constraint (named errors)
-        self._constraints = self._single._constraints
-        varying = [c.name for c in self._constraints if c.time_varying]
-        if varying:
-            raise ConfigError(f"the batched ho-cbf has rows for time-invariant constraints only; {varying} vary in time")
-        self.model = spec.model
-        self.labels = tuple(f"{self.name}:{c.name}" for c in self._constraints)
-
-    def reset(self, mask: np.ndarray, t: np.ndarray, x: np.ndarray) -> None:
-        """Stateless."""
-
-    def observe(self, stepped: np.ndarray, dt: float, u: np.ndarray) -> None:
-        """Stateless."""
 
     def row(self, t: np.ndarray, x: np.ndarray, f: np.ndarray, g: np.ndarray):
         """(a (N, k, m), b (N, k), H (N, k)) for the k constraints."""
