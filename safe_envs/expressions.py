@@ -41,13 +41,59 @@ def is_literal(expr: str) -> bool:
         return False
 
 
+# Folding at generation time. Only rewrites that give the same double for every input — ±0.0, NaN,
+# ±inf included — are made (IEEE 754): a·1 = 1·a = a, a/1 = a and a − (+0.0) = a (−0.0 − 0.0 is
+# −0.0), and an operation on two finite literals, which Python computes in the same double
+# arithmetic the generated code would. Not a + 0.0 (−0.0 + 0.0 is +0.0), nor a·0 for a non-literal
+# a (NaN·0 and ±inf·0 are NaN, −a·0 is −0.0): those stay written out.
+
+
+def _literal_result(op, a: str, b: str) -> str | None:
+    """``op(a, b)`` as a literal when both operands are finite literals and so is the result."""
+    if is_literal(a) and is_literal(b):
+        value = op(float(a), float(b))
+        if math.isfinite(value):
+            return repr(value)
+    return None
+
+
+def product(a: str, b: str) -> str:
+    """a·b as source: a literal 1.0 factor dropped, two literals multiplied here."""
+    if a == "1.0":
+        return b
+    if b == "1.0":
+        return a
+    return _literal_result(lambda p, q: p * q, a, b) or f"{a} * {b}"
+
+
+def difference(a: str, b: str) -> str:
+    """a − b as source (unparenthesized): a literal +0.0 subtrahend dropped, two literals subtracted here."""
+    if b == "0.0":
+        return a
+    return _literal_result(lambda p, q: p - q, a, b) or f"{a} - {b}"
+
+
+def quotient(a: str, b: str) -> str:
+    """a / b as source: a literal 1.0 divisor dropped, two literals divided here (b ≠ 0)."""
+    if b == "1.0":
+        return a
+    folded = _literal_result(lambda p, q: p / q, a, b) if is_literal(b) and float(b) != 0.0 else None
+    return folded or f"{a} / {b}"
+
+
+def shared(code: "SourceContext", key: Hashable, expr: str) -> str:
+    """``expr`` itself when it is a name or a literal, else ``code.once(key, expr)``: a subexpression an
+    expression uses several times, computed once per step (the same double every time it is read)."""
+    return expr if expr.isidentifier() or is_literal(expr) else code.once(key, expr)
+
+
 def linear_combination(a: list[str], b: list[str]) -> str:
-    """Σ aᵢbᵢ as source, with literal zeros dropped and literal ones not multiplied."""
+    """Σ aᵢbᵢ as source, with literal zeros dropped (structural zeros) and each product folded (:func:`product`)."""
     terms = []
     for ai, bi in zip(a, b):
         if ai == "0.0" or bi == "0.0":
             continue
-        terms.append(bi if ai == "1.0" else (ai if bi == "1.0" else f"{ai} * {bi}"))
+        terms.append(product(ai, bi))
     return " + ".join(terms) or "0.0"
 
 

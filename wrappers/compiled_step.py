@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING
 import daqp
 import numpy as np
 
-from safe_envs.expressions import SourceBuilder, clipped, is_literal, linear_combination, negate, publishes, total
+from safe_envs.expressions import SourceBuilder, clipped, is_literal, linear_combination, negate, publishes, shared, total
 from wrappers.cbf.base import ConditionRows, LieRow, diagnostic_labels
 from wrappers.diagnostics import INTERVENTION_TOLERANCE, safety_info
 from wrappers.qp.closed_form import solve_one_row_box
@@ -224,7 +224,9 @@ class CompiledFilterStep:
                 dt = total(dt, f"-{s_dot}")
             drift = [linear_combination(grad, f), dt]
             if row.parameters is not None:
-                cs = [src.let(f"c{r}_{k}", linear_combination(grad, col)) for k, col in enumerate(D_columns)]
+                # rows of functions sharing a gradient entry (ellipses with one centre coordinate) form
+                # the same c·Δ text: one variable per distinct text (the same double, computed once)
+                cs = [shared(src, ("parameter-row", e), e) for e in (linear_combination(grad, col) for col in D_columns)]
                 drift.append(row.parameters.expression(cs, row.sign > 0, src))
             if row.term is not None:
                 inline = row.term.expression(xs, grad, src) if publishes(row.term, "expression", "__call__") else None

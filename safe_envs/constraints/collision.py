@@ -20,6 +20,7 @@ import numpy as np
 
 from safe_envs.errors import ConfigError
 from safe_envs.constraints import Constraint
+from safe_envs.expressions import shared
 
 
 class PlanarBody(abc.ABC):
@@ -250,7 +251,9 @@ class PairDistance(Constraint):
     def expression(self, x, code):
         """h0 = dx² + dy² − d² (2.13) as source, the same float operations as :meth:`value`."""
         i, j = self.body_i.offset, self.body_j.offset
-        dx, dy = f"({x[i]} - {x[j]})", f"({x[i + 1]} - {x[j + 1]})"
+        # each difference is read four times: one variable per step
+        dx = shared(code, ("difference", x[i], x[j]), f"{x[i]} - {x[j]}")
+        dy = shared(code, ("difference", x[i + 1], x[j + 1]), f"{x[i + 1]} - {x[j + 1]}")
         grad = ["0.0"] * len(x)
         grad[i], grad[i + 1] = f"2.0 * {dx}", f"2.0 * {dy}"
         grad[j], grad[j + 1] = f"-2.0 * {dx}", f"-2.0 * {dy}"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from safe_envs.constraints.base import Constraint, ScalarFunction
+from safe_envs.expressions import difference, product, shared
 
 
 class EllipseExterior(Constraint):
@@ -49,12 +50,18 @@ class EllipseExterior(Constraint):
 
     def expression(self, x, code):
         c = code.constant
-        dx = f"({x[self._i]} - {c(self._cx)})"
-        dy = f"({x[self._j]} - {c(self._cy)})"
+        # each offset is read three times (twice in φ, once in ∂φ/∂x): one variable per step, and
+        # no subtraction at all for a centre coordinate +0.0 (docstring of safe_envs.expressions)
+        dx = shared(code, ("offset", x[self._i], self._cx), difference(x[self._i], c(self._cx)))
+        dy = shared(code, ("offset", x[self._j], self._cy), difference(x[self._j], c(self._cy)))
         grad = ["0.0"] * len(x)
-        grad[self._i] = f"{c(2.0 * self._kx)} * {dx}"
-        grad[self._j] = f"{c(2.0 * self._ky)} * {dy}"
-        return f"{dx} * {dx} * {c(self._kx)} + {dy} * {dy} * {c(self._ky)} - 1.0", grad, "0.0"
+        # 2k·(x − c) is the same for every ellipse with that centre coordinate and axis (shoot-the-gap's
+        # two obstacles share x_c = 1, a = 1): computed once per step
+        grad[self._i] = shared(code, ("offset-slope", x[self._i], self._cx, self._kx), product(c(2.0 * self._kx), dx))
+        grad[self._j] = shared(code, ("offset-slope", x[self._j], self._cy, self._ky), product(c(2.0 * self._ky), dy))
+        sx = shared(code, ("offset-square", x[self._i], self._cx), f"{dx} * {dx}")
+        sy = shared(code, ("offset-square", x[self._j], self._cy), f"{dy} * {dy}")
+        return f"{product(sx, c(self._kx))} + {product(sy, c(self._ky))} - 1.0", grad, "0.0"
 
 
 class QuadraticForm(ScalarFunction):
@@ -86,7 +93,8 @@ class QuadraticForm(ScalarFunction):
 
     def expression(self, x, code):
         c = code.constant
-        offsets = [f"({xi} - {c(gi)})" for xi, gi in zip(x[self._block], self.goal.tolist())]
+        # each offset is read three times: one variable per step (none for a goal coordinate +0.0)
+        offsets = [shared(code, ("offset", xi, gi), difference(xi, c(gi))) for xi, gi in zip(x[self._block], self.goal.tolist())]
         grad = ["0.0"] * len(x)
-        grad[self._block] = [f"{c(2.0 * self.gain)} * {d}" for d in offsets]
-        return f"{c(self.gain)} * ({' + '.join(f'{d} * {d}' for d in offsets)})", grad, "0.0"
+        grad[self._block] = [product(c(2.0 * self.gain), d) for d in offsets]
+        return product(c(self.gain), f"({' + '.join(f'{d} * {d}' for d in offsets)})"), grad, "0.0"

@@ -126,4 +126,4 @@ class NoReverse(_SpeedConstraint):
         return float(x[self.index]), 1.0
 
     def expression(self, x, code):
-        return f"1.0 * {x[self.index]}", self._grad_source(x, "1.0"), "0.0"
+        return x[self.index], self._grad_source(x, "1.0"), "0.0"  # φ = v itself (1.0·v is v, bit for bit)

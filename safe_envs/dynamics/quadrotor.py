@@ -46,7 +46,7 @@ CONTROL_NAMES = ("F", "tau_phi", "tau_theta", "tau_psi")
 def attitude_source(x: list[str], code: SourceContext) -> dict[str, str]:
     """Source names of the attitude terms of (3.61) at the state named ``x``, each computed once per
     step (shared by f, Δ, ∂f/∂χ and the tilt barrier): ``sf cf st ct sp cp`` (sin/cos of φ, θ, ψ),
-    ``tt`` = sθ/cθ, ``sftt`` = sφ·tt, ``cftt`` = cφ·tt, ``sfst`` = sφsθ, ``cfst`` = cφsθ, ``sfct`` = sφcθ, ``cfct`` = cφcθ and the
+    ``tt`` = sθ/cθ, ``sftt`` = sφ·tt, ``cftt`` = cφ·tt, ``sfst`` = sφsθ, ``cfst`` = cφsθ, ``sfct`` = sφcθ, ``cfct`` = cφcθ, ``-sfct`` and ``-cfct`` their negatives, and the
     entries ``R00`` … ``R12`` of the first two rows of R(φ, θ, ψ) (its third row is sθ, −sφcθ, −cφcθ), written as :meth:`QuadrotorModel._drift` evaluates them
     (R01 = sφsθcψ − cφsψ is (sφsθ)cψ − cφsψ: the product sφsθ first, as Python's left-to-right
     evaluation of ``sf * st * cp`` does)."""
@@ -61,6 +61,10 @@ def attitude_source(x: list[str], code: SourceContext) -> dict[str, str]:
     n["cftt"] = once(("quadrotor", "cftt", phi, th), f"{cf} * {n['tt']}")
     for name, a, b in (("sfst", sf, st), ("cfst", cf, st), ("sfct", sf, ct), ("cfct", cf, ct)):
         n[name] = once(("quadrotor", name, phi, th), f"{a} * {b}")
+    # −sφcθ and −cφcθ (R's third row, ∂R/∂φ, the tilt barrier's ∂h/∂φ and ∂²h/∂φ²): one negation per
+    # step each, whoever reads them (an unread one is dropped from the generated step)
+    for name in ("sfct", "cfct"):
+        n["-" + name] = once(("quadrotor", "-" + name, phi, th), f"-{n[name]}")
     key = ("quadrotor", "R", phi, th, psi)
     entries = {
         "R00": f"{ct} * {cp}",
@@ -440,11 +444,11 @@ class QuadrotorModel(ControlAffineModel):
         c = code.constant
         J = [["0.0"] * 12 for _ in range(3)]
         if k == 0:  # ṗ = R v_q: ∂/∂v_q = R, ∂/∂(φ, θ, ψ) = (∂R/∂·) v_q
-            R = ((a["R00"], a["R01"], a["R02"]), (a["R10"], a["R11"], a["R12"]), (st, f"-{a['sfct']}", f"-{a['cfct']}"))
+            R = ((a["R00"], a["R01"], a["R02"]), (a["R10"], a["R11"], a["R12"]), (st, a["-sfct"], a["-cfct"]))
             d_phi = (
                 ("0.0", f"{a['cfst']} * {cp} + {sf} * {sp}", f"-{sf} * {st} * {cp} + {cf} * {sp}"),
                 ("0.0", f"{a['cfst']} * {sp} - {sf} * {cp}", f"-{sf} * {st} * {sp} - {cf} * {cp}"),
-                ("0.0", f"-{a['cfct']}", a["sfct"]),
+                ("0.0", a["-cfct"], a["sfct"]),
             )
             d_th = (
                 (f"-{st} * {cp}", f"{a['sfct']} * {cp}", f"{a['cfct']} * {cp}"),

@@ -165,11 +165,14 @@ class TiltLimit(Constraint):
         # −sφ·cθ = −(sφcθ) and −cφ·sθ = −(cφsθ) exactly (negation commutes with rounding): the model's products
         sc = code.once(("quadrotor", "sfct", a, b), f"{sa} * {cb}")
         cs = code.once(("quadrotor", "cfst", a, b), f"{ca} * {sb}")
+        # the negations under the model's keys too: −sφcθ and −cφcθ computed once per step for both
+        neg_sc = code.once(("quadrotor", "-sfct", a, b), f"-{sc}")
+        neg_cc = code.once(("quadrotor", "-cfct", a, b), f"-{cc}")
         i, j = self.i, self.j
         return (
             f"{cc} - {code.constant(self.cos_alpha)}",
-            [(i, f"-{sc}"), (j, f"-{cs}")],
-            [(i, i, f"-{cc}"), (j, j, f"-{cc}"), (i, j, ss), (j, i, ss)],
+            [(i, neg_sc), (j, f"-{cs}")],
+            [(i, i, neg_cc), (j, j, neg_cc), (i, j, ss), (j, i, ss)],
         )
 
     def _trig_source(self, x: list[str], code: SourceContext) -> tuple[str, str, str, str]:

@@ -7,7 +7,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from safe_envs.expressions import SourceContext
+from safe_envs.expressions import SourceContext, product
 from safe_envs.errors import ConfigError
 
 
@@ -43,7 +43,7 @@ class Linear(ClassK):
         return self.gain * np.ones_like(h)
 
     def expression(self, h, code):
-        return f"{code.constant(self.gain)} * {h}"
+        return product(code.constant(self.gain), h)  # k = 1: α(h) = h, exactly
 
     def __repr__(self) -> str:
         return f"Linear({self.gain})"
@@ -64,7 +64,7 @@ class Cubic(ClassK):
         return 3.0 * self.gain * h**2
 
     def expression(self, h, code):
-        return f"{code.constant(self.gain)} * {h} ** 3"
+        return product(code.constant(self.gain), f"{h} ** 3")
 
     def __repr__(self) -> str:
         return f"Cubic({self.gain})"

@@ -12,7 +12,7 @@ import abc
 
 import numpy as np
 
-from safe_envs.expressions import SourceContext
+from safe_envs.expressions import SourceContext, product
 from wrappers.cbf.base import StepContext
 
 
@@ -47,7 +47,8 @@ def box_extremum(c: list[str], lower_bounds: list[str], upper_bounds: list[str],
         if ci == "0.0":
             continue
         pos, neg = (a, b) if lower else (b, a)
-        terms.append(f"({ci} * {pos} if {ci} > 0.0 else {ci} * {neg})")
+        # c·θ with θ = 1.0 folds to c; a 0.0 bound stays a product (c = +inf gives NaN, not 0.0)
+        terms.append(f"({product(ci, pos)} if {ci} > 0.0 else {product(ci, neg)})")
     return " + ".join(terms) or "0.0"
 
 
@@ -64,7 +65,7 @@ class KnownParameters(ParameterTreatment):
         return C @ self.theta
 
     def expression(self, c, lower, code):
-        return " + ".join(f"{ci} * {code.constant(th)}" for ci, th in zip(c, self.theta.tolist()) if th and ci != "0.0") or "0.0"
+        return " + ".join(product(ci, code.constant(th)) for ci, th in zip(c, self.theta.tolist()) if th and ci != "0.0") or "0.0"
 
     def __repr__(self) -> str:
         return f"KnownParameters({self.theta.tolist()})"
