@@ -476,7 +476,8 @@ class QuadrotorModel(ControlAffineModel):
             sec2 = code.once(("quadrotor", "sec2", x[7]), f"1.0 / ({ct} * {ct})")
             J[0][6], J[0][7] = f"{cftt} * {q} - {sftt} * {r}", f"({sf} * {q} + {cf} * {r}) * {sec2}"
             J[0][9], J[0][10], J[0][11] = "1.0", sftt, cftt
-            J[1][6], J[1][10], J[1][11] = f"-{sf} * {q} - {cf} * {r}", cf, f"-{sf}"
+            neg_sf = code.once(("quadrotor", "-sin", x[6]), f"-{sf}")  # −sφ read twice: negated once per step
+            J[1][6], J[1][10], J[1][11] = f"{neg_sf} * {q} - {cf} * {r}", cf, neg_sf
             J[2][6], J[2][7] = f"({cf} * {q} - {sf} * {r}) / {ct}", f"({sf} * {q} + {cf} * {r}) * {st} * {sec2}"
             J[2][10], J[2][11] = f"{sf} / {ct}", f"{cf} / {ct}"
         else:  # gyroscopic terms of ω̇
