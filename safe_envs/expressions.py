@@ -81,7 +81,7 @@ def quotient(a: str, b: str) -> str:
     return folded or f"{a} / {b}"
 
 
-def shared(code: "SourceContext", key: Hashable, expr: str) -> str:
+def shared(code: SourceContext, key: Hashable, expr: str) -> str:
     """``expr`` itself when it is a name or a literal, else ``code.once(key, expr)``: a subexpression an
     expression uses several times, computed once per step (the same double every time it is read)."""
     return expr if expr.isidentifier() or is_literal(expr) else code.once(key, expr)

@@ -8,7 +8,14 @@ import struct
 import numpy as np
 import pytest
 
-from safe_envs.expressions import SourceBuilder, difference, linear_combination, product, quotient, shared
+from safe_envs.expressions import (
+    SourceBuilder,
+    difference,
+    linear_combination,
+    product,
+    quotient,
+    shared,
+)
 
 SPECIAL = [0.0, -0.0, math.nan, math.inf, -math.inf, 1.0, -1.0, 5e-324, 1.7976931348623157e308]
 
