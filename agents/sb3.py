@@ -143,7 +143,8 @@ def make_training_vec_env(
 
 
 def _native_vec_env(env_id: str, filter_name: str, n_envs: int, env_kwargs: dict | None, filter_options: dict | None):
-    """Our native vector env of ``env_id`` behind the batched ``filter_name`` (bare for ``none``), as an SB3 VecEnv."""
+    """Our native vector env of ``env_id`` behind the batched ``filter_name`` (``none`` too: its clip reports the
+    same per-step and per-episode diagnostics as the single ``none`` filter of the dummy path), as an SB3 VecEnv."""
     from agents.sb3_vec import NativeVecEnv
     from wrappers.vector_filter import make_vector_filter
 
@@ -151,9 +152,7 @@ def _native_vec_env(env_id: str, filter_name: str, n_envs: int, env_kwargs: dict
         raise ConfigError(f"{env_id} has no native vector env")
     kwargs = {"normalize_actions": True, **(env_kwargs or {})}
     venv = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point", **kwargs)
-    if filter_name != "none":  # the bare native env already bounds the action to 𝒰, as the "none" filter does
-        venv = make_vector_filter(venv, filter_name, **(filter_options or {}))
-    return NativeVecEnv(venv)
+    return NativeVecEnv(make_vector_filter(venv, filter_name, **(filter_options or {})))
 
 
 def default_algorithm_options(algorithm: str, n_envs: int) -> dict:

@@ -8,6 +8,11 @@ Each step every sub-env's QP is
 with z the conditions' extra variables (none for the hard rows; δ_i of the relaxed rows (3.60e), δ₀ of
 the FxT-CLF row (3.60d)).
 
+Without conditions (the ``none`` filter) there are no rows and no z: the QP is the projection of u_nom
+onto the input box, u = clip(u_nom) per sub-env (W diagonal), always feasible (status ``"optimal"``, as
+the single ``none`` filter reports), with no model evaluation and the same diagnostics and episode
+totals as every batched filter (``conditions`` empty).
+
 With one row and no z, :func:`wrappers.qp.solve_one_row_box_batch` solves it in closed form for the
 whole batch (any number of controls); with several rows or some z :func:`wrappers.qp.batched.solve_rows_box_batch`
 solves it exactly by active-set enumeration (a case split for two controls, KKT working sets of
@@ -83,8 +88,9 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
     """Minimally modify every sub-env's nominal action so that its CBF rows hold (exact batch QP).
 
     ``conditions``: one batched condition or a sequence of them (e.g. the relaxed rows (3.60e) and the
-    FxT-CLF row (3.60d)); their rows stack in order, and their extra variables (δ_i, δ₀) follow the
-    controls in the decision vector [u; z], each with its own bounds and cost ½w(z − z̄)² (as
+    FxT-CLF row (3.60d)), or none at all (the ``none`` filter: u = clip(u_nom)); their rows stack in
+    order, and their extra variables (δ_i, δ₀) follow the controls in the decision vector [u; z], each
+    with its own bounds and cost ½w(z − z̄)² (as
     :class:`wrappers.layout.QPLayout` lays out the single filter's QP).
 
     ``estimators``: batched estimators (:mod:`wrappers.estimators.fixed_time_batched`, …) the conditions
@@ -115,8 +121,6 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         self.base = base
         self.spec_ = base.safety_spec
         self.conditions = tuple(conditions) if isinstance(conditions, (list, tuple)) else (conditions,)
-        if not self.conditions:
-            raise ConfigError("VectorSafetyFilter needs at least one batched condition")
         self.name = name
         self.estimators = tuple(estimators)
         self.fallback = fallback
@@ -136,10 +140,12 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
             labels += own
             hard += [getattr(condition, "safety_critical", True)] * len(own)
         self._extras = tuple(v for c in self.conditions for v in (c.extra_variables() if hasattr(c, "extra_variables") else ()))
+        #: no rows (the ``none`` filter): the QP is the projection of u_nom onto the input box, u = clip(u_nom)
+        self._no_rows = not labels
         #: one row and no extra variable: the closed form of the one-row-plus-box QP
         self._one_row = len(labels) == 1 and not self._extras
-        self._label = labels[0]
-        #: row labels when the QP has several rows or extra variables; None on the closed-form path
+        self._label = labels[0] if self._one_row else None
+        #: row labels when the QP has several rows or extra variables (none: empty); None on the closed-form path
         self.labels: tuple[str, ...] | None = None if self._one_row else tuple(labels)
         self._hard = np.array(hard, dtype=bool)
         extras = self._extras
@@ -147,7 +153,7 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
         self._lb = np.concatenate([self._lo, [v.lower for v in extras]])
         self._ub = np.concatenate([self._hi, [v.upper for v in extras]])
         self._z_target = np.array([v.target for v in extras], dtype=float)
-        self._relax_solver = None if self._one_row else make_solver("daqp")
+        self._relax_solver = None if self._one_row or self._no_rows else make_solver("daqp")
         #: relaxed sub-env problems solved so far by the batched solver, and by daqp (too few to batch, or not certified)
         self.relax_counts = {"batched": 0, "daqp": 0}
         #: fewest infeasible sub-envs whose relaxed problems are solved batched (:data:`BATCHED_RELAX_MIN`)
@@ -196,7 +202,10 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
 
     def rows(self, t: np.ndarray, x: np.ndarray):
         """Every condition's rows at the stacked states, over the decision vector [u; z]:
-        a (N, K, m + e), b (N, K), values (N, K)."""
+        a (N, K, m + e), b (N, K), values (N, K); K = 0 without conditions (the model is not evaluated)."""
+        if self._no_rows:
+            num = len(x)
+            return np.zeros((num, 0, self._d.size)), np.zeros((num, 0)), np.zeros((num, 0))
         model = self.spec_.model
         f, g = model.f(x), model.g(x)
         parts = [condition.row(t, x, f, g) for condition in self.conditions]
@@ -252,6 +261,9 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
     def _solve(self, u_nominal: np.ndarray, a: np.ndarray, b: np.ndarray):
         """(u, feasible, z, slack, solve time) of the batch QP on the given sub-envs' rows, the fallback applied."""
         start = time.perf_counter()
+        if self._no_rows:  # the box is the whole feasible set: always feasible, as the single filter's QP
+            u = np.minimum(np.maximum(u_nominal, self._lo), self._hi)
+            return u, np.ones(len(u), dtype=bool), u, None, time.perf_counter() - start
         if self._one_row:
             d_u = self._d_u if len(u_nominal) == len(self._d_u) else np.broadcast_to(self._w, u_nominal.shape)
             u, feasible = solve_one_row_box_batch(d_u, u_nominal, a[:, 0], b[:, 0], self._lo, self._hi)
@@ -422,8 +434,6 @@ def make_vector_filter(env: gym.vector.VectorEnv, name: str, **options: Any) -> 
     try:
         if plan is None:  # the single-env plan on the template, converted part by part below
             plan = make_plan(env.unwrapped.template, name, **options)
-        if not plan.conditions:
-            raise ConfigError("it has no conditions")
         conditions, estimators = batched_plan_parts(plan, env.unwrapped.num_envs)
     except ConfigError as exc:
         reason = str(exc) if vector_reason is None else f"{vector_reason}; its single-env plan: {exc}"
@@ -465,12 +475,14 @@ def batched_plan_parts(plan, num_envs: int) -> tuple[list, list]:
     )
     from wrappers.cbf.clf import FixedTimeCLF
     from wrappers.cbf.clf_batched import BatchedFixedTimeCLF
-    from wrappers.cbf.exponential import ExponentialCBF
     from wrappers.cbf.consolidated import ConsolidatedCBF
     from wrappers.cbf.consolidated_batched import BatchedConsolidatedCBF
+    from wrappers.cbf.exponential import ExponentialCBF
     from wrappers.cbf.exponential_batched import BatchedExponentialCBF
     from wrappers.cbf.high_order import BreedenHighOrderCBF
     from wrappers.cbf.high_order_batched import BatchedBreedenHighOrderCBF
+    from wrappers.cbf.koopman import KoopmanCBF
+    from wrappers.cbf.koopman_batched import BatchedKoopmanCBF
     from wrappers.cbf.relaxed_first_order import RelaxedFirstOrderCBF
     from wrappers.cbf.robust_adaptive import RobustAdaptiveCBF
     from wrappers.cbf.robust_adaptive_batched import (
@@ -487,6 +499,10 @@ def batched_plan_parts(plan, num_envs: int) -> tuple[list, list]:
         BatchedPiecewiseConstantDisturbanceEstimator,
         BatchedRaCBFAdaptation,
     )
+    from wrappers.estimators.data_driven_koopman import (
+        DataDrivenKoopmanGenerator,
+        DataDrivenKoopmanMatrix,
+    )
     from wrappers.estimators.fixed_time import (
         FilteredFixedTimeEstimator,
         RegressionFixedTimeEstimator,
@@ -495,22 +511,16 @@ def batched_plan_parts(plan, num_envs: int) -> tuple[list, list]:
         BatchedFilteredFixedTimeEstimator,
         BatchedRegressionFixedTimeEstimator,
     )
-    from wrappers.estimators.state_predictor import (
-        FrozenEstimate,
-        StatePredictorEstimator,
-    )
-    from wrappers.estimators.state_predictor_batched import BatchedFrozenEstimate
-    from wrappers.cbf.koopman import KoopmanCBF
-    from wrappers.cbf.koopman_batched import BatchedKoopmanCBF
-    from wrappers.estimators.data_driven_koopman import (
-        DataDrivenKoopmanGenerator,
-        DataDrivenKoopmanMatrix,
-    )
     from wrappers.estimators.koopman import KoopmanGeneratorEstimator
     from wrappers.estimators.koopman_batched import (
         BatchedDataDrivenKoopman,
         BatchedKoopmanGeneratorEstimator,
     )
+    from wrappers.estimators.state_predictor import (
+        FrozenEstimate,
+        StatePredictorEstimator,
+    )
+    from wrappers.estimators.state_predictor_batched import BatchedFrozenEstimate
 
     estimator_forms = {
         RegressionFixedTimeEstimator: BatchedRegressionFixedTimeEstimator,
