@@ -352,6 +352,8 @@ class VectorSafetyFilter(gym.vector.VectorWrapper):
 
     def _conditions_info(self, a, b, z, values, feasible, slack, pending) -> dict[str, dict[str, Any]]:
         """Each row's value and residual a·z − b (NaN where infeasible or pending autoreset) and slack."""
+        if self._no_rows:
+            return {}
         solved = feasible & ~pending
         if pending.any():  # rows evaluated at the stand-in state say nothing about the sub-env
             values = np.where(pending[:, None], np.nan, values)
