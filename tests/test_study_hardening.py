@@ -150,15 +150,24 @@ def test_killed_parallel_run_shuts_its_workers_down(tmp_path, sig):
     script.write_text(_SLOW_TRIALS.format(root=root, path=str(tmp_path / "t.jsonl")))
     proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     workers = []
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and len(workers) < 2:
-        time.sleep(0.5)
-        # loky's workers are children of the main process (a resource tracker may be too)
-        workers = [p for p in _children(proc.pid) if "loky" in _cmdline(p)]
-    assert len(workers) >= 2, "the loky workers did not start"
-    proc.send_signal(sig)
-    # generous: under a loaded 2-core VM the shutdown takes tens of seconds; what is tested is that it happens
-    proc.wait(timeout=120)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(workers) < 2:
+            time.sleep(0.5)
+            # loky's workers are children of the main process (a resource tracker may be too)
+            workers = [p for p in _children(proc.pid) if "loky" in _cmdline(p)]
+        assert len(workers) >= 2, "the loky workers did not start"
+        proc.send_signal(sig)
+        # generous: under a loaded 2-core VM the shutdown takes tens of seconds; what is tested is that it
+        # happens (the trials sleep 60 s each: a run that ignored the signal would take 120 s)
+        proc.wait(timeout=90)
+    finally:  # a failed run must not outlive the test (its Popen would warn in a later test)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+            for pid in workers:
+                if _alive(pid):
+                    os.kill(pid, signal.SIGKILL)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and any(_alive(p) for p in workers):
         time.sleep(0.3)

@@ -253,20 +253,26 @@ def run_trials(
 
 
 class _workers_stopped_on_signal:
-    """While parallel trials run: SIGTERM raises KeyboardInterrupt like SIGINT does, and either one
-    shuts the loky worker processes down before it propagates (else they run on for minutes)."""
+    """While parallel trials run, SIGINT and SIGTERM kill the loky worker processes and then raise
+    KeyboardInterrupt (else the workers run on for minutes). The workers are killed in the handler itself,
+    before the interrupt is raised, so that the run ends wherever the interrupt lands: once in CI a run sent
+    SIGINT inside joblib's dispatch went on to finish its trials (tests/test_study_hardening.py); with its
+    workers dead, joblib has nothing left to wait on and raises."""
+
+    _SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __enter__(self):
-        self._previous = None
+        self._previous = {}
         try:
-            self._previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+            for sig in self._SIGNALS:
+                self._previous[sig] = signal.signal(sig, _kill_workers_and_interrupt)
         except ValueError:  # not the main thread: signals cannot be handled here
             pass
         return self
 
     def __exit__(self, exc_type, exc, tb):
-        if self._previous is not None:
-            signal.signal(signal.SIGTERM, self._previous)
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
         if exc_type is not None and issubclass(exc_type, (KeyboardInterrupt, SystemExit)):
             from joblib.externals.loky import get_reusable_executor
 
@@ -274,7 +280,12 @@ class _workers_stopped_on_signal:
         return False
 
 
-def _raise_interrupt(signum, frame):
+def _kill_workers_and_interrupt(signum, frame):
+    import multiprocessing
+
+    for child in multiprocessing.active_children():
+        if type(child).__module__.startswith("joblib.externals.loky"):
+            child.kill()
     raise KeyboardInterrupt(f"signal {signum}")
 
 
