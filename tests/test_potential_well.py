@@ -99,3 +99,29 @@ def test_quick_study_rows_and_figures(tmp_path):
         assert {"min_h1", "min_h2", "feasible", "tracking_rms", "max_b"} <= set(r)
     assert (tmp_path / "fig6_3_thesis.png").exists() and (tmp_path / "fig6_4_code-viability.png").exists()
     assert "tracking RMS" in result.table
+
+
+# Gymnasium's passive checker warns of the RK4 case's −inf reward: that is what the test asserts
+@pytest.mark.filterwarnings("ignore:.*The reward is an inf value")
+@pytest.mark.parametrize("integrator", ["euler", "rk4"])
+def test_falling_into_a_well_ends_the_episode_without_numerical_warnings(integrator):
+    """Started past the wells, the drift x(e^{kx²} − 1) overflows within the first step (under RK4 an
+    intermediate stage gives inf − inf = NaN): the episode must end there as diverged — before the fix an
+    RK4 step left x = NaN, which |x| > limit read as not diverged, and the episode ran on with NaN states —
+    with no numerical warning (the overflow is the defined outcome). RK4's end state is +inf (outward,
+    the sign of x), so its tracking reward is −inf; Euler's is a finite 9·10⁸."""
+    env = gym.make("safe_envs/PotentialWell-v0", integrator=integrator, initial_state=9.0)
+    env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(np.array([1.0]))
+    assert terminated and not truncated and info["diverged"]
+    assert obs[0] > 10.0 and not math.isnan(reward)
+    if integrator == "rk4":
+        assert obs[0] == math.inf and reward == -math.inf
+
+
+def test_falling_into_a_well_ends_the_vector_sub_env_as_the_single_env():
+    venv = gym.make_vec("safe_envs/PotentialWell-v0", num_envs=2, vectorization_mode="vector_entry_point", integrator="rk4", initial_state=9.0)
+    venv.reset(seed=0)
+    obs, _, terminated, _, info = venv.step(np.ones((2, 1)))
+    assert terminated.all() and info["diverged"].all()
+    assert np.all(obs[:, 0] == math.inf)

@@ -25,6 +25,12 @@ from safe_envs.errors import ConfigError
 from safe_envs.spec import InputBounds, SafetySpec
 
 
+def escaped_to_infinity(x: np.ndarray, x_next: np.ndarray) -> np.ndarray:
+    """``x_next`` with every NaN entry replaced by ±inf with the sign of ``x``: where a step of (6.54) from
+    past the wells overflowed (the drift points outward, along the sign of x)."""
+    return np.where(np.isnan(x_next), np.copysign(np.inf, x), x_next)
+
+
 class PotentialWellModel(ControlAffineModel):
     """f(x) = x(e^{kx²} − 1), g(x) = 4 − x² (6.54), with exact Jacobians."""
 
@@ -63,7 +69,8 @@ class PotentialWellEnv(SafeControlEnv):
 
     Observation: [x]. Action: u ∈ [−1, 1]. ``info["reference"]``: x*(t) after the step;
     ``info["diverged"]``: the state has fallen into a well past ``divergence_limit``, where the drift
-    x(e^{kx²} − 1) grows without bound (the episode terminates there; floats overflow soon after).
+    x(e^{kx²} − 1) grows without bound (the episode terminates there; a step that overflows ends
+    at ±inf, the sign of x, with a −inf tracking reward).
     Truncated at ``horizon``.
     """
 
@@ -140,7 +147,15 @@ class PotentialWellEnv(SafeControlEnv):
     task_outcome_keys = ("diverged",)
 
     def _diverged(self, x) -> bool:
-        return bool(abs(float(x[0])) > float(self.config["divergence_limit"]))
+        # "not |x| ≤ limit": a NaN state (RK4's stages of a diverging state can give inf − inf) has fallen in too
+        return not abs(float(x[0])) <= float(self.config["divergence_limit"])
+
+    def _integrate(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        # past the wells the drift x(e^{kx²} − 1) overflows within a step — the episode's defined end
+        # (_diverged), not a numerical warning; an RK4 stage can then give inf − inf = NaN, where the flow,
+        # outward with the sign of x, has gone to ±inf: that is the end state reported
+        with np.errstate(over="ignore", invalid="ignore"):
+            return escaped_to_infinity(x, super()._integrate(x, u))
 
     def _terminated(self, x):
         return self._diverged(x)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from safe_envs.scenarios.potential_well import PotentialWellEnv
+from safe_envs.scenarios.potential_well import PotentialWellEnv, escaped_to_infinity
 from safe_envs.vector.base import NativeVectorEnv
 
 
@@ -36,11 +36,14 @@ class PotentialWellVectorEnv(NativeVectorEnv):
         return model.f(x) + model.g(x)[:, :, 0] * u
 
     def _advance(self, x: np.ndarray, u: np.ndarray, active: np.ndarray) -> np.ndarray:
-        if active.all():
-            return self._integrate(self._derivative, x, u)
-        stepped = x.copy()
-        stepped[active] = self._integrate(self._derivative, x[active], u[active])
-        return stepped
+        # a sub-env falling in overflows its drift within the step: as the single env, ±inf (NaN → ±inf with
+        # the sign of x), read by _diverged
+        with np.errstate(over="ignore", invalid="ignore"):
+            if active.all():
+                return escaped_to_infinity(x, self._integrate(self._derivative, x, u))
+            stepped = x.copy()
+            stepped[active] = escaped_to_infinity(x[active], self._integrate(self._derivative, x[active], u[active]))
+            return stepped
 
     def _rewards(self, x: np.ndarray, u: np.ndarray, stepped: np.ndarray) -> np.ndarray:
         dt, reference = self.dt, self.template.reference
@@ -51,7 +54,7 @@ class PotentialWellVectorEnv(NativeVectorEnv):
         return -dt * np.power(error, np.full_like(error, 2.0))
 
     def _diverged(self, x: np.ndarray) -> np.ndarray:
-        return np.abs(x[:, 0]) > float(self.config["divergence_limit"])
+        return ~(np.abs(x[:, 0]) <= float(self.config["divergence_limit"]))  # NaN: fallen in, as the single env
 
     def _terminated(self, x: np.ndarray) -> np.ndarray:
         return self._diverged(x)
