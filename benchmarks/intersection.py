@@ -155,11 +155,13 @@ PROFILES = {"thesis": "configs/intersection.yaml", "author": "configs/intersecti
 COMPARED = ("cbf", "e-cbf", "ff-cbf", "rff-cbf")
 
 
-def _study_options(config: str) -> dict:
-    """The options the study's ``run`` hands ``simulate`` for the config file ``config``."""
+def study_options(config: str, overrides: dict | None = None) -> dict:
+    """The options the study's ``run`` hands ``simulate`` for the config file ``config`` (its keys
+    replaced by ``overrides``). Restated here, not imported from the study: the benchmarks run it in
+    workers on older checkouts too (``code_trees.py``)."""
     from safe_envs.config import load_yaml
 
-    cfg = load_yaml(config)
+    cfg = {**load_yaml(config), **(overrides or {})}
     return dict(
         env_overrides=cfg.get("env", {}),
         filter_options=cfg.get("filters", {}),
@@ -175,7 +177,7 @@ def recorded_filter_calls(config: str, controller: str, trials: int) -> list:
     (the QP roles' targets and first-QP checks included)."""
     from safe_envs.app.studies.intersection import simulate
 
-    options = _study_options(config)
+    options = study_options(config)
     env, _, _ = _setup("left_turn", controller, options["env_overrides"], options["filter_options"], options["agent"], options["roles"])
     filt = find_filter(env)
     calls, original = [], filt.filter
@@ -196,7 +198,7 @@ def recorded_filter_calls(config: str, controller: str, trials: int) -> list:
 def filter_cpu_us(config: str, controller: str, calls: list) -> float:
     """CPU µs per ``SafetyFilter.filter`` call over ``calls`` on a fresh filter of the study row (run in a
     worker of :mod:`code_trees`, so on that checkout's code)."""
-    options = _study_options(config)
+    options = study_options(config)
     env = _setup("left_turn", controller, options["env_overrides"], options["filter_options"], options["agent"], {})[0]
     filt = find_filter(env)
     filt.reset_filter(0.0, calls[0][1])
@@ -210,7 +212,7 @@ def trial_cpu_ms(config: str, controller: str, scenario: str, trials: int) -> fl
     """Mean CPU ms of one study trial (``run_one``) over trials 0 … trials − 1 of a row (in a worker)."""
     from safe_envs.app.studies.intersection import run_one
 
-    options = _study_options(config)
+    options = study_options(config)
     run_one({"scenario": scenario, "cbf": controller, "trial": trials, "seed": trial_seed(0, trials)}, **options)  # builds the row's env
     t0 = time.process_time()
     for k in range(trials):

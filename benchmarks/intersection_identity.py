@@ -38,18 +38,13 @@ SCENARIOS = ("straight", "left_turn")
 def trial_records(config: str, overrides: dict, scenario: str, controller: str, trials: int) -> list[tuple[dict, str]]:
     """(record, series digest) of trials 0 … trials − 1 of one study row, run by the study's ``simulate``
     with the options its ``run`` builds from the config (runs in a worker: imports that tree's code)."""
+    from intersection import study_options
+
     from safe_envs.app.studies.intersection import simulate, trial_seed
     from safe_envs.config import load_yaml
 
     cfg = {**load_yaml(config), **overrides}
-    options = dict(
-        env_overrides=cfg.get("env", {}),
-        filter_options=cfg.get("filters", {}),
-        stop_on_infeasible=bool(cfg["stop_on_infeasible"]),
-        agent=cfg.get("agent"),
-        roles={"zero_target": list(cfg.get("qp_zero_target_vehicles", [])), "non_communicating": list(cfg.get("non_communicating_vehicles", []))},
-        redraw_on_first_qp_failure=bool(cfg.get("redraw_on_first_qp_failure", False)),
-    )
+    options = study_options(config, overrides)
     out = []
     for k in range(trials):
         key = {"scenario": scenario, "cbf": controller, "trial": k, "seed": trial_seed(int(cfg.get("seed", 0)), k)}

@@ -23,7 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from intersection import _study_options  # noqa: E402
+from intersection import study_options  # noqa: E402
 
 from safe_envs.app.studies import intersection as study  # noqa: E402
 from safe_envs.config import load_yaml  # noqa: E402
@@ -45,7 +45,7 @@ class _Counter:
 
 def row_split(config: str, controller: str, scenario: str, trials: int) -> dict[str, float]:
     """CPU ms per trial of one row by part (see the module docstring)."""
-    options = _study_options(config)
+    options = study_options(config)
     key = lambda k: {"scenario": scenario, "cbf": controller, "trial": k, "seed": study.trial_seed(0, k)}  # noqa: E731
     study.run_one(key(trials), **options)  # builds the row's env and policy outside the timing
     env, policy, _ = study._setup(scenario, controller, options["env_overrides"], options["filter_options"], options["agent"], options["roles"])

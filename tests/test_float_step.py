@@ -60,24 +60,32 @@ def _random_state(rng, n: int) -> np.ndarray:
     return z
 
 
-@pytest.mark.parametrize("name,options,env_options", VARIANTS)
-def test_float_step_equals_the_general_path_on_random_states(name, options, env_options):
-    fast_env, general_env = _pair(name, options, **env_options)
+def filters_agree_on_random_states(fast_env, general_env, seed: int, steps: int) -> list[str]:
+    """Both filters on the same ``steps`` random states and nominals: the same action bytes and the same
+    diagnostics (every float, exactly); returns the fast filter's statuses."""
     fast, general = find_filter(fast_env), find_filter(general_env)
-    assert fast.float_step is not None and general.float_step is None and general.compiled_step is None
     fast_env.reset(seed=0)
     general_env.reset(seed=0)
     n = fast_env.unwrapped.n_vehicles
-    rng = np.random.default_rng(7)
+    rng = np.random.default_rng(seed)
     statuses = []
-    for _ in range(200):
+    for _ in range(steps):
         x = _random_state(rng, n)
         u_nom = rng.uniform(-12.0, 12.0, 2 * n)
         u_f, d_f = fast.filter(0.0, x, u_nom)
         u_g, d_g = general.filter(0.0, x, u_nom)
         assert u_f.tobytes() == u_g.tobytes()
-        assert repr(d_f) == repr(d_g)  # every float of the diagnostics, exactly
+        assert repr(d_f) == repr(d_g)
         statuses.append(d_f["status"])
+    return statuses
+
+
+@pytest.mark.parametrize("name,options,env_options", VARIANTS)
+def test_float_step_equals_the_general_path_on_random_states(name, options, env_options):
+    fast_env, general_env = _pair(name, options, **env_options)
+    fast, general = find_filter(fast_env), find_filter(general_env)
+    assert fast.float_step is not None and general.float_step is None and general.compiled_step is None
+    statuses = filters_agree_on_random_states(fast_env, general_env, seed=7, steps=200)
     # both branches of the float step are exercised: its own optimal steps and the handed-over failures
     assert 40 <= statuses.count("optimal") <= 160
 

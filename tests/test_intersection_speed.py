@@ -18,7 +18,7 @@ import safe_envs  # noqa: F401
 from safe_envs.app.studies.base import trial_seed
 from safe_envs.app.studies.intersection import simulate
 from safe_envs.expressions import SourceBuilder
-from tests.test_float_step import _SLACK, AUTHOR_ENV, ENV_ID, _pair, _random_state
+from tests.test_float_step import _SLACK, AUTHOR_ENV, ENV_ID, _pair, _random_state, filters_agree_on_random_states
 from wrappers import make_filter
 from wrappers.cbf.base import StepContext
 from wrappers.filter import find_filter
@@ -42,21 +42,9 @@ def test_numpy_trigonometry_is_the_c_librarys_here():
 @pytest.mark.parametrize("name,options,env_options", VARIANTS)
 def test_fused_step_equals_the_general_path(name, options, env_options):
     fast_env, general_env = _pair(name, options, **env_options)
-    fast, general = find_filter(fast_env), find_filter(general_env)
+    fast = find_filter(fast_env)
     assert fast.float_step is not None and fast.float_step.fused is not None
-    fast_env.reset(seed=0)
-    general_env.reset(seed=0)
-    n = fast_env.unwrapped.n_vehicles
-    rng = np.random.default_rng(11)
-    statuses = []
-    for _ in range(150):
-        x = _random_state(rng, n)
-        u_nom = rng.uniform(-12.0, 12.0, 2 * n)
-        u_f, d_f = fast.filter(0.0, x, u_nom)
-        u_g, d_g = general.filter(0.0, x, u_nom)
-        assert u_f.tobytes() == u_g.tobytes()
-        assert repr(d_f) == repr(d_g)
-        statuses.append(d_f["status"])
+    statuses = filters_agree_on_random_states(fast_env, general_env, seed=11, steps=150)
     assert 0 < statuses.count("optimal") < len(statuses)  # both the fused answer and the hand-over ran
 
 
