@@ -29,6 +29,7 @@ code.
 
 from __future__ import annotations
 
+import ast
 import math
 import struct
 from dataclasses import dataclass
@@ -39,6 +40,7 @@ import daqp
 import numpy as np
 
 from safe_envs.expressions import SourceBuilder, clipped, is_literal, linear_combination, negate, publishes, shared, total
+from safe_envs.native import compile_kernel
 from wrappers.cbf.base import ConditionRows, LieRow, diagnostic_labels
 from wrappers.diagnostics import INTERVENTION_TOLERANCE, safety_info
 from wrappers.qp.closed_form import solve_one_row_box
@@ -79,6 +81,42 @@ def _safety_info_source(src: SourceBuilder, *args: str) -> str:
     if not (all(type(v) is str for v in values) and sorted(values) == sorted(placeholders)):
         return f"{src.bind('safety_info', safety_info)}({', '.join(args)})"
     return "{" + ", ".join(f"{key!r}: {args[placeholders.index(value)]}" for key, value in template.items()) + "}"
+
+
+def _outcome(src: SourceBuilder, ub: list[str], free: list[int], zs: list[str], entries, b_terms) -> tuple[list[str], str, list[str]]:
+    """What a certified step reports, as source on the minimizer ``zs``: (u_safe entry by entry, the
+    intervention flag, each row's residual a·z − b). The intervention scale's lines go into ``src``."""
+    u_safe = list(ub)
+    for i, j in enumerate(free):
+        u_safe[j] = zs[i]
+    # the general path's 1e-6·(1 + max|u_b|): the bounded nominal values are finite here (checked
+    # before the solve), so their absolute values are ≥ +0.0 and the max is a chain of branches (no
+    # builtin call)
+    largest = src.let("au0", f"abs({ub[0]})")
+    for j, u in enumerate(ub[1:], 1):
+        a = src.let(f"au{j}", f"abs({u})")
+        largest = src.let(f"aumax{j}", f"({a} if {a} > {largest} else {largest})")
+    src.add(f"scale = {INTERVENTION_TOLERANCE!r} * (1.0 + {largest})")
+    changed = " or ".join(f"abs({zs[i]} - {ub[j]}) > scale" for i, j in enumerate(free))
+    residuals = [f"{linear_combination(coefficients, zs)} - {b}" for coefficients, b in zip(entries, b_terms)]
+    return u_safe, changed, residuals
+
+
+@dataclass(frozen=True)
+class RowSection:
+    """The generated step's rows as source, for the native kernels (:class:`NativeStep`): each row's
+    reported value, bound b (the certified step's sum) and handed bound (the general path's grouping),
+    coefficients over the n decision variables; the bounded nominal controls, the free controls'
+    indices, the DAQP buffer's written block and the terms whose sum the finiteness check tests."""
+
+    values: list[str]
+    b_terms: list[str]
+    handed_b: list[str]
+    entries: list[list[str]]
+    ub: list[str]
+    free: list[int]
+    block: list[str]
+    checked: list[str]
 
 
 @dataclass(frozen=True)
@@ -132,7 +170,32 @@ class CompiledFilterStep:
         self._record_timing = record_timing
         src = SourceBuilder()
         self.source = self._generate(src, layout, rows, closed_form=k == 0 or (k == 1 and solver != "daqp"))
-        self.step = src.compile(self.source, "step", "<compiled safety-filter step>")
+        #: the generated CPython step: the reference, and what ``step`` is without a native kernel
+        self.python_step = src.compile(self.source, "step", "<compiled safety-filter step>")
+        self._namespace = src.namespace
+        self.step = self.python_step
+        #: the native form of the step (:class:`NativeStep`) when ``step`` runs it, else None
+        self.native: NativeStep | None = None
+        #: why ``step`` is the CPython step (None when it is the native one)
+        self.native_reason: str | None = "not tried (see use_native)"
+
+    def use_native(self, native: bool | None = None) -> None:
+        """Run the step's arithmetic as a native kernel (:class:`NativeStep`) when it has one and it
+        pays: ``native=None`` applies :data:`NATIVE_MIN_OPERATIONS`, True uses the kernel whenever
+        there is one, False never. Without one ``step`` stays the CPython step and ``native_reason``
+        says why."""
+        self.native, self.step = None, self.python_step
+        if native is False:
+            self.native_reason = "turned off (native=False)"
+            return
+        if self.section is None:
+            self.native_reason = "closed form: it solves on Python floats" if self._n else "no decision variables"
+            return
+        built = NativeStep.build_or_reason(self, self.source, self._namespace, self.section, force=native is True)
+        if isinstance(built, str):
+            self.native_reason = built
+            return
+        self.native, self.step, self.native_reason = built, built.step, None
 
     def reset(self) -> None:
         """Drop the persistent DAQP model (its warm start), so a reset episode repeats bit for bit."""
@@ -140,18 +203,30 @@ class CompiledFilterStep:
 
     @classmethod
     def build(
-        cls, layout: "QPLayout", conditions: "tuple[Condition, ...]", solver: str, solver_options: dict | None, record_timing: bool
+        cls,
+        layout: "QPLayout",
+        conditions: "tuple[Condition, ...]",
+        solver: str,
+        solver_options: dict | None,
+        record_timing: bool,
+        native: bool | None = None,
     ) -> "CompiledFilterStep | None":
         """The compiled step of ``conditions`` on ``layout``, or None when a condition, treatment or the
-        solver has no compiled form."""
-        compiled = cls.build_or_reason(layout, conditions, solver, solver_options, record_timing)
+        solver has no compiled form. ``native``: see :meth:`use_native`."""
+        compiled = cls.build_or_reason(layout, conditions, solver, solver_options, record_timing, native)
         return None if isinstance(compiled, str) else compiled
 
     @classmethod
     def build_or_reason(
-        cls, layout: "QPLayout", conditions: "tuple[Condition, ...]", solver: str, solver_options: dict | None, record_timing: bool
+        cls,
+        layout: "QPLayout",
+        conditions: "tuple[Condition, ...]",
+        solver: str,
+        solver_options: dict | None,
+        record_timing: bool,
+        native: bool | None = None,
     ) -> "CompiledFilterStep | str":
-        """:meth:`build`, or why the filter keeps the general path."""
+        """:meth:`build`, or why the filter keeps the general path. ``native``: see :meth:`use_native`."""
         rows = cls.compilable_rows(layout, conditions, solver)
         if isinstance(rows, str):
             return rows
@@ -159,6 +234,7 @@ class CompiledFilterStep:
         products = compiled.source.count(" * ")
         if products > MAX_PRODUCTS:
             return f"dense rows: {products} float products > {MAX_PRODUCTS} (numpy is faster)"
+        compiled.use_native(native)
         return compiled
 
     @staticmethod
@@ -267,25 +343,19 @@ class CompiledFilterStep:
         bounds = "".join(f"{b}, " for b in handed_b)
         handed = f"u_nominal, ({row_values}), ({coefficients}), ({bounds})"
         self._emit_solve(src, layout, entries, b_terms, x_u, closed_form, f"{src.bind('uncertified', self._uncertified)}({handed}, start)")
+        #: the rows as source for a native kernel (None for the closed form, which solves on Python floats)
+        self.section = (
+            RowSection(values, b_terms, handed_b, entries, ub, free, self._data_block(layout, entries, b_terms, x_u), list(dict.fromkeys(checked)))
+            if self._daqp
+            else None
+        )
         src.add("solve_time = perf_counter() - start")
         zs = [f"z{i}" for i in range(n)]
         src.add(f"{', '.join(zs)}, = z")
 
-        u_safe = list(ub)
-        for i, j in enumerate(free):
-            u_safe[j] = zs[i]
-        # the general path's 1e-6·(1 + max|u_b|): the bounded nominal values are finite here (checked
-        # above), so their absolute values are ≥ +0.0 and the max is a chain of branches (no builtin call)
-        largest = src.let("au0", f"abs({ub[0]})")
-        for j, u in enumerate(ub[1:], 1):
-            a = src.let(f"au{j}", f"abs({u})")
-            largest = src.let(f"aumax{j}", f"({a} if {a} > {largest} else {largest})")
-        src.add(f"scale = {INTERVENTION_TOLERANCE!r} * (1.0 + {largest})")
-        changed = " or ".join(f"abs({zs[i]} - {ub[j]}) > scale" for i, j in enumerate(free))
-        conditions = []
-        for r, (label, coefficients) in enumerate(zip(diagnostic_labels(row.label for _, row in rows), entries)):
-            residual = linear_combination(coefficients, zs)
-            conditions.append(f"{label!r}: {{'value': {values[r]}, 'residual': {residual} - {b_terms[r]}, 'slack': None}}")
+        u_safe, changed, residuals = _outcome(src, ub, free, zs, entries, b_terms)
+        labels = diagnostic_labels(row.label for _, row in rows)
+        conditions = [f"{label!r}: {{'value': {v}, 'residual': {res}, 'slack': None}}" for label, v, res in zip(labels, values, residuals)]
         src.add(f"u = array(({', '.join(u_safe)},))")
         timing = "solve_time" if self._record_timing else "None"
         info = _safety_info_source(src, "u_nominal.copy()", "u.copy()", changed, "'optimal'", "None", timing, f"{{{', '.join(conditions)}}}")
@@ -358,19 +428,26 @@ class CompiledFilterStep:
         if closed_form:  # no rows: the minimizer is the clipped nominal point
             src.add(f"z = [{', '.join(clipped(v, c(lo), c(hi)) for v, lo, hi in zip(x_u, lb, ub))}]")
             return
-        # the written block of the buffer (see __init__): row bounds, A row by row, the free controls' q
-        # q = −w·u_nom; for w = 1 that is −u_nom exactly (a product with −1.0 only flips the sign)
-        q_free = [f"-{v}" if w == 1.0 else f"{-w!r} * {v}" for w, v in zip(np.diag(layout.P)[: layout.m].tolist(), x_u)]
-        block = [*b_terms, *(a for row in entries for a in row), *q_free]
+        block = self._data_block(layout, entries, b_terms, x_u)
         pack = src.bind("pack_data", struct.Struct(f"{len(block)}d").pack_into)
         src.add(f"{pack}({src.bind('data', self._data)}, {self._n * 8}, {', '.join(block)})")
         src.add(f"z = {src.bind('solve_daqp', self._solve_daqp)}()")
         src.add("if z is None:")
         src.add(f"    return {failed}")
+        src.add("z = z.tolist()")
         self._daqp = True
 
-    def _solve_daqp(self) -> list[float] | None:
-        """One solve of the persistent model on the rewritten arrays; None unless certified optimal
+    @staticmethod
+    def _data_block(layout: "QPLayout", entries, b_terms, x_u) -> list[str]:
+        """The entries of the DAQP buffer a step writes (see __init__), as source: the row bounds, A row
+        by row, the free controls' q = −w·u_nom (for w = 1 exactly −u_nom: a product with −1.0 only
+        flips the sign)."""
+        q_free = [f"-{v}" if w == 1.0 else f"{-w!r} * {v}" for w, v in zip(np.diag(layout.P)[: layout.m].tolist(), x_u)]
+        return [*b_terms, *(a for row in entries for a in row), *q_free]
+
+    def _solve_daqp(self) -> np.ndarray | None:
+        """One solve of the persistent model on the rewritten arrays (the minimizer as DAQP returns it,
+        a fresh float64 array); None unless certified optimal
         (then ``_failure`` holds the status and message :class:`~wrappers.qp.daqp_backend.DaqpSolver`
         reports for the same outcome)."""
         model = self._daqp_model
@@ -394,7 +471,7 @@ class CompiledFilterStep:
                 self._failure = (INFEASIBLE if exitflag == _EXIT_INFEASIBLE else ERROR, _describe(exitflag))
             return None
         self._daqp_model = model
-        return z.tolist()
+        return z
 
     def _uncertified(self, u_nominal: np.ndarray, values: tuple, entries: tuple, b: tuple, start: float) -> UncertifiedStep:
         """The QP of a step whose solve was not certified, as the general path's ``build_qp`` forms it
@@ -424,3 +501,221 @@ class CompiledFilterStep:
                 status, message = rejected.status, rejected.message
             solution = QPSolution(None, status, DaqpSolver.name, perf_counter() - start, message)
         return UncertifiedStep(qp, parts, solution)
+
+
+NATIVE_MIN_OPERATIONS = 200
+"""Fewest float operations (the kernel's arithmetic, comparisons and math calls) a step needs before
+its native kernel is used by default (:meth:`CompiledFilterStep.use_native`): calling the two kernels
+and moving the inputs and results through numpy costs a fixed ≈ 1.5 µs per step, which CPython's
+arithmetic (50–100 ns per operation) only exceeds for larger steps. Measured in
+benchmarks/filter_step.py --native (docs/developing.md, the filter-ratio section)."""
+
+_STEP_INPUTS = {"t", "x", "xs"}
+"""What a call the driver keeps in Python may read: the step's arguments, not values the rows compute."""
+
+_COUNTED = (ast.BinOp, ast.UnaryOp, ast.Compare, ast.Call, ast.IfExp, ast.BoolOp)
+
+
+def _loads(node: ast.AST) -> set[str]:
+    return {n.id for n in ast.walk(node) if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Load)}
+
+
+def _targets(node: ast.AST) -> list[str]:
+    """The names an assignment target binds, in order (nested tuples flattened)."""
+    if isinstance(node, ast.Name):
+        return [node.id]
+    if isinstance(node, (ast.Tuple, ast.List)):
+        return [name for element in node.elts for name in _targets(element)]
+    raise ValueError(f"assignment to {ast.unparse(node)}")
+
+
+def _tolist_of(stmt: ast.stmt) -> str | None:
+    """``"x"`` / ``"u_nominal"`` for the step's ``… = x.tolist()`` / ``… = u_nominal.tolist()`` lines."""
+    value = stmt.value if isinstance(stmt, ast.Assign) else None
+    if isinstance(value, ast.Call) and isinstance(value.func, ast.Attribute) and value.func.attr == "tolist":
+        owner = value.func.value
+        if isinstance(owner, ast.Name) and owner.id in ("x", "u_nominal") and not value.args:
+            return owner.id
+    return None
+
+
+class _InputSubscripts(ast.NodeTransformer):
+    """``w[i]`` of a sequence the driver packed at ``work[offset:]`` → ``work[offset + i]``."""
+
+    def __init__(self, offsets: dict[str, int]) -> None:
+        self.offsets = offsets
+
+    def visit_Subscript(self, node: ast.Subscript) -> ast.AST:
+        self.generic_visit(node)
+        if isinstance(node.value, ast.Name) and node.value.id in self.offsets:
+            index = self.offsets[node.value.id] + node.slice.value
+            return ast.Subscript(ast.Name("work", ast.Load()), ast.Constant(index), ast.Load())
+        return node
+
+
+class NativeStep:
+    """A compiled DAQP step whose float arithmetic runs as machine code (:func:`safe_envs.native.compile_kernel`).
+
+    Derived from the generated CPython step, which stays the reference: its row section (everything
+    before the finiteness check) becomes the kernel ``rows(t, data, work)``, which also runs the
+    check, writes the DAQP block straight into the daqp buffer ``data`` and leaves in ``work`` what
+    the Python remainder reads (row values, the general path's bounds for an uncertified hand-over,
+    the bounded nominal controls); after the solve the kernel ``post(z, data, work)`` writes each
+    row's residual a·z − b and u_safe into ``work`` and returns the intervention flag. The same
+    source text, so the same doubles. Python keeps what machine code cannot call: the calls of bound
+    objects on the step's arguments only (the sensed traffic, an estimator's per-step floats, a
+    model or function without expressions), run before the kernel and packed into ``work``, the
+    DAQP solve, ``info["safety"]`` and the :class:`UncertifiedStep` hand-over. A call on a value the
+    rows compute (a κ, term or reported value without an expression) means no kernel.
+
+    Where the CPython step raises on a float operation (a math domain error, ``**`` overflowing,
+    a negative number to a fractional power) the kernel computes NaN or inf instead and the step
+    returns None (the general path decides), as it does for non-finite data.
+    """
+
+    ROWS_SIGNATURE = "boolean(float64, float64[::1], float64[::1])"
+    POST_SIGNATURE = "boolean(float64[::1], float64[::1], float64[::1])"
+
+    def __init__(self, compiled: "CompiledFilterStep", rows_source: str, post_source: str, driver: SourceBuilder, driver_source: str, operations: int, rows_kernel, post_kernel) -> None:
+        self.rows_source, self.post_source, self.driver_source = rows_source, post_source, driver_source
+        #: float operations in the rows kernel (what :data:`NATIVE_MIN_OPERATIONS` is compared with)
+        self.operations = operations
+        self.rows_kernel, self.post_kernel = rows_kernel, post_kernel
+        driver.namespace.update(rows=rows_kernel, post=post_kernel)
+        self.step = driver.compile(driver_source, "step", "<native safety-filter step>")
+
+    @classmethod
+    def build_or_reason(cls, compiled: "CompiledFilterStep", source: str, namespace: dict, section: RowSection, force: bool) -> "NativeStep | str":
+        """The native form of ``compiled`` (its CPython ``source`` and bound ``namespace``), or why not."""
+        body = ast.parse(source).body[0].body
+        end = next(i for i, stmt in enumerate(body) if isinstance(stmt, ast.Assign) and _targets(stmt.targets[0]) == ["start"])
+        statements = [stmt for stmt in body[:end] if not isinstance(stmt, ast.If)]  # the If: the finiteness check
+        bound = set(namespace) - {"math", "isfinite"}
+        k, n, m = len(section.values), compiled._n, len(section.ub)
+        # work: [values k | residuals k | u_safe m | bounded nominal m | handed bounds k | inputs]
+        VAL, RES, U, UB, HB, IN = 0, k, 2 * k, 2 * k + m, 2 * k + 2 * m, 3 * k + 2 * m
+        loads, kept, hoisted, packed = [], [], [], []
+        offset = IN
+        for stmt in statements:
+            owner = _tolist_of(stmt)
+            if owner is not None:  # x0, … = xs = x.tolist() / un0, … = u_nominal.tolist(): read from work
+                names = _targets(stmt.targets[0])
+                loads += [f"{name} = work[{offset + i}]" for i, name in enumerate(names)]
+                packed.append("*xs" if owner == "x" else "*u_nominal.tolist()")
+                offset += len(names)
+                continue
+            calls = _loads(stmt) & bound
+            if not calls:
+                kept.append(stmt)
+                continue
+            value = stmt.value
+            if not (isinstance(stmt, ast.Assign) and isinstance(value, ast.Call) and isinstance(value.func, ast.Name) and not value.keywords):
+                return f"{', '.join(sorted(calls))} called inside an expression: it runs in Python"
+            if not set().union(*(_loads(a) for a in value.args)) <= _STEP_INPUTS:
+                return f"{value.func.id} is called on values the step computes ({ast.unparse(value)[:60]}): it runs in Python"
+            hoisted.append(stmt)
+        sequences: dict[str, int] = {}
+        used = set().union(*(_loads(s) for s in kept))
+        for stmt in hoisted:
+            target = stmt.targets[0]
+            names = _targets(target)
+            if isinstance(target, ast.Name):  # one value: a sequence read by constant subscripts, or a float
+                name = names[0]
+                subscripts = [node for s in kept for node in ast.walk(s) if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name) and node.value.id == name]
+                bare = sum(1 for s in kept for node in ast.walk(s) if isinstance(node, ast.Name) and node.id == name) - len(subscripts)
+                if subscripts and (bare or not all(isinstance(node.slice, ast.Constant) and type(node.slice.value) is int and node.slice.value >= 0 for node in subscripts)):
+                    return f"{name} = {ast.unparse(stmt.value)} is read other than by constant indices"
+                if subscripts:
+                    length = 1 + max(node.slice.value for node in subscripts)
+                    sequences[name] = offset
+                    packed.append(f"*{name}[:{length}]")
+                    offset += length
+                    continue
+            for name in names:  # the floats of an unpacked call (a model or function without expressions)
+                if name in used:
+                    loads.append(f"{name} = work[{offset}]")
+                    packed.append(name)
+                    offset += 1
+        rewrite = _InputSubscripts(sequences)
+        body_lines = loads + [ast.unparse(rewrite.visit(stmt)) for stmt in kept]
+        operations = sum(isinstance(node, _COUNTED) for stmt in kept for node in ast.walk(stmt))
+        if not force and operations < NATIVE_MIN_OPERATIONS:
+            return f"{operations} float operations < {NATIVE_MIN_OPERATIONS} (the kernel calls would cost more than they save)"
+        tail = []
+        if section.checked:
+            tail += [f"if not isfinite({' + '.join(section.checked)}):", "    return False"]
+        tail += [f"data[{n + i}] = {e}" for i, e in enumerate(section.block)]
+        tail += [f"work[{VAL + r}] = {v}" for r, v in enumerate(section.values)]
+        tail += [f"work[{HB + r}] = {b}" for r, b in enumerate(section.handed_b)]
+        tail += [f"work[{UB + j}] = {u}" for j, u in enumerate(section.ub)]
+        tail.append("return True")
+        rows_source = "def rows(t, data, work):\n" + "".join(f"    {line}\n" for line in body_lines + tail)
+        post_source = cls._post_source(section, n, k, U, UB, RES)
+        rows_kernel = compile_kernel(rows_source, "rows", cls.ROWS_SIGNATURE)
+        if isinstance(rows_kernel, str):
+            return rows_kernel
+        post_kernel = compile_kernel(post_source, "post", cls.POST_SIGNATURE)
+        if isinstance(post_kernel, str):
+            return post_kernel
+        driver = SourceBuilder()
+        for stmt in hoisted:
+            for name in _loads(stmt.value) & bound:
+                driver.namespace[name] = namespace[name]
+        work = np.zeros(offset)
+        driver_source = cls._driver_source(driver, compiled, section, hoisted, packed, work, IN, U, HB, k, m)
+        return cls(compiled, rows_source, post_source, driver, driver_source, operations, rows_kernel, post_kernel)
+
+    @staticmethod
+    def _post_source(section: RowSection, n: int, k: int, U: int, UB: int, RES: int) -> str:
+        """``post(z, data, work)``: the residuals, u_safe and the intervention flag of :func:`_outcome`
+        on the values the rows kernel left in ``data`` (bounds, A) and ``work`` (bounded nominal)."""
+        src = SourceBuilder()
+        zs = [f"z{i}" for i in range(n)]
+        for i, z in enumerate(zs):
+            src.add(f"{z} = z[{i}]")
+        where: dict[str, str] = {}
+        for r, b in enumerate(section.b_terms):
+            where.setdefault(b, f"data[{n + r}]")
+        for r, row in enumerate(section.entries):
+            for j, a in enumerate(row):
+                where.setdefault(a, f"data[{n + k + r * n + j}]")
+        for j, u in enumerate(section.ub):
+            where.setdefault(u, f"work[{UB + j}]")
+        for name, place in where.items():
+            if name.isidentifier():
+                src.add(f"{name} = {place}")
+        u_safe, changed, residuals = _outcome(src, section.ub, section.free, zs, section.entries, section.b_terms)
+        for r, residual in enumerate(residuals):
+            src.add(f"work[{RES + r}] = {residual}")
+        for j, u in enumerate(u_safe):
+            src.add(f"work[{U + j}] = {u}")
+        src.add(f"return {changed or 'False'}")
+        return src.function("post(z, data, work)")
+
+    @staticmethod
+    def _driver_source(driver: SourceBuilder, compiled: "CompiledFilterStep", section: RowSection, hoisted, packed, work, IN, U, HB, k, m) -> str:
+        """The Python ``step(t, x, u_nominal)`` around the kernels (class docstring)."""
+        w, data = driver.bind("work", work), driver.bind("data", compiled._data)
+        driver.add("xs = x.tolist()")
+        for stmt in hoisted:
+            driver.add(ast.unparse(stmt))
+        pack = driver.bind("pack_inputs", struct.Struct(f"{work.size - IN}d").pack_into)
+        driver.add(f"{pack}({w}, {IN * 8}, {', '.join(packed)})")
+        driver.add(f"if not rows(t, {data}, {w}):")
+        driver.add("    return None")
+        driver.add("start = perf_counter()")
+        driver.add(f"z = {driver.bind('solve_daqp', compiled._solve_daqp)}()")
+        driver.add("if z is None:")
+        failed = driver.bind("uncertified", compiled._uncertified)
+        driver.add(f"    return {failed}(u_nominal, {w}[:{k}].tolist(), {driver.bind('A', compiled._A)}.tolist(), {w}[{HB}:{HB + k}].tolist(), start)")
+        driver.add("solve_time = perf_counter() - start")
+        driver.add(f"intervened = post(z, {data}, {w})")
+        values, residuals = [f"value{r}" for r in range(k)], [f"residual{r}" for r in range(k)]
+        driver.add(f"{''.join(f'{v}, ' for v in values + residuals)}= {w}[:{2 * k}].tolist()")
+        driver.add(f"u = {w}[{U}:{U + m}].copy()")
+        labels = diagnostic_labels(compiled._labels)
+        conditions = [f"{label!r}: {{'value': {v}, 'residual': {res}, 'slack': None}}" for label, v, res in zip(labels, values, residuals)]
+        timing = "solve_time" if compiled._record_timing else "None"
+        info = _safety_info_source(driver, "u_nominal.copy()", "u.copy()", "intervened", "'optimal'", "None", timing, f"{{{', '.join(conditions)}}}")
+        driver.add(f"return u, {info}")
+        return driver.function("step(t, x, u_nominal)")
