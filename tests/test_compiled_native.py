@@ -1,0 +1,219 @@
+"""The compiled step's native kernels (wrappers/compiled_step.py, NativeStep) against the CPython step.
+
+The native step must return what the generated CPython step returns, bit for bit: the same action
+bytes and the same ``info["safety"]`` (every float's repr, every array's bytes), and for a QP it
+cannot certify the same hand-over (QP arrays, rows, DAQP status); on random feasible and infeasible
+states and along closed loops (the persistent DAQP model's warm start, moving estimates). It must
+also agree with the general path (``compile_step=False``) as the CPython step does, and be optional
+(``SAFE_ENVS_NATIVE=0``, numba missing, ``native=False``, too little arithmetic: the CPython step).
+Kernels compile once per process (and load from the disk cache in later ones): the fixtures are
+module-scoped, and each configuration is built once.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import wrappers.compiled_step as compiled_step
+from safe_envs.native import NATIVE_ENV
+from wrappers import make_filter
+from wrappers.compiled_step import NATIVE_MIN_OPERATIONS, CompiledFilterStep, UncertifiedStep
+
+pytest.importorskip("numba")
+
+HIGHWAY = "safe_envs/HighwayMerge-v0"
+QUADROTOR = "safe_envs/QuadrotorLemniscate-v0"
+STG = "safe_envs/ShootTheGap-v0"
+WELL = "safe_envs/PotentialWell-v0"
+
+# (env id, filter, options, state spread around the initial state): the spread gives feasible and
+# infeasible QPs on every case
+CASES = {
+    "highway-cbf": (HIGHWAY, "cbf", {}, 1.5),
+    "quadrotor-robust-cbf": (QUADROTOR, "robust-cbf", {}, 1.5),
+    "quadrotor-sp-cbf": (QUADROTOR, "sp-cbf", {}, 1.5),
+    "stg-bla": (STG, "bla", {}, 2.5),
+    "well-cbf": (WELL, "cbf", {}, 2.5),
+}
+
+
+def _filter(env_id: str, name: str, options: dict, native: bool | None):
+    """A filter whose compiled step is built with ``native`` (True: the kernel whenever there is one)."""
+    env = make_filter(gym.make(env_id, disable_env_checker=True), name, **options)
+    qp = env.plan.qp
+    env.compiled_step = CompiledFilterStep.build(env.layout, env.conditions, qp.solver, dict(qp.solver_options), env.record_timing, native)
+    return env
+
+
+@pytest.fixture(scope="module")
+def filters():
+    """{case: (native filter, CPython-step filter, general filter)}, built once for the module."""
+    out = {}
+    for case, (env_id, name, options, _) in CASES.items():
+        native, python = _filter(env_id, name, options, True), _filter(env_id, name, options, False)
+        assert native.compiled_step.native is not None, native.compiled_step.native_reason
+        assert python.compiled_step.native is None and python.compiled_step.step == python.compiled_step.python_step
+        general = make_filter(gym.make(env_id, disable_env_checker=True), name, compile_step=False, **options)
+        out[case] = (native, python, general)
+    return out
+
+
+def _canonical(value):
+    """Every float by its repr (exact, signed zeros and NaN included), every array by dtype, shape and bytes."""
+    if isinstance(value, np.ndarray):
+        return ("array", value.dtype.str, value.shape, value.tobytes())
+    if isinstance(value, dict):
+        return {key: _canonical(v) for key, v in value.items() if key != "solve_time_s"}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_canonical(v) for v in value)
+    return repr(value)
+
+
+def _assert_identical(out, ref) -> str:
+    """The native step's outcome equals the CPython step's bit for bit; returns its kind."""
+    assert type(out) is type(ref)
+    if out is None:
+        return "general"
+    if isinstance(out, UncertifiedStep):
+        assert _canonical(list(out.qp)) == _canonical(list(ref.qp))
+        for got, want in zip(out.parts, ref.parts, strict=True):
+            assert got.labels == want.labels
+            for field in ("A_u", "A_z", "b", "values"):
+                assert _canonical(getattr(got, field)) == _canonical(getattr(want, field)), field
+        assert (out.solution.status, out.solution.message, out.solution.x) == (ref.solution.status, ref.solution.message, ref.solution.x)
+        return out.solution.status
+    (u, info), (u_ref, info_ref) = out, ref
+    assert _canonical(u) == _canonical(u_ref)
+    assert _canonical(info) == _canonical(info_ref)
+    return "optimal"
+
+
+def _random_inputs(env, spread: float, rng, count: int):
+    base = env.unwrapped
+    x0 = np.asarray(base.state, dtype=float)
+    bounds = base.safety_spec.input_bounds
+    lo = np.where(np.isfinite(bounds.lower), bounds.lower, -1.0)
+    hi = np.where(np.isfinite(bounds.upper), bounds.upper, 1.0)
+    for _ in range(count):
+        yield float(rng.uniform(0.0, 3.0)), x0 + spread * rng.uniform(-1.0, 1.0, x0.shape), rng.uniform(1.5 * lo, 1.5 * hi)
+    yield 0.0, np.full_like(x0, math.nan), np.zeros_like(lo)  # non-finite data: both return None
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_native_step_equals_the_cpython_step_on_random_states(case, filters, rng):
+    native, python, _ = filters[case]
+    spread = CASES[case][3]
+    native.reset(seed=0)
+    python.reset(seed=0)
+    kinds = set()
+    for t, x, u_nom in _random_inputs(native, spread, rng, 250):
+        kinds.add(_assert_identical(native.compiled_step.step(t, x, u_nom), python.compiled_step.step(t, x, u_nom)))
+        # the whole filter too: a handed-over QP through the general path's fallback
+        out, ref = native.filter(t, x, u_nom), python.filter(t, x, u_nom)
+        _assert_identical(out, ref)
+    assert {"optimal", "general"} <= kinds and kinds & {"infeasible", "error"}, kinds
+
+
+def _assert_close_to_general(out, ref):
+    """What tests/test_compiled_step.py asserts of the CPython step against the general path (the
+    residuals relative to their size too: far-off random states give rows of 1e5)."""
+    (u, diag), (u_ref, diag_ref) = out, ref
+    np.testing.assert_allclose(u, u_ref, atol=1e-7)
+    for key in ("status", "fallback", "intervened"):
+        assert diag[key] == diag_ref[key], key
+    assert diag["conditions"].keys() == diag_ref["conditions"].keys()
+    for label, row in diag["conditions"].items():
+        ref_row = diag_ref["conditions"][label]
+        assert row["value"] == pytest.approx(ref_row["value"], rel=1e-12, abs=1e-12, nan_ok=True)
+        assert row["residual"] == pytest.approx(ref_row["residual"], rel=1e-9, abs=1e-6)
+        assert row["slack"] == (None if ref_row["slack"] is None else pytest.approx(ref_row["slack"], rel=1e-9, abs=1e-9))
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_native_step_agrees_with_the_general_path(case, filters, rng):
+    native, _, general = filters[case]
+    native.reset(seed=0)
+    general.reset(seed=0)
+    for t, x, u_nom in _random_inputs(native, CASES[case][3], rng, 120):
+        _assert_close_to_general(native.filter(t, x, u_nom), general.filter(t, x, u_nom))
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_native_closed_loop_is_bit_identical(case, filters, rng):
+    """Consecutive similar QPs (the DAQP warm start), estimators and stateful conditions that move
+    every step: the same states, actions and diagnostics on every step of two episodes."""
+    native, python, _ = filters[case]
+    low = native.action_space.low
+    high = native.action_space.high
+    for episode in range(2):
+        native.reset(seed=episode)
+        python.reset(seed=episode)
+        for _ in range(80):
+            action = rng.uniform(low, high)
+            a, b = native.step(action), python.step(action)
+            assert _canonical(a[0]) == _canonical(b[0])
+            assert _canonical(a[4]["safety"]) == _canonical(b[4]["safety"])
+            if a[2] or a[3]:
+                assert (a[2], a[3]) == (b[2], b[3])
+                break
+
+
+def test_the_highway_kernel_reads_the_sensed_traffic_from_python(filters):
+    """The traffic data come from one Python call before the kernel; the kernel holds all ten rows."""
+    native = filters["highway-cbf"][0].compiled_step.native
+    assert "sensed_floats(t)" in native.driver_source and "sensed_floats" not in native.rows_source
+    assert native.rows_source.count("math.tanh(") == 20 and native.operations >= NATIVE_MIN_OPERATIONS
+
+
+def test_a_call_on_a_computed_value_keeps_the_cpython_step():
+    """The highway's RA-CBF reads h(I_L) (5.13) through the condition's level_value(B), a Python call
+    on each row's barrier value: no kernel, and the reason names it."""
+    env = _filter(HIGHWAY, "ra-cbf", {}, True)
+    step = env.compiled_step
+    assert step.native is None and step.step == step.python_step
+    assert step.native_reason.startswith("level_value is called on values the step computes")
+
+
+def test_a_small_step_keeps_the_cpython_step_by_default():
+    """The potential well's two rows are a few dozen operations: below the threshold."""
+    env = _filter(WELL, "cbf", {}, None)
+    assert env.compiled_step.native is None
+    assert f"< {NATIVE_MIN_OPERATIONS}" in env.compiled_step.native_reason
+
+
+def test_native_false_and_the_closed_form_keep_the_cpython_step():
+    assert _filter(HIGHWAY, "cbf", {}, False).compiled_step.native_reason == "turned off (native=False)"
+    one_row = _filter(STG, "cbf", {"constraints": ["obstacle_1"], "relaxation": None, "clf": None, "nominal_theta": [-1.0, 1.0]}, True)
+    assert one_row.compiled_step.native is None and one_row.compiled_step.native_reason.startswith("closed form")
+
+
+def test_turned_off_by_the_environment(monkeypatch):
+    monkeypatch.setenv(NATIVE_ENV, "0")
+    env = _filter(QUADROTOR, "robust-cbf", {}, True)
+    assert env.compiled_step.native is None and env.compiled_step.step == env.compiled_step.python_step
+    assert "turned off" in env.compiled_step.native_reason
+    env.reset(seed=0)
+    assert env.step(np.zeros(4))[4]["safety"]["status"] in ("optimal", "infeasible")
+
+
+def test_without_numba_the_cpython_step_runs(monkeypatch):
+    """compile_kernel's reason (here: numba missing) becomes the step's native_reason."""
+    monkeypatch.setattr(compiled_step, "compile_kernel", lambda *a: "numba is not installed (test)")
+    env = _filter(QUADROTOR, "robust-cbf", {}, True)
+    assert env.compiled_step.native is None and env.compiled_step.native_reason == "numba is not installed (test)"
+
+
+def test_where_cpython_raises_the_native_step_hands_over_to_the_general_path(filters):
+    """math.cos(inf) raises in CPython; the kernel computes NaN, fails its finiteness check and returns
+    None, so the filter's general path decides (module docstring of NativeStep)."""
+    native, python, _ = filters["highway-cbf"]
+    native.reset(seed=0)
+    x = np.asarray(native.unwrapped.state, dtype=float).copy()
+    x[2] = math.inf
+    with pytest.raises(ValueError):
+        python.compiled_step.python_step(0.0, x, np.zeros(2))
+    assert native.compiled_step.step(0.0, x, np.zeros(2)) is None
