@@ -37,7 +37,11 @@ a closed-loop run with random nominal inputs, keeping the states whose QP the co
 certifies (the others go to the general path and its fallback, which is not what is measured).
 Per pair, interleaved in one run: the filter step, its solver floor on the same QPs (as above; for
 no rows the clipped nominal on floats), the interface alone for its number of rows, and the
-general path; the check is filter / (floor + interface) ≤ 1.5. A pair with no certified state (TAY:
+general path; the check is filter / (floor + interface) ≤ 1.5. The last column says which step
+ran (``native``: the numba kernels of :class:`wrappers.compiled_step.NativeStep`, by the default
+rule; ``cpython``: the generated Python source) and, for a DAQP step, the kernel's float operations
+and the filter step with the kernel forced on over forced off, in the same rounds (what the rule's
+threshold is read from). A pair with no certified state (TAY:
 every QP of its run is infeasible) is measured as whole filtered env steps instead, compiled (the
 uncertified QP handed to the general path's fallback) against ``compile_step=False``
 (:func:`measure_uncertified_steps`).
@@ -244,6 +248,25 @@ def _floor(qps: list[tuple], one_row_closed_form: bool) -> tuple:
     return "daqp", {"daqp_solve": (daqp.solve, daqp_args), "daqp_model": (_persistent_daqp(daqp_args[0]), daqp_args)}
 
 
+def _forced_steps(env, samples: list[tuple], row: dict) -> dict:
+    """For a DAQP step: the same filter with its native kernel forced on and forced off (copies with the
+    same estimator and condition states), the measurement behind the default rule
+    (``wrappers.compiled_step.NATIVE_MIN_OPERATIONS``); records the kernel's operation count in ``row``."""
+    if env.compiled_step.section is None:
+        return {}
+    forced = {}
+    for kind, native in (("forced_native", True), ("forced_cpython", False)):
+        copied = copy.deepcopy(env)
+        copied.compiled_step.use_native(native)
+        if native and copied.compiled_step.native is None:
+            row["native_reason"] = copied.compiled_step.native_reason
+            return {}
+        if native:
+            row["operations"] = copied.compiled_step.native.operations
+        forced[kind] = (copied.filter, samples)
+    return forced
+
+
 def measure_every_compiled(states: int = EVERY_STATES, envs: tuple[str, ...] = (), filters: tuple[str, ...] = ()) -> list[dict]:
     """filter / (floor + interface) for every (env, filter) pair whose default step is compiled
     (only the named envs / filters when ``envs`` / ``filters`` are given)."""
@@ -266,7 +289,11 @@ def measure_every_compiled(states: int = EVERY_STATES, envs: tuple[str, ...] = (
         rows = int(qps[0][2].shape[0])
         floor_name, floor = _floor(qps, env.plan.qp.solver != "daqp")
         candidates = {"filter": (env.filter, samples), "interface": (_interface(rows), samples), "general": (general.filter, samples), **floor}
+        row["step"] = "native" if env.compiled_step.native is not None else "cpython"
+        candidates.update(_forced_steps(env, samples, row))
         medians = _interleaved(candidates)
+        if "forced_native" in medians:
+            row["native_over_cpython"] = medians["forced_native"] / medians["forced_cpython"]
         floor_us = min(medians[k] for k in floor)
         if floor_name == "daqp":
             floor_name = "daqp.Model update+solve" if medians["daqp_model"] <= medians["daqp_solve"] else "daqp.solve"
@@ -306,7 +333,10 @@ def print_every_compiled(envs: tuple[str, ...] = (), filters: tuple[str, ...] = 
     wall = perf_counter()
     results = measure_every_compiled(envs=envs, filters=filters)
     print(f"\nEvery compiled filter (µs, medians over {ROUNDS} interleaved rounds of the certified states of {EVERY_STATES}):")
-    print(f"{'env':30s} {'filter':20s} {'vars':>4s} {'rows':>4s} {'cert.':>5s} {'filter':>7s} {'floor':>6s} {'iface':>6s} {'general':>8s}  filter/(floor+iface)")
+    print(
+        f"{'env':30s} {'filter':20s} {'vars':>4s} {'rows':>4s} {'cert.':>5s} {'filter':>7s} {'floor':>6s} {'iface':>6s} {'general':>8s}  "
+        "filter/(floor+iface); step (kernel float ops, forced native / forced CPython)"
+    )
     met = 0
     for r in results:
         if "ratio" not in r:
@@ -316,7 +346,7 @@ def print_every_compiled(envs: tuple[str, ...] = (), filters: tuple[str, ...] = 
         met += ok
         print(
             f"{r['env']:30s} {r['filter']:20s} {r['variables']:4d} {r['rows']:4d} {r['certified']:5d} {r['filter_us']:7.1f} {r['floor_us']:6.1f} "
-            f"{r['interface_us']:6.1f} {r['general_us']:8.1f}  {r['ratio']:.2f}x {'ok' if ok else 'NOT MET'} ({r['floor_name']})"
+            f"{r['interface_us']:6.1f} {r['general_us']:8.1f}  {r['ratio']:.2f}x {'ok' if ok else 'NOT MET'} ({r['floor_name']}); {_step_note(r)}"
         )
     measured = sum("ratio" in r for r in results)
     print(f"target filter/(floor+interface) <= {RATIO_TARGET}x: met by {met} of {measured} measured pairs")
@@ -326,6 +356,15 @@ def print_every_compiled(envs: tuple[str, ...] = (), filters: tuple[str, ...] = 
     end = resource.getrusage(resource.RUSAGE_SELF)
     cpu = end.ru_utime - start.ru_utime + end.ru_stime - start.ru_stime
     print(f"wall {perf_counter() - wall:.1f} s, CPU {cpu:.1f} s, load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+
+
+def _step_note(r: dict) -> str:
+    """Which step ran (native kernel or CPython source) and, for a DAQP step, what forcing it measured."""
+    if "native_over_cpython" in r:
+        return f"{r['step']} ({r['operations']} ops, {r['native_over_cpython']:.2f}x)"
+    if "native_reason" in r:
+        return f"{r['step']} (no kernel: {r['native_reason']})"
+    return f"{r['step']} (closed form or no rows: no kernel)"
 
 
 def _selected(flag: str) -> tuple[str, ...]:

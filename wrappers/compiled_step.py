@@ -25,6 +25,21 @@ applies the configured fallback, so both paths share one fallback implementation
 stateless and a few float operations, is re-run there on the handed rows for its status). The
 general path is the reference; the test suite checks the two agree. ``source`` holds the generated
 code.
+
+**Native kernels.** CPython spends 50–100 ns on each float operation, so a step of many rows (the
+highway's ten collision rows: ≈ 1250 operations) is dominated by that arithmetic. A DAQP step whose
+rows call no Python object on a value they compute then also gets a :class:`NativeStep`
+(:meth:`CompiledFilterStep.use_native`): its CPython source, unchanged, is cut at the finiteness
+check and compiled by numba (:func:`safe_envs.native.compile_kernel`, which keeps CPython's doubles)
+into a rows kernel, which also writes the DAQP block into daqp's buffer, and a post-solve kernel for
+the residuals, u_safe and the intervention flag. The DAQP solve, ``info["safety"]`` and the
+:class:`UncertifiedStep` hand-over stay in Python, as do calls of bound objects on the step's own
+arguments (the sensed traffic, an estimator's per-step floats), which run first and are handed to
+the kernel. By default a step with fewer than :data:`NATIVE_MIN_OPERATIONS` float operations keeps
+the CPython step (the kernels' fixed cost would eat the saving); ``SAFE_ENVS_NATIVE=0``, numba
+missing, the closed form or a call on a computed value keep it too (``native_reason`` says why).
+The CPython step stays the reference (``python_step``): tests/test_compiled_native.py checks the
+native step returns the same bytes.
 """
 
 from __future__ import annotations
@@ -434,7 +449,6 @@ class CompiledFilterStep:
         src.add(f"z = {src.bind('solve_daqp', self._solve_daqp)}()")
         src.add("if z is None:")
         src.add(f"    return {failed}")
-        src.add("z = z.tolist()")
         self._daqp = True
 
     @staticmethod
@@ -445,9 +459,14 @@ class CompiledFilterStep:
         q_free = [f"-{v}" if w == 1.0 else f"{-w!r} * {v}" for w, v in zip(np.diag(layout.P)[: layout.m].tolist(), x_u)]
         return [*b_terms, *(a for row in entries for a in row), *q_free]
 
-    def _solve_daqp(self) -> np.ndarray | None:
+    def _solve_daqp(self) -> list[float] | None:
+        """:meth:`_solve_daqp_array` as Python floats (what the CPython step unpacks)."""
+        z = self._solve_daqp_array()
+        return None if z is None else z.tolist()
+
+    def _solve_daqp_array(self) -> np.ndarray | None:
         """One solve of the persistent model on the rewritten arrays (the minimizer as DAQP returns it,
-        a fresh float64 array); None unless certified optimal
+        a fresh float64 array, which the native post-solve kernel reads); None unless certified optimal
         (then ``_failure`` holds the status and message :class:`~wrappers.qp.daqp_backend.DaqpSolver`
         reports for the same outcome)."""
         model = self._daqp_model
@@ -704,7 +723,7 @@ class NativeStep:
         driver.add(f"if not rows(t, {data}, {w}):")
         driver.add("    return None")
         driver.add("start = perf_counter()")
-        driver.add(f"z = {driver.bind('solve_daqp', compiled._solve_daqp)}()")
+        driver.add(f"z = {driver.bind('solve_daqp', compiled._solve_daqp_array)}()")
         driver.add("if z is None:")
         failed = driver.bind("uncertified", compiled._uncertified)
         driver.add(f"    return {failed}(u_nominal, {w}[:{k}].tolist(), {driver.bind('A', compiled._A)}.tolist(), {w}[{HB}:{HB + k}].tolist(), start)")
