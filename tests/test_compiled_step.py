@@ -637,3 +637,21 @@ def test_zha_reads_one_snapshot_and_writes_its_bound_out(rng):
     for _ in range(300):
         t, d = float(rng.uniform(0.0, 0.01)), float(rng.uniform(0.0, 50.0))
         assert gamma(t, est.t0, d) == est.bound_from_magnitude(t, d)
+
+
+def test_known_parameters_keep_the_product_of_a_zero_estimate():
+    """θ̂_k = 0 stays c_k·0.0 in the compiled row, as the general path's np.dot computes it: an
+    infinite or NaN c_k gives NaN (non-finite data, which the compiled step hands to the general
+    path), not 0.0; only a structural zero c_k (the literal 0.0) is left out."""
+    from safe_envs.expressions import SourceBuilder
+    from wrappers.cbf import KnownParameters
+
+    known = KnownParameters([0.0, 1.0])
+    expr = known.expression(["c0", "c1"], True, SourceBuilder())
+    for c in ([math.inf, 2.0], [-math.inf, 2.0], [math.nan, 1.0], [-3.0, 2.0], [5.0, -0.5]):
+        compiled = eval(expr, {}, {"c0": c[0], "c1": c[1]})  # noqa: S307 — our own generated source
+        with np.errstate(invalid="ignore"):
+            general = known.term(None, np.array(c), True)
+        assert (math.isnan(compiled) and math.isnan(general)) or compiled == general, (c, compiled, general)
+    assert known.expression(["0.0", "c1"], True, SourceBuilder()) == "c1"
+    assert KnownParameters([0.0, 0.0]).expression(["0.0", "0.0"], True, SourceBuilder()) == "0.0"

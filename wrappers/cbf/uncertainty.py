@@ -65,7 +65,10 @@ class KnownParameters(ParameterTreatment):
         return C @ self.theta
 
     def expression(self, c, lower, code):
-        return " + ".join(product(ci, code.constant(th)) for ci, th in zip(c, self.theta.tolist()) if th and ci != "0.0") or "0.0"
+        # a θ̂_k = 0 component stays a product, as in :meth:`term`'s np.dot: c_k = ±inf or NaN gives NaN
+        # (the compiled step's finiteness check then hands the state to the general path) rather
+        # than 0.0; only a structural zero c_k (the literal "0.0") is left out
+        return " + ".join(product(ci, code.constant(th)) for ci, th in zip(c, self.theta.tolist()) if ci != "0.0") or "0.0"
 
     def __repr__(self) -> str:
         return f"KnownParameters({self.theta.tolist()})"
