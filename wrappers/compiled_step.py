@@ -523,11 +523,16 @@ class CompiledFilterStep:
 
 
 NATIVE_MIN_OPERATIONS = 200
-"""Fewest float operations (the kernel's arithmetic, comparisons and math calls) a step needs before
-its native kernel is used by default (:meth:`CompiledFilterStep.use_native`): calling the two kernels
-and moving the inputs and results through numpy costs a fixed ≈ 1.5 µs per step, which CPython's
-arithmetic (50–100 ns per operation) only exceeds for larger steps. Measured in
-benchmarks/filter_step.py --native (docs/developing.md, the filter-ratio section)."""
+"""Fewest float operations (the rows kernel's arithmetic, comparisons, conditionals and math calls)
+a step needs before its native kernel is used by default (:meth:`CompiledFilterStep.use_native`).
+The two kernel calls and moving inputs and results through numpy cost a fixed ≈ 1.5–2 µs a step,
+CPython's arithmetic 50–100 ns an operation. Measured by ``benchmarks/filter_step.py --every``
+(the filter step with the kernel forced on over forced off, interleaved, 2026-12-17, load 1.5–3.7):
+24 operations (potential well ``cbf``) 1.10× (slower); 69–132 (the shoot-the-gap and quadrotor
+``sp-cbf`` pairs) 0.84–0.98×, mostly 0.93–0.98×, within the run-to-run spread; 234 (quadrotor
+``robust-cbf``) 0.55–0.78×; 1253 (highway ``cbf``) 0.50×. Each kernel also compiles for ≈ 1 s (the
+highway's ≈ 8 s) the first time a machine builds that configuration (then numba's disk cache loads
+it), which the test suite and every fresh study machine pay: so only the clear gains are taken."""
 
 _STEP_INPUTS = {"t", "x", "xs"}
 """What a call the driver keeps in Python may read: the step's arguments, not values the rows compute."""
