@@ -30,20 +30,22 @@ QUADROTOR = "safe_envs/QuadrotorLemniscate-v0"
 STG = "safe_envs/ShootTheGap-v0"
 WELL = "safe_envs/PotentialWell-v0"
 
-# (env id, filter, options, state spread around the initial state): the spread gives feasible and
-# infeasible QPs on every case
+# (env id, env options, filter, filter options, state spread around the initial state): the spread
+# gives feasible and infeasible QPs on every case; the highway with 3 vehicles (4 rows, the same row
+# source as the study's 10), so that its kernel compiles in seconds on a cold cache
 CASES = {
-    "highway-cbf": (HIGHWAY, "cbf", {}, 1.5),
-    "quadrotor-robust-cbf": (QUADROTOR, "robust-cbf", {}, 1.5),
-    "quadrotor-sp-cbf": (QUADROTOR, "sp-cbf", {}, 1.5),
-    "stg-bla": (STG, "bla", {}, 2.5),
-    "well-cbf": (WELL, "cbf", {}, 2.5),
+    "highway-cbf": (HIGHWAY, {"n_vehicles": 3}, "cbf", {}, 1.5),
+    "quadrotor-robust-cbf": (QUADROTOR, {}, "robust-cbf", {}, 1.5),
+    "quadrotor-sp-cbf": (QUADROTOR, {}, "sp-cbf", {}, 1.5),
+    "stg-bla": (STG, {}, "bla", {}, 2.5),
+    "well-cbf": (WELL, {}, "cbf", {}, 2.5),
 }
 
 
-def _filter(env_id: str, name: str, options: dict, native: bool | None):
-    """A filter whose compiled step is built with ``native`` (True: the kernel whenever there is one)."""
-    env = make_filter(gym.make(env_id, disable_env_checker=True), name, **options)
+def _filter(env_id: str, env_options: dict, name: str, options: dict, native: bool | None):
+    """A filter whose compiled step is built with ``native`` (True: the kernel whenever there is one);
+    made with compile_step=False first, so that no default step (and kernel) is built before it."""
+    env = make_filter(gym.make(env_id, disable_env_checker=True, **env_options), name, compile_step=False, **options)
     qp = env.plan.qp
     env.compiled_step = CompiledFilterStep.build(env.layout, env.conditions, qp.solver, dict(qp.solver_options), env.record_timing, native)
     return env
@@ -53,11 +55,11 @@ def _filter(env_id: str, name: str, options: dict, native: bool | None):
 def filters():
     """{case: (native filter, CPython-step filter, general filter)}, built once for the module."""
     out = {}
-    for case, (env_id, name, options, _) in CASES.items():
-        native, python = _filter(env_id, name, options, True), _filter(env_id, name, options, False)
+    for case, (env_id, env_options, name, options, _) in CASES.items():
+        native, python = _filter(env_id, env_options, name, options, True), _filter(env_id, env_options, name, options, False)
         assert native.compiled_step.native is not None, native.compiled_step.native_reason
         assert python.compiled_step.native is None and python.compiled_step.step == python.compiled_step.python_step
-        general = make_filter(gym.make(env_id, disable_env_checker=True), name, compile_step=False, **options)
+        general = make_filter(gym.make(env_id, disable_env_checker=True, **env_options), name, compile_step=False, **options)
         out[case] = (native, python, general)
     return out
 
@@ -106,7 +108,7 @@ def _random_inputs(env, spread: float, rng, count: int):
 @pytest.mark.parametrize("case", list(CASES))
 def test_native_step_equals_the_cpython_step_on_random_states(case, filters, rng):
     native, python, _ = filters[case]
-    spread = CASES[case][3]
+    spread = CASES[case][-1]
     native.reset(seed=0)
     python.reset(seed=0)
     kinds = set()
@@ -138,7 +140,7 @@ def test_native_step_agrees_with_the_general_path(case, filters, rng):
     native, _, general = filters[case]
     native.reset(seed=0)
     general.reset(seed=0)
-    for t, x, u_nom in _random_inputs(native, CASES[case][3], rng, 120):
+    for t, x, u_nom in _random_inputs(native, CASES[case][-1], rng, 120):
         _assert_close_to_general(native.filter(t, x, u_nom), general.filter(t, x, u_nom))
 
 
@@ -163,16 +165,21 @@ def test_native_closed_loop_is_bit_identical(case, filters, rng):
 
 
 def test_the_highway_kernel_reads_the_sensed_traffic_from_python(filters):
-    """The traffic data come from one Python call before the kernel; the kernel holds all ten rows."""
+    """The traffic data come from one Python call before the kernel; the kernel holds every row (two
+    tanh per vehicle), and the study's 10-vehicle step is over the default threshold."""
     native = filters["highway-cbf"][0].compiled_step.native
     assert "sensed_floats(t)" in native.driver_source and "sensed_floats" not in native.rows_source
-    assert native.rows_source.count("math.tanh(") == 20 and native.operations >= NATIVE_MIN_OPERATIONS
+    assert native.rows_source.count("math.tanh(") == 6 and native.operations >= NATIVE_MIN_OPERATIONS
+    ten = make_filter(gym.make(HIGHWAY, disable_env_checker=True), "cbf", compile_step=False)
+    qp = ten.plan.qp
+    step = CompiledFilterStep.build(ten.layout, ten.conditions, qp.solver, dict(qp.solver_options), False, native=False)
+    assert step.source.count("math.tanh(") == 20 and len(step._labels) == 11
 
 
 def test_a_call_on_a_computed_value_keeps_the_cpython_step():
     """The highway's RA-CBF reads h(I_L) (5.13) through the condition's level_value(B), a Python call
     on each row's barrier value: no kernel, and the reason names it."""
-    env = _filter(HIGHWAY, "ra-cbf", {}, True)
+    env = _filter(HIGHWAY, {}, "ra-cbf", {}, True)
     step = env.compiled_step
     assert step.native is None and step.step == step.python_step
     assert step.native_reason.startswith("level_value is called on values the step computes")
@@ -180,20 +187,20 @@ def test_a_call_on_a_computed_value_keeps_the_cpython_step():
 
 def test_a_small_step_keeps_the_cpython_step_by_default():
     """The potential well's two rows are a few dozen operations: below the threshold."""
-    env = _filter(WELL, "cbf", {}, None)
+    env = _filter(WELL, {}, "cbf", {}, None)
     assert env.compiled_step.native is None
     assert f"< {NATIVE_MIN_OPERATIONS}" in env.compiled_step.native_reason
 
 
 def test_native_false_and_the_closed_form_keep_the_cpython_step():
-    assert _filter(HIGHWAY, "cbf", {}, False).compiled_step.native_reason == "turned off (native=False)"
-    one_row = _filter(STG, "cbf", {"constraints": ["obstacle_1"], "relaxation": None, "clf": None, "nominal_theta": [-1.0, 1.0]}, True)
+    assert _filter(HIGHWAY, {}, "cbf", {}, False).compiled_step.native_reason == "turned off (native=False)"
+    one_row = _filter(STG, {}, "cbf", {"constraints": ["obstacle_1"], "relaxation": None, "clf": None, "nominal_theta": [-1.0, 1.0]}, True)
     assert one_row.compiled_step.native is None and one_row.compiled_step.native_reason.startswith("closed form")
 
 
 def test_turned_off_by_the_environment(monkeypatch):
     monkeypatch.setenv(NATIVE_ENV, "0")
-    env = _filter(QUADROTOR, "robust-cbf", {}, True)
+    env = _filter(QUADROTOR, {}, "robust-cbf", {}, True)
     assert env.compiled_step.native is None and env.compiled_step.step == env.compiled_step.python_step
     assert "turned off" in env.compiled_step.native_reason
     env.reset(seed=0)
@@ -203,7 +210,7 @@ def test_turned_off_by_the_environment(monkeypatch):
 def test_without_numba_the_cpython_step_runs(monkeypatch):
     """compile_kernel's reason (here: numba missing) becomes the step's native_reason."""
     monkeypatch.setattr(compiled_step, "compile_kernel", lambda *a: "numba is not installed (test)")
-    env = _filter(QUADROTOR, "robust-cbf", {}, True)
+    env = _filter(QUADROTOR, {}, "robust-cbf", {}, True)
     assert env.compiled_step.native is None and env.compiled_step.native_reason == "numba is not installed (test)"
 
 
