@@ -18,9 +18,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import wrappers.compiled_step as compiled_step
 from safe_envs.native import NATIVE_ENV
-from wrappers import make_filter
+from wrappers import compiled_step, make_filter
 from wrappers.compiled_step import NATIVE_MIN_OPERATIONS, CompiledFilterStep, UncertifiedStep
 
 pytest.importorskip("numba")

@@ -582,6 +582,115 @@ class _InputSubscripts(ast.NodeTransformer):
         return node
 
 
+@dataclass(frozen=True)
+class _WorkLayout:
+    """Where a native step keeps its floats in ``work``: [values k | residuals k | u_safe m | bounded
+    nominal m | handed bounds k | inputs the driver packs], for k rows and m controls."""
+
+    k: int
+    m: int
+
+    @property
+    def VAL(self) -> int:
+        return 0
+
+    @property
+    def RES(self) -> int:
+        return self.k
+
+    @property
+    def U(self) -> int:
+        return 2 * self.k
+
+    @property
+    def UB(self) -> int:
+        return 2 * self.k + self.m
+
+    @property
+    def HB(self) -> int:
+        return 2 * self.k + 2 * self.m
+
+    @property
+    def IN(self) -> int:
+        return 3 * self.k + 2 * self.m
+
+
+@dataclass
+class _KernelInputs:
+    """The CPython row section split for a native step: the statements the kernel runs (``kept``),
+    the bound calls on the step's arguments the driver runs first (``hoisted``), the kernel's lines
+    reading their floats from ``work`` (``loads``), what the driver packs there (``packed``, source
+    arguments in order), the sequences read by constant index (name → offset in ``work``) and the
+    size of ``work``."""
+
+    kept: list[ast.stmt]
+    hoisted: list[ast.Assign]
+    loads: list[str]
+    packed: list[str]
+    sequences: dict[str, int]
+    size: int
+
+    @classmethod
+    def split(cls, statements: list[ast.stmt], bound: set[str], offset: int) -> "_KernelInputs | str":
+        """The row section's statements (``bound``: the names of Python objects they may call) with the
+        inputs packed from ``offset`` on, or why the kernel cannot hold them."""
+        out = cls([], [], [], [], {}, offset)
+        for stmt in statements:
+            owner = _tolist_of(stmt)
+            if owner is not None:  # x0, … = xs = x.tolist() / un0, … = u_nominal.tolist(): read from work
+                out._block(_targets(stmt.targets[0]), "*xs" if owner == "x" else "*u_nominal.tolist()")
+                continue
+            calls = _loads(stmt) & bound
+            if not calls:
+                out.kept.append(stmt)
+                continue
+            value = stmt.value
+            if not (isinstance(stmt, ast.Assign) and isinstance(value, ast.Call) and isinstance(value.func, ast.Name) and not value.keywords):
+                return f"{', '.join(sorted(calls))} called inside an expression: it runs in Python"
+            if not set().union(*(_loads(a) for a in value.args)) <= _STEP_INPUTS:
+                return f"{value.func.id} is called on values the step computes ({ast.unparse(value)[:60]}): it runs in Python"
+            out.hoisted.append(stmt)
+        used = set().union(*(_loads(s) for s in out.kept))
+        for stmt in out.hoisted:
+            target = stmt.targets[0]
+            if isinstance(target, ast.Name):  # one value: a sequence read by constant indices, or a float
+                reason = out._sequence(target.id, stmt)
+                if reason is not None:
+                    return reason
+                if target.id in out.sequences:
+                    continue
+            for name in _targets(target):  # the floats of an unpacked call (a model or function without expressions)
+                if name in used:
+                    out._scalar(name)
+        return out
+
+    def _block(self, names: list[str], packed: str) -> None:
+        """The kernel reads ``names`` from consecutive entries of ``work``, which the driver fills from ``packed``."""
+        self.loads += [f"{name} = work[{self.size + i}]" for i, name in enumerate(names)]
+        self.packed.append(packed)
+        self.size += len(names)
+
+    def _scalar(self, name: str) -> None:
+        self._block([name], name)
+
+    def _sequence(self, name: str, stmt: ast.Assign) -> str | None:
+        """Record ``name`` as a sequence if the kept statements read it by constant indices only; a
+        reason if they read it both ways or by another index."""
+        nodes = [node for s in self.kept for node in ast.walk(s)]
+        subscripts = [node for node in nodes if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name) and node.value.id == name]
+        if not subscripts:
+            return None
+        bare = sum(1 for node in nodes if isinstance(node, ast.Name) and node.id == name) - len(subscripts)
+        constant = all(isinstance(node.slice, ast.Constant) and type(node.slice.value) is int and node.slice.value >= 0 for node in subscripts)
+        if bare or not constant:
+            return f"{name} = {ast.unparse(stmt.value)} is read other than by constant indices"
+        length = 1 + max(node.slice.value for node in subscripts)
+        self.sequences[name] = self.size
+        self.packed.append(f"*{name}[:{length}]")  # CPython reads the first `length` entries too
+        self.size += length
+        return None
+
+
 class NativeStep:
     """A compiled DAQP step whose float arithmetic runs as machine code (:func:`safe_envs.native.compile_kernel`).
 
@@ -620,66 +729,15 @@ class NativeStep:
         end = next(i for i, stmt in enumerate(body) if isinstance(stmt, ast.Assign) and _targets(stmt.targets[0]) == ["start"])
         statements = [stmt for stmt in body[:end] if not isinstance(stmt, ast.If)]  # the If: the finiteness check
         bound = set(namespace) - {"math", "isfinite"}
-        k, n, m = len(section.values), compiled._n, len(section.ub)
-        # work: [values k | residuals k | u_safe m | bounded nominal m | handed bounds k | inputs]
-        VAL, RES, U, UB, HB, IN = 0, k, 2 * k, 2 * k + m, 2 * k + 2 * m, 3 * k + 2 * m
-        loads, kept, hoisted, packed = [], [], [], []
-        offset = IN
-        for stmt in statements:
-            owner = _tolist_of(stmt)
-            if owner is not None:  # x0, … = xs = x.tolist() / un0, … = u_nominal.tolist(): read from work
-                names = _targets(stmt.targets[0])
-                loads += [f"{name} = work[{offset + i}]" for i, name in enumerate(names)]
-                packed.append("*xs" if owner == "x" else "*u_nominal.tolist()")
-                offset += len(names)
-                continue
-            calls = _loads(stmt) & bound
-            if not calls:
-                kept.append(stmt)
-                continue
-            value = stmt.value
-            if not (isinstance(stmt, ast.Assign) and isinstance(value, ast.Call) and isinstance(value.func, ast.Name) and not value.keywords):
-                return f"{', '.join(sorted(calls))} called inside an expression: it runs in Python"
-            if not set().union(*(_loads(a) for a in value.args)) <= _STEP_INPUTS:
-                return f"{value.func.id} is called on values the step computes ({ast.unparse(value)[:60]}): it runs in Python"
-            hoisted.append(stmt)
-        sequences: dict[str, int] = {}
-        used = set().union(*(_loads(s) for s in kept))
-        for stmt in hoisted:
-            target = stmt.targets[0]
-            names = _targets(target)
-            if isinstance(target, ast.Name):  # one value: a sequence read by constant subscripts, or a float
-                name = names[0]
-                subscripts = [node for s in kept for node in ast.walk(s) if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name) and node.value.id == name]
-                bare = sum(1 for s in kept for node in ast.walk(s) if isinstance(node, ast.Name) and node.id == name) - len(subscripts)
-                if subscripts and (bare or not all(isinstance(node.slice, ast.Constant) and type(node.slice.value) is int and node.slice.value >= 0 for node in subscripts)):
-                    return f"{name} = {ast.unparse(stmt.value)} is read other than by constant indices"
-                if subscripts:
-                    length = 1 + max(node.slice.value for node in subscripts)
-                    sequences[name] = offset
-                    packed.append(f"*{name}[:{length}]")
-                    offset += length
-                    continue
-            for name in names:  # the floats of an unpacked call (a model or function without expressions)
-                if name in used:
-                    loads.append(f"{name} = work[{offset}]")
-                    packed.append(name)
-                    offset += 1
-        rewrite = _InputSubscripts(sequences)
-        body_lines = loads + [ast.unparse(rewrite.visit(stmt)) for stmt in kept]
-        operations = sum(isinstance(node, _COUNTED) for stmt in kept for node in ast.walk(stmt))
+        work = _WorkLayout(len(section.values), len(section.ub))
+        inputs = _KernelInputs.split(statements, bound, work.IN)
+        if isinstance(inputs, str):
+            return inputs
+        operations = sum(isinstance(node, _COUNTED) for stmt in inputs.kept for node in ast.walk(stmt))
         if not force and operations < NATIVE_MIN_OPERATIONS:
             return f"{operations} float operations < {NATIVE_MIN_OPERATIONS} (the kernel calls would cost more than they save)"
-        tail = []
-        if section.checked:
-            tail += [f"if not isfinite({' + '.join(section.checked)}):", "    return False"]
-        tail += [f"data[{n + i}] = {e}" for i, e in enumerate(section.block)]
-        tail += [f"work[{VAL + r}] = {v}" for r, v in enumerate(section.values)]
-        tail += [f"work[{HB + r}] = {b}" for r, b in enumerate(section.handed_b)]
-        tail += [f"work[{UB + j}] = {u}" for j, u in enumerate(section.ub)]
-        tail.append("return True")
-        rows_source = "def rows(t, data, work):\n" + "".join(f"    {line}\n" for line in body_lines + tail)
-        post_source = cls._post_source(section, n, k, U, UB, RES)
+        rows_source = cls._rows_source(inputs, section, compiled._n, work)
+        post_source = cls._post_source(section, compiled._n, work)
         rows_kernel = compile_kernel(rows_source, "rows", cls.ROWS_SIGNATURE)
         if isinstance(rows_kernel, str):
             return rows_kernel
@@ -687,18 +745,32 @@ class NativeStep:
         if isinstance(post_kernel, str):
             return post_kernel
         driver = SourceBuilder()
-        for stmt in hoisted:
+        for stmt in inputs.hoisted:
             for name in _loads(stmt.value) & bound:
                 driver.namespace[name] = namespace[name]
-        work = np.zeros(offset)
-        driver_source = cls._driver_source(driver, compiled, section, hoisted, packed, work, IN, U, HB, k, m)
+        driver_source = cls._driver_source(driver, compiled, inputs, np.zeros(inputs.size), work)
         return cls(compiled, rows_source, post_source, driver, driver_source, operations, rows_kernel, post_kernel)
 
     @staticmethod
-    def _post_source(section: RowSection, n: int, k: int, U: int, UB: int, RES: int) -> str:
+    def _rows_source(inputs: "_KernelInputs", section: RowSection, n: int, work: "_WorkLayout") -> str:
+        """``rows(t, data, work)``: the CPython step's row section on the inputs in ``work``, its
+        finiteness check, then the DAQP block into ``data`` and the values the driver reads into ``work``."""
+        rewrite = _InputSubscripts(inputs.sequences)
+        lines = inputs.loads + [ast.unparse(rewrite.visit(stmt)) for stmt in inputs.kept]
+        if section.checked:
+            lines += [f"if not isfinite({' + '.join(section.checked)}):", "    return False"]
+        lines += [f"data[{n + i}] = {e}" for i, e in enumerate(section.block)]
+        lines += [f"work[{work.VAL + r}] = {v}" for r, v in enumerate(section.values)]
+        lines += [f"work[{work.HB + r}] = {b}" for r, b in enumerate(section.handed_b)]
+        lines += [f"work[{work.UB + j}] = {u}" for j, u in enumerate(section.ub)]
+        lines.append("return True")
+        return "def rows(t, data, work):\n" + "".join(f"    {line}\n" for line in lines)
+
+    @staticmethod
+    def _post_source(section: RowSection, n: int, work: "_WorkLayout") -> str:
         """``post(z, data, work)``: the residuals, u_safe and the intervention flag of :func:`_outcome`
         on the values the rows kernel left in ``data`` (bounds, A) and ``work`` (bounded nominal)."""
-        src = SourceBuilder()
+        src, k = SourceBuilder(), work.k
         zs = [f"z{i}" for i in range(n)]
         for i, z in enumerate(zs):
             src.add(f"{z} = z[{i}]")
@@ -709,27 +781,28 @@ class NativeStep:
             for j, a in enumerate(row):
                 where.setdefault(a, f"data[{n + k + r * n + j}]")
         for j, u in enumerate(section.ub):
-            where.setdefault(u, f"work[{UB + j}]")
+            where.setdefault(u, f"work[{work.UB + j}]")
         for name, place in where.items():
             if name.isidentifier():
                 src.add(f"{name} = {place}")
         u_safe, changed, residuals = _outcome(src, section.ub, section.free, zs, section.entries, section.b_terms)
         for r, residual in enumerate(residuals):
-            src.add(f"work[{RES + r}] = {residual}")
+            src.add(f"work[{work.RES + r}] = {residual}")
         for j, u in enumerate(u_safe):
-            src.add(f"work[{U + j}] = {u}")
+            src.add(f"work[{work.U + j}] = {u}")
         src.add(f"return {changed or 'False'}")
         return src.function("post(z, data, work)")
 
     @staticmethod
-    def _driver_source(driver: SourceBuilder, compiled: "CompiledFilterStep", section: RowSection, hoisted, packed, work, IN, U, HB, k, m) -> str:
+    def _driver_source(driver: SourceBuilder, compiled: "CompiledFilterStep", inputs: "_KernelInputs", buffer: np.ndarray, work: "_WorkLayout") -> str:
         """The Python ``step(t, x, u_nominal)`` around the kernels (class docstring)."""
-        w, data = driver.bind("work", work), driver.bind("data", compiled._data)
+        w, data = driver.bind("work", buffer), driver.bind("data", compiled._data)
+        k, m, U, HB = work.k, work.m, work.U, work.HB
         driver.add("xs = x.tolist()")
-        for stmt in hoisted:
+        for stmt in inputs.hoisted:
             driver.add(ast.unparse(stmt))
-        pack = driver.bind("pack_inputs", struct.Struct(f"{work.size - IN}d").pack_into)
-        driver.add(f"{pack}({w}, {IN * 8}, {', '.join(packed)})")
+        pack = driver.bind("pack_inputs", struct.Struct(f"{inputs.size - work.IN}d").pack_into)
+        driver.add(f"{pack}({w}, {work.IN * 8}, {', '.join(inputs.packed)})")
         driver.add(f"if not rows(t, {data}, {w}):")
         driver.add("    return None")
         driver.add("start = perf_counter()")
