@@ -37,6 +37,7 @@ CASES = {
     "quadrotor-robust-cbf": (QUADROTOR, {}, "robust-cbf", {}, 1.5),
     "quadrotor-sp-cbf": (QUADROTOR, {}, "sp-cbf", {}, 1.5),
     "stg-bla": (STG, {}, "bla", {}, 2.5),
+    "stg-zha": (STG, {}, "zha", {}, 2.5),  # γ(t, x) with sqrt and powers, a step-floats call without arguments
     "well-cbf": (WELL, {}, "cbf", {}, 2.5),
 }
 

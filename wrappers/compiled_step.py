@@ -527,17 +527,18 @@ class CompiledFilterStep:
         return UncertifiedStep(qp, parts, solution)
 
 
-NATIVE_MIN_OPERATIONS = 200
+NATIVE_MIN_OPERATIONS = 110
 """Fewest float operations (the rows kernel's arithmetic, comparisons, conditionals and math calls)
 a step needs before its native kernel is used by default (:meth:`CompiledFilterStep.use_native`).
 The two kernel calls and moving inputs and results through numpy cost a fixed ≈ 1.5–2 µs a step,
 CPython's arithmetic 50–100 ns an operation. Measured by ``benchmarks/filter_step.py --every``
-(the filter step with the kernel forced on over forced off, interleaved, 2026-12-17, load 1.5–3.7):
-24 operations (potential well ``cbf``) 1.10× (slower); 69–132 (the shoot-the-gap and quadrotor
-``sp-cbf`` pairs) 0.84–0.98×, mostly 0.93–0.98×, within the run-to-run spread; 234 (quadrotor
-``robust-cbf``) 0.55–0.78×; 1253 (highway ``cbf``) 0.50×. Each kernel also compiles for ≈ 1 s (the
-highway's ≈ 8 s) the first time a machine builds that configuration (then numba's disk cache loads
-it), which the test suite and every fresh study machine pay: so only the clear gains are taken."""
+(the filter step with the kernel forced on over forced off, interleaved in the same rounds; three
+runs on 2026-12-17 at load 1.5–3.7): 24 operations (potential well ``cbf``) 1.10–1.12× (slower);
+69–100 (shoot-the-gap ``cbf``, ``blr``, ``sp-cbf``, quadrotor ``sp-cbf``) 0.91–1.01×, no gain
+beyond the run-to-run spread; 113–132 (shoot-the-gap ``zha``, ``lsm``, ``bla``, ``pro``, ``lop``,
+``robust-adaptive-cbf``) 0.84–0.97× in every run; 234 (quadrotor ``robust-cbf``) 0.55–0.82×; 1253
+(highway ``cbf``) 0.50–0.51×. A kernel compiles for ≈ 1 s (the highway's ≈ 8 s) the first time a
+machine builds that configuration; numba's disk cache loads it afterwards."""
 
 _STEP_INPUTS = {"t", "x", "xs"}
 """What a call the driver keeps in Python may read: the step's arguments, not values the rows compute."""
