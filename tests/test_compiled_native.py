@@ -39,6 +39,8 @@ CASES = {
     "stg-bla": (STG, {}, "bla", {}, 2.5),
     "stg-zha": (STG, {}, "zha", {}, 2.5),  # γ(t, x) with sqrt and powers, a step-floats call without arguments
     "well-cbf": (WELL, {}, "cbf", {}, 2.5),
+    # u_x fixed to its bounded nominal value (u_safe mixes the minimizer and the bounded nominal), θ̂ ≠ 0
+    "stg-cbf-fixed-ux": (STG, {}, "cbf", {"free_controls": [1], "nominal_theta": [-1.0, 1.0]}, 2.5),
 }
 
 
