@@ -74,11 +74,11 @@ _DAQP_OPTIMAL = 1
 MAX_PRODUCTS = 2000
 """Largest number of float products a generated step may hold. Rows over a model and constraints that
 publish no expressions are dense (every ∂h/∂xᵢ·g_ij written out): for the warehouse's 45 states,
-6 inputs and 27 rows that is 7777 products, and CPython's float arithmetic is then slower than the
+6 inputs and 27 rows that is 8827 products (7777 when the 13× below was measured), and CPython's float arithmetic is then slower than the
 general path's numpy matmuls (benchmarks/filter_step.py measured the compiled step at 13× the general
 path there). Above this count the filter keeps the general path. The native kernel
 (:class:`NativeStep`) does not change that: with the limit lifted, the warehouse's kernel (15111
-operations; 8827 products in the step, the θ̂ = 0 products of ``KnownParameters`` included) took
+operations) took
 133.5 s of CPU to compile and its step ran 1050 µs against the general path's 1018 µs
 (interleaved, load ≈ 2.5: its model and 27 constraints publish no expressions, so their float
 evaluates through the array methods stay Python calls)."""
