@@ -74,14 +74,14 @@ _DAQP_OPTIMAL = 1
 MAX_PRODUCTS = 2000
 """Largest number of float products a generated step may hold. Rows over a model and constraints that
 publish no expressions are dense (every ∂h/∂xᵢ·g_ij written out): for the warehouse's 45 states,
-6 inputs and 27 rows that is 8827 products (7777 when the 13× below was measured), and CPython's float arithmetic is then slower than the
-general path's numpy matmuls (benchmarks/filter_step.py measured the compiled step at 13× the general
-path there). Above this count the filter keeps the general path. The native kernel
-(:class:`NativeStep`) does not change that: with the limit lifted, the warehouse's kernel (15111
-operations) took
-133.5 s of CPU to compile and its step ran 1050 µs against the general path's 1018 µs
-(interleaved, load ≈ 2.5: its model and 27 constraints publish no expressions, so their float
-evaluates through the array methods stay Python calls)."""
+6 inputs and 27 rows that is 8827 products (counted on 2026-12-17; this text said 7777 before), and
+CPython's float arithmetic is then slower than the general path's numpy matmuls
+(benchmarks/filter_step.py measured the compiled step at 13× the general path there). Above this
+count the filter keeps the general path. The native kernel (:class:`NativeStep`) does not change
+that: with the limit lifted, the warehouse's kernel (15111 operations) took 133.5 s of CPU to
+compile and its step ran 1050 µs against the general path's 1018 µs (interleaved, load ≈ 2.5: its
+model and 27 constraints publish no expressions, so their float evaluates through the array
+methods stay Python calls)."""
 
 
 def _variable(src: SourceBuilder, name: str, expr: str) -> str:
