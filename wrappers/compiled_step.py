@@ -540,6 +540,13 @@ beyond the run-to-run spread; 113–132 (shoot-the-gap ``zha``, ``lsm``, ``bla``
 (highway ``cbf``) 0.50–0.51×. A kernel compiles for ≈ 1 s (the highway's ≈ 8 s) the first time a
 machine builds that configuration; numba's disk cache loads it afterwards."""
 
+ARRAY_INPUT = "native_array"
+"""A bound object called on the step's arguments whose result the rows read by constant indices may
+offer this method: called with the same arguments, it returns the same floats as a C-contiguous
+float64 array, which the native kernel reads in place (an extra argument of ``rows``) instead of the
+driver packing them into ``work`` (the highway's sensed traffic: 61 floats, ≈ 1.4 µs of
+``struct.pack_into`` a step)."""
+
 _STEP_INPUTS = {"t", "x", "xs"}
 """What a call the driver keeps in Python may read: the step's arguments, not values the rows compute."""
 
@@ -570,16 +577,19 @@ def _tolist_of(stmt: ast.stmt) -> str | None:
 
 
 class _InputSubscripts(ast.NodeTransformer):
-    """``w[i]`` of a sequence the driver packed at ``work[offset:]`` → ``work[offset + i]``."""
+    """``w[i]`` of a sequence the driver packed at ``work[offset:]`` → ``work[offset + i]``, and of a
+    sequence handed to the kernel as its array argument ``a`` → ``a[i]``."""
 
-    def __init__(self, offsets: dict[str, int]) -> None:
-        self.offsets = offsets
+    def __init__(self, offsets: dict[str, int], arrays: dict[str, str]) -> None:
+        self.offsets, self.arrays = offsets, arrays
 
     def visit_Subscript(self, node: ast.Subscript) -> ast.AST:
         self.generic_visit(node)
         if isinstance(node.value, ast.Name) and node.value.id in self.offsets:
             index = self.offsets[node.value.id] + node.slice.value
             return ast.Subscript(ast.Name("work", ast.Load()), ast.Constant(index), ast.Load())
+        if isinstance(node.value, ast.Name) and node.value.id in self.arrays:
+            return ast.Subscript(ast.Name(self.arrays[node.value.id], ast.Load()), node.slice, ast.Load())
         return node
 
 
@@ -621,21 +631,24 @@ class _KernelInputs:
     """The CPython row section split for a native step: the statements the kernel runs (``kept``),
     the bound calls on the step's arguments the driver runs first (``hoisted``), the kernel's lines
     reading their floats from ``work`` (``loads``), what the driver packs there (``packed``, source
-    arguments in order), the sequences read by constant index (name → offset in ``work``) and the
-    size of ``work``."""
+    arguments in order), the sequences read by constant index (name → offset in ``work``), the
+    sequences the kernel reads in place as array arguments (name → (argument, entries read); from
+    a call of an :data:`ARRAY_INPUT` object) and the size of ``work``."""
 
     kept: list[ast.stmt]
     hoisted: list[ast.Assign]
     loads: list[str]
     packed: list[str]
     sequences: dict[str, int]
+    arrays: dict[str, tuple[str, int]]
     size: int
 
     @classmethod
-    def split(cls, statements: list[ast.stmt], bound: set[str], offset: int) -> "_KernelInputs | str":
-        """The row section's statements (``bound``: the names of Python objects they may call) with the
-        inputs packed from ``offset`` on, or why the kernel cannot hold them."""
-        out = cls([], [], [], [], {}, offset)
+    def split(cls, statements: list[ast.stmt], bound: set[str], offset: int, array_inputs: set[str] = frozenset()) -> "_KernelInputs | str":
+        """The row section's statements (``bound``: the names of Python objects they may call, of which
+        ``array_inputs`` offer :data:`ARRAY_INPUT`) with the inputs packed from ``offset`` on, or why
+        the kernel cannot hold them."""
+        out = cls([], [], [], [], {}, {}, offset)
         for stmt in statements:
             owner = _tolist_of(stmt)
             if owner is not None:  # x0, … = xs = x.tolist() / un0, … = u_nominal.tolist(): read from work
@@ -655,10 +668,10 @@ class _KernelInputs:
         for stmt in out.hoisted:
             target = stmt.targets[0]
             if isinstance(target, ast.Name):  # one value: a sequence read by constant indices, or a float
-                reason = out._sequence(target.id, stmt)
+                reason = out._sequence(target.id, stmt, stmt.value.func.id in array_inputs)
                 if reason is not None:
                     return reason
-                if target.id in out.sequences:
+                if target.id in out.sequences or target.id in out.arrays:
                     continue
             for name in _targets(target):  # the floats of an unpacked call (a model or function without expressions)
                 if name in used:
@@ -674,9 +687,10 @@ class _KernelInputs:
     def _scalar(self, name: str) -> None:
         self._block([name], name)
 
-    def _sequence(self, name: str, stmt: ast.Assign) -> str | None:
-        """Record ``name`` as a sequence if the kept statements read it by constant indices only; a
-        reason if they read it both ways or by another index."""
+    def _sequence(self, name: str, stmt: ast.Assign, in_place: bool) -> str | None:
+        """Record ``name`` as a sequence if the kept statements read it by constant indices only (packed
+        into ``work``, or with ``in_place`` an array argument of the kernel); a reason if they read it
+        both ways or by another index."""
         nodes = [node for s in self.kept for node in ast.walk(s)]
         subscripts = [node for node in nodes if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name) and node.value.id == name]
         if not subscripts:
@@ -686,6 +700,9 @@ class _KernelInputs:
         if bare or not constant:
             return f"{name} = {ast.unparse(stmt.value)} is read other than by constant indices"
         length = 1 + max(node.slice.value for node in subscripts)
+        if in_place:
+            self.arrays[name] = (f"in{len(self.arrays)}", length)
+            return None
         self.sequences[name] = self.size
         self.packed.append(f"*{name}[:{length}]")  # CPython reads the first `length` entries too
         self.size += length
@@ -713,6 +730,7 @@ class NativeStep:
     """
 
     ROWS_SIGNATURE = "boolean(float64, float64[::1], float64[::1])"
+    """``rows(t, data, work)``; each array input (:data:`ARRAY_INPUT`) adds one ``float64[::1]`` argument."""
     POST_SIGNATURE = "boolean(float64[::1], float64[::1], float64[::1])"
 
     def __init__(self, compiled: "CompiledFilterStep", rows_source: str, post_source: str, driver: SourceBuilder, driver_source: str, operations: int, rows_kernel, post_kernel) -> None:
@@ -731,7 +749,8 @@ class NativeStep:
         statements = [stmt for stmt in body[:end] if not isinstance(stmt, ast.If)]  # the If: the finiteness check
         bound = set(namespace) - {"math", "isfinite"}
         work = _WorkLayout(len(section.values), len(section.ub))
-        inputs = _KernelInputs.split(statements, bound, work.IN)
+        array_inputs = {name for name in bound if callable(getattr(namespace[name], ARRAY_INPUT, None))}
+        inputs = _KernelInputs.split(statements, bound, work.IN, array_inputs)
         if isinstance(inputs, str):
             return inputs
         operations = sum(isinstance(node, _COUNTED) for stmt in inputs.kept for node in ast.walk(stmt))
@@ -739,7 +758,7 @@ class NativeStep:
             return f"{operations} float operations < {NATIVE_MIN_OPERATIONS} (the kernel calls would cost more than they save)"
         rows_source = cls._rows_source(inputs, section, compiled._n, work)
         post_source = cls._post_source(section, compiled._n, work)
-        rows_kernel = compile_kernel(rows_source, "rows", cls.ROWS_SIGNATURE)
+        rows_kernel = compile_kernel(rows_source, "rows", cls.ROWS_SIGNATURE[:-1] + ", float64[::1]" * len(inputs.arrays) + ")")
         if isinstance(rows_kernel, str):
             return rows_kernel
         post_kernel = compile_kernel(post_source, "post", cls.POST_SIGNATURE)
@@ -749,6 +768,8 @@ class NativeStep:
         for stmt in inputs.hoisted:
             for name in _loads(stmt.value) & bound:
                 driver.namespace[name] = namespace[name]
+                if name in array_inputs:
+                    driver.namespace[f"{name}_{ARRAY_INPUT}"] = getattr(namespace[name], ARRAY_INPUT)
         driver_source = cls._driver_source(driver, compiled, inputs, np.zeros(inputs.size), work)
         return cls(compiled, rows_source, post_source, driver, driver_source, operations, rows_kernel, post_kernel)
 
@@ -756,7 +777,7 @@ class NativeStep:
     def _rows_source(inputs: "_KernelInputs", section: RowSection, n: int, work: "_WorkLayout") -> str:
         """``rows(t, data, work)``: the CPython step's row section on the inputs in ``work``, its
         finiteness check, then the DAQP block into ``data`` and the values the driver reads into ``work``."""
-        rewrite = _InputSubscripts(inputs.sequences)
+        rewrite = _InputSubscripts(inputs.sequences, {name: argument for name, (argument, _) in inputs.arrays.items()})
         lines = inputs.loads + [ast.unparse(rewrite.visit(stmt)) for stmt in inputs.kept]
         if section.checked:
             lines += [f"if not isfinite({' + '.join(section.checked)}):", "    return False"]
@@ -765,7 +786,8 @@ class NativeStep:
         lines += [f"work[{work.HB + r}] = {b}" for r, b in enumerate(section.handed_b)]
         lines += [f"work[{work.UB + j}] = {u}" for j, u in enumerate(section.ub)]
         lines.append("return True")
-        return "def rows(t, data, work):\n" + "".join(f"    {line}\n" for line in lines)
+        arguments = "".join(f", {argument}" for argument, _ in inputs.arrays.values())
+        return f"def rows(t, data, work{arguments}):\n" + "".join(f"    {line}\n" for line in lines)
 
     @staticmethod
     def _post_source(section: RowSection, n: int, work: "_WorkLayout") -> str:
@@ -800,11 +822,23 @@ class NativeStep:
         w, data = driver.bind("work", buffer), driver.bind("data", compiled._data)
         k, m, U, HB = work.k, work.m, work.U, work.HB
         driver.add("xs = x.tolist()")
+        arguments = ""
         for stmt in inputs.hoisted:
+            target = stmt.targets[0]
+            if isinstance(target, ast.Name) and target.id in inputs.arrays:
+                # the same floats as the call, as the array the kernel reads in place (its length checked:
+                # the kernel does not check its indices, CPython's list would raise IndexError)
+                argument, length = inputs.arrays[target.id]
+                call = stmt.value
+                driver.add(f"{argument} = {call.func.id}_{ARRAY_INPUT}({', '.join(ast.unparse(a) for a in call.args)})")
+                driver.add(f"if {argument}.shape[0] < {length}:")
+                driver.add(f"    raise IndexError('{call.func.id}: {length} floats expected')")
+                arguments += f", {argument}"
+                continue
             driver.add(ast.unparse(stmt))
         pack = driver.bind("pack_inputs", struct.Struct(f"{inputs.size - work.IN}d").pack_into)
         driver.add(f"{pack}({w}, {work.IN * 8}, {', '.join(inputs.packed)})")
-        driver.add(f"if not rows(t, {data}, {w}):")
+        driver.add(f"if not rows(t, {data}, {w}{arguments}):")
         driver.add("    return None")
         driver.add("start = perf_counter()")
         driver.add(f"z = {driver.bind('solve_daqp', compiled._solve_daqp_array)}()")

@@ -167,13 +167,48 @@ def elementwise_tanh(a):
 @dataclass(frozen=True)
 class Sensing:
     """One traffic update as the barriers read it: its ``version`` and time ``t`` and copies of the
-    positions, velocities and accelerations (N, 2)."""
+    positions, velocities and accelerations (N, 2); ``floats`` holds them as Python floats, vehicle by
+    vehicle [p_x, p_y, ṗ_x, ṗ_y, p̈_x, p̈_y], and ``buffer`` is [s, floats…] as one contiguous float64
+    array (its entry 0 is rewritten by every :meth:`SensedTraffic.native_array` call)."""
 
     version: int
     t: float
     positions: np.ndarray
     velocities: np.ndarray
     accelerations: np.ndarray
+    floats: list[float]
+    buffer: np.ndarray
+
+    @classmethod
+    def of(cls, traffic: TrafficView) -> "Sensing":
+        """A copy of the traffic's current data."""
+        p, v, a = traffic.positions.copy(), traffic.velocities.copy(), traffic.accelerations.copy()
+        flat = np.concatenate([p, v, a], axis=1).astype(float).ravel()
+        return cls(traffic.version, float(traffic.t), p, v, a, flat.tolist(), np.concatenate([[0.0], flat]))
+
+
+class SensedTraffic:
+    """The traffic prediction's inputs at a time t as floats, for the compiled filter step: [s, then per
+    vehicle p_x, p_y, ṗ_x, ṗ_y, p̈_x, p̈_y] of the sensing t reads (:meth:`TrafficBarrierTerms.sensing`),
+    s = t − t_s. The generated source computes p_j(t), ṗ_j(t) from them
+    (:meth:`TrafficBarrierTerms.expression`), so the native kernel does too; the call gives a list (the
+    CPython step) and :meth:`native_array` the same floats as one float64 array, which the kernel reads
+    in place (nothing is packed per step)."""
+
+    def __init__(self, terms: "TrafficBarrierTerms") -> None:
+        self.terms = terms
+
+    def __call__(self, t: float) -> list[float]:
+        sensed = self.terms.sensing(t)
+        return [float(t) - sensed.t, *sensed.floats]
+
+    def native_array(self, t: float) -> np.ndarray:
+        """The call's floats as a contiguous float64 array, valid until the next call (entry 0, s, is
+        written in place)."""
+        sensed = self.terms.sensing(t)
+        out = sensed.buffer
+        out[0] = float(t) - sensed.t
+        return out
 
 
 class TrafficBarrierTerms:
@@ -199,7 +234,8 @@ class TrafficBarrierTerms:
         self._cache: dict[tuple, tuple] = {}
         self._live: Sensing | None = None
         self._asked: dict[float, Sensing] = {}  # time → the sensing it read (the last two times)
-        self._floats: tuple | None = None  # (t, version, floats) of the last :meth:`sensed_floats`
+        #: the prediction's inputs as floats, for the compiled step's source (:meth:`expression`)
+        self.sensed = SensedTraffic(self)
 
     def sensing(self, t: float) -> Sensing:
         """The traffic data the barriers at time ``t`` predict from (class docstring)."""
@@ -209,7 +245,7 @@ class TrafficBarrierTerms:
             return kept
         live = self._live
         if live is None or live.version != tr.version:
-            live = self._live = Sensing(tr.version, float(tr.t), tr.positions.copy(), tr.velocities.copy(), tr.accelerations.copy())
+            live = self._live = Sensing.of(tr)
         if t not in self._asked and len(self._asked) >= 2:
             del self._asked[next(iter(self._asked))]  # the older time
         self._asked[t] = live
@@ -221,16 +257,6 @@ class TrafficBarrierTerms:
         s = float(t) - sensed.t
         a = sensed.accelerations
         return sensed.positions + sensed.velocities * s + 0.5 * a * s * s, sensed.velocities + a * s, a
-
-    def sensed_floats(self, t: float) -> list[float]:
-        """[p_j(t), ṗ_j(t), p̈_j] of every vehicle j as one flat list of floats (6 per vehicle, x before
-        y): :meth:`vehicles_at` for the compiled filter step's source (:meth:`VehicleCollisionBarrier.expression`)."""
-        version = self.sensing(t).version
-        kept = self._floats
-        if kept is None or kept[0] != t or kept[1] != version:
-            p, v, a = self.vehicles_at(t)
-            kept = self._floats = (t, version, np.concatenate([p, v, a], axis=1).ravel().tolist())
-        return kept[2]
 
     def terms(self, t, z):
         """(h, ∂h/∂z, ∂h/∂t, h0) of every barrier, vehicle axis last: h (..., N), ∂h/∂z (..., N, 5)."""
@@ -262,21 +288,28 @@ class TrafficBarrierTerms:
     def expression(self, index: int, x: list[str], code: SourceContext) -> tuple[str, list[str], str] | None:
         """(h_ej, ∂h_ej/∂z, ∂h_ej/∂t) of vehicle ``index`` as source, the float operations of
         :meth:`_evaluate` and :func:`rff_components` one vehicle at a time (``math.tanh`` as
-        :func:`elementwise_tanh`). The vehicles' data come from one :meth:`sensed_floats` call per step.
-        None for the τ̂-scaled relaxation (the highway's is constant): its barriers are called instead."""
+        :func:`elementwise_tanh`), the prediction of :meth:`vehicles_at` included: the sensed floats come
+        from one :class:`SensedTraffic` call per step. None for the τ̂-scaled relaxation (the highway's is
+        constant): its barriers are called instead."""
         if self.relaxation.mode != "constant":
             return None
         c, once = code.constant, code.once
         key = ("vehicle", id(self), index)
-        sensed = once(("vehicles", id(self)), f"{code.bind('sensed_floats', self.sensed_floats)}(t)")
-        px, py, vx, vy, ax, ay = (once(key + (k,), f"{sensed}[{6 * index + k}]") for k in range(6))
+
+        def let(name: str, expr: str) -> str:
+            return once(key + (name,), expr)
+
+        sensed = once(("vehicles", id(self)), f"{code.bind('sensed_traffic', self.sensed)}(t)")
+        s = once(("vehicles-s", id(self)), f"{sensed}[0]")
+        p0x, p0y, v0x, v0y, ax, ay = (let(f"sensed{k}", f"{sensed}[{1 + 6 * index + k}]") for k in range(6))
+        # vehicles_at's numpy lines entry by entry, in their order: p + ṗ·s + ((½·p̈)·s)·s and ṗ + p̈·s
+        px = let("px", f"{p0x} + {v0x} * {s} + 0.5 * {ax} * {s} * {s}")
+        py = let("py", f"{p0y} + {v0y} * {s} + 0.5 * {ay} * {s} * {s}")
+        vx, vy = let("vx", f"{v0x} + {ax} * {s}"), let("vy", f"{v0y} + {ay} * {s}")
         bike = bicycle_source(x, code)
         hz = self.horizon
         k, tau_bar, half_k = hz.k, hz.tau_bar, 0.5 * hz.k
         gain = self.relaxation.gain
-
-        def let(name: str, expr: str) -> str:
-            return once(key + (name,), expr)
 
         # rff_components (constant relaxation) on floats, line by line
         x0, x1 = let("x0", f"{x[X]} - {px}"), let("x1", f"{x[Y]} - {py}")

@@ -26,7 +26,7 @@ import numpy as np
 from safe_envs.errors import ConfigError
 from safe_envs.expressions import SourceBuilder, linear_combination, publishes, total
 from wrappers.cbf.base import Condition, ConditionRows, LieRow, Measurement, StepContext
-from wrappers.cbf.stochastic import RiskAwareCBF
+from wrappers.cbf.stochastic import RiskAwareCBF, RiskLevelTable
 
 
 class StackedRiskAwareCBF(Condition):
@@ -43,6 +43,11 @@ class StackedRiskAwareCBF(Condition):
         if len({(type(m.alpha), getattr(m.alpha, "gain", None)) for m in self.members}) != 1:
             raise ConfigError("stacked RA-CBF rows need one class-K α for every barrier")
         self.alpha = self.members[0].alpha
+        # one table of the members' per-step floats (I_L, level offsets): the compiled step reads all
+        # their levels h(I_L) (5.13) with one call
+        table = RiskLevelTable(len(self.members), len(self.members[0].levels))
+        for slot, member in enumerate(self.members):
+            member.share_level_table(table, slot)
         self._levels = np.asarray(self.members[0].levels, dtype=float)
         self.drift_integral = np.zeros(len(self.members))
         self._step_start = None  # (t, x, drift, L_g B) of the last rows: the step's start for observe

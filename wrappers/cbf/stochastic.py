@@ -511,10 +511,42 @@ class AffineRate:
         return f"{code.constant(self.alpha)} * {b} - {code.constant(self.beta)}"
 
 
+class RiskLevelTable:
+    """The per-step floats h(I_L) of (5.13) needs, for one RA-CBF or several sharing the table (slot i
+    each, the stacked rows): [I_L of every slot | (μ_j − γ) − margin_j of every slot, level by level].
+    The conditions write their entries where they change (I_L after every step, the offsets at reset);
+    the compiled step reads them with one call per step (a list, for the CPython step) or, in the
+    native kernel, in place (:meth:`native_array`, the same floats). NaN until a condition writes
+    them (γ taken at reset): the step is then non-finite and the general path decides."""
+
+    def __init__(self, slots: int, levels: int) -> None:
+        self.slots, self.levels = int(slots), int(levels)
+        self.buffer = np.full(self.slots * (1 + self.levels), math.nan)
+        self.floats = self.buffer.tolist()
+
+    def offset_index(self, slot: int, level: int) -> int:
+        return self.slots + slot * self.levels + level
+
+    def set_integral(self, slot: int, value: float) -> None:
+        self.buffer[slot] = self.floats[slot] = value
+
+    def set_offsets(self, slot: int, offsets: list[float]) -> None:
+        start = self.offset_index(slot, 0)
+        self.buffer[start : start + self.levels] = offsets
+        self.floats[start : start + self.levels] = offsets
+
+    def __call__(self) -> list[float]:
+        return self.floats
+
+    def native_array(self) -> np.ndarray:
+        return self.buffer
+
+
 class RiskAwareLevel:
     """h(I_L) of (5.13) at B (:meth:`RiskAwareCBF.level_value`, which reads the condition's current I_L,
-    γ and margins): the RA-CBF row's diagnostic value; its source is one call per step, shared with
-    :class:`RiskAwareRate`."""
+    γ and margins): the RA-CBF row's diagnostic value. Its source reads the condition's
+    :class:`RiskLevelTable` (one call per step, shared with :class:`RiskAwareRate` and with every
+    condition of the table) and picks the level with the comparisons ``bisect_right`` makes."""
 
     def __init__(self, condition: "RiskAwareCBF") -> None:
         self.condition = condition
@@ -523,7 +555,16 @@ class RiskAwareLevel:
         return self.condition.level_value(b)
 
     def expression(self, b: str, code: SourceContext) -> str:
-        return code.once(("ra-cbf-level", id(self.condition)), f"{code.bind('level_value', self.condition.level_value)}({b})")
+        """offset_i − I_L as source, i the first level with B < μ_i (the last level if none: NaN too),
+        which is :meth:`RiskAwareCBF.level_value`'s ``bisect_right`` on the sorted levels."""
+        cond = self.condition
+        table, slot = cond.level_table, cond.level_slot
+        floats = code.once(("ra-cbf-levels", id(table)), f"{code.bind('risk_levels', table)}()")
+        offsets = [f"{floats}[{table.offset_index(slot, j)}]" for j in range(table.levels)]
+        chosen = offsets[-1]
+        for mu, offset in reversed(list(zip(cond.levels[:-1], offsets[:-1]))):
+            chosen = f"({offset} if {b} < {code.constant(mu)} else {chosen})"
+        return code.once(("ra-cbf-level", id(cond)), f"{chosen} - {floats}[{slot}]")
 
 
 class RiskAwareRate:
@@ -595,7 +636,27 @@ class RiskAwareCBF(RiskAwareParameters, Condition):
 
     def __init__(self, constraint_name: str | None = None, **parameters: Any) -> None:
         RiskAwareParameters.__init__(self, constraint_name, **parameters)
+        self.share_level_table(RiskLevelTable(1, len(self.levels)), 0)
         self.drift_integral = 0.0
+
+    @property
+    def drift_integral(self) -> float:
+        """I_L of (5.11)."""
+        return self._drift_integral
+
+    @drift_integral.setter
+    def drift_integral(self, value: float) -> None:
+        self._drift_integral = float(value)
+        self.level_table.set_integral(self.level_slot, self._drift_integral)
+
+    def share_level_table(self, table: RiskLevelTable, slot: int) -> None:
+        """Keep this condition's per-step floats in ``table`` at ``slot`` (several conditions' rows then
+        read one table per step: :class:`~wrappers.cbf.cascaded_risk.StackedRiskAwareCBF`)."""
+        self.level_table, self.level_slot = table, int(slot)
+        if hasattr(self, "_drift_integral"):
+            table.set_integral(slot, self._drift_integral)
+        if getattr(self, "_level_offsets", None) is not None:
+            table.set_offsets(slot, self._level_offsets)
 
     def bind(self, spec) -> None:
         _require_stochastic(spec, "the RA-CBF condition (5.12)")
@@ -666,6 +727,8 @@ class RiskAwareCBF(RiskAwareParameters, Condition):
         self._level_offsets = None if margins is None else [
             level - self._gamma_now - margin for level, margin in zip(self.levels, margins.tolist())
         ]
+        if self._level_offsets is not None:
+            self.level_table.set_offsets(self.level_slot, self._level_offsets)
 
     def lie_rows(self):
         """(5.12) as a Lyapunov-sign row on B: −L_g B·u ≥ ∂B/∂t + L_f B − α(h(I_L)), reporting h(I_L)."""
