@@ -167,10 +167,12 @@ def test_native_closed_loop_is_bit_identical(case, filters, rng):
 
 
 def test_the_highway_kernel_reads_the_sensed_traffic_from_python(filters):
-    """The traffic data come from one Python call before the kernel; the kernel holds every row (two
-    tanh per vehicle), and the study's 10-vehicle step is over the default threshold."""
+    """The raw sensed traffic comes from one Python call before the kernel, as an array the kernel reads
+    in place; the kernel holds every row (the prediction, two tanh per vehicle), and the study's
+    10-vehicle step is over the default threshold."""
     native = filters["highway-cbf"][0].compiled_step.native
-    assert "sensed_floats(t)" in native.driver_source and "sensed_floats" not in native.rows_source
+    assert "sensed_traffic_native_array(t)" in native.driver_source and "sensed" not in native.rows_source
+    assert native.rows_source.startswith("def rows(t, data, work, in0):")
     assert native.rows_source.count("math.tanh(") == 6 and native.operations >= NATIVE_MIN_OPERATIONS
     ten = make_filter(gym.make(HIGHWAY, disable_env_checker=True), "cbf", compile_step=False)
     qp = ten.plan.qp
@@ -178,10 +180,17 @@ def test_the_highway_kernel_reads_the_sensed_traffic_from_python(filters):
     assert step.source.count("math.tanh(") == 20 and len(step._labels) == 11
 
 
-def test_a_call_on_a_computed_value_keeps_the_cpython_step():
-    """The highway's RA-CBF reads h(I_L) (5.13) through the condition's level_value(B), a Python call
-    on each row's barrier value: no kernel, and the reason names it."""
-    env = _filter(HIGHWAY, {}, "ra-cbf", {}, True)
+def test_a_call_on_a_computed_value_keeps_the_cpython_step(monkeypatch):
+    """A row that calls a Python object on a value it computes (here the RA-CBF's h(I_L) (5.13) written
+    as a call of the condition's level_value(B), as before it had its source on the level table): no
+    kernel, and the reason names it."""
+    from wrappers.cbf.stochastic import RiskAwareLevel
+
+    def as_a_call(self, b, code):
+        return code.once(("ra-cbf-level", id(self.condition)), f"{code.bind('level_value', self.condition.level_value)}({b})")
+
+    monkeypatch.setattr(RiskAwareLevel, "expression", as_a_call)
+    env = _filter(HIGHWAY, {"n_vehicles": 3}, "ra-cbf", {}, True)
     step = env.compiled_step
     assert step.native is None and step.step == step.python_step
     assert step.native_reason.startswith("level_value is called on values the step computes")

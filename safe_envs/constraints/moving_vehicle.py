@@ -239,16 +239,17 @@ class TrafficBarrierTerms:
 
     def sensing(self, t: float) -> Sensing:
         """The traffic data the barriers at time ``t`` predict from (class docstring)."""
-        tr, t = self.traffic, float(t)
-        kept = self._asked.get(t)
-        if kept is not None and tr.t > t and kept.version == tr.version - 1:
-            return kept
+        tr, t, asked = self.traffic, float(t), self._asked
+        kept = asked.get(t)
+        if kept is not None:
+            if tr.t > t and kept.version == tr.version - 1:
+                return kept
+        elif len(asked) >= 2:
+            del asked[next(iter(asked))]  # the older time
         live = self._live
         if live is None or live.version != tr.version:
             live = self._live = Sensing.of(tr)
-        if t not in self._asked and len(self._asked) >= 2:
-            del self._asked[next(iter(self._asked))]  # the older time
-        self._asked[t] = live
+        asked[t] = live
         return live
 
     def vehicles_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
