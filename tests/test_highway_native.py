@@ -105,6 +105,44 @@ def test_the_sensed_floats_are_the_sensing_the_time_reads(rng):
     assert later[0] == (t0 + 0.25) - (t0 + 0.1) and later[1] == tr.positions[0, 0]
 
 
+class _ReferenceSensing:
+    """The sensing rule of TrafficBarrierTerms' docstring, as a dict of the last two times asked."""
+
+    def __init__(self, traffic) -> None:
+        self.traffic, self.asked, self.live = traffic, {}, None
+
+    def __call__(self, t: float) -> int:
+        tr, t = self.traffic, float(t)
+        kept = self.asked.get(t)
+        if kept is not None and tr.t > t and kept == tr.version - 1:
+            return kept
+        if self.live != tr.version:
+            self.live = tr.version
+        if t not in self.asked and len(self.asked) >= 2:
+            del self.asked[next(iter(self.asked))]
+        self.asked[t] = self.live
+        return self.live
+
+
+def test_the_sensing_a_time_reads_follows_the_rule_on_random_sequences(rng):
+    """TrafficBarrierTerms.sensing (two slots) against the rule written as a dict of the last two times,
+    on random sequences of asks (new times, repeats of the last two, ±0.0, NaN) and traffic updates."""
+    for _ in range(50):
+        bank = _bank(rng, 2)
+        tr = bank.traffic
+        reference = _ReferenceSensing(tr)
+        times = [tr.t]
+        for _ in range(200):
+            if rng.uniform() < 0.2:  # the env's update: a later time, a new version, new data
+                tr.t, tr.version = tr.t + 0.1, tr.version + 1
+                tr.positions = tr.positions + 1.0
+            pick = rng.uniform()
+            t = times[-1] if pick < 0.3 else times[-2] if pick < 0.5 and len(times) > 1 else float(
+                rng.choice([tr.t, tr.t - 0.1, tr.t + 0.05, 0.0, -0.0, math.nan]))
+            times.append(t)
+            assert bank.sensing(t).version == reference(t)
+
+
 def test_the_level_source_picks_the_level_bisect_picks(rng):
     """RiskAwareLevel's source on the table against level_value on the cascaded levels, at the levels,
     between them, beyond them and at NaN, for several I_L."""

@@ -233,23 +233,32 @@ class TrafficBarrierTerms:
         self.relaxation = relaxation
         self._cache: dict[tuple, tuple] = {}
         self._live: Sensing | None = None
-        self._asked: dict[float, Sensing] = {}  # time → the sensing it read (the last two times)
+        # the last two times asked and the sensing each read (two slots, older and newer: cheaper than a dict)
+        self._older: tuple[float | None, Sensing | None] = (None, None)
+        self._newer: tuple[float | None, Sensing | None] = (None, None)
         #: the prediction's inputs as floats, for the compiled step's source (:meth:`expression`)
         self.sensed = SensedTraffic(self)
 
     def sensing(self, t: float) -> Sensing:
         """The traffic data the barriers at time ``t`` predict from (class docstring)."""
-        tr, t, asked = self.traffic, float(t), self._asked
-        kept = asked.get(t)
-        if kept is not None:
-            if tr.t > t and kept.version == tr.version - 1:
-                return kept
-        elif len(asked) >= 2:
-            del asked[next(iter(asked))]  # the older time
+        tr, t = self.traffic, float(t)
+        # a time matches a slot as a dict key would: the same object (a NaN too) or an equal float
+        newer_t, kept = self._newer
+        newer = t is newer_t or t == newer_t
+        if not newer:
+            older_t, kept = self._older
+        asked = newer or t is older_t or t == older_t
+        if asked and tr.t > t and kept.version == tr.version - 1:
+            return kept
         live = self._live
         if live is None or live.version != tr.version:
             live = self._live = Sensing.of(tr)
-        asked[t] = live
+        if newer:
+            self._newer = (t, live)
+        elif asked:
+            self._older = (t, live)
+        else:  # a new time replaces the older one
+            self._older, self._newer = self._newer, (t, live)
         return live
 
     def vehicles_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
