@@ -34,8 +34,9 @@ check and compiled by numba (:func:`safe_envs.native.compile_kernel`, which keep
 into a rows kernel, which also writes the DAQP block into daqp's buffer, and a post-solve kernel for
 the residuals, u_safe and the intervention flag. The DAQP solve, ``info["safety"]`` and the
 :class:`UncertifiedStep` hand-over stay in Python, as do calls of bound objects on the step's own
-arguments (the sensed traffic, an estimator's per-step floats), which run first and are handed to
-the kernel. By default a step with fewer than :data:`NATIVE_MIN_OPERATIONS` float operations keeps
+arguments (the sensed traffic, an estimator's per-step floats, the RA-CBF's level table), which run
+first and are handed to the kernel: packed into its work array, or, from an object that offers the
+same floats as an array (:data:`ARRAY_INPUT`), read by the kernel in place. By default a step with fewer than :data:`NATIVE_MIN_OPERATIONS` float operations keeps
 the CPython step (the kernels' fixed cost would eat the saving); ``SAFE_ENVS_NATIVE=0``, numba
 missing, the closed form or a call on a computed value keep it too (``native_reason`` says why).
 The CPython step stays the reference (``python_step``): tests/test_compiled_native.py checks the
