@@ -172,7 +172,8 @@ def test_the_highway_kernel_reads_the_sensed_traffic_from_python(filters):
     10-vehicle step is over the default threshold."""
     native = filters["highway-cbf"][0].compiled_step.native
     assert "sensed_traffic_native_array(t)" in native.driver_source and "sensed" not in native.rows_source
-    assert native.rows_source.startswith("def rows(t, data, work, in0):")
+    assert native.rows_source.startswith("def rows(t, data, work, x, u_nominal, in0):")
+    assert "pack_inputs" not in native.driver_source and "tolist" not in native.driver_source.split("rows(")[0]
     assert native.rows_source.count("math.tanh(") == 6 and native.operations >= NATIVE_MIN_OPERATIONS
     ten = make_filter(gym.make(HIGHWAY, disable_env_checker=True), "cbf", compile_step=False)
     qp = ten.plan.qp
@@ -235,3 +236,38 @@ def test_where_cpython_raises_the_native_step_hands_over_to_the_general_path(fil
     with pytest.raises(ValueError):
         python.compiled_step.python_step(0.0, x, np.zeros(2))
     assert native.compiled_step.step(0.0, x, np.zeros(2)) is None
+
+
+@pytest.mark.parametrize("case", ["highway-cbf", "stg-bla", "quadrotor-robust-cbf"])
+def test_arrays_the_kernel_cannot_take_go_to_the_cpython_step(case, filters, rng):
+    """The kernel reads x and u_nominal in place; a strided view, another dtype, another length or a
+    0-d array is handed to the CPython step, so the outcome (result, or exception and message) is its."""
+    native, python, _ = filters[case]
+    native.reset(seed=0)
+    python.reset(seed=0)
+    x0 = np.asarray(native.unwrapped.state, dtype=float)
+    u0 = np.zeros(native.unwrapped.safety_spec.model.control_dim)
+    wide = np.repeat(x0, 2)
+    odd = [
+        (wide[::2], u0),  # the same floats, not contiguous
+        (x0, np.repeat(u0, 2)[::2]),
+        (np.round(x0).astype(int), u0),  # integers
+        (x0[:-1], u0),  # too short
+        (np.append(x0, 1.0), u0),  # too long
+        (x0, np.append(u0, 0.0)),
+        (np.asarray(1.0), u0),  # 0-d
+        (x0.astype(np.float32), u0),
+    ]
+
+    def outcome(step, x, u):
+        try:
+            return step(0.5, x, u)
+        except Exception as raised:  # noqa: BLE001 — the exception is what is compared
+            return (type(raised), str(raised))
+
+    for x, u in odd:
+        got, want = outcome(native.compiled_step.step, x, u), outcome(python.compiled_step.python_step, x, u)
+        if isinstance(want, tuple) and len(want) == 2 and isinstance(want[0], type):
+            assert got == want
+        else:
+            _assert_identical(got, want)

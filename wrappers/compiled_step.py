@@ -634,7 +634,8 @@ class _KernelInputs:
     reading their floats from ``work`` (``loads``), what the driver packs there (``packed``, source
     arguments in order), the sequences read by constant index (name → offset in ``work``), the
     sequences the kernel reads in place as array arguments (name → (argument, entries read); from
-    a call of an :data:`ARRAY_INPUT` object) and the size of ``work``."""
+    a call of an :data:`ARRAY_INPUT` object), the step's arrays it reads in place (``"x"``,
+    ``"u_nominal"`` → entries read) and the size of ``work``."""
 
     kept: list[ast.stmt]
     hoisted: list[ast.Assign]
@@ -642,6 +643,7 @@ class _KernelInputs:
     packed: list[str]
     sequences: dict[str, int]
     arrays: dict[str, tuple[str, int]]
+    read: dict[str, int]
     size: int
 
     @classmethod
@@ -649,11 +651,13 @@ class _KernelInputs:
         """The row section's statements (``bound``: the names of Python objects they may call, of which
         ``array_inputs`` offer :data:`ARRAY_INPUT`) with the inputs packed from ``offset`` on, or why
         the kernel cannot hold them."""
-        out = cls([], [], [], [], {}, {}, offset)
+        out = cls([], [], [], [], {}, {}, {}, offset)
         for stmt in statements:
             owner = _tolist_of(stmt)
-            if owner is not None:  # x0, … = xs = x.tolist() / un0, … = u_nominal.tolist(): read from work
-                out._block(_targets(stmt.targets[0]), "*xs" if owner == "x" else "*u_nominal.tolist()")
+            if owner is not None:  # x0, … = xs = x.tolist() / un0, … = u_nominal.tolist(): the kernel reads the array
+                names = _targets(stmt.targets[0])
+                out.loads += [f"{name} = {owner}[{i}]" for i, name in enumerate(names)]
+                out.read[owner] = len(names)
                 continue
             calls = _loads(stmt) & bound
             if not calls:
@@ -759,7 +763,7 @@ class NativeStep:
             return f"{operations} float operations < {NATIVE_MIN_OPERATIONS} (the kernel calls would cost more than they save)"
         rows_source = cls._rows_source(inputs, section, compiled._n, work)
         post_source = cls._post_source(section, compiled._n, work)
-        rows_kernel = compile_kernel(rows_source, "rows", cls.ROWS_SIGNATURE[:-1] + ", float64[::1]" * len(inputs.arrays) + ")")
+        rows_kernel = compile_kernel(rows_source, "rows", cls.ROWS_SIGNATURE[:-1] + ", float64[::1]" * (len(inputs.read) + len(inputs.arrays)) + ")")
         if isinstance(rows_kernel, str):
             return rows_kernel
         post_kernel = compile_kernel(post_source, "post", cls.POST_SIGNATURE)
@@ -787,7 +791,7 @@ class NativeStep:
         lines += [f"work[{work.HB + r}] = {b}" for r, b in enumerate(section.handed_b)]
         lines += [f"work[{work.UB + j}] = {u}" for j, u in enumerate(section.ub)]
         lines.append("return True")
-        arguments = "".join(f", {argument}" for argument, _ in inputs.arrays.values())
+        arguments = "".join(f", {argument}" for argument in [*inputs.read, *(a for a, _ in inputs.arrays.values())])
         return f"def rows(t, data, work{arguments}):\n" + "".join(f"    {line}\n" for line in lines)
 
     @staticmethod
@@ -822,8 +826,22 @@ class NativeStep:
         """The Python ``step(t, x, u_nominal)`` around the kernels (class docstring)."""
         w, data = driver.bind("work", buffer), driver.bind("data", compiled._data)
         k, m, U, HB = work.k, work.m, work.U, work.HB
-        driver.add("xs = x.tolist()")
-        arguments = ""
+        # x and u_nominal go to the kernel as they are; one it cannot take is the CPython step's to decide
+        # (it computes the same floats or raises what it raises): another length (the kernel would read
+        # past the end; checked first, as CPython unpacks them first) or not float64, 1-D contiguous
+        # (numba's dispatch raises TypeError)
+        python = driver.bind("python_step", compiled.python_step)
+        fits = " and ".join(f"len({owner}) == {length}" for owner, length in inputs.read.items())
+        if fits:
+            driver.add("try:")
+            driver.add(f"    fits = {fits}")
+            driver.add("except TypeError:")
+            driver.add("    fits = False")
+            driver.add("if not fits:")
+            driver.add(f"    return {python}(t, x, u_nominal)")
+        if any("xs" in _loads(stmt.value) for stmt in inputs.hoisted):
+            driver.add("xs = x.tolist()")
+        arguments = "".join(f", {owner}" for owner in inputs.read)
         for stmt in inputs.hoisted:
             target = stmt.targets[0]
             if isinstance(target, ast.Name) and target.id in inputs.arrays:
@@ -837,9 +855,14 @@ class NativeStep:
                 arguments += f", {argument}"
                 continue
             driver.add(ast.unparse(stmt))
-        pack = driver.bind("pack_inputs", struct.Struct(f"{inputs.size - work.IN}d").pack_into)
-        driver.add(f"{pack}({w}, {work.IN * 8}, {', '.join(inputs.packed)})")
-        driver.add(f"if not rows(t, {data}, {w}{arguments}):")
+        if inputs.packed:
+            pack = driver.bind("pack_inputs", struct.Struct(f"{inputs.size - work.IN}d").pack_into)
+            driver.add(f"{pack}({w}, {work.IN * 8}, {', '.join(inputs.packed)})")
+        driver.add("try:")
+        driver.add(f"    ok = rows(t, {data}, {w}{arguments})")
+        driver.add("except TypeError:")
+        driver.add(f"    return {python}(t, x, u_nominal)")
+        driver.add("if not ok:")
         driver.add("    return None")
         driver.add("start = perf_counter()")
         driver.add(f"z = {driver.bind('solve_daqp', compiled._solve_daqp_array)}()")
