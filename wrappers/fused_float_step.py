@@ -39,6 +39,7 @@ float64 tanh is not, which is why the pair rows use ``math.tanh`` there too, as 
 
 from __future__ import annotations
 
+import ast
 import math
 import re
 from dataclasses import dataclass
@@ -275,11 +276,19 @@ def _rows_of(gen: BicycleRowSource, cond) -> list[RowSource] | None:
 
 class FusedFloatStep:
     """``step(t, x, u_nominal) -> (u, info["safety"]) | QPSolution | None``: :class:`wrappers.float_step.FloatFilterStep`'s
-    contract, generated for one layout (module docstring). ``source`` holds the generated code."""
+    contract, generated for one layout (module docstring).
 
-    def __init__(self, source: str, step) -> None:
+    ``source`` holds the generated CPython step (the reference), ``python_step`` its function. Where
+    numba compiles the rows (:mod:`safe_envs.native`), ``step`` is the native step (:class:`NativeRows`)
+    and ``native`` is None; otherwise ``step`` is ``python_step`` and ``native`` says why.
+    """
+
+    def __init__(self, source: str, python_step, step, native: str | None, kernel: "NativeRows | None") -> None:
         self.source = source
+        self.python_step = python_step
         self.step = step
+        self.native = native
+        self.kernel = kernel
 
     @classmethod
     def build(
@@ -303,11 +312,40 @@ class FusedFloatStep:
         k = sum(len(p) for p in parts)
         if auto and k <= 1:
             return None
-        source = cls._generate(src, gen, layout, conditions, parts, solver, record_timing)
-        return cls(source, src.compile(source, "step", "<fused float filter step>"))
+        qp = _FusedQP.of(src, gen, layout, conditions, parts, solver)
+        source = qp.python_source(record_timing)
+        python_step = src.compile(source, "step", "<fused float filter step>")
+        kernel = NativeRows.build(qp, source, python_step, record_timing)
+        if isinstance(kernel, str):
+            return cls(source, python_step, python_step, kernel, None)
+        return cls(source, python_step, kernel.step, None, kernel)
 
-    @staticmethod
-    def _generate(src, gen, layout, conditions, parts, solver, record_timing) -> str:
+
+@dataclass
+class _FusedQP:
+    """The QP of one fused step as source: the rows' entries, b and reported values, q and the checks,
+    and the persistent arrays the step writes (shared by the CPython step and the native kernel)."""
+
+    src: SourceBuilder
+    gen: BicycleRowSource
+    entries: list[list[str]]
+    b_terms: list[str]
+    values: list[str]
+    q_free: list[str]
+    finite_check: str
+    scale_check: str
+    variable_rows: list[bool]
+    A_buffer: np.ndarray
+    b_buffer: np.ndarray
+    q_buffer: np.ndarray
+    data: QPData
+    labels: list[str]
+    solver: "DaqpSolver"
+    #: the box's infinite-bound pattern, fixed with the layout (DaqpSolver.solve_with_bound_pattern)
+    infinite_bounds: bytes
+
+    @classmethod
+    def of(cls, src, gen, layout, conditions, parts, solver) -> "_FusedQP":
         n, m = layout.n, layout.m
         c = src.constant
         entries, b_terms, values = [], [], []
@@ -325,61 +363,214 @@ class FusedFloatStep:
         q_free = [src.let(f"q{i}", f"{-w!r} * {gen.un[j]}") for i, (w, j) in enumerate(zip(w_u, gen.free))]
         q_all = q_free + [c(v) for v in layout.q_extra.tolist()]
         checked = [e for e in q_free + b_terms + [a for row in entries for a in row] if not is_literal(e)]
-        src.add(f"if not isfinite({' + '.join(dict.fromkeys(checked))}):")
-        src.add("    return None")
         q_limit = LINEAR_TERM_RATIO_LIMIT * max(max(abs(float(v)) for v in layout.P.diagonal().tolist()), 1e-300)
-        src.add(f"if max({', '.join(f'abs({q})' for q in q_all)}, 0.0) > {q_limit!r}:")
-        src.add("    return None")
-        # The QP's arrays persist and are rewritten in place: rows whose entries are all literals once
-        # here, each run of other rows by one slice assignment (daqp re-reads every array it is handed
-        # at each update, so the model may keep pointing at them)
+        # the QP's arrays persist and are rewritten in place (daqp re-reads every array it is handed
+        # at each update, so the model may keep pointing at them); rows of literals are written once here
         k = len(b_terms)
         A_buffer, q_buffer, b_buffer = np.zeros((k, n)), np.array([float(v) if is_literal(v) else 0.0 for v in q_all]), np.zeros(k)
-        flat = src.bind("A_flat", A_buffer.reshape(-1))
         variable = [not all(is_literal(a) for a in row) for row in entries]
-        r = 0
-        while r < k:
+        for r in range(k):
             if not variable[r]:
                 A_buffer[r] = [float(a) for a in entries[r]]
+        from wrappers.qp.daqp_backend import infinite_bound_pattern
+
+        return cls(
+            src, gen, entries, b_terms, values, q_free,
+            finite_check=f"isfinite({' + '.join(dict.fromkeys(checked))})",
+            scale_check=f"max({', '.join(f'abs({q})' for q in q_all)}, 0.0) > {q_limit!r}",
+            variable_rows=variable, A_buffer=A_buffer, b_buffer=b_buffer, q_buffer=q_buffer,
+            data=QPData(layout.P, q_buffer, A_buffer, b_buffer, layout.lb, layout.ub),
+            labels=diagnostic_labels([label for cond in conditions for label in cond._labels]),
+            solver=solver, infinite_bounds=infinite_bound_pattern(layout.lb, layout.ub),
+        )
+
+    def python_source(self, record_timing: bool) -> str:
+        """The CPython step: the rows (already in ``src``), the checks, the writes, the solve, the report."""
+        src, n, k = self.src, self.A_buffer.shape[1], len(self.b_terms)
+        src.add(f"if not {self.finite_check}:")
+        src.add("    return None")
+        src.add(f"if {self.scale_check}:")
+        src.add("    return None")
+        flat = src.bind("A_flat", self.A_buffer.reshape(-1))
+        r = 0
+        while r < k:  # each run of variable rows by one slice assignment
+            if not self.variable_rows[r]:
                 r += 1
                 continue
             end = r
-            while end < k and variable[end]:
+            while end < k and self.variable_rows[end]:
                 end += 1
-            src.add(f"{flat}[{r * n}:{end * n}] = ({', '.join(a for row in entries[r:end] for a in row)},)")
+            src.add(f"{flat}[{r * n}:{end * n}] = ({', '.join(a for row in self.entries[r:end] for a in row)},)")
             r = end
-        A, b = src.bind("A", A_buffer), src.bind("b_buffer", b_buffer)
-        src.add(f"{b}[:] = ({', '.join(b_terms)},)")
-        src.add(f"{src.bind('q_buffer', q_buffer)}[:{len(q_free)}] = ({', '.join(q_free)},)")
-        data = src.bind("QP", QPData(layout.P, q_buffer, A_buffer, b_buffer, layout.lb, layout.ub))
-        if record_timing:
-            src.add(f"sol = {src.bind('solve_trusted', solver.solve_trusted)}({data})")
-            src.add(f"if sol.status != {OPTIMAL!r}:")
-            src.add("    return sol")
-            src.add("z = sol.x")
-        else:
-            # the backend call solve_trusted makes, without its timer; the solution object only for a
-            # failed solve, which the general path takes over (solve_time_s is None without timing)
-            src.add(f"z, status, message = {src.bind('solve_data', solver.solve_trusted_untimed)}({data})")
-            src.add(f"if status != {OPTIMAL!r}:")
-            src.add(f"    return {src.bind('QPSolution', QPSolution)}(None, status, {solver.name!r}, 0.0, message)")
-        zs = [f"z{i}" for i in range(n)]
-        src.add(f"{', '.join(zs)}, = z.tolist()")
-        # A·z by the same BLAS dgemv call as the general path's A @ z (numpy's dot and matmul of a
-        # C-contiguous matrix and a vector both make it), with less dispatch
-        src.add(f"residual = ({A}.dot(z) - {b}).tolist()")
-        u_safe = list(gen.bounded)
-        for i, j in enumerate(gen.free):
-            u_safe[j] = zs[i]
-        src.add(f"scale = {INTERVENTION_TOLERANCE!r} * (1.0 + max({', '.join(f'abs({u})' for u in gen.bounded)}))")
-        changed = " or ".join(f"abs({zs[i]} - {gen.bounded[j]}) > scale" for i, j in enumerate(gen.free))
-        labels = diagnostic_labels([label for cond in conditions for label in cond._labels])
-        rows = ", ".join(f"{label!r}: {{'value': {v}, 'residual': residual[{r}], 'slack': None}}" for r, (label, v) in enumerate(zip(labels, values)))
-        src.add(f"u = array(({', '.join(u_safe)},))")
-        info = src.bind("safety_info", safety_info)
-        timing = "sol.solve_time_s" if record_timing else "None"
-        src.add(f"return u, {info}(u_nominal.copy(), u.copy(), {changed}, {OPTIMAL!r}, None, {timing}, {{{rows}}})")
+        src.add(f"{src.bind('b_buffer', self.b_buffer)}[:] = ({', '.join(self.b_terms)},)")
+        src.add(f"{src.bind('q_buffer', self.q_buffer)}[:{len(self.q_free)}] = ({', '.join(self.q_free)},)")
+        bounded = self.gen.bounded
+        src.add(f"scale = {self.scale_source(bounded)}")
+        for line in self.report_lines(record_timing, bounded, self.values):
+            src.add(line)
         return src.function("step(t, x, u_nominal)")
 
+    @staticmethod
+    def scale_source(bounded: list[str]) -> str:
+        """The intervention test's tolerance (wrappers.diagnostics.intervened) over the bounded nominal."""
+        return f"{INTERVENTION_TOLERANCE!r} * (1.0 + max({', '.join(f'abs({u})' for u in bounded)}))"
 
-__all__ = ["BicycleRowSource", "FusedFloatStep", "PairSource", "RowSource", "numpy_trig_is_libm"]
+    def report_lines(self, record_timing: bool, bounded: list[str], values: list[str]) -> list[str]:
+        """The solve and everything after it, in variables ``bounded`` (the bounded nominal controls),
+        ``scale`` and ``values`` (each row's reported value)."""
+        src, gen, n = self.src, self.gen, self.A_buffer.shape[1]
+        data = src.bind("QP", self.data)
+        lines = []
+        if record_timing:
+            lines += [f"sol = {src.bind('solve_trusted', self.solver.solve_trusted)}({data})", f"if sol.status != {OPTIMAL!r}:", "    return sol", "z = sol.x"]
+        else:
+            # the backend call solve_trusted makes (the box's pattern of infinite bounds known), without
+            # its timer; the solution object only for a failed solve, which the general path takes over
+            solve = src.bind("solve_data", self.solver.solve_with_bound_pattern)
+            lines += [
+                f"z, status, message = {solve}({data}, {src.bind('infinite_bounds', self.infinite_bounds)})",
+                f"if status != {OPTIMAL!r}:",
+                f"    return {src.bind('QPSolution', QPSolution)}(None, status, {self.solver.name!r}, 0.0, message)",
+            ]
+        zs = [f"z{i}" for i in range(n)]
+        lines.append(f"{', '.join(zs)}, = z.tolist()")
+        # A·z by the same BLAS dgemv call as the general path's A @ z (numpy's dot and matmul of a
+        # C-contiguous matrix and a vector both make it), with less dispatch. Not a loop of our own:
+        # OpenBLAS's dgemv sums in fused multiply-add lanes chosen by the CPU it runs on
+        # (docs/intersection.md §"The native kernel (issue 17)")
+        lines.append(f"residual = ({src.bind('A', self.A_buffer)}.dot(z) - {src.bind('b_buffer', self.b_buffer)}).tolist()")
+        u_safe = list(bounded)
+        for i, j in enumerate(gen.free):
+            u_safe[j] = zs[i]
+        changed = " or ".join(f"abs({zs[i]} - {bounded[j]}) > scale" for i, j in enumerate(gen.free))
+        rows = ", ".join(f"{label!r}: {{'value': {v}, 'residual': residual[{r}], 'slack': None}}" for r, (label, v) in enumerate(zip(self.labels, values)))
+        lines.append(f"u = array(({', '.join(u_safe)},))")
+        info = src.bind("safety_info", safety_info)
+        timing = "sol.solve_time_s" if record_timing else "None"
+        lines.append(f"return u, {info}(u_nominal.copy(), u.copy(), {changed}, {OPTIMAL!r}, None, {timing}, {{{rows}}})")
+        return lines
+
+
+#: math functions a native kernel may call; cos, sin and tan raise on ±inf in CPython (numba gives NaN)
+_KERNEL_MATH = {"cos", "sin", "tan", "tanh"}
+_RAISE_ON_INF = {"cos", "sin", "tan"}
+
+
+class _ToMath(ast.NodeTransformer):
+    """``cos(a)`` → ``math.cos(a)``: the generated step reads math's functions as globals."""
+
+    def visit_Name(self, node: ast.Name) -> ast.AST:
+        if node.id in _KERNEL_MATH and isinstance(node.ctx, ast.Load):
+            return ast.copy_location(ast.Attribute(ast.Name("math", ast.Load()), node.id, ast.Load()), node)
+        return node
+
+
+class NativeRows:
+    """The fused step with its rows, checks and array writes in a numba kernel (issue 17).
+
+    The kernel ``rows(x, u_nominal, A_flat, b, q, out) -> bool`` runs the CPython step's statements up
+    to the solve (its source is derived from the CPython step's, statement by statement), then its
+    checks, writes A, b and q in place and puts the bounded nominal controls, the intervention
+    tolerance and the rows' reported values in ``out``; the solve and the report stay Python (the
+    CPython step's own lines). It computes the same doubles (:mod:`safe_envs.native`); where CPython
+    would raise or might differ it returns False and the step is the CPython step's:
+
+    * any input or local that is not finite (so ``cos(inf)``, which CPython refuses, never runs
+      natively: every cos, sin and tan takes a variable, checked here), and the step's own checks
+      (finite data, the scale of q), whose answer — None — is then the CPython step's;
+    * a division by zero (numba raises ZeroDivisionError too, with another message), an input of
+      another length, dtype or layout than the kernel's.
+    """
+
+    def __init__(self, kernel, step, source: str) -> None:
+        self.kernel = kernel
+        self.step = step
+        self.source = source
+
+    @classmethod
+    def build(cls, qp: _FusedQP, python_source: str, python_step, record_timing: bool) -> "NativeRows | str":
+        """The native step, or why not (numba missing or off, a construct the kernel does not take)."""
+        from safe_envs.native import compile_kernel, native_unavailable
+
+        off = native_unavailable()
+        if off is not None:
+            return off
+        source = cls.kernel_source(qp, python_source)
+        if not source.startswith("def "):
+            return source
+        kernel = compile_kernel(source, "rows", "boolean(float64[:], float64[:], float64[::1], float64[::1], float64[::1], float64[::1])")
+        if isinstance(kernel, str):
+            return kernel
+        return cls(kernel, cls._wrapper(qp, kernel, python_step, record_timing), source)
+
+    @staticmethod
+    def kernel_source(qp: _FusedQP, python_source: str) -> str:
+        """The kernel's source, or why the CPython step's statements cannot be one."""
+        gen, n = qp.gen, qp.A_buffer.shape[1]
+        fn = ast.parse(python_source).body[0]
+        first_check = next(i for i, node in enumerate(fn.body) if isinstance(node, ast.If))
+        unpacked = [ast.unparse(node.value) for node in fn.body[:2]]
+        if unpacked != ["x.tolist()", "u_nominal.tolist()"]:
+            return f"the rows do not begin with the unpackings of x and u_nominal ({unpacked})"
+        statements = fn.body[2:first_check]
+        names = [f"{v} = {array}[{i}]" for array, variables in (("x", gen.x), ("u_nominal", gen.un)) for i, v in enumerate(variables)]
+        local = list(gen.x) + list(gen.un)
+        body = []
+        for node in statements:
+            if not (isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name)):
+                return f"the rows hold a statement the kernel does not take: {ast.unparse(node)[:80]}"
+            for call in (c for c in ast.walk(node.value) if isinstance(c, ast.Call)):
+                called = call.func.id if isinstance(call.func, ast.Name) else None
+                if called not in _KERNEL_MATH | {"abs", "min", "max"}:
+                    return f"the rows call {ast.unparse(call.func)}, which the kernel does not take"
+                if called in _RAISE_ON_INF and not all(isinstance(a, ast.Name) for a in call.args):
+                    return f"{ast.unparse(call)} is not of a checked variable"
+            if any(isinstance(op, ast.Pow) for op in ast.walk(node.value)):
+                return "the rows raise to a power (CPython raises on its overflow)"
+            local.append(node.targets[0].id)
+            body.append(ast.unparse(_ToMath().visit(node)))
+        # every local at once, in partial sums of 8: a sum of finite doubles is finite unless it
+        # overflows, which only sends the step to CPython (that answers it, bit for bit)
+        groups = [" + ".join(local[i : i + 8]) for i in range(0, len(local), 8)]
+        writes = []
+        for r, row in enumerate(qp.entries):
+            if qp.variable_rows[r]:
+                writes += [f"A_flat[{r * n + c}] = {a}" for c, a in enumerate(row)]
+        writes += [f"b[{r}] = {e}" for r, e in enumerate(qp.b_terms)]
+        writes += [f"q[{i}] = {e}" for i, e in enumerate(qp.q_free)]
+        report = list(gen.bounded) + [_FusedQP.scale_source(gen.bounded)] + list(qp.values)
+        writes += [f"out[{i}] = {e}" for i, e in enumerate(report)]
+        lines = (
+            names + body
+            + [f"if not isfinite(({') + ('.join(groups)})):", "    return False"]
+            + [f"if not {qp.finite_check}:", "    return False", f"if {qp.scale_check}:", "    return False"]
+            + writes + ["return True"]
+        )
+        return "def rows(x, u_nominal, A_flat, b, q, out):\n" + "\n".join("    " + line for line in lines) + "\n"
+
+    @staticmethod
+    def _wrapper(qp: _FusedQP, kernel, python_step, record_timing: bool):
+        """The native step: the kernel, then the CPython step's solve and report (or the CPython step)."""
+        src, gen = qp.src, qp.gen
+        m_all, k = len(gen.un), len(qp.b_terms)
+        out = np.zeros(m_all + 1 + k)
+        bounded = [f"nb{j}" for j in range(m_all)]
+        values = [f"val{r}" for r in range(k)]
+        python = src.bind("python_step", python_step)
+        lines = [
+            f"if len(x) != {len(gen.x)} or len(u_nominal) != {m_all}:",
+            f"    return {python}(t, x, u_nominal)",
+            "try:",
+            f"    ready = {src.bind('rows_kernel', kernel)}(x, u_nominal, {src.bind('A_flat', qp.A_buffer.reshape(-1))}, "
+            f"{src.bind('b_buffer', qp.b_buffer)}, {src.bind('q_buffer', qp.q_buffer)}, {src.bind('native_out', out)})",
+            "except (ZeroDivisionError, TypeError):",  # CPython's own error (or a layout the kernel does not take)
+            f"    return {python}(t, x, u_nominal)",
+            "if not ready:",
+            f"    return {python}(t, x, u_nominal)",
+            f"{', '.join(bounded + ['scale'] + values)}, = {src.bind('native_out', out)}.tolist()",
+        ] + qp.report_lines(record_timing, bounded, values)
+        source = "def native_step(t, x, u_nominal):\n" + "\n".join("    " + line for line in lines) + "\n"
+        return src.compile(source, "native_step", "<native fused float filter step>")
+
+
+__all__ = ["BicycleRowSource", "FusedFloatStep", "NativeRows", "PairSource", "RowSource", "numpy_trig_is_libm"]

@@ -43,6 +43,12 @@ def daqp_setting_names() -> frozenset[str]:
     return frozenset(daqp.Model().settings)
 
 
+def infinite_bound_pattern(lb: np.ndarray, ub: np.ndarray) -> bytes:
+    """Which entries of the box are infinite, as bytes: a change of it cold-starts the model (see
+    ``DaqpSolver.solve_with_bound_pattern``)."""
+    return np.isinf(lb).tobytes() + np.isinf(ub).tobytes()
+
+
 def _describe(exitflag: int) -> str:
     return f"daqp exitflag {exitflag}: {_EXIT_MESSAGES.get(exitflag, 'unknown')}"
 
@@ -86,6 +92,12 @@ class DaqpSolver(ArrayQPSolver):
         return state
 
     def _solve_data(self, data: QPData) -> tuple[np.ndarray | None, str, str]:
+        return self.solve_with_bound_pattern(data, infinite_bound_pattern(data.lb, data.ub))
+
+    def solve_with_bound_pattern(self, data: QPData, infinite_bounds: bytes) -> tuple[np.ndarray | None, str, str]:
+        """:meth:`solve_trusted_untimed` for a caller that knows ``infinite_bound_pattern(data.lb, data.ub)``
+        already (a box fixed at build, as the fused float step's): the same backend call, without
+        recomputing the pattern (≈ 2.5 µs of numpy calls per solve)."""
         k, n = data.A.shape
         model = self._model
         fresh = model is None or self._dims != (n, k)
@@ -97,7 +109,6 @@ class DaqpSolver(ArrayQPSolver):
         bupper[:n] = data.ub
         blower[:n] = data.lb
         blower[n:] = data.b
-        infinite_bounds = np.isinf(data.lb).tobytes() + np.isinf(data.ub).tobytes()
 
         if fresh:
             model = daqp.Model()
