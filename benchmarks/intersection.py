@@ -14,12 +14,15 @@ are what to compare):
   (ZeroingCBF over FF/RFF barriers, the Hessian form of the exponential CBF) — the ratios are the
   speed-up of the pair-vectorized code;
 * the QP alone: daqp (the filter's backend) and qpsolvers→clarabel on the same problems;
-* the filter step on the same states through the path each controller takes by default (the float
-  step of :mod:`wrappers.float_step` for FF/RFF) and through the general path, interleaved (CPU time);
+* the filter step on the same states through the path each controller takes by default (the fused
+  float step of :mod:`wrappers.fused_float_step`, its native kernel where numba is installed), through
+  the same step's CPython source (``SAFE_ENVS_NATIVE=0``) and through the general path, interleaved
+  (CPU time);
 * with ``--against CHECKOUT`` instead (:mod:`code_trees`: one worker process per checkout, called in
   turn): the filter step of every profile (thesis text, author code) × controller (cbf, e-cbf,
   ff-cbf, rff-cbf) on the same recorded calls (every ``SafetyFilter.filter`` call of two left-turn
-  study trials, QP roles included), CPU µs per call, the two checkouts' rounds interleaved; then the
+  study trials, QP roles included), CPU µs per call, the two checkouts' rounds interleaved (this
+  checkout's also with ``SAFE_ENVS_NATIVE=0``: its fused step's CPython source); then the
   CPU ms per study trial of every row (``--trials-per-row`` trials each, rows alternating) and what
   that gives for 6000 trials on two free cores;
 * the study: ``reproduce("intersection")`` with ``--trials-per-row`` trials on every row, first in
@@ -132,21 +135,51 @@ def row_costs(controller: str, samples: list) -> dict:
     }
 
 
+def cpython_fused(build):
+    """``build()`` with the native kernels off (``SAFE_ENVS_NATIVE=0``): the fused step's CPython source."""
+    import os
+
+    from safe_envs.native import NATIVE_ENV
+
+    before = os.environ.get(NATIVE_ENV)
+    os.environ[NATIVE_ENV] = "0"
+    try:
+        return build()
+    finally:
+        if before is None:
+            del os.environ[NATIVE_ENV]
+        else:
+            os.environ[NATIVE_ENV] = before
+
+
+def _uncached_setup(*row):
+    """The study row's (env, policy, roles), built afresh (not the study's per-process cached one)."""
+    import json
+
+    from safe_envs.app.studies.intersection import _cached_setup
+
+    return _cached_setup.__wrapped__(json.dumps(list(row), sort_keys=True))
+
+
 def filter_step_paths(controller: str, samples: list, rounds: int = 7) -> dict:
-    """µs of CPU time per ``SafetyFilter.filter`` call on the same states: the default step (the float
-    step for FF/RFF, :mod:`wrappers.float_step`) against the general path (``compile_step=False``),
+    """µs of CPU time per ``SafetyFilter.filter`` call on the same states: the default step (the fused
+    float step of :mod:`wrappers.fused_float_step`, native where numba is installed), the same fused
+    step in CPython (``SAFE_ENVS_NATIVE=0``) and the general path (``compile_step=False``),
     interleaved round by round; medians over rounds."""
-    default = find_filter(_setup("left_turn", controller, {}, {}, None, {})[0])
+    row = ("left_turn", controller, {}, {}, None, {})
+    default = find_filter(_setup(*row)[0])
+    cpython = find_filter(cpython_fused(lambda: _uncached_setup(*row))[0])
     general = find_filter(_setup("left_turn", controller, {}, {controller: {"compile_step": False}}, None, {})[0])
-    times = {"default": [], "general": []}
+    times = {"default": [], "cpython": [], "general": []}
     for _ in range(rounds):
-        for name, filt in (("default", default), ("general", general)):
+        for name, filt in (("default", default), ("cpython", cpython), ("general", general)):
             t0 = time.process_time()
             for t, x, u in samples:
                 filt.filter(t, x, u)
             times[name].append(1e6 * (time.process_time() - t0) / len(samples))
     out = {name: float(np.median(v)) for name, v in times.items()}
-    out["path"] = "float" if default.float_step is not None else "compiled" if default.compiled_step is not None else "general"
+    fused = default.float_step.fused if default.float_step is not None else None
+    out["path"] = ("native" if fused.native is None else "fused") if fused is not None else "float" if default.float_step is not None else "compiled" if default.compiled_step is not None else "general"
     return out
 
 
@@ -195,11 +228,13 @@ def recorded_filter_calls(config: str, controller: str, trials: int) -> list:
     return calls
 
 
-def filter_cpu_us(config: str, controller: str, calls: list) -> float:
+def filter_cpu_us(config: str, controller: str, calls: list, native: bool = True) -> float:
     """CPU µs per ``SafetyFilter.filter`` call over ``calls`` on a fresh filter of the study row (run in a
-    worker of :mod:`code_trees`, so on that checkout's code)."""
+    worker of :mod:`code_trees`, so on that checkout's code); ``native=False``: the fused step's
+    CPython source (a filter built with ``SAFE_ENVS_NATIVE=0``, outside the study's cache)."""
     options = study_options(config)
-    env = _setup("left_turn", controller, options["env_overrides"], options["filter_options"], options["agent"], {})[0]
+    row = ("left_turn", controller, options["env_overrides"], options["filter_options"], options["agent"], {})
+    env = _setup(*row)[0] if native else cpython_fused(lambda: _uncached_setup(*row))[0]
     filt = find_filter(env)
     filt.reset_filter(0.0, calls[0][1])
     t0 = time.process_time()
@@ -233,12 +268,17 @@ def compare_trees(against: str, rounds: int, trials_per_row: int) -> None:
             path = str(root / config)
             for controller in COMPARED:
                 calls = recorded_filter_calls(path, controller, 2)
-                times = {"ours": [], "theirs": []}
+                times = {"ours": [], "cpython": [], "theirs": []}
                 for _ in range(rounds):
                     times["theirs"].append(theirs.call("intersection:filter_cpu_us", path, controller, calls))
                     times["ours"].append(ours.call("intersection:filter_cpu_us", path, controller, calls))
-                a, b = float(np.median(times["ours"])), float(np.median(times["theirs"]))
-                print(f"  {profile:7s} {controller:8s} {len(calls):5d} calls   this {a:7.1f}   {against} {b:7.1f}   ratio {b / a:.2f}x", flush=True)
+                    times["cpython"].append(ours.call("intersection:filter_cpu_us", path, controller, calls, False))
+                a, c, b = (float(np.median(times[k])) for k in ("ours", "cpython", "theirs"))
+                print(
+                    f"  {profile:7s} {controller:8s} {len(calls):5d} calls   this {a:7.1f}   this, SAFE_ENVS_NATIVE=0 {c:7.1f}"
+                    f"   {against} {b:7.1f}   ratio {b / a:.2f}x",
+                    flush=True,
+                )
         if trials_per_row <= 0:
             return
         print(f"study trials, CPU ms per trial ({trials_per_row} trials per row, the two checkouts alternating row by row):")
@@ -289,11 +329,14 @@ def main() -> None:
             f" |  {r['scalar']:20.1f}  {r['vectorized']:9.1f}  {r['generic']:7.1f} ({r['generic'] / r['scalar']:4.1f}x)"
             f" | {r['daqp']:7.1f}  {r['clarabel']:8.1f}"
         )
-    print("filter step, default path vs general path (same states, CPU µs per call, interleaved):")
+    print("filter step, default path vs its CPython source (SAFE_ENVS_NATIVE=0) vs general path (same states, CPU µs per call, interleaved):")
     for controller in CONTROLLERS:
         _, samples = step_costs(controller, 2)
         p = filter_step_paths(controller, samples)
-        print(f"  {controller:9s} {p['path']:8s} {p['default']:7.1f}   general {p['general']:7.1f}   ratio {p['general'] / p['default']:.2f}x")
+        print(
+            f"  {controller:9s} {p['path']:8s} {p['default']:7.1f}   CPython {p['cpython']:7.1f}   general {p['general']:7.1f}"
+            f"   ratios {p['cpython'] / p['default']:.2f}x, {p['general'] / p['default']:.2f}x"
+        )
     if args.trials_per_row == 0:
         return
     one, total = study_time(args.trials_per_row, 1)

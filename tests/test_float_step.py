@@ -18,10 +18,20 @@ import safe_envs  # noqa: F401
 from agents.registry import make_agent
 from safe_envs.app.studies.intersection import simulate
 from safe_envs.app.studies.base import trial_seed
+from safe_envs.native import NATIVE_ENV
 from wrappers import make_filter
 from wrappers.filter import find_filter
 
 ENV_ID = "safe_envs/Intersection-v0"
+
+
+@pytest.fixture(autouse=True)
+def _cpython_fused_step(monkeypatch):
+    """This file checks the float step and the CPython fused step (the reference) with the native
+    kernel off: that kernel is tests/test_intersection_native.py's, on small vehicle counts (a
+    four-vehicle kernel takes ≈ 15 s to compile when not cached)."""
+    monkeypatch.setenv(NATIVE_ENV, "0")
+
 
 _SLACK = {"speed_slack": {"max": 1.0, "weight": 96.2361}}
 #: the author-code profile's env settings (configs/intersection-author.yaml)

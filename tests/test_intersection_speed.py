@@ -18,6 +18,7 @@ import safe_envs  # noqa: F401
 from safe_envs.app.studies.base import trial_seed
 from safe_envs.app.studies.intersection import simulate
 from safe_envs.expressions import SourceBuilder
+from safe_envs.native import NATIVE_ENV
 from tests.test_float_step import _SLACK, AUTHOR_ENV, ENV_ID, _pair, _random_state, filters_agree_on_random_states
 from wrappers import make_filter
 from wrappers.cbf.base import StepContext
@@ -32,6 +33,14 @@ VARIANTS = [
     ("rff-cbf", {"free_controls": None}, {}),  # ω decided too: no fixed controls in the drift
     ("ff-cbf", {"solver": "daqp"}, {}),
 ]
+
+
+@pytest.fixture(autouse=True)
+def _cpython_fused_step(monkeypatch):
+    """This file checks the CPython fused step (the reference) with the native kernel off: that kernel is
+    tests/test_intersection_native.py's, on small vehicle counts (a four-vehicle kernel takes ≈ 15 s
+    to compile when not cached)."""
+    monkeypatch.setenv(NATIVE_ENV, "0")
 
 
 def test_numpy_trigonometry_is_the_c_librarys_here():

@@ -343,6 +343,9 @@ class _FusedQP:
     solver: "DaqpSolver"
     #: the box's infinite-bound pattern, fixed with the layout (DaqpSolver.solve_with_bound_pattern)
     infinite_bounds: bytes
+    #: what the native kernel hands the report: the rows' values, the bounded nominal controls, the
+    #: intervention tolerance (NativeRows)
+    native_out: np.ndarray
 
     @classmethod
     def of(cls, src, gen, layout, conditions, parts, solver) -> "_FusedQP":
@@ -382,6 +385,7 @@ class _FusedQP:
             data=QPData(layout.P, q_buffer, A_buffer, b_buffer, layout.lb, layout.ub),
             labels=diagnostic_labels([label for cond in conditions for label in cond._labels]),
             solver=solver, infinite_bounds=infinite_bound_pattern(layout.lb, layout.ub),
+            native_out=np.zeros(k + len(gen.un) + 1),
         )
 
     def python_source(self, record_timing: bool) -> str:
@@ -406,7 +410,7 @@ class _FusedQP:
         src.add(f"{src.bind('q_buffer', self.q_buffer)}[:{len(self.q_free)}] = ({', '.join(self.q_free)},)")
         bounded = self.gen.bounded
         src.add(f"scale = {self.scale_source(bounded)}")
-        for line in self.report_lines(record_timing, bounded, self.values):
+        for line in self.report_lines(record_timing, self.values):
             src.add(line)
         return src.function("step(t, x, u_nominal)")
 
@@ -415,9 +419,10 @@ class _FusedQP:
         """The intervention test's tolerance (wrappers.diagnostics.intervened) over the bounded nominal."""
         return f"{INTERVENTION_TOLERANCE!r} * (1.0 + max({', '.join(f'abs({u})' for u in bounded)}))"
 
-    def report_lines(self, record_timing: bool, bounded: list[str], values: list[str]) -> list[str]:
-        """The solve and everything after it, in variables ``bounded`` (the bounded nominal controls),
-        ``scale`` and ``values`` (each row's reported value)."""
+    def report_lines(self, record_timing: bool, values: list[str], post: str | None = None) -> list[str]:
+        """The solve and everything after it, with ``values`` (each row's reported value) and either the
+        bounded nominal controls and ``scale`` as variables (``post`` None: the CPython step) or a bound
+        native ``post(z, out, u) -> intervened`` that writes the safe control into ``u``."""
         src, gen, n = self.src, self.gen, self.A_buffer.shape[1]
         data = src.bind("QP", self.data)
         lines = []
@@ -432,19 +437,23 @@ class _FusedQP:
                 f"if status != {OPTIMAL!r}:",
                 f"    return {src.bind('QPSolution', QPSolution)}(None, status, {self.solver.name!r}, 0.0, message)",
             ]
-        zs = [f"z{i}" for i in range(n)]
-        lines.append(f"{', '.join(zs)}, = z.tolist()")
         # A·z by the same BLAS dgemv call as the general path's A @ z (numpy's dot and matmul of a
         # C-contiguous matrix and a vector both make it), with less dispatch. Not a loop of our own:
         # OpenBLAS's dgemv sums in fused multiply-add lanes chosen by the CPU it runs on
         # (docs/intersection.md §"The native kernel (issue 17)")
         lines.append(f"residual = ({src.bind('A', self.A_buffer)}.dot(z) - {src.bind('b_buffer', self.b_buffer)}).tolist()")
-        u_safe = list(bounded)
-        for i, j in enumerate(gen.free):
-            u_safe[j] = zs[i]
-        changed = " or ".join(f"abs({zs[i]} - {bounded[j]}) > scale" for i, j in enumerate(gen.free))
+        if post is None:
+            zs = [f"z{i}" for i in range(n)]
+            lines.append(f"{', '.join(zs)}, = z.tolist()")
+            u_safe = list(gen.bounded)
+            for i, j in enumerate(gen.free):
+                u_safe[j] = zs[i]
+            lines.append(f"u = array(({', '.join(u_safe)},))")
+            changed = " or ".join(f"abs({zs[i]} - {gen.bounded[j]}) > scale" for i, j in enumerate(gen.free))
+        else:
+            lines += [f"u = {src.bind('empty', np.empty)}({len(gen.un)})", f"changed = {post}(z, {src.bind('native_out', self.native_out)}, u)"]
+            changed = "changed"
         rows = ", ".join(f"{label!r}: {{'value': {v}, 'residual': residual[{r}], 'slack': None}}" for r, (label, v) in enumerate(zip(self.labels, values)))
-        lines.append(f"u = array(({', '.join(u_safe)},))")
         info = src.bind("safety_info", safety_info)
         timing = "sol.solve_time_s" if record_timing else "None"
         lines.append(f"return u, {info}(u_nominal.copy(), u.copy(), {changed}, {OPTIMAL!r}, None, {timing}, {{{rows}}})")
@@ -482,8 +491,9 @@ class NativeRows:
       another length, dtype or layout than the kernel's.
     """
 
-    def __init__(self, kernel, step, source: str) -> None:
+    def __init__(self, kernel, post, step, source: str) -> None:
         self.kernel = kernel
+        self.post = post
         self.step = step
         self.source = source
 
@@ -501,7 +511,22 @@ class NativeRows:
         kernel = compile_kernel(source, "rows", "boolean(float64[:], float64[:], float64[::1], float64[::1], float64[::1], float64[::1])")
         if isinstance(kernel, str):
             return kernel
-        return cls(kernel, cls._wrapper(qp, kernel, python_step, record_timing), source)
+        post = compile_kernel(cls.post_source(qp), "post", "boolean(float64[:], float64[::1], float64[::1])")
+        if isinstance(post, str):
+            return post
+        return cls(kernel, post, cls._wrapper(qp, kernel, post, python_step, record_timing), source)
+
+    @staticmethod
+    def post_source(qp: _FusedQP) -> str:
+        """``post(z, out, u)``: the safe control (the bounded nominal, the free controls from z) into u,
+        and the intervention test of the CPython step, on the doubles the kernel put in ``out``."""
+        gen, k = qp.gen, len(qp.b_terms)
+        m_all = len(gen.un)
+        free = {j: i for i, j in enumerate(gen.free)}
+        lines = [f"u[{j}] = z[{free[j]}]" if j in free else f"u[{j}] = out[{k + j}]" for j in range(m_all)]
+        lines.append(f"scale = out[{k + m_all}]")
+        lines.append("return " + " or ".join(f"abs(z[{i}] - out[{k + j}]) > scale" for i, j in enumerate(gen.free)))
+        return "def post(z, out, u):\n" + "\n".join("    " + line for line in lines) + "\n"
 
     @staticmethod
     def kernel_source(qp: _FusedQP, python_source: str) -> str:
@@ -538,7 +563,7 @@ class NativeRows:
                 writes += [f"A_flat[{r * n + c}] = {a}" for c, a in enumerate(row)]
         writes += [f"b[{r}] = {e}" for r, e in enumerate(qp.b_terms)]
         writes += [f"q[{i}] = {e}" for i, e in enumerate(qp.q_free)]
-        report = list(gen.bounded) + [_FusedQP.scale_source(gen.bounded)] + list(qp.values)
+        report = list(qp.values) + list(gen.bounded) + [_FusedQP.scale_source(gen.bounded)]
         writes += [f"out[{i}] = {e}" for i, e in enumerate(report)]
         lines = (
             names + body
@@ -549,26 +574,22 @@ class NativeRows:
         return "def rows(x, u_nominal, A_flat, b, q, out):\n" + "\n".join("    " + line for line in lines) + "\n"
 
     @staticmethod
-    def _wrapper(qp: _FusedQP, kernel, python_step, record_timing: bool):
+    def _wrapper(qp: _FusedQP, kernel, post, python_step, record_timing: bool):
         """The native step: the kernel, then the CPython step's solve and report (or the CPython step)."""
         src, gen = qp.src, qp.gen
-        m_all, k = len(gen.un), len(qp.b_terms)
-        out = np.zeros(m_all + 1 + k)
-        bounded = [f"nb{j}" for j in range(m_all)]
-        values = [f"val{r}" for r in range(k)]
         python = src.bind("python_step", python_step)
         lines = [
-            f"if len(x) != {len(gen.x)} or len(u_nominal) != {m_all}:",
+            f"if len(x) != {len(gen.x)} or len(u_nominal) != {len(gen.un)}:",
             f"    return {python}(t, x, u_nominal)",
             "try:",
             f"    ready = {src.bind('rows_kernel', kernel)}(x, u_nominal, {src.bind('A_flat', qp.A_buffer.reshape(-1))}, "
-            f"{src.bind('b_buffer', qp.b_buffer)}, {src.bind('q_buffer', qp.q_buffer)}, {src.bind('native_out', out)})",
+            f"{src.bind('b_buffer', qp.b_buffer)}, {src.bind('q_buffer', qp.q_buffer)}, {src.bind('native_out', qp.native_out)})",
             "except (ZeroDivisionError, TypeError):",  # CPython's own error (or a layout the kernel does not take)
             f"    return {python}(t, x, u_nominal)",
             "if not ready:",
             f"    return {python}(t, x, u_nominal)",
-            f"{', '.join(bounded + ['scale'] + values)}, = {src.bind('native_out', out)}.tolist()",
-        ] + qp.report_lines(record_timing, bounded, values)
+            f"values = {src.bind('native_out', qp.native_out)}.tolist()",
+        ] + qp.report_lines(record_timing, [f"values[{r}]" for r in range(len(qp.b_terms))], src.bind("post_kernel", post))
         source = "def native_step(t, x, u_nominal):\n" + "\n".join("    " + line for line in lines) + "\n"
         return src.compile(source, "native_step", "<native fused float filter step>")
 

@@ -1,0 +1,190 @@
+"""The native kernel of the fused intersection step (wrappers/fused_float_step.py ``NativeRows``, issue 17).
+
+The kernel must compute what the generated CPython step computes, bit for bit, and hand every case
+it does not answer to that step. Compared here: the native step, the CPython fused step (built with
+``SAFE_ENVS_NATIVE=0``) and the general path (``compile_step=False``) — action bytes and
+``repr(info["safety"])`` on random feasible and infeasible states, for cbf, e-cbf, ff-cbf and rff-cbf
+in the thesis and author profiles; the kernel's array writes against the CPython step's; inputs it
+must not answer itself (non-finite, out of scale, odd shapes); closed loops. Two vehicles (one pair)
+keep the compilation short (≈ 2 s a kernel, then loaded from the disk cache); the study trials of
+the four-vehicle filters are marked slow (≈ 15 s a kernel when not cached).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import safe_envs  # noqa: F401
+from safe_envs.app.studies.base import trial_seed
+from safe_envs.app.studies.intersection import simulate
+from safe_envs.native import NATIVE_ENV
+from tests.test_float_step import _SLACK, AUTHOR_ENV, ENV_ID, _random_state, _trajectory_hash, filters_agree_on_random_states
+from wrappers import make_filter
+from wrappers.filter import find_filter
+
+pytest.importorskip("numba")
+
+#: (id, filter, filter options, env options): the thesis-text rows and the author-code profile's rows
+VARIANTS = [
+    ("thesis-cbf", "cbf", {}, {}),
+    ("thesis-e-cbf", "e-cbf", {}, {}),
+    ("thesis-ff-cbf", "ff-cbf", {}, {}),
+    ("thesis-rff-cbf", "rff-cbf", {}, {}),
+    ("author-cbf", "cbf", {}, AUTHOR_ENV),
+    ("author-e-cbf", "e-cbf", _SLACK, AUTHOR_ENV),
+    ("author-ff-cbf", "ff-cbf", {"alpha_mode": "h0_scaled", **_SLACK}, AUTHOR_ENV),
+    ("author-rff-cbf", "rff-cbf", {"relaxation": {"saturated_rate": "kept"}, **_SLACK}, AUTHOR_ENV),
+]
+IDS = [v[0] for v in VARIANTS]
+N_VEHICLES = 2
+
+
+def _env(name: str, options: dict, env_options: dict, native: bool, monkeypatch: pytest.MonkeyPatch, **extra):
+    """A filtered two-vehicle env whose fused step is native (or, ``native=False``, its CPython step)."""
+    with monkeypatch.context() as m:
+        m.setenv(NATIVE_ENV, "1" if native else "0")
+        env = gym.make(ENV_ID, disable_env_checker=True, n_vehicles=N_VEHICLES, **env_options, **extra.pop("env", {}))
+        return make_filter(env, name, record_timing=extra.pop("record_timing", False), **options, **extra)
+
+
+@pytest.fixture(scope="module")
+def triples():
+    """Per variant (native env, CPython fused env, general-path env), built once for the module."""
+    monkeypatch = pytest.MonkeyPatch()
+    out = {}
+    for key, name, options, env_options in VARIANTS:
+        out[key] = (
+            _env(name, options, env_options, True, monkeypatch),
+            _env(name, options, env_options, False, monkeypatch),
+            _env(name, options, env_options, True, monkeypatch, compile_step=False),
+        )
+    monkeypatch.undo()
+    return out
+
+
+@pytest.mark.parametrize("key", IDS)
+def test_native_step_is_taken_and_the_cpython_step_without_it(triples, key):
+    native, cpython, general = (find_filter(e) for e in triples[key])
+    assert native.float_step.fused.native is None and native.float_step.step is native.float_step.fused.kernel.step
+    fused = cpython.float_step.fused
+    assert "turned off" in fused.native and fused.step is fused.python_step and fused.kernel is None
+    assert general.float_step is None
+
+
+@pytest.mark.parametrize("key", IDS)
+def test_native_equals_the_cpython_step_and_the_general_path_on_random_states(triples, key):
+    native, cpython, general = triples[key]
+    for fast in (native, cpython):
+        general_filter = find_filter(general)
+        general_filter.solver.reset()  # the same warm-start history for both comparisons
+        statuses = filters_agree_on_random_states(fast, general, seed=23, steps=250)
+        # both branches ran: the step's own optimal answers and the failed solves handed over
+        assert 0 < statuses.count("optimal") < len(statuses)
+
+
+@pytest.mark.parametrize("key", IDS)
+def test_kernel_writes_what_the_cpython_step_writes(triples, key):
+    """A, b, q and the reported doubles of the kernel equal the CPython step's, bit for bit, on random
+    states (signed zeros in the nominal too); where the kernel declines, the CPython step returns None."""
+    fused = find_filter(triples[key][0]).float_step.fused
+    g = fused.step.__globals__
+    buffers = (g["A_flat"], g["b_buffer"], g["q_buffer"])
+    out = g["native_out"]
+    rng = np.random.default_rng(5)
+    declined = 0
+    for _ in range(300):
+        x, u = _random_state(rng, N_VEHICLES), rng.uniform(-12.0, 12.0, 2 * N_VEHICLES)
+        u[rng.random(u.size) < 0.2] = -0.0
+        if not fused.kernel.kernel(x, u, *buffers, out):
+            declined += 1
+            assert fused.python_step(0.0, x, u) is None
+            continue
+        native = [a.tobytes() for a in buffers]
+        values = out.tolist()
+        result = fused.python_step(0.0, x, u)  # rewrites the same buffers, then solves
+        assert [a.tobytes() for a in buffers] == native
+        if isinstance(result, tuple):
+            reported = [row["value"] for row in result[1]["conditions"].values()]
+            assert np.array(values[: len(reported)]).tobytes() == np.array(reported).tobytes()
+    assert declined == 0  # random states in the box are finite: the kernel answers them all
+
+
+@pytest.mark.parametrize("key", ["thesis-rff-cbf", "author-e-cbf"])
+def test_inputs_the_kernel_does_not_answer_get_the_cpython_steps_answer(triples, key):
+    fused = find_filter(triples[key][0]).float_step.fused
+    rng = np.random.default_rng(9)
+    x, u = _random_state(rng, N_VEHICLES), rng.uniform(-3.0, 3.0, 2 * N_VEHICLES)
+    # a NaN state: the CPython step's finiteness check answers None
+    bad = x.copy()
+    bad[3] = np.nan
+    assert fused.step(0.0, bad, u) is None and fused.python_step(0.0, bad, u) is None
+    # an infinite heading: CPython's math.cos refuses it, so must the native step (not answer NaN rows)
+    bad[3], bad[2] = 0.1, np.inf
+    for step in (fused.python_step, fused.step):
+        with pytest.raises(ValueError, match="math domain error"):
+            step(0.0, bad, u)
+    # a nominal beyond the scale check: None (the general path's solver refuses it)
+    huge = u.copy()
+    huge[1] = 1e200
+    assert fused.step(0.0, x, huge) is None and fused.python_step(0.0, x, huge) is None
+    # a state of the wrong length: CPython's unpacking error, not a read past the array
+    for step in (fused.python_step, fused.step):
+        with pytest.raises(ValueError):
+            step(0.0, x[:-1], u)
+    # a strided (non-contiguous) state and a read-only one: the same answer as the CPython step
+    wide = np.repeat(x, 2)[::2]
+    frozen = x.copy()
+    frozen.flags.writeable = False
+    for state in (wide, frozen):
+        a, b = fused.step(0.0, state, u), fused.python_step(0.0, state, u)
+        assert type(a) is type(b)
+        if isinstance(a, tuple):
+            assert a[0].tobytes() == b[0].tobytes() and repr(a[1]) == repr(b[1])
+
+
+def test_timing_on_keeps_everything_but_the_time(monkeypatch):
+    native = find_filter(_env("rff-cbf", {}, {}, True, monkeypatch, record_timing=True))
+    general = find_filter(_env("rff-cbf", {}, {}, True, monkeypatch, record_timing=True, compile_step=False))
+    assert native.float_step.fused.native is None
+    rng = np.random.default_rng(4)
+    for _ in range(60):
+        x, u = _random_state(rng, N_VEHICLES), rng.uniform(-12.0, 12.0, 2 * N_VEHICLES)
+        (u_n, d_n), (u_g, d_g) = native.filter(0.0, x, u), general.filter(0.0, x, u)
+        assert u_n.tobytes() == u_g.tobytes()
+        assert isinstance(d_n["solve_time_s"], float) and d_n["solve_time_s"] > 0.0
+        assert repr(dict(d_n, solve_time_s=None)) == repr(dict(d_g, solve_time_s=None))
+
+
+@pytest.mark.parametrize("scenario", ["straight", "left_turn"])
+@pytest.mark.parametrize("key", ["thesis-ff-cbf", "thesis-rff-cbf", "thesis-cbf"])
+def test_closed_loops_are_unchanged_by_the_native_kernel(monkeypatch, scenario, key):
+    _, name, options, env_options = next(v for v in VARIANTS if v[0] == key)
+    seeds = [trial_seed(0, k) for k in range(2)]
+    native = _env(name, options, env_options, True, monkeypatch, env={"scenario": scenario})
+    general = _env(name, options, env_options, True, monkeypatch, env={"scenario": scenario}, compile_step=False)
+    assert find_filter(native).float_step.fused.native is None
+    assert _trajectory_hash(native, seeds) == _trajectory_hash(general, seeds)
+
+
+@pytest.mark.slow
+def test_four_vehicle_study_trials_are_unchanged_by_the_native_kernel():
+    """Study trials of both profiles (the four-vehicle kernels: ≈ 15 s each to compile when not cached)."""
+    thesis = {"scenario": "left_turn", "cbf": "rff-cbf", "trial": 1, "seed": trial_seed(0, 1)}
+    common = dict(env_overrides={}, stop_on_infeasible=False, roles={})
+    native = simulate(thesis, filter_options={}, record=True, **common)
+    general = simulate(thesis, filter_options={"rff-cbf": {"compile_step": False}}, record=True, **common)
+    assert native["series"]["states"].tobytes() == general["series"]["states"].tobytes()
+    native.pop("series"), general.pop("series")
+    assert native == general
+    author = {"scenario": "straight", "cbf": "e-cbf", "trial": 0, "seed": trial_seed(0, 0)}
+    common = dict(
+        env_overrides={**AUTHOR_ENV, "reject_predicted_collisions": False}, stop_on_infeasible=True,
+        agent={"name": "ailon-fxts", "first_T": 0.1}, roles={"zero_target": [3]}, redraw_on_first_qp_failure=True,
+    )
+    native = simulate(author, filter_options={"e-cbf": _SLACK}, record=True, **common)
+    general = simulate(author, filter_options={"e-cbf": {**_SLACK, "compile_step": False}}, record=True, **common)
+    assert native["series"]["states"].tobytes() == general["series"]["states"].tobytes()
+    native.pop("series"), general.pop("series")
+    assert native == general
