@@ -9,8 +9,9 @@ config, the author config without the vehicle-4 target, and the author config wi
 non-communicating), both scenarios and the controllers ``cbf``, ``e-cbf``, ``ff-cbf``, ``rff-cbf``,
 this runs ``--trials`` trials of the study's own ``simulate`` in a worker on each checkout (this one
 and ``--against``, see ``code_trees.py``) and compares every record field with ``==`` and a sha256 of
-the closed-loop series (states, applied controls, the filter's reported values, h0) byte for byte.
-Exit status 1 if any trial differs.
+the closed-loop series (states, applied controls, the filter's reported values, h0) byte for byte,
+and says which step each tree's filter took (the fused step's native kernel, its CPython source, or
+another path). Exit status 1 if any trial differs.
 """
 
 from __future__ import annotations
@@ -33,6 +34,23 @@ PROFILES = {
 }
 CONTROLLERS = ("cbf", "e-cbf", "ff-cbf", "rff-cbf")
 SCENARIOS = ("straight", "left_turn")
+
+
+def fused_step_kind(config: str, overrides: dict, scenario: str, controller: str) -> str:
+    """Which filter step the study row's filter takes on this tree: ``native`` (the fused step's numba
+    kernel), ``CPython`` (the fused step's generated source), or ``other`` (no fused step)."""
+    from intersection import study_options
+
+    from safe_envs.app.studies.intersection import _setup
+    from wrappers.filter import find_filter
+
+    options = study_options(config, overrides)
+    env = _setup(scenario, controller, options["env_overrides"], options["filter_options"], options["agent"], options["roles"])[0]
+    step = find_filter(env).float_step
+    fused = getattr(step, "fused", None)
+    if fused is None:
+        return "other"
+    return "native" if getattr(fused, "native", "no kernel in this tree") is None else "CPython"
 
 
 def trial_records(config: str, overrides: dict, scenario: str, controller: str, trials: int) -> list[tuple[dict, str]]:
@@ -79,7 +97,7 @@ def main() -> int:
     differing = 0
     for worker in (ours, theirs):
         print("code:", *worker.call("intersection_identity:package_paths"))
-    print(f"{'profile':14s} {'scenario':10s} {'controller':10s} trials  records equal  series equal")
+    print(f"{'profile':14s} {'scenario':10s} {'controller':10s} trials  records equal  series equal  steps (this / other)")
     try:
         for profile in args.profiles.split(","):
             config, overrides = PROFILES[profile]
@@ -89,10 +107,11 @@ def main() -> int:
                     ours.submit(*call)
                     theirs.submit(*call)
                     a, b = ours.result(), theirs.result()
+                    kinds = [worker.call("intersection_identity:fused_step_kind", *call[1:5]) for worker in (ours, theirs)]
                     records = sum(ra == rb for (ra, _), (rb, _) in zip(a, b))
                     series = sum(da == db for (_, da), (_, db) in zip(a, b))
                     differing += (len(a) - records) + (len(a) - series)
-                    print(f"{profile:14s} {scenario:10s} {controller:10s} {len(a):6d}  {records:13d}  {series:12d}", flush=True)
+                    print(f"{profile:14s} {scenario:10s} {controller:10s} {len(a):6d}  {records:13d}  {series:12d}  {' / '.join(kinds)}", flush=True)
     finally:
         ours.close()
         theirs.close()

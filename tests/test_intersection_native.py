@@ -91,13 +91,13 @@ def test_kernel_writes_what_the_cpython_step_writes(triples, key):
     fused = find_filter(triples[key][0]).float_step.fused
     g = fused.step.__globals__
     buffers = (g["A_flat"], g["b_buffer"], g["q_buffer"])
-    out = g["native_out"]
+    workspace, out = g["workspace"], g["native_out"]
     rng = np.random.default_rng(5)
     declined = 0
     for _ in range(300):
         x, u = _random_state(rng, N_VEHICLES), rng.uniform(-12.0, 12.0, 2 * N_VEHICLES)
         u[rng.random(u.size) < 0.2] = -0.0
-        if not fused.kernel.kernel(x, u, *buffers, out):
+        if not fused.kernel.kernel(x, u, workspace):
             declined += 1
             assert fused.python_step(0.0, x, u) is None
             continue

@@ -343,8 +343,10 @@ class _FusedQP:
     solver: "DaqpSolver"
     #: the box's infinite-bound pattern, fixed with the layout (DaqpSolver.solve_with_bound_pattern)
     infinite_bounds: bytes
-    #: what the native kernel hands the report: the rows' values, the bounded nominal controls, the
-    #: intervention tolerance (NativeRows)
+    #: A, b, q and what the native kernels hand the report — the rows' values, their residuals, the
+    #: bounded nominal controls, the intervention tolerance — as views of this one array, so a kernel
+    #: call takes one array for all of them (NativeRows)
+    workspace: np.ndarray
     native_out: np.ndarray
 
     @classmethod
@@ -370,7 +372,12 @@ class _FusedQP:
         # the QP's arrays persist and are rewritten in place (daqp re-reads every array it is handed
         # at each update, so the model may keep pointing at them); rows of literals are written once here
         k = len(b_terms)
-        A_buffer, q_buffer, b_buffer = np.zeros((k, n)), np.array([float(v) if is_literal(v) else 0.0 for v in q_all]), np.zeros(k)
+        m_all = len(gen.un)
+        workspace = np.zeros(k * n + k + len(q_all) + 2 * k + m_all + 1)
+        A_buffer = workspace[: k * n].reshape(k, n)
+        b_buffer = workspace[k * n : k * n + k]
+        q_buffer = workspace[k * n + k : k * n + k + len(q_all)]
+        q_buffer[:] = [float(v) if is_literal(v) else 0.0 for v in q_all]
         variable = [not all(is_literal(a) for a in row) for row in entries]
         for r in range(k):
             if not variable[r]:
@@ -385,7 +392,7 @@ class _FusedQP:
             data=QPData(layout.P, q_buffer, A_buffer, b_buffer, layout.lb, layout.ub),
             labels=diagnostic_labels([label for cond in conditions for label in cond._labels]),
             solver=solver, infinite_bounds=infinite_bound_pattern(layout.lb, layout.ub),
-            native_out=np.zeros(k + len(gen.un) + 1),
+            workspace=workspace, native_out=workspace[k * n + k + len(q_all) :],
         )
 
     def python_source(self, record_timing: bool) -> str:
@@ -410,7 +417,7 @@ class _FusedQP:
         src.add(f"{src.bind('q_buffer', self.q_buffer)}[:{len(self.q_free)}] = ({', '.join(self.q_free)},)")
         bounded = self.gen.bounded
         src.add(f"scale = {self.scale_source(bounded)}")
-        for line in self.report_lines(record_timing, self.values):
+        for line in self.report_lines(record_timing):
             src.add(line)
         return src.function("step(t, x, u_nominal)")
 
@@ -419,10 +426,18 @@ class _FusedQP:
         """The intervention test's tolerance (wrappers.diagnostics.intervened) over the bounded nominal."""
         return f"{INTERVENTION_TOLERANCE!r} * (1.0 + max({', '.join(f'abs({u})' for u in bounded)}))"
 
-    def report_lines(self, record_timing: bool, values: list[str], post: str | None = None) -> list[str]:
-        """The solve and everything after it, with ``values`` (each row's reported value) and either the
-        bounded nominal controls and ``scale`` as variables (``post`` None: the CPython step) or a bound
-        native ``post(z, out, u) -> intervened`` that writes the safe control into ``u``."""
+    def offset(self, part: str) -> int:
+        """Where ``part`` (``"b"``, ``"q"``, ``"values"``, ``"residuals"``, ``"bounded"``, ``"scale"``) begins
+        in :attr:`workspace` (A is its first k·n entries)."""
+        k, n, m_all = len(self.b_terms), self.A_buffer.shape[1], len(self.gen.un)
+        out = k * n + k + self.q_buffer.size
+        return {"b": k * n, "q": k * n + k, "values": out, "residuals": out + k, "bounded": out + 2 * k, "scale": out + 2 * k + m_all}[part]
+
+    def report_lines(self, record_timing: bool, post: str | None = None) -> list[str]:
+        """The solve and everything after it: the CPython step's (``post`` None), with the rows' reported
+        values, the bounded nominal controls and ``scale`` as variables; or the native
+        step's, with a bound ``post(z, Az, workspace, u) -> intervened`` that writes the safe control
+        into ``u`` and the residuals beside the values (:meth:`NativeRows.post_source`)."""
         src, gen, n = self.src, self.gen, self.A_buffer.shape[1]
         data = src.bind("QP", self.data)
         lines = []
@@ -441,8 +456,11 @@ class _FusedQP:
         # C-contiguous matrix and a vector both make it), with less dispatch. Not a loop of our own:
         # OpenBLAS's dgemv sums in fused multiply-add lanes chosen by the CPU it runs on
         # (docs/intersection.md §"The native kernel (issue 17)")
-        lines.append(f"residual = ({src.bind('A', self.A_buffer)}.dot(z) - {src.bind('b_buffer', self.b_buffer)}).tolist()")
+        A = src.bind("A", self.A_buffer)
+        k = len(self.b_terms)
         if post is None:
+            lines.append(f"residual = ({A}.dot(z) - {src.bind('b_buffer', self.b_buffer)}).tolist()")
+            values, residuals = self.values, [f"residual[{r}]" for r in range(k)]
             zs = [f"z{i}" for i in range(n)]
             lines.append(f"{', '.join(zs)}, = z.tolist()")
             u_safe = list(gen.bounded)
@@ -451,9 +469,17 @@ class _FusedQP:
             lines.append(f"u = array(({', '.join(u_safe)},))")
             changed = " or ".join(f"abs({zs[i]} - {gen.bounded[j]}) > scale" for i, j in enumerate(gen.free))
         else:
-            lines += [f"u = {src.bind('empty', np.empty)}({len(gen.un)})", f"changed = {post}(z, {src.bind('native_out', self.native_out)}, u)"]
+            lines += [
+                f"u = {src.bind('empty', np.empty)}({len(gen.un)})",
+                f"changed = {post}(z, {A}.dot(z), {src.bind('workspace', self.workspace)}, u)",
+                f"values = {src.bind('native_out', self.native_out)}.tolist()",
+            ]
+            values = [f"values[{r}]" for r in range(k)]
+            residuals = [f"values[{k + r}]" for r in range(k)]
             changed = "changed"
-        rows = ", ".join(f"{label!r}: {{'value': {v}, 'residual': residual[{r}], 'slack': None}}" for r, (label, v) in enumerate(zip(self.labels, values)))
+        rows = ", ".join(
+            f"{label!r}: {{'value': {v}, 'residual': {e}, 'slack': None}}" for label, v, e in zip(self.labels, values, residuals)
+        )
         info = src.bind("safety_info", safety_info)
         timing = "sol.solve_time_s" if record_timing else "None"
         lines.append(f"return u, {info}(u_nominal.copy(), u.copy(), {changed}, {OPTIMAL!r}, None, {timing}, {{{rows}}})")
@@ -477,12 +503,13 @@ class _ToMath(ast.NodeTransformer):
 class NativeRows:
     """The fused step with its rows, checks and array writes in a numba kernel (issue 17).
 
-    The kernel ``rows(x, u_nominal, A_flat, b, q, out) -> bool`` runs the CPython step's statements up
-    to the solve (its source is derived from the CPython step's, statement by statement), then its
-    checks, writes A, b and q in place and puts the bounded nominal controls, the intervention
-    tolerance and the rows' reported values in ``out``; the solve and the report stay Python (the
-    CPython step's own lines). It computes the same doubles (:mod:`safe_envs.native`); where CPython
-    would raise or might differ it returns False and the step is the CPython step's:
+    The kernel ``rows(x, u_nominal, workspace) -> bool`` runs the CPython step's statements up to the
+    solve (its source is derived from the CPython step's, statement by statement), then its checks,
+    writes A, b and q in place and puts the rows' reported values, the bounded nominal controls and
+    the intervention tolerance beside them (:attr:`_FusedQP.workspace`); after the solve (the CPython
+    step's call) ``post`` writes the safe control, the residuals A z − b (A z from the same dgemv
+    call) and makes the intervention test. They compute the same doubles (:mod:`safe_envs.native`);
+    where CPython would raise or might differ ``rows`` returns False and the step is the CPython step's:
 
     * any input or local that is not finite (so ``cos(inf)``, which CPython refuses, never runs
       natively: every cos, sin and tan takes a variable, checked here), and the step's own checks
@@ -508,25 +535,27 @@ class NativeRows:
         source = cls.kernel_source(qp, python_source)
         if not source.startswith("def "):
             return source
-        kernel = compile_kernel(source, "rows", "boolean(float64[:], float64[:], float64[::1], float64[::1], float64[::1], float64[::1])")
+        kernel = compile_kernel(source, "rows", "boolean(float64[:], float64[:], float64[::1])")
         if isinstance(kernel, str):
             return kernel
-        post = compile_kernel(cls.post_source(qp), "post", "boolean(float64[:], float64[::1], float64[::1])")
+        post = compile_kernel(cls.post_source(qp), "post", "boolean(float64[:], float64[::1], float64[::1], float64[::1])")
         if isinstance(post, str):
             return post
         return cls(kernel, post, cls._wrapper(qp, kernel, post, python_step, record_timing), source)
 
     @staticmethod
     def post_source(qp: _FusedQP) -> str:
-        """``post(z, out, u)``: the safe control (the bounded nominal, the free controls from z) into u,
-        and the intervention test of the CPython step, on the doubles the kernel put in ``out``."""
+        """``post(z, az, w, u)``: the safe control (the bounded nominal, the free controls from z) into u,
+        the residuals az − b beside the values (numpy's elementwise subtraction, the same IEEE operation)
+        and the intervention test of the CPython step, on the doubles ``rows`` put in the workspace w."""
         gen, k = qp.gen, len(qp.b_terms)
-        m_all = len(gen.un)
+        bounded, b, residuals = qp.offset("bounded"), qp.offset("b"), qp.offset("residuals")
         free = {j: i for i, j in enumerate(gen.free)}
-        lines = [f"u[{j}] = z[{free[j]}]" if j in free else f"u[{j}] = out[{k + j}]" for j in range(m_all)]
-        lines.append(f"scale = out[{k + m_all}]")
-        lines.append("return " + " or ".join(f"abs(z[{i}] - out[{k + j}]) > scale" for i, j in enumerate(gen.free)))
-        return "def post(z, out, u):\n" + "\n".join("    " + line for line in lines) + "\n"
+        lines = [f"u[{j}] = z[{free[j]}]" if j in free else f"u[{j}] = w[{bounded + j}]" for j in range(len(gen.un))]
+        lines += [f"w[{residuals + r}] = az[{r}] - w[{b + r}]" for r in range(k)]
+        lines.append(f"scale = w[{qp.offset('scale')}]")
+        lines.append("return " + " or ".join(f"abs(z[{i}] - w[{bounded + j}]) > scale" for i, j in enumerate(gen.free)))
+        return "def post(z, az, w, u):\n" + "\n".join("    " + line for line in lines) + "\n"
 
     @staticmethod
     def kernel_source(qp: _FusedQP, python_source: str) -> str:
@@ -560,18 +589,19 @@ class NativeRows:
         writes = []
         for r, row in enumerate(qp.entries):
             if qp.variable_rows[r]:
-                writes += [f"A_flat[{r * n + c}] = {a}" for c, a in enumerate(row)]
-        writes += [f"b[{r}] = {e}" for r, e in enumerate(qp.b_terms)]
-        writes += [f"q[{i}] = {e}" for i, e in enumerate(qp.q_free)]
-        report = list(qp.values) + list(gen.bounded) + [_FusedQP.scale_source(gen.bounded)]
-        writes += [f"out[{i}] = {e}" for i, e in enumerate(report)]
+                writes += [f"w[{r * n + c}] = {a}" for c, a in enumerate(row)]
+        writes += [f"w[{qp.offset('b') + r}] = {e}" for r, e in enumerate(qp.b_terms)]
+        writes += [f"w[{qp.offset('q') + i}] = {e}" for i, e in enumerate(qp.q_free)]
+        writes += [f"w[{qp.offset('values') + r}] = {e}" for r, e in enumerate(qp.values)]
+        writes += [f"w[{qp.offset('bounded') + j}] = {e}" for j, e in enumerate(gen.bounded)]
+        writes.append(f"w[{qp.offset('scale')}] = {_FusedQP.scale_source(gen.bounded)}")
         lines = (
             names + body
             + [f"if not isfinite(({') + ('.join(groups)})):", "    return False"]
             + [f"if not {qp.finite_check}:", "    return False", f"if {qp.scale_check}:", "    return False"]
             + writes + ["return True"]
         )
-        return "def rows(x, u_nominal, A_flat, b, q, out):\n" + "\n".join("    " + line for line in lines) + "\n"
+        return "def rows(x, u_nominal, w):\n" + "\n".join("    " + line for line in lines) + "\n"
 
     @staticmethod
     def _wrapper(qp: _FusedQP, kernel, post, python_step, record_timing: bool):
@@ -582,14 +612,12 @@ class NativeRows:
             f"if len(x) != {len(gen.x)} or len(u_nominal) != {len(gen.un)}:",
             f"    return {python}(t, x, u_nominal)",
             "try:",
-            f"    ready = {src.bind('rows_kernel', kernel)}(x, u_nominal, {src.bind('A_flat', qp.A_buffer.reshape(-1))}, "
-            f"{src.bind('b_buffer', qp.b_buffer)}, {src.bind('q_buffer', qp.q_buffer)}, {src.bind('native_out', qp.native_out)})",
+            f"    ready = {src.bind('rows_kernel', kernel)}(x, u_nominal, {src.bind('workspace', qp.workspace)})",
             "except (ZeroDivisionError, TypeError):",  # CPython's own error (or a layout the kernel does not take)
             f"    return {python}(t, x, u_nominal)",
             "if not ready:",
             f"    return {python}(t, x, u_nominal)",
-            f"values = {src.bind('native_out', qp.native_out)}.tolist()",
-        ] + qp.report_lines(record_timing, [f"values[{r}]" for r in range(len(qp.b_terms))], src.bind("post_kernel", post))
+        ] + qp.report_lines(record_timing, src.bind("post_kernel", post))
         source = "def native_step(t, x, u_nominal):\n" + "\n".join("    " + line for line in lines) + "\n"
         return src.compile(source, "native_step", "<native fused float filter step>")
 
