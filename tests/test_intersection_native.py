@@ -20,7 +20,14 @@ import safe_envs  # noqa: F401
 from safe_envs.app.studies.base import trial_seed
 from safe_envs.app.studies.intersection import simulate
 from safe_envs.native import NATIVE_ENV
-from tests.test_float_step import _SLACK, AUTHOR_ENV, ENV_ID, _random_state, _trajectory_hash, filters_agree_on_random_states
+from tests.test_float_step import (
+    _SLACK,
+    AUTHOR_ENV,
+    ENV_ID,
+    _random_state,
+    _trajectory_hash,
+    filters_agree_on_random_states,
+)
 from wrappers import make_filter
 from wrappers.filter import find_filter
 
@@ -71,6 +78,15 @@ def test_native_step_is_taken_and_the_cpython_step_without_it(triples, key):
     fused = cpython.float_step.fused
     assert "turned off" in fused.native and fused.step is fused.python_step and fused.kernel is None
     assert general.float_step is None
+
+
+def test_without_numba_the_step_is_the_cpython_step(monkeypatch):
+    import safe_envs.native
+
+    monkeypatch.setattr(safe_envs.native, "native_unavailable", lambda: "numba is not installed (test)")
+    env = gym.make(ENV_ID, disable_env_checker=True, n_vehicles=N_VEHICLES)
+    fused = find_filter(make_filter(env, "rff-cbf", record_timing=False)).float_step.fused
+    assert fused.native == "numba is not installed (test)" and fused.step is fused.python_step and fused.kernel is None
 
 
 @pytest.mark.parametrize("key", IDS)

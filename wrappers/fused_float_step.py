@@ -31,6 +31,11 @@ BLAS product g_fixed·u_fixed has at most one 1.0 per row among zeros and every 
 products of the free controls' zero entries, so it is exactly u_j or +0.0, and f_i + u_j, f_i + 0.0
 reproduce it, signed zeros included (tests/test_intersection_speed.py checks it on −0.0 inputs).
 
+Where numba is installed (the extra ``fast``), the arithmetic up to the solve and after it runs as
+machine code (:class:`NativeRows`, issue 17): kernels derived from this CPython source statement by
+statement, computing its doubles (:mod:`safe_envs.native`), which hand every step they do not answer
+to the CPython step — the reference, and the step itself without numba or with ``SAFE_ENVS_NATIVE=0``.
+
 The trigonometric functions are ``math``'s; the generated f equals ``MultiBicycle.f`` (numpy) only
 where numpy's float64 cos, sin and tan are the C library's, which :func:`numpy_trig_is_libm` checks
 on a grid of values before the fused step is used (numpy 2.4 on x86-64 without AVX-512: equal; its
@@ -51,6 +56,7 @@ from safe_envs.dynamics.multi_bicycle import numpy_trig_is_libm
 from safe_envs.expressions import SourceBuilder, clipped, is_literal, publishes
 from wrappers.cbf.base import diagnostic_labels
 from wrappers.diagnostics import INTERVENTION_TOLERANCE, safety_info
+from wrappers.qp.daqp_backend import infinite_bound_pattern
 from wrappers.qp.problem import LINEAR_TERM_RATIO_LIMIT, OPTIMAL, QPData, QPSolution
 
 if TYPE_CHECKING:
@@ -382,8 +388,6 @@ class _FusedQP:
         for r in range(k):
             if not variable[r]:
                 A_buffer[r] = [float(a) for a in entries[r]]
-        from wrappers.qp.daqp_backend import infinite_bound_pattern
-
         return cls(
             src, gen, entries, b_terms, values, q_free,
             finite_check=f"isfinite({' + '.join(dict.fromkeys(checked))})",
