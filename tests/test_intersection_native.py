@@ -204,3 +204,21 @@ def test_four_vehicle_study_trials_are_unchanged_by_the_native_kernel():
     assert native["series"]["states"].tobytes() == general["series"]["states"].tobytes()
     native.pop("series"), general.pop("series")
     assert native == general
+
+
+def test_a_copy_has_its_own_native_step(triples):
+    """A deep copy regenerates its step (the filter's __setstate__): its own buffers, the same kernel."""
+    import copy
+
+    env = triples["thesis-rff-cbf"][0]
+    clone = copy.deepcopy(env)
+    filt, twin = find_filter(env), find_filter(clone)
+    assert twin.float_step.fused.native is None
+    assert twin.float_step.fused.step.__globals__["workspace"] is not filt.float_step.fused.step.__globals__["workspace"]
+    filt.solver.reset()
+    twin.solver.reset()
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        x, u = _random_state(rng, N_VEHICLES), rng.uniform(-12.0, 12.0, 2 * N_VEHICLES)
+        (u_a, d_a), (u_b, d_b) = filt.filter(0.0, x, u), twin.filter(0.0, x, u)
+        assert u_a.tobytes() == u_b.tobytes() and repr(d_a) == repr(d_b)
