@@ -135,6 +135,15 @@ def row_costs(controller: str, samples: list) -> dict:
     }
 
 
+def native_from_the_start(filt):
+    """``filt`` with its fused step's native kernel taken now (a long study run takes it after its first
+    ``NATIVE_AFTER_CALLS`` calls), where this tree has one; returns ``filt``."""
+    fused = getattr(filt.float_step, "fused", None)
+    if hasattr(fused, "go_native"):
+        fused.go_native()
+    return filt
+
+
 def cpython_fused(build):
     """``build()`` with the native kernels off (``SAFE_ENVS_NATIVE=0``): the fused step's CPython source."""
     import os
@@ -167,7 +176,7 @@ def filter_step_paths(controller: str, samples: list, rounds: int = 7) -> dict:
     step in CPython (``SAFE_ENVS_NATIVE=0``) and the general path (``compile_step=False``),
     interleaved round by round; medians over rounds."""
     row = ("left_turn", controller, {}, {}, None, {})
-    default = find_filter(_setup(*row)[0])
+    default = native_from_the_start(find_filter(_setup(*row)[0]))
     cpython = find_filter(cpython_fused(lambda: _uncached_setup(*row))[0])
     general = find_filter(_setup("left_turn", controller, {}, {controller: {"compile_step": False}}, None, {})[0])
     times = {"default": [], "cpython": [], "general": []}
@@ -234,8 +243,7 @@ def filter_cpu_us(config: str, controller: str, calls: list, native: bool = True
     CPython source (a filter built with ``SAFE_ENVS_NATIVE=0``, outside the study's cache)."""
     options = study_options(config)
     row = ("left_turn", controller, options["env_overrides"], options["filter_options"], options["agent"], {})
-    env = _setup(*row)[0] if native else cpython_fused(lambda: _uncached_setup(*row))[0]
-    filt = find_filter(env)
+    filt = native_from_the_start(find_filter(_setup(*row)[0])) if native else find_filter(cpython_fused(lambda: _uncached_setup(*row))[0])
     filt.reset_filter(0.0, calls[0][1])
     t0 = time.process_time()
     for t, x, u in calls:

@@ -37,16 +37,17 @@ SCENARIOS = ("straight", "left_turn")
 
 
 def fused_step_kind(config: str, overrides: dict, scenario: str, controller: str) -> str:
-    """Which filter step the study row's filter takes on this tree: ``native`` (the fused step's numba
-    kernel), ``CPython`` (the fused step's generated source), or ``other`` (no fused step)."""
-    from intersection import study_options
+    """Which filter step the study row's filter takes on this tree — ``native`` (the fused step's numba
+    kernel, taken from the first call: a study takes it after its first calls), ``CPython`` (the fused
+    step's generated source), or ``other`` (no fused step) — called before the row's trials."""
+    from intersection import native_from_the_start, study_options
 
     from safe_envs.app.studies.intersection import _setup
     from wrappers.filter import find_filter
 
     options = study_options(config, overrides)
     env = _setup(scenario, controller, options["env_overrides"], options["filter_options"], options["agent"], options["roles"])[0]
-    step = find_filter(env).float_step
+    step = native_from_the_start(find_filter(env)).float_step
     fused = getattr(step, "fused", None)
     if fused is None:
         return "other"
@@ -104,10 +105,10 @@ def main() -> int:
             for scenario in args.scenarios.split(","):
                 for controller in args.controllers.split(","):
                     call = ("intersection_identity:trial_records", str(ROOT / config), overrides, scenario, controller, args.trials)
+                    kinds = [worker.call("intersection_identity:fused_step_kind", *call[1:5]) for worker in (ours, theirs)]
                     ours.submit(*call)
                     theirs.submit(*call)
                     a, b = ours.result(), theirs.result()
-                    kinds = [worker.call("intersection_identity:fused_step_kind", *call[1:5]) for worker in (ours, theirs)]
                     records = sum(ra == rb for (ra, _), (rb, _) in zip(a, b))
                     series = sum(da == db for (_, da), (_, db) in zip(a, b))
                     differing += (len(a) - records) + (len(a) - series)

@@ -18,7 +18,7 @@ import pytest
 
 import safe_envs  # noqa: F401
 from safe_envs.app.studies.base import trial_seed
-from safe_envs.app.studies.intersection import simulate
+from safe_envs.app.studies.intersection import _setup, simulate
 from safe_envs.native import NATIVE_ENV
 from tests.test_float_step import (
     _SLACK,
@@ -49,11 +49,16 @@ N_VEHICLES = 2
 
 
 def _env(name: str, options: dict, env_options: dict, native: bool, monkeypatch: pytest.MonkeyPatch, **extra):
-    """A filtered two-vehicle env whose fused step is native (or, ``native=False``, its CPython step)."""
+    """A filtered two-vehicle env whose fused step is native from the first call (or, ``native=False``,
+    built with the kernels off: its CPython step)."""
     with monkeypatch.context() as m:
         m.setenv(NATIVE_ENV, "1" if native else "0")
         env = gym.make(ENV_ID, disable_env_checker=True, n_vehicles=N_VEHICLES, **env_options, **extra.pop("env", {}))
-        return make_filter(env, name, record_timing=extra.pop("record_timing", False), **options, **extra)
+        env = make_filter(env, name, record_timing=extra.pop("record_timing", False), **options, **extra)
+        step = find_filter(env).float_step
+        if native and step is not None:
+            assert step.fused.go_native(), step.fused.native
+        return env
 
 
 @pytest.fixture(scope="module")
@@ -76,8 +81,29 @@ def test_native_step_is_taken_and_the_cpython_step_without_it(triples, key):
     native, cpython, general = (find_filter(e) for e in triples[key])
     assert native.float_step.fused.native is None and native.float_step.step is native.float_step.fused.kernel.step
     fused = cpython.float_step.fused
-    assert "turned off" in fused.native and fused.step is fused.python_step and fused.kernel is None
+    assert "turned off" in fused.native and fused.step is fused.python_step and cpython.float_step.step is fused.python_step
+    assert not fused.go_native() and fused.kernel is None  # off when it was built: off for good
     assert general.float_step is None
+
+
+def test_the_step_goes_native_after_its_first_calls(monkeypatch):
+    """A new filter answers with the CPython step, then takes the native kernel at the set call count."""
+    import wrappers.fused_float_step as fused_module
+
+    monkeypatch.setattr(fused_module, "NATIVE_AFTER_CALLS", 5)
+    monkeypatch.setenv(NATIVE_ENV, "1")
+    env = make_filter(gym.make(ENV_ID, disable_env_checker=True, n_vehicles=N_VEHICLES), "rff-cbf", record_timing=False)
+    general = find_filter(_env("rff-cbf", {}, {}, True, monkeypatch, compile_step=False))
+    filt = find_filter(env)
+    fused = filt.float_step.fused
+    assert fused.native.startswith("not yet") and fused.kernel is None
+    rng = np.random.default_rng(8)
+    for call in range(12):
+        x, u = _random_state(rng, N_VEHICLES), rng.uniform(-3.0, 3.0, 2 * N_VEHICLES)
+        (u_a, d_a), (u_b, d_b) = filt.filter(0.0, x, u), general.filter(0.0, x, u)
+        assert u_a.tobytes() == u_b.tobytes() and repr(d_a) == repr(d_b)
+        assert (fused.native is None) == (call >= 4)
+    assert filt.float_step.step is fused.kernel.step
 
 
 def test_without_numba_the_step_is_the_cpython_step(monkeypatch):
@@ -86,7 +112,8 @@ def test_without_numba_the_step_is_the_cpython_step(monkeypatch):
     monkeypatch.setattr(safe_envs.native, "native_unavailable", lambda: "numba is not installed (test)")
     env = gym.make(ENV_ID, disable_env_checker=True, n_vehicles=N_VEHICLES)
     fused = find_filter(make_filter(env, "rff-cbf", record_timing=False)).float_step.fused
-    assert fused.native == "numba is not installed (test)" and fused.step is fused.python_step and fused.kernel is None
+    assert fused.native == "numba is not installed (test)" and fused.step is fused.python_step
+    assert not fused.go_native() and fused.kernel is None
 
 
 @pytest.mark.parametrize("key", IDS)
@@ -184,11 +211,19 @@ def test_closed_loops_are_unchanged_by_the_native_kernel(monkeypatch, scenario, 
     assert _trajectory_hash(native, seeds) == _trajectory_hash(general, seeds)
 
 
+def _native_row(key: dict, filter_options: dict, env_overrides: dict, agent: dict | None, roles: dict) -> None:
+    """Make the study row's (cached) filter native from its first call, as a long run would be."""
+    env = _setup(key["scenario"], key["cbf"], env_overrides, filter_options, agent, roles)[0]
+    fused = find_filter(env).float_step.fused
+    assert fused.go_native(), fused.native
+
+
 @pytest.mark.slow
 def test_four_vehicle_study_trials_are_unchanged_by_the_native_kernel():
     """Study trials of both profiles (the four-vehicle kernels: ≈ 15 s each to compile when not cached)."""
     thesis = {"scenario": "left_turn", "cbf": "rff-cbf", "trial": 1, "seed": trial_seed(0, 1)}
     common = dict(env_overrides={}, stop_on_infeasible=False, roles={})
+    _native_row(thesis, {}, {}, None, {})
     native = simulate(thesis, filter_options={}, record=True, **common)
     general = simulate(thesis, filter_options={"rff-cbf": {"compile_step": False}}, record=True, **common)
     assert native["series"]["states"].tobytes() == general["series"]["states"].tobytes()
@@ -199,6 +234,7 @@ def test_four_vehicle_study_trials_are_unchanged_by_the_native_kernel():
         env_overrides={**AUTHOR_ENV, "reject_predicted_collisions": False}, stop_on_infeasible=True,
         agent={"name": "ailon-fxts", "first_T": 0.1}, roles={"zero_target": [3]}, redraw_on_first_qp_failure=True,
     )
+    _native_row(author, {"e-cbf": _SLACK}, common["env_overrides"], common["agent"], common["roles"])
     native = simulate(author, filter_options={"e-cbf": _SLACK}, record=True, **common)
     general = simulate(author, filter_options={"e-cbf": {**_SLACK, "compile_step": False}}, record=True, **common)
     assert native["series"]["states"].tobytes() == general["series"]["states"].tobytes()
@@ -213,7 +249,7 @@ def test_a_copy_has_its_own_native_step(triples):
     env = triples["thesis-rff-cbf"][0]
     clone = copy.deepcopy(env)
     filt, twin = find_filter(env), find_filter(clone)
-    assert twin.float_step.fused.native is None
+    assert twin.float_step.fused.go_native()
     assert twin.float_step.fused.step.__globals__["workspace"] is not filt.float_step.fused.step.__globals__["workspace"]
     filt.solver.reset()
     twin.solver.reset()

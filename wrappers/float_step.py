@@ -149,10 +149,11 @@ class FloatFilterStep:
         #: set when a condition's float_rows returned None; from then on every step is the general path's
         self._declined = False
         #: the same step generated as one function where the model and every condition have a source
-        #: form (:mod:`wrappers.fused_float_step`); it then replaces :meth:`step` on this instance
+        #: form (:mod:`wrappers.fused_float_step`); its current step (CPython, later native) then
+        #: replaces :meth:`step` on this instance
         self.fused = FusedFloatStep.build(layout, conditions, daqp_solver, auto, record_timing)
         if self.fused is not None:
-            self.step = self.fused.step
+            self.fused.attach(self)
 
     @classmethod
     def build(

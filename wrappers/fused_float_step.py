@@ -280,21 +280,60 @@ def _rows_of(gen: BicycleRowSource, cond) -> list[RowSource] | None:
     return None
 
 
+#: calls of a fused step before it compiles (or loads) its native kernel: a four-vehicle kernel takes
+#: ≈ 15 s to compile and ≈ 0.5 s to load, which a filter run for a few trials (a test, a quick study:
+#: ≈ 700 calls a trial) does not earn back; the CPython step answers them, with the same doubles
+NATIVE_AFTER_CALLS = 5000
+
+
 class FusedFloatStep:
     """``step(t, x, u_nominal) -> (u, info["safety"]) | QPSolution | None``: :class:`wrappers.float_step.FloatFilterStep`'s
     contract, generated for one layout (module docstring).
 
-    ``source`` holds the generated CPython step (the reference), ``python_step`` its function. Where
-    numba compiles the rows (:mod:`safe_envs.native`), ``step`` is the native step (:class:`NativeRows`)
-    and ``native`` is None; otherwise ``step`` is ``python_step`` and ``native`` says why.
+    ``source`` holds the generated CPython step (the reference), ``python_step`` its function. The
+    step is the CPython step for the first :data:`NATIVE_AFTER_CALLS` calls, then (or at
+    :meth:`go_native`) the native step of :class:`NativeRows` where numba compiles it: ``step`` is
+    the current one and the owner's ``step`` (:meth:`attach`) follows it. ``native`` is None while
+    the native step runs, else why not (not yet, numba missing or off, a construct it does not take).
     """
 
-    def __init__(self, source: str, python_step, step, native: str | None, kernel: "NativeRows | None") -> None:
+    def __init__(self, source: str, python_step, make_native, off: str | None) -> None:
         self.source = source
         self.python_step = python_step
-        self.step = step
-        self.native = native
-        self.kernel = kernel
+        self.kernel: NativeRows | None = None
+        #: builds the NativeRows (or says why not); None where native kernels were off at build
+        self._make_native = make_native if off is None else None
+        self.native: str | None = off or f"not yet: the native kernel is built after {NATIVE_AFTER_CALLS} calls"
+        self._calls = 0
+        self._owner = None
+        self.step = self._counting if off is None else python_step
+
+    def attach(self, owner) -> None:
+        """Keep ``owner.step`` equal to :attr:`step` (the filter's float step calls it directly)."""
+        self._owner = owner
+        owner.step = self.step
+
+    def go_native(self) -> bool:
+        """Build the native step now (compiled, or loaded from the disk cache) and take it; False, with
+        :attr:`native` saying why, where it cannot be built (the CPython step then stays)."""
+        if self.kernel is None and self._make_native is not None:
+            kernel = self._make_native()
+            self._make_native = None
+            if isinstance(kernel, str):
+                self.native = kernel
+            else:
+                self.kernel, self.native = kernel, None
+        self.step = self.python_step if self.kernel is None else self.kernel.step
+        if self._owner is not None:
+            self._owner.step = self.step
+        return self.kernel is not None
+
+    def _counting(self, t: float, x: np.ndarray, u_nominal: np.ndarray):
+        """The CPython step, counting calls until the native kernel is due."""
+        self._calls += 1
+        if self._calls >= NATIVE_AFTER_CALLS:
+            self.go_native()
+        return self.python_step(t, x, u_nominal)
 
     @classmethod
     def build(
@@ -321,10 +360,9 @@ class FusedFloatStep:
         qp = _FusedQP.of(src, gen, layout, conditions, parts, solver)
         source = qp.python_source(record_timing)
         python_step = src.compile(source, "step", "<fused float filter step>")
-        kernel = NativeRows.build(qp, source, python_step, record_timing)
-        if isinstance(kernel, str):
-            return cls(source, python_step, python_step, kernel, None)
-        return cls(source, python_step, kernel.step, None, kernel)
+        from safe_envs.native import native_unavailable
+
+        return cls(source, python_step, lambda: NativeRows.build(qp, source, python_step, record_timing), native_unavailable())
 
 
 @dataclass
@@ -626,4 +664,4 @@ class NativeRows:
         return src.compile(source, "native_step", "<native fused float filter step>")
 
 
-__all__ = ["BicycleRowSource", "FusedFloatStep", "NativeRows", "PairSource", "RowSource", "numpy_trig_is_libm"]
+__all__ = ["NATIVE_AFTER_CALLS", "BicycleRowSource", "FusedFloatStep", "NativeRows", "PairSource", "RowSource", "numpy_trig_is_libm"]
