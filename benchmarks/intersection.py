@@ -252,11 +252,13 @@ def filter_cpu_us(config: str, controller: str, calls: list, native: bool = True
 
 
 def trial_cpu_ms(config: str, controller: str, scenario: str, trials: int) -> float:
-    """Mean CPU ms of one study trial (``run_one``) over trials 0 … trials − 1 of a row (in a worker)."""
+    """Mean CPU ms of one study trial (``run_one``) over trials 0 … trials − 1 of a row (in a worker), in
+    the steady state of a long run (the fused step's native kernel taken from the first call)."""
     from safe_envs.app.studies.intersection import run_one
 
     options = study_options(config)
     run_one({"scenario": scenario, "cbf": controller, "trial": trials, "seed": trial_seed(0, trials)}, **options)  # builds the row's env
+    native_from_the_start(find_filter(_setup(scenario, controller, options["env_overrides"], options["filter_options"], options["agent"], options["roles"])[0]))
     t0 = time.process_time()
     for k in range(trials):
         run_one({"scenario": scenario, "cbf": controller, "trial": k, "seed": trial_seed(0, k)}, **options)
