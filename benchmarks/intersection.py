@@ -55,7 +55,7 @@ CONTROLLERS = ("cbf", "ff-cbf", "rff-cbf")
 def step_costs(controller: str, episodes: int) -> tuple[dict, list]:
     """Mean µs per study step of each part, and (t, x, u_nominal) samples for the row benchmarks."""
     env, policy, _ = _setup("left_turn", controller, {}, {}, None, {})
-    base, filt = env.unwrapped, find_filter(env)
+    base, filt = env.unwrapped, native_from_the_start(find_filter(env))  # a long run's steady state
     parts = {"nominal": 0.0, "filter": 0.0, "base_env": 0.0, "total": 0.0}
     original_filter, original_step = filt.filter, type(base).step
 
