@@ -623,6 +623,8 @@ class NativeRows:
                     return f"{ast.unparse(call)} is not of a checked variable"
             if any(isinstance(op, ast.Pow) for op in ast.walk(node.value)):
                 return "the rows raise to a power (CPython raises on its overflow)"
+            if node.targets[0].id in local:  # each local assigned once, so the check below sees every value
+                return f"the rows assign {node.targets[0].id} twice"
             local.append(node.targets[0].id)
             body.append(ast.unparse(_ToMath().visit(node)))
         # every local at once, in partial sums of 8: a sum of finite doubles is finite unless it
