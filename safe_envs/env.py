@@ -187,6 +187,15 @@ class SafeControlEnv(gym.Env, abc.ABC):
         """Hook to normalize the state after integration (e.g. wrap angles)."""
         return x
 
+    def _advance(self, x: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(u, x_next) of one step from ``x`` under a validated ``action``: its control saturated to the
+        input bounds, ẋ(x, u) stored in ``state_derivative``, integrated, then :meth:`_post_step`. A
+        scenario may override it with the same computation in one pass (the intersection's native
+        Euler step), never with other numbers."""
+        u = np.minimum(np.maximum(self.action_to_control(action), self._u_lo), self._u_hi)
+        self.state_derivative = self.plant_derivative(x, u)
+        return u, self._post_step(self._integrate(x, u))
+
     # ------------------------------------------------------------------ actions
     def action_to_control(self, action: np.ndarray) -> np.ndarray:
         """Map an action of ``action_space`` to the physical control u."""
@@ -269,10 +278,8 @@ class SafeControlEnv(gym.Env, abc.ABC):
                 f"{type(self).__name__}: the episode ended at t = {self.t:.6g} (terminated or truncated); call reset() before step()"
             )
         action = action if action is trusted else self.check_action(action)
-        u = np.minimum(np.maximum(self.action_to_control(action), self._u_lo), self._u_hi)
         x = self._state
-        self.state_derivative = self.plant_derivative(x, u)
-        x_next = self._post_step(self._integrate(x, u))
+        u, x_next = self._advance(x, action)
         reward = float(self._reward(x, u, x_next))
         self._state = x_next
         self.t = (self.steps + 1) * self.dt

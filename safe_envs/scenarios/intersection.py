@@ -53,6 +53,8 @@ from safe_envs.spec import InputBounds, SafetySpec
 from safe_envs.constraints.speed import NoReverse, SpeedEnvelope, SpeedLimit
 
 SCENARIOS = ("straight", "left_turn")
+#: the native Euler step before its first use (see IntersectionEnv._advance)
+_UNRESOLVED = object()
 SPEED_CONSTRAINTS = ("product", "linear")
 
 
@@ -316,6 +318,55 @@ class IntersectionEnv(SafeControlEnv):
 
     def plant_derivative(self, x, u):
         return self.safety_spec.model.xdot(x, u)
+
+    #: the native Euler step (MultiBicycle.native_euler_step) once resolved on the first step: the
+    #: kernel, or None where the numpy path runs; :attr:`native_step_reason` says why not
+    _euler_kernel = _UNRESOLVED
+    native_step_reason: str | None = None
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()  # a copy resolves its own kernel (machine code is not copied)
+        state.pop("_euler_kernel", None)
+        state.pop("native_step_reason", None)
+        return state
+
+    def _advance(self, x, action):
+        """One step as the base class computes it (saturation, ẋ of (2.8), forward Euler, ψ wrapped),
+        in the native kernel of :meth:`MultiBicycle.euler_step_source` where it applies: the same
+        doubles (tested), one call instead of ~15 numpy and Python calls per step."""
+        kernel = self._euler_kernel
+        if kernel is _UNRESOLVED:
+            kernel = self._euler_kernel = self._resolve_euler_kernel()
+        if kernel is None:
+            return super()._advance(x, action)
+        u, xdot, x_next = np.empty(len(self._u_lo)), np.empty(len(x)), np.empty(len(x))
+        kernel(x, action, self._u_lo, self._u_hi, self.dt, u, xdot, x_next)
+        self.state_derivative = xdot
+        return u, x_next
+
+    def _resolve_euler_kernel(self):
+        """The kernel, or None (with :attr:`native_step_reason`) where its numbers would not be this
+        env's: another integrator, normalized actions, a subclass's own step hooks, a zero or infinite
+        input bound (the saturation's branches equal numpy's only away from ties of signed zeros)."""
+        cls = type(self)
+        bounds = self._u_lo.tolist() + self._u_hi.tolist()
+        if self.config["integrator"] != "euler":
+            reason = f"integrator {self.config['integrator']!r} (the kernel is forward Euler)"
+        elif self.config["normalize_actions"]:
+            reason = "normalize_actions (the kernel takes the physical control)"
+        elif (cls.plant_derivative, cls._integrate, cls._post_step, cls.action_to_control) != (
+            IntersectionEnv.plant_derivative, SafeControlEnv._integrate, IntersectionEnv._post_step, SafeControlEnv.action_to_control
+        ):
+            reason = f"{cls.__name__} overrides a step hook"
+        elif not all(b != 0.0 and math.isfinite(b) for b in bounds):
+            reason = "an input bound is zero or infinite"
+        else:
+            kernel = self.safety_spec.model.native_euler_step()
+            if callable(kernel):
+                return kernel
+            reason = kernel
+        self.native_step_reason = reason
+        return None
 
     def _post_step(self, x):
         # wrap ψ_i to (−π, π] (docs/sources.md §0.2); read as floats, written only where it wraps

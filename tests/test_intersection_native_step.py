@@ -1,0 +1,187 @@
+"""The intersection env's native Euler step (issue 17, third pass): the numpy path's doubles, optional.
+
+``IntersectionEnv._advance`` runs :meth:`MultiBicycle.euler_step_source` compiled by numba when it
+applies; the base class's numpy path (saturation, ``xdot``, forward Euler, ψ wrapping) is the
+reference. Compared here byte for byte on random states and actions (out-of-bound and −0.0 controls,
+ψ at the wrap, NaN), over closed loops, after a copy, and without numba (``SAFE_ENVS_NATIVE=0``).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import safe_envs  # noqa: F401  (registers the ids)
+from safe_envs.env import SafeControlEnv
+from safe_envs.scenarios.intersection import IntersectionEnv
+
+pytest.importorskip("numba")
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _env(**config) -> IntersectionEnv:
+    return gym.make("safe_envs/Intersection-v0", disable_env_checker=True, **config).unwrapped
+
+
+@pytest.fixture(scope="module")
+def fleets():
+    """Stepped envs of 1, 2 and 4 vehicles whose kernels are resolved (each compiled once per process)."""
+    envs = {}
+    for n in (1, 2, 4):
+        env = _env(n_vehicles=n)
+        env.reset(seed=n)
+        env.step(np.zeros(2 * n))
+        assert callable(env._euler_kernel), env.native_step_reason
+        envs[n] = env
+    return envs
+
+
+def _numpy_advance(env: IntersectionEnv, x: np.ndarray, action: np.ndarray):
+    """The base class's step (the reference), its ẋ included."""
+    u, x_next = SafeControlEnv._advance(env, x.copy(), action)
+    return u, env.state_derivative, x_next
+
+
+def _native_advance(env: IntersectionEnv, x: np.ndarray, action: np.ndarray):
+    u, x_next = env._advance(x, action)
+    return u, env.state_derivative, x_next
+
+
+def _random_case(rng, n: int, k: int):
+    x = np.empty(5 * n)
+    x[0::5], x[1::5] = rng.uniform(-30, 30, n), rng.uniform(-30, 30, n)
+    x[2::5] = rng.uniform(-math.pi, math.pi, n)
+    x[3::5] = rng.uniform(-1.4, 1.4, n)
+    x[4::5] = rng.uniform(-2.0, 12.0, n)
+    action = rng.uniform(-14.0, 14.0, 2 * n)  # often outside |ω| ≤ π/2, |a| ≤ 9.81: the saturation runs
+    if k % 4 == 0:  # signed zeros: 0.0 + (−0.0) is +0.0, a −0.0 control stays −0.0 through the bounds
+        action[rng.integers(0, 2 * n, 2)] = -0.0
+        x[3::5][rng.integers(0, n)] = -0.0
+    if k % 4 == 1:  # ψ where one Euler step crosses ±π (or lands on it exactly)
+        i = rng.integers(0, n)
+        x[5 * i + 2] = rng.choice([math.pi, -math.pi, math.pi - 1e-4, -math.pi + 1e-4, math.pi - 1e-15])
+        x[5 * i + 4] = rng.choice([-8.0, 8.0, 0.0])
+    if k % 4 == 2:  # controls exactly at the bounds
+        action[0::2] = rng.choice([-math.pi / 2, math.pi / 2], n)
+        action[1::2] = rng.choice([-9.81, 9.81], n)
+    return x, action
+
+
+@pytest.mark.parametrize("n", [1, 2, 4])
+def test_the_native_step_computes_the_numpy_doubles(fleets, n):
+    env = fleets[n]
+    rng = np.random.default_rng(100 + n)
+    for k in range(400):
+        x, action = _random_case(rng, n, k)
+        ref = _numpy_advance(env, x, action)
+        got = _native_advance(env, x, action)
+        for a, b in zip(ref, got):
+            assert a.dtype == b.dtype and a.shape == b.shape
+            assert a.tobytes() == b.tobytes(), (k, x, action)
+
+
+def test_the_native_step_on_non_finite_states_matches_too(fleets):
+    env = fleets[2]
+    x = np.array([1.0, 2.0, math.nan, 0.1, 5.0, math.inf, -3.0, 0.5, math.nan, -math.inf])
+    action = np.array([0.3, -1.0, -0.0, 2.0])
+    for a, b in zip(_numpy_advance(env, x, action), _native_advance(env, x, action)):
+        assert a.tobytes() == b.tobytes()
+
+
+def _closed_loop_digest(env, seed: int, steps: int = 400) -> str:
+    """sha256 of the states, ẋ, rewards and repr(info) of a filtered closed loop."""
+    from agents.registry import make_agent
+
+    policy = make_agent(None, env)
+    base = env.unwrapped
+    digest = hashlib.sha256()
+    _, info = env.reset(seed=seed)
+    policy.reset()
+    digest.update(repr(info).encode())
+    for _ in range(steps):
+        _, reward, term, trunc, info = env.step(policy.act(base.state, base.t))
+        digest.update(base.state.tobytes() + base.state_derivative.tobytes() + repr((reward, term, trunc, info)).encode())
+        if term or trunc:
+            break
+    return digest.hexdigest()
+
+
+@pytest.mark.parametrize("scenario", ["straight", "left_turn"])
+def test_closed_loops_are_identical_with_and_without_the_kernel(scenario):
+    from wrappers.registry import make_filter
+
+    for name in ("cbf", "rff-cbf"):
+        for seed in (3, 11):
+            native = make_filter(gym.make("safe_envs/Intersection-v0", disable_env_checker=True, scenario=scenario), name, record_timing=False)
+            numpy_path = make_filter(gym.make("safe_envs/Intersection-v0", disable_env_checker=True, scenario=scenario), name, record_timing=False)
+            numpy_path.unwrapped._euler_kernel = None
+            assert _closed_loop_digest(native, seed) == _closed_loop_digest(numpy_path, seed)
+            assert callable(native.unwrapped._euler_kernel)
+
+
+def test_a_copy_resolves_its_own_kernel_and_steps_the_same(fleets):
+    env = _env(scenario="left_turn")
+    env.reset(seed=5)
+    env.step(np.zeros(8))
+    twin = copy.deepcopy(env)
+    assert "_euler_kernel" not in twin.__dict__
+    for _ in range(50):
+        a, b = env.step(np.full(8, 0.5)), twin.step(np.full(8, 0.5))
+        assert repr(a) == repr(b)
+    assert callable(twin._euler_kernel)
+
+
+@pytest.mark.parametrize(
+    "config, reason",
+    [({"integrator": "rk4"}, "integrator"), ({"normalize_actions": True}, "normalize_actions")],
+)
+def test_configurations_the_kernel_does_not_compute_take_the_numpy_path(config, reason):
+    env = _env(**config)
+    env.reset(seed=0)
+    env.step(env.action_space.sample() * 0.0)
+    assert env._euler_kernel is None and reason in env.native_step_reason
+
+
+def test_a_subclass_with_its_own_step_hook_takes_the_numpy_path():
+    class Damped(IntersectionEnv):
+        def _post_step(self, x):
+            return super()._post_step(x) * 0.5
+
+    env = Damped()
+    env.reset(seed=0)
+    env.step(np.zeros(8))
+    assert env._euler_kernel is None and "overrides a step hook" in env.native_step_reason
+
+
+_SUBPROCESS = """
+import hashlib, gymnasium as gym, numpy as np, safe_envs
+env = gym.make("safe_envs/Intersection-v0", disable_env_checker=True, scenario="left_turn").unwrapped
+env.reset(seed=7)
+d = hashlib.sha256()
+for k in range(300):
+    _, r, term, trunc, info = env.step(np.array([0.1, 1.0, -0.2, 0.5, 0.0, -1.0, 0.3, 2.0]) * np.sin(0.01 * k))
+    d.update(env.state.tobytes() + env.state_derivative.tobytes() + repr((r, info)).encode())
+print(env._euler_kernel is None, env.native_step_reason, d.hexdigest())
+"""
+
+
+def test_without_native_kernels_the_env_steps_the_same():
+    def run(native: str) -> list[str]:
+        env = dict(os.environ, SAFE_ENVS_NATIVE=native, PYTHONPATH=str(ROOT))
+        out = subprocess.run([sys.executable, "-c", _SUBPROCESS], env=env, capture_output=True, text=True, check=True, cwd=ROOT)
+        return out.stdout.split()
+
+    off, on = run("0"), run("1")
+    assert off[0] == "True" and "SAFE_ENVS_NATIVE=0" in " ".join(off)
+    assert on[:2] == ["False", "None"]
+    assert off[-1] == on[-1]
