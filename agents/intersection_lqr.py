@@ -91,7 +91,7 @@ class FastBicycleLQR(BicycleLQRTracker):
         e = (px - qs[0], py - qs[1], vx - qs[2], vy - qs[3])
         mux = fx - (K[0][0] * e[0] + K[0][2] * e[2])
         muy = fy - (K[1][1] * e[1] + K[1][3] * e[3])
-        omega, accel = self.model.input_for_acceleration(zl, mux, muy, self.eps, self.signed_low_speed)
+        omega, accel = self.model.input_for_acceleration_terms(beta, v, c, s, tb, vx, vy, mux, muy, self.eps, self.signed_low_speed)
         lo, hi = self._bounds
         return min(max(omega, lo[0]), hi[0]), min(max(accel, lo[1]), hi[1])
 
@@ -151,14 +151,14 @@ class RouteLQRTracker(FastBicycleLQR):
     def _reference_terms(self, zl, t, vx, vy):
         """q* (as :meth:`_reference_floats`), K and the feed-forward κ·(ṗ·t)²·n at the closest route
         point, from one projection of the position."""
-        proj = self.route.project(zl[0], zl[1])
-        vd = self.desired_speed(proj.s)
-        qs = (proj.x, proj.y, vd * proj.tx, vd * proj.ty)
-        if not self.curvature_feedforward or proj.curvature == 0.0:
+        s, px, py, tx, ty, curvature = self.route.project_values(zl[0], zl[1])
+        vd = self.desired_speed(s)
+        qs = (px, py, vd * tx, vd * ty)
+        if not self.curvature_feedforward or curvature == 0.0:
             return qs, self._K, 0.0, 0.0
-        vt = vx * proj.tx + vy * proj.ty
-        c = proj.curvature * vt * vt
-        return qs, self._K, -c * proj.ty, c * proj.tx
+        vt = vx * tx + vy * ty
+        c = curvature * vt * vt
+        return qs, self._K, -c * ty, c * tx
 
 
 class IntersectionLQR(Policy):

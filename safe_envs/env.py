@@ -42,6 +42,8 @@ from safe_envs.spec import SafetySpec
 _INTEGRATORS = {"euler": euler_step, "rk4": rk4_step}
 #: up to this many entries an action's finiteness test sums Python floats instead of calling numpy
 _SMALL_ACTION = 64
+#: the native float64 dtype (a singleton: `is` tells an action that needs no conversion)
+_FLOAT64 = np.dtype(np.float64)
 #: the right-hand operands of the cost flag's comparisons h < 0.0
 _ZEROS = itertools.repeat(0.0)
 
@@ -52,6 +54,11 @@ def validate_action(action: Any, shape: tuple[int, ...], what: str = "action") -
     Integers are real numbers and accepted; complex (whose imaginary part a float cast would drop),
     bool, string and object entries are not.
     """
+    if type(action) is np.ndarray and action.dtype is _FLOAT64 and action.shape == shape and len(shape) == 1 and shape[0] <= _SMALL_ACTION:
+        # the common case (a filter's or a policy's float64 vector), decided as below without the
+        # conversions: asarray would return this object and ravel() its entries in this order
+        if math.isfinite(sum(action.tolist())):
+            return action
     if type(action) is not np.ndarray or action.dtype.kind != "f":
         try:
             raw = np.asarray(action)

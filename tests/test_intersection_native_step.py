@@ -1,9 +1,11 @@
-"""The intersection env's native Euler step (issue 17, third pass): the numpy path's doubles, optional.
+"""The intersection env's native kernels (issue 17, third pass): the Python/numpy paths' doubles, optional.
 
 ``IntersectionEnv._advance`` runs :meth:`MultiBicycle.euler_step_source` compiled by numba when it
 applies; the base class's numpy path (saturation, ``xdot``, forward Euler, ψ wrapping) is the
-reference. Compared here byte for byte on random states and actions (out-of-bound and −0.0 controls,
-ψ at the wrap, NaN), over closed loops, after a copy, and without numba (``SAFE_ENVS_NATIVE=0``).
+reference. ``RouteProjections`` projects every vehicle onto its route in one native call; each
+route's ``Route._project`` is the reference. Compared here byte for byte on random inputs (out-of-bound
+and −0.0 controls, ψ at the wrap, positions on segment ends and the arc, NaN), over closed loops,
+after a copy, and without numba (``SAFE_ENVS_NATIVE=0``).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import pytest
 import safe_envs  # noqa: F401  (registers the ids)
 from safe_envs.env import SafeControlEnv
 from safe_envs.scenarios.intersection import IntersectionEnv
+from safe_envs.scenarios.intersection_layout import APPROACHES, ROUTE_KINDS, RouteProjections, make_route
 
 pytest.importorskip("numba")
 
@@ -98,6 +101,46 @@ def test_the_native_step_on_non_finite_states_matches_too(fleets):
         assert a.tobytes() == b.tobytes()
 
 
+@pytest.fixture(scope="module")
+def every_route():
+    """One route of each approach × kind, projected together (stride 2: positions (x, y) in a row)."""
+    routes = tuple(make_route(a, k, 225.0, 3.0, 225.0) for a in APPROACHES for k in ROUTE_KINDS)
+    projections = RouteProjections(routes, 2)
+    projections.values(np.zeros(2 * len(routes)), [0.0] * (2 * len(routes)))
+    assert projections.native_reason is None
+    return routes, projections
+
+
+def _bits(rows) -> list[bytes]:
+    return [np.array(tuple(r), dtype=float).tobytes() for r in rows]
+
+
+def test_the_native_route_projections_compute_the_python_doubles(every_route):
+    routes, projections = every_route
+    rng = np.random.default_rng(23)
+    special = [0.0, -0.0, 1.5, -1.5, 3.0, -3.0, 1.5 + 1e-12, 225.0, -225.0, 1e-300]
+    for k in range(3000):
+        xy = rng.uniform(-25, 25, 2 * len(routes)) if k % 2 else rng.normal(0.0, 2.0, 2 * len(routes))  # the arcs: |p| ≈ 1.5
+        if k % 5 == 0:
+            xy[rng.integers(0, len(xy), 4)] = rng.choice(special, 4)
+        xl = xy.tolist()
+        ref = [r._project(xl[2 * i], xl[2 * i + 1]) for i, r in enumerate(routes)]
+        got = projections.values(xy, xl)
+        assert _bits(got) == _bits(ref), (k, xy)
+        for i, r in enumerate(routes):  # the remembered answer is the one project() would give
+            assert r.project(xl[2 * i], xl[2 * i + 1]) == ref[i] and type(r.project(xl[2 * i], xl[2 * i + 1])).__name__ == "Projection"
+
+
+def test_a_position_without_a_closest_segment_fails_as_the_python_projection_does(every_route):
+    routes, projections = every_route
+    xy = np.zeros(2 * len(routes))
+    xy[3] = math.nan
+    with pytest.raises(TypeError):
+        routes[1]._project(0.0, math.nan)
+    with pytest.raises(TypeError):
+        projections.values(xy, xy.tolist())
+
+
 def _closed_loop_digest(env, seed: int, steps: int = 400) -> str:
     """sha256 of the states, ẋ, rewards and repr(info) of a filtered closed loop."""
     from agents.registry import make_agent
@@ -117,7 +160,7 @@ def _closed_loop_digest(env, seed: int, steps: int = 400) -> str:
 
 
 @pytest.mark.parametrize("scenario", ["straight", "left_turn"])
-def test_closed_loops_are_identical_with_and_without_the_kernel(scenario):
+def test_closed_loops_are_identical_with_and_without_the_kernels(scenario):
     from wrappers.registry import make_filter
 
     for name in ("cbf", "rff-cbf"):
@@ -125,6 +168,7 @@ def test_closed_loops_are_identical_with_and_without_the_kernel(scenario):
             native = make_filter(gym.make("safe_envs/Intersection-v0", disable_env_checker=True, scenario=scenario), name, record_timing=False)
             numpy_path = make_filter(gym.make("safe_envs/Intersection-v0", disable_env_checker=True, scenario=scenario), name, record_timing=False)
             numpy_path.unwrapped._euler_kernel = None
+            numpy_path.unwrapped._projections._resolved = True  # unresolved-and-off: the Python projections
             assert _closed_loop_digest(native, seed) == _closed_loop_digest(numpy_path, seed)
             assert callable(native.unwrapped._euler_kernel)
 
@@ -171,7 +215,7 @@ d = hashlib.sha256()
 for k in range(300):
     _, r, term, trunc, info = env.step(np.array([0.1, 1.0, -0.2, 0.5, 0.0, -1.0, 0.3, 2.0]) * np.sin(0.01 * k))
     d.update(env.state.tobytes() + env.state_derivative.tobytes() + repr((r, info)).encode())
-print(env._euler_kernel is None, env.native_step_reason, d.hexdigest())
+print(env._euler_kernel is None, env._projections._kernel is None, env.native_step_reason, d.hexdigest())
 """
 
 
@@ -182,6 +226,40 @@ def test_without_native_kernels_the_env_steps_the_same():
         return out.stdout.split()
 
     off, on = run("0"), run("1")
-    assert off[0] == "True" and "SAFE_ENVS_NATIVE=0" in " ".join(off)
-    assert on[:2] == ["False", "None"]
+    assert off[:2] == ["True", "True"] and "SAFE_ENVS_NATIVE=0" in " ".join(off)
+    assert on[:3] == ["False", "False", "None"]
     assert off[-1] == on[-1]
+
+
+@pytest.mark.parametrize(
+    "action, shape",
+    [
+        (np.array([0.5, -0.0, 3.0]), (3,)),  # the fast path: this very object
+        (np.array([1e308, 1e308, -1e308]), (3,)),  # the sum overflows: decided by the entrywise test
+        (np.array([0.5, np.nan, 3.0]), (3,)),
+        (np.array([0.5, 1.0, 3.0], dtype=">f8"), (3,)),  # not the native dtype: converted, as always
+        (np.array([0.5, 1.0]), (3,)),  # wrong shape
+        (np.ones((2, 3)), (2, 3)),
+        (np.array([1, 2, 3]), (3,)),
+    ],
+)
+def test_validate_action_fast_path_keeps_its_answers(action, shape):
+    from safe_envs.env import validate_action
+    from safe_envs.errors import InvalidActionError
+
+    def reference(a):
+        raw = np.asarray(a, dtype=float)
+        if raw.shape != shape:
+            raise InvalidActionError("shape")
+        if not np.all(np.isfinite(raw)):
+            raise InvalidActionError("finite")
+        return raw
+
+    outcomes = []
+    for check in (lambda a: validate_action(a, shape), reference):
+        try:
+            out = check(action)
+            outcomes.append((out.dtype.str, out.tobytes(), out is action))
+        except InvalidActionError:
+            outcomes.append("rejected")
+    assert outcomes[0] == outcomes[1]

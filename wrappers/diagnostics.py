@@ -42,39 +42,39 @@ def safety_info(u_nominal, u_safe, intervened, status, fallback, solve_time_s, c
 class EpisodeTotals:
     """Running episode totals: steps, interventions, infeasible steps, cost sum.
 
-    ``num_envs=None`` keeps scalars (one env or one agent); an integer keeps one entry per sub-env,
-    and :meth:`add` / :meth:`reset` then take boolean masks over sub-envs.
+    ``num_envs=None`` keeps scalars (one env or one agent, as attributes: :meth:`add` runs every step,
+    and attribute updates cost half of a dict's); an integer keeps one array entry per sub-env, and
+    :meth:`add` / :meth:`reset` then take boolean masks over sub-envs.
     """
 
     KEYS = ("steps", "interventions", "infeasible_steps", "cost_sum")
 
     def __init__(self, num_envs: int | None = None) -> None:
         self.num_envs = num_envs
-        self.totals: dict[str, Any] = self._zeros()
-
-    def _zeros(self) -> dict[str, Any]:
-        if self.num_envs is None:
-            return {"steps": 0, "interventions": 0, "infeasible_steps": 0, "cost_sum": 0.0}
-        n = self.num_envs
-        return {"steps": np.zeros(n, np.int64), "interventions": np.zeros(n, np.int64), "infeasible_steps": np.zeros(n, np.int64), "cost_sum": np.zeros(n)}
+        self.reset()
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Zero the totals (for a batch: of the sub-envs in ``mask``; all when None)."""
-        if self.num_envs is None or mask is None:
-            self.totals = self._zeros()
+        n = self.num_envs
+        if n is None:
+            self.steps, self.interventions, self.infeasible_steps, self.cost_sum = 0, 0, 0, 0.0
+        elif mask is None:
+            self.totals: dict[str, Any] = {
+                "steps": np.zeros(n, np.int64), "interventions": np.zeros(n, np.int64), "infeasible_steps": np.zeros(n, np.int64), "cost_sum": np.zeros(n)
+            }
         else:
             for v in self.totals.values():
                 v[mask] = 0
 
     def add(self, intervened, infeasible, cost, stepped: np.ndarray | None = None) -> None:
         """Count one step (for a batch: of the sub-envs in ``stepped``)."""
-        tot = self.totals
         if self.num_envs is None:
-            tot["steps"] += 1
-            tot["interventions"] += bool(intervened)
-            tot["infeasible_steps"] += bool(infeasible)
-            tot["cost_sum"] += float(cost)
+            self.steps += 1
+            self.interventions += bool(intervened)
+            self.infeasible_steps += bool(infeasible)
+            self.cost_sum += float(cost)
             return
+        tot = self.totals
         stepped = np.ones(self.num_envs, bool) if stepped is None else stepped
         tot["steps"] += stepped
         tot["interventions"] += stepped & intervened
@@ -84,5 +84,5 @@ class EpisodeTotals:
     def snapshot(self) -> dict[str, Any]:
         """``info["safety_episode"]``: a copy of the totals."""
         if self.num_envs is None:
-            return dict(self.totals)
+            return {"steps": self.steps, "interventions": self.interventions, "infeasible_steps": self.infeasible_steps, "cost_sum": self.cost_sum}
         return {k: v.copy() for k, v in self.totals.items()}

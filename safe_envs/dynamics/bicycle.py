@@ -112,12 +112,28 @@ class DynamicBicycle(ControlAffineModel):
         psi, beta, v = float(z[PSI]), float(z[BETA]), float(z[V])
         c, s = math.cos(psi), math.sin(psi)
         if abs(v) < low_speed_eps:
-            mag = math.hypot(mu_x, mu_y)
-            if signed_low_speed and mu_x * c + mu_y * s < 0.0:
-                mag = -mag
-            return 0.0, mag
+            return self.low_speed_input(c, s, mu_x, mu_y, signed_low_speed)
         tb = math.tan(beta)
-        vx, vy = v * (c - s * tb), v * (s + c * tb)
+        return self.input_for_acceleration_terms(beta, v, c, s, tb, v * (c - s * tb), v * (s + c * tb), mu_x, mu_y, low_speed_eps, signed_low_speed)
+
+    @staticmethod
+    def low_speed_input(c: float, s: float, mu_x: float, mu_y: float, signed_low_speed: bool) -> tuple[float, float]:
+        """The low-speed law of :meth:`input_for_acceleration`: ω = 0, a = ‖μ‖ (or −‖μ‖ when μ points
+        behind the heading (c, s) = (cos ψ, sin ψ) and ``signed_low_speed``)."""
+        mag = math.hypot(mu_x, mu_y)
+        if signed_low_speed and mu_x * c + mu_y * s < 0.0:
+            mag = -mag
+        return 0.0, mag
+
+    def input_for_acceleration_terms(
+        self, beta: float, v: float, c: float, s: float, tb: float, vx: float, vy: float, mu_x: float, mu_y: float,
+        low_speed_eps: float, signed_low_speed: bool,
+    ) -> tuple[float, float]:
+        """:meth:`input_for_acceleration` from the terms a caller has already computed at z: β, v,
+        c = cos ψ, s = sin ψ, tb = tan β and the velocity (vx, vy) = v(c − s·tb, s + c·tb) of (2.8a–b)
+        (the same doubles, so the same result)."""
+        if abs(v) < low_speed_eps:
+            return self.low_speed_input(c, s, mu_x, mu_y, signed_low_speed)
         sec2 = 1.0 / math.cos(beta) ** 2
         psi_dot = v * tb / self.lr
         r0, r1 = mu_x + vy * psi_dot, mu_y - vx * psi_dot

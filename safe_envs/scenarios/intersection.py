@@ -48,7 +48,7 @@ from safe_envs.dynamics.multi_bicycle import AGENT_STATE_DIM, MultiBicycle, acce
 from safe_envs.config_schema import Rule, nonnegative, positive
 from safe_envs.env import SafeControlEnv
 from safe_envs.errors import ConfigError
-from safe_envs.scenarios.intersection_layout import APPROACHES, make_route, start_pose
+from safe_envs.scenarios.intersection_layout import APPROACHES, RouteProjections, make_route, start_pose
 from safe_envs.spec import InputBounds, SafetySpec
 from safe_envs.constraints.speed import NoReverse, SpeedEnvelope, SpeedLimit
 
@@ -194,6 +194,9 @@ class IntersectionEnv(SafeControlEnv):
             self.agent_constraints[i].append(f"h0_{i}_{j}")
             self.agent_constraints[j].append(f"h0_{i}_{j}")
         self.bodies = tuple(bodies)
+        #: (2R)² of the collision test and the deadlock window in steps, read at every step
+        self._collision_distance_sq = distance**2
+        self._stop_window_steps = int(round(float(c["stop_window"]) / self.dt))
         limits = np.tile([float(c["omega_max"]), float(c["accel_max"])], n)
         return SafetySpec(
             model=model,
@@ -232,6 +235,8 @@ class IntersectionEnv(SafeControlEnv):
         far = float(c["route_far"])
         # routes start `far` back along the lane, so every initial distance lies on them
         self.routes = tuple(make_route(a, k, far, float(c["lane_width"]), far) for a, k in zip(approaches, kinds))
+        #: every vehicle's projection onto its route (4 per step: the progress, the exits; native where it can)
+        self._projections = RouteProjections(self.routes, AGENT_STATE_DIM)
         self.goals = None
 
     def _setup_free_layout(self) -> None:
@@ -304,7 +309,7 @@ class IntersectionEnv(SafeControlEnv):
         zl = z.tolist()
         if self.free_layout:
             return [-math.hypot(zl[5 * i] - g[0], zl[5 * i + 1] - g[1]) for i, g in enumerate(self.goals.tolist())]
-        return [r.project(zl[5 * i], zl[5 * i + 1]).s for i, r in enumerate(self.routes)]
+        return [row[0] for row in self._projections.values(z, zl)]  # s of each vehicle's projection
 
     def _update_exits(self, z: np.ndarray, t: float) -> None:
         tol = float(self.config["goal_tolerance"])
@@ -391,7 +396,7 @@ class IntersectionEnv(SafeControlEnv):
         self._update_exits(x, t)
         if all(self.exited):
             return True
-        d2min = (2.0 * float(self.config["safe_radius"])) ** 2
+        d2min = self._collision_distance_sq
         z = x.tolist()
         for i, j in self.pairs:
             dx, dy = z[5 * i] - z[5 * j], z[5 * i + 1] - z[5 * j + 1]
@@ -399,7 +404,7 @@ class IntersectionEnv(SafeControlEnv):
                 self.collision = True
         if self.collision and self.config["terminate_on_collision"]:
             return True
-        window = int(round(float(self.config["stop_window"]) / self.dt))
+        window = self._stop_window_steps
         if self.config["terminate_on_deadlock"] and len(self._trajectory) > window:
             if self._all_stopped(x, z, self._trajectory[-window - 1]):
                 self.deadlock = True

@@ -14,7 +14,8 @@ Routes are polylines of straight and circular segments, parameterized by arc len
 
 The exit of a route is where it leaves the box (the "second waypoint" of the author's code);
 a vehicle has exited when its progress along the route passes it. Everything is pure Python on
-floats: these run once per vehicle per step.
+floats: these run once per vehicle per step; :class:`RouteProjections` computes every vehicle's
+projection in one native call where numba is available (the same numbers, tested).
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
+
+from numpy import empty as _empty
 
 from safe_envs.errors import ConfigError
 
@@ -66,6 +69,21 @@ class Line:
         L = self.length
         return self.x0 + s * (self.x1 - self.x0) / L, self.y0 + s * (self.y1 - self.y0) / L
 
+    def closest_source(self, px: str, py: str, out: str) -> list[str]:
+        """:meth:`closest` as source lines on floats, its geometry as literals: assigns ``out`` + ``s``,
+        ``qx``, ``qy``, ``tx``, ``ty``, ``k`` (local s, point, tangent, curvature)."""
+        L, tx, ty = self._geom
+        return [
+            f"{out}s = ({px} - {self.x0!r}) * {tx!r} + ({py} - {self.y0!r}) * {ty!r}",
+            f"{out}s = 0.0 if 0.0 > {out}s else {out}s",
+            f"{out}s = {L!r} if {L!r} < {out}s else {out}s",
+            f"{out}qx = {self.x0!r} + {out}s * {tx!r}",
+            f"{out}qy = {self.y0!r} + {out}s * {ty!r}",
+            f"{out}tx = {tx!r}",
+            f"{out}ty = {ty!r}",
+            f"{out}k = 0.0",
+        ]
+
 
 @dataclass(frozen=True)
 class Arc:
@@ -88,6 +106,25 @@ class Arc:
         theta = self.theta0 + sign * d
         c, s = math.cos(theta), math.sin(theta)
         return d * self.radius, self.cx + self.radius * c, self.cy + self.radius * s, -sign * s, sign * c, sign / self.radius
+
+    def closest_source(self, px: str, py: str, out: str) -> list[str]:
+        """:meth:`closest` as source lines on floats (as :meth:`Line.closest_source`): its operations in
+        their order, the constants it derives from the geometry (sign, |sweep|, sign/radius) as literals."""
+        sign = 1.0 if self.sweep > 0 else -1.0
+        return [
+            f"{out}ang = math.atan2({py} - {self.cy!r}, {px} - {self.cx!r})",
+            f"{out}d = ({sign!r} * ({out}ang - {self.theta0!r}) + math.pi) % (2 * math.pi) - math.pi",
+            f"{out}d = min(max({out}d, 0.0), {abs(self.sweep)!r})",
+            f"{out}theta = {self.theta0!r} + {sign!r} * {out}d",
+            f"{out}c = math.cos({out}theta)",
+            f"{out}sn = math.sin({out}theta)",
+            f"{out}s = {out}d * {self.radius!r}",
+            f"{out}qx = {self.cx!r} + {self.radius!r} * {out}c",
+            f"{out}qy = {self.cy!r} + {self.radius!r} * {out}sn",
+            f"{out}tx = {-sign!r} * {out}sn",
+            f"{out}ty = {sign!r} * {out}c",
+            f"{out}k = {sign / self.radius!r}",
+        ]
 
     def at(self, s: float):
         sign = 1.0 if self.sweep > 0 else -1.0
@@ -126,12 +163,24 @@ class Route:
     def project(self, px: float, py: float) -> Projection:
         """The closest route point to (px, py) (the last query is remembered: the env's progress and
         the next nominal step project the same position)."""
+        values = self.project_values(px, py)
+        return values if type(values) is Projection else Projection._make(values)
+
+    def project_values(self, px: float, py: float) -> "Projection | list[float]":
+        """:meth:`project`'s six numbers (s, x, y, tx, ty, curvature) as a sequence, without building a
+        :class:`Projection` from numbers :meth:`remember` was given (the per-step hot path)."""
         lx, ly, last = self._last
         if px == lx and py == ly:
             return last
         best = self._project(px, py)
         self._last = (px, py, best)
         return best
+
+    def remember(self, px: float, py: float, values: list[float]) -> None:
+        """Take ``values`` (the six numbers of a :class:`Projection`) as the answer to the query
+        (px, py), as :meth:`project` keeps its last one (for numbers computed elsewhere by the same
+        operations: :class:`RouteProjections`)."""
+        self._last = (px, py, values)
 
     def _project(self, px: float, py: float) -> Projection:
         best, best_d, best_start = None, math.inf, 0.0
@@ -142,6 +191,25 @@ class Route:
                 best, best_d, best_start = c, d, start
         s, qx, qy, tx, ty, k = best
         return Projection(best_start + s, qx, qy, tx, ty, k)
+
+    def projection_source(self, px: str, py: str, out: str, slot: int) -> list[str]:
+        """:meth:`_project` as source lines on floats: every segment's closest point, the first one
+        closer than the best so far by more than 1e-12 (``(Δx) ** 2 + (Δy) ** 2`` as written there), its
+        six numbers written to ``out[6·slot …]``; ``found`` is left False where no segment qualifies
+        (a NaN distance), where :meth:`_project` fails."""
+        lines = ["best_d = math.inf", "found = False"]
+        for n, (start, seg) in enumerate(zip(self.starts, self.segments)):
+            c = f"c{n}"
+            lines += seg.closest_source(px, py, c)
+            lines += [
+                f"d = ({px} - {c}qx) ** 2 + ({py} - {c}qy) ** 2",
+                "if d < best_d - 1e-12:",
+                "    best_d = d",
+                "    found = True",
+                f"    {out}[{6 * slot}] = {start!r} + {c}s",
+                *(f"    {out}[{6 * slot + 1 + r}] = {c}{name}" for r, name in enumerate(("qx", "qy", "tx", "ty", "k"))),
+            ]
+        return lines
 
     def point(self, s: float) -> tuple[float, float]:
         s = min(max(s, 0.0), self.length)
@@ -200,3 +268,65 @@ def start_pose(approach: str, distance: float, lane_width: float) -> tuple[float
     rot = _ROTATION[approach]
     x, y = _rotate(0.5 * lane_width, -distance, rot)
     return x, y, math.atan2(math.sin(0.5 * math.pi + rot), math.cos(0.5 * math.pi + rot))
+
+
+#: numba signature of :func:`routes_projection_source`'s function: (joint state, out) -> all found
+ROUTES_PROJECTION_SIGNATURE = "boolean(float64[:], float64[::1])"
+
+
+def routes_projection_source(routes: "tuple[Route, ...]", stride: int) -> str:
+    """Python source of ``project_routes(x, out)``: :meth:`Route._project` of every vehicle's position
+    (x[stride·i], x[stride·i + 1]) onto its route, the six numbers of each :class:`Projection` written to
+    ``out[6i …]``; returns False as soon as one has no closest segment (the Python path then raises)."""
+    lines = ["def project_routes(x, out):"]
+    for i, route in enumerate(routes):
+        body = [f"px = x[{stride * i}]", f"py = x[{stride * i + 1}]", *route.projection_source("px", "py", "out", i)]
+        body += ["if not found:", "    return False"]
+        lines += ["    " + line for line in body]
+    lines.append("    return True")
+    return "\n".join(lines) + "\n"
+
+
+class RouteProjections:
+    """The closest route point of every vehicle at a joint state: :meth:`Route.project` per vehicle, or
+    the same numbers from one native call (:func:`routes_projection_source` compiled by
+    :func:`safe_envs.native.compile_kernel`, resolved on first use; without numba, or with
+    ``SAFE_ENVS_NATIVE=0``, the Python projections run). Each route's remembered last query is set as
+    :meth:`Route.project` would set it, so the nominal's projection of the same position is a hit."""
+
+    def __init__(self, routes: "tuple[Route, ...]", stride: int) -> None:
+        self.routes, self.stride = tuple(routes), int(stride)
+        self._kernel = None
+        #: why the native call is not used (None while unresolved or when it is)
+        self.native_reason: str | None = None
+        self._resolved = False
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()  # a copy resolves its own kernel (machine code is not copied)
+        state["_kernel"], state["_resolved"], state["native_reason"] = None, False, None
+        return state
+
+    def _resolve(self) -> None:
+        from safe_envs.native import compile_kernel
+
+        self._resolved = True
+        kernel = compile_kernel(routes_projection_source(self.routes, self.stride), "project_routes", ROUTES_PROJECTION_SIGNATURE)
+        if callable(kernel):
+            self._kernel = kernel
+        else:
+            self.native_reason = kernel
+
+    def values(self, x, xl: list[float]) -> "list[Projection | list[float]]":
+        """Every vehicle's :meth:`Route.project_values` at the joint state ``x`` (a float64 array) whose
+        floats are ``xl``."""
+        if not self._resolved:
+            self._resolve()
+        stride, kernel, routes = self.stride, self._kernel, self.routes
+        if kernel is not None:
+            out = _empty(6 * len(routes))
+            if kernel(x, out):
+                rows = out.reshape(len(routes), 6).tolist()
+                for i, (route, row) in enumerate(zip(routes, rows)):
+                    route.remember(xl[stride * i], xl[stride * i + 1], row)
+                return rows
+        return [route.project_values(xl[stride * i], xl[stride * i + 1]) for i, route in enumerate(routes)]

@@ -116,7 +116,8 @@ def simulate(
         u = policy.act(base.state, base.t)
         _, _, term, trunc, info = step(u)
         done = term or trunc
-        h0 = [info["constraints"][n] for n in pairs]
+        constraints = info["constraints"]
+        h0 = [constraints[n] for n in pairs]
         min_h0 = min(min_h0, min(h0))
         status = info["safety"]["status"]
         if record:
