@@ -141,6 +141,27 @@ def test_a_position_without_a_closest_segment_fails_as_the_python_projection_doe
         projections.values(xy, xy.tolist())
 
 
+def test_an_infinite_angle_raises_as_on_the_numpy_path(fleets):
+    env = fleets[2]
+    for index in (2, 3, 7, 8):  # ψ and β of both vehicles: CPython's cos/sin/tan raise at ±inf
+        x = np.array([1.0, 2.0, 0.3, 0.1, 5.0, -4.0, -3.0, 0.5, -0.2, 6.0])
+        x[index] = math.inf if index % 2 else -math.inf
+        with pytest.raises(ValueError, match="math domain error"):
+            SafeControlEnv._advance(env, x.copy(), np.zeros(4))
+        with pytest.raises(ValueError, match="math domain error"):
+            env._advance(x, np.zeros(4))
+
+
+def test_a_far_position_raises_as_the_python_projection_does(every_route):
+    routes, projections = every_route
+    xy = np.zeros(2 * len(routes))
+    xy[4] = 1e200  # the squared distance overflows: CPython's ** raises
+    with pytest.raises(OverflowError):
+        routes[2]._project(1e200, 0.0)
+    with pytest.raises(OverflowError):
+        projections.values(xy, xy.tolist())
+
+
 def _closed_loop_digest(env, seed: int, steps: int = 400) -> str:
     """sha256 of the states, ẋ, rewards and repr(info) of a filtered closed loop."""
     from agents.registry import make_agent

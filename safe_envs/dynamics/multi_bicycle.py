@@ -24,7 +24,7 @@ from safe_envs.errors import ConfigError
 AGENT_STATE_DIM = 5
 AGENT_CONTROL_DIM = 2
 #: numba signature of :meth:`MultiBicycle.euler_step_source`'s function: (x, action, lo, hi, dt, u, xdot, out)
-EULER_STEP_SIGNATURE = "void(float64[:], float64[:], float64[:], float64[:], float64, float64[::1], float64[::1], float64[::1])"
+EULER_STEP_SIGNATURE = "boolean(float64[:], float64[:], float64[:], float64[:], float64, float64[::1], float64[::1], float64[::1])"
 
 
 def agent_slice(i: int) -> slice:
@@ -126,8 +126,12 @@ class MultiBicycle(ControlAffineModel):
         action, lo), hi) as branches: the same doubles for a finite action and non-zero bounds, where no
         tie between signed zeros can arise), ẋ = f + g u of :meth:`xdot_floats` ((2.8a–e), the same
         operations in their order), and ``out`` = x + dt·ẋ with ψ_i wrapped to (−π, π] as
-        ``IntersectionEnv._post_step`` does (docs/sources.md §0.2)."""
+        ``IntersectionEnv._post_step`` does (docs/sources.md §0.2). It returns False, having written
+        nothing the caller keeps, where ψ_i or β_i is infinite: CPython's cos/sin/tan raise there
+        (numba's return NaN), so the caller's numpy path must run and raise."""
         lines = ["def euler_step(x, action, lo, hi, dt, u, xdot, out):"]
+        for k in range(0, self.state_dim, AGENT_STATE_DIM):
+            lines += [f"    if abs(x[{k + PSI}]) == math.inf or abs(x[{k + BETA}]) == math.inf:", "        return False"]
         for j in range(self.control_dim):
             lines += [
                 f"    u{j} = action[{j}]",
@@ -163,6 +167,7 @@ class MultiBicycle(ControlAffineModel):
                 f"    out[{k + BETA}] = beta + dt * d3",
                 f"    out[{k + V}] = v + dt * d4",
             ]
+        lines.append("    return True")
         return "\n".join(lines) + "\n"
 
     def native_euler_step(self):

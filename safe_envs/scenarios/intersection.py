@@ -345,7 +345,8 @@ class IntersectionEnv(SafeControlEnv):
         if kernel is None:
             return super()._advance(x, action)
         u, xdot, x_next = np.empty(len(self._u_lo)), np.empty(len(x)), np.empty(len(x))
-        kernel(x, action, self._u_lo, self._u_hi, self.dt, u, xdot, x_next)
+        if not kernel(x, action, self._u_lo, self._u_hi, self.dt, u, xdot, x_next):
+            return super()._advance(x, action)  # an infinite ψ or β: the numpy path raises where CPython's trig does
         self.state_derivative = xdot
         return u, x_next
 

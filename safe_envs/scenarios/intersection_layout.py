@@ -192,11 +192,11 @@ class Route:
         s, qx, qy, tx, ty, k = best
         return Projection(best_start + s, qx, qy, tx, ty, k)
 
-    def projection_source(self, px: str, py: str, out: str, slot: int) -> list[str]:
+    def projection_source(self, px: str, py: str, targets: list[str]) -> list[str]:
         """:meth:`_project` as source lines on floats: every segment's closest point, the first one
         closer than the best so far by more than 1e-12 (``(Δx) ** 2 + (Δy) ** 2`` as written there), its
-        six numbers written to ``out[6·slot …]``; ``found`` is left False where no segment qualifies
-        (a NaN distance), where :meth:`_project` fails."""
+        six numbers (s, x, y, tx, ty, curvature) assigned to the six ``targets``; ``found`` is left False
+        where no segment qualifies (a NaN distance), where :meth:`_project` fails."""
         lines = ["best_d = math.inf", "found = False"]
         for n, (start, seg) in enumerate(zip(self.starts, self.segments)):
             c = f"c{n}"
@@ -206,8 +206,8 @@ class Route:
                 "if d < best_d - 1e-12:",
                 "    best_d = d",
                 "    found = True",
-                f"    {out}[{6 * slot}] = {start!r} + {c}s",
-                *(f"    {out}[{6 * slot + 1 + r}] = {c}{name}" for r, name in enumerate(("qx", "qy", "tx", "ty", "k"))),
+                f"    {targets[0]} = {start!r} + {c}s",
+                *(f"    {target} = {c}{name}" for target, name in zip(targets[1:], ("qx", "qy", "tx", "ty", "k"))),
             ]
         return lines
 
@@ -277,10 +277,15 @@ ROUTES_PROJECTION_SIGNATURE = "boolean(float64[:], float64[::1])"
 def routes_projection_source(routes: "tuple[Route, ...]", stride: int) -> str:
     """Python source of ``project_routes(x, out)``: :meth:`Route._project` of every vehicle's position
     (x[stride·i], x[stride·i + 1]) onto its route, the six numbers of each :class:`Projection` written to
-    ``out[6i …]``; returns False as soon as one has no closest segment (the Python path then raises)."""
+    ``out[6i …]``; returns False where one has no closest segment or a coordinate is NaN or beyond
+    1e150 (the Python projection then runs, and raises where it raises)."""
     lines = ["def project_routes(x, out):"]
     for i, route in enumerate(routes):
-        body = [f"px = x[{stride * i}]", f"py = x[{stride * i + 1}]", *route.projection_source("px", "py", "out", i)]
+        body = [f"px = x[{stride * i}]", f"py = x[{stride * i + 1}]"]
+        # beyond 1e150 a squared distance may overflow, where CPython's ** raises (numba's gives inf):
+        # such (and NaN) positions are left to the Python projection
+        body += ["if not (abs(px) < 1e150 and abs(py) < 1e150):", "    return False"]
+        body += route.projection_source("px", "py", [f"out[{6 * i + r}]" for r in range(6)])
         body += ["if not found:", "    return False"]
         lines += ["    " + line for line in body]
     lines.append("    return True")
