@@ -33,6 +33,9 @@ from agents.bicycle_lqr import BicycleLQRTracker
 from safe_envs.dynamics.multi_bicycle import agent_slice, control_slice
 from safe_envs.errors import ConfigError
 
+#: a native kernel before its first use (see IntersectionLQR.act)
+_UNRESOLVED = object()
+
 
 def diagonal_double_integrator_gain(q: np.ndarray, r: np.ndarray) -> np.ndarray:
     """LQR gain K (2×4) of ζ = [x, y, ẋ, ẏ], ζ̇ = [[0, I], [0, 0]]ζ + [0; I]μ for diagonal Q = diag(q), R = diag(r)."""
@@ -161,6 +164,76 @@ class RouteLQRTracker(FastBicycleLQR):
         return qs, self._K, -c * ty, c * tx
 
 
+def _route_tracker_source(tr: RouteLQRTracker) -> list[str]:
+    """:meth:`RouteLQRTracker.act_floats` on the vehicle's entries of ``x`` as source lines on floats,
+    writing (ω⁰, a⁰) to ``u``: the same operations in their order (the route projection of
+    :meth:`~safe_envs.scenarios.intersection_layout.Route.projection_source`, v_d(s) of
+    :meth:`RouteLQRTracker.desired_speed`, the feed-forward of :meth:`RouteLQRTracker._reference_terms`,
+    the map of :meth:`DynamicBicycle.input_for_acceleration_terms`, the clamps), constants as literals.
+    ``return False`` where the Python law must run: a NaN or far position, an infinite angle (CPython's
+    trig raises), no closest segment, the low-speed law (CPython's ``math.hypot``)."""
+    k, j = tr.agent_slice.start, tr.control_slice.start
+    (K00, _, K02, _), (_, K11, _, K13) = tr._K
+    (lo_w, lo_a), (hi_w, hi_a) = tr._bounds
+    lines = [
+        f"px = x[{k}]",
+        f"py = x[{k + 1}]",
+        f"psi = x[{k + 2}]",
+        f"beta = x[{k + 3}]",
+        f"v = x[{k + 4}]",
+        "if not (abs(px) < 1e150 and abs(py) < 1e150) or abs(psi) == math.inf or abs(beta) == math.inf:",
+        "    return False",
+        "c = math.cos(psi)",
+        "s = math.sin(psi)",
+        "tb = math.tan(beta)",
+        "vx = v * (c - s * tb)",
+        "vy = v * (s + c * tb)",
+        "ps = pqx = pqy = ptx = pty = pk = 0.0",
+        *tr.route.projection_source("px", "py", ["ps", "pqx", "pqy", "ptx", "pty", "pk"]),
+        "if not found:",
+        "    return False",
+    ]
+    start, end = tr._turn
+    if start is None:
+        lines.append(f"vd = {tr.cruise_speed!r}")
+    else:
+        lines += [
+            f"if ps >= {end!r}:",
+            f"    vd = {tr.cruise_speed!r}",
+            f"elif ps >= {start!r}:",
+            f"    vd = {tr.turn_speed!r}",
+            "else:",
+            f"    vd = min({tr.cruise_speed!r}, math.sqrt({tr.turn_speed!r} ** 2 + 2.0 * {tr.turn_decel!r} * ({start!r} - ps)))",
+        ]
+    lines += ["e0 = px - pqx", "e1 = py - pqy", "e2 = vx - vd * ptx", "e3 = vy - vd * pty", "fx = 0.0", "fy = 0.0"]
+    if tr.curvature_feedforward:
+        lines += ["if pk != 0.0:", "    vt = vx * ptx + vy * pty", "    cc = pk * vt * vt", "    fx = -cc * pty", "    fy = cc * ptx"]
+    lines += [
+        f"mux = fx - ({K00!r} * e0 + {K02!r} * e2)",
+        f"muy = fy - ({K11!r} * e1 + {K13!r} * e3)",
+        f"if abs(v) < {tr.eps!r}:",
+        "    return False",
+        "sec2 = 1.0 / math.cos(beta) ** 2",
+        f"psi_dot = v * tb / {tr.model.lr!r}",
+        "r0 = mux + vy * psi_dot",
+        "r1 = muy - vx * psi_dot",
+        "s00 = -v * s * sec2",
+        "s01 = c - s * tb",
+        "s10 = v * c * sec2",
+        "s11 = s + c * tb",
+        "det = -v * sec2",
+        "om = (r0 * s11 - s01 * r1) / det",
+        "ac = (s00 * r1 - s10 * r0) / det",
+        f"u[{j}] = min(max(om, {lo_w!r}), {hi_w!r})",
+        f"u[{j + 1}] = min(max(ac, {lo_a!r}), {hi_a!r})",
+    ]
+    return lines
+
+
+#: numba signature of :meth:`IntersectionLQR.act_source`'s function: (joint state, u) -> computed
+ACT_SIGNATURE = "boolean(float64[:], float64[::1])"
+
+
 class IntersectionLQR(Policy):
     """Joint nominal u⁰ = [ω⁰_1, a⁰_1, …] from one Appendix-A tracker per vehicle."""
 
@@ -202,10 +275,55 @@ class IntersectionLQR(Policy):
             else:
                 tracker = RouteLQRTracker(base.routes[i], **self.route_options, **slices)
             self.trackers.append(tracker.bind(env))
+        self._state_dim = base.safety_spec.model.state_dim
+        self.__dict__.pop("_kernel", None)  # new trackers: the kernel is resolved again on the next act
+        self.native_reason = None
         return self
 
+    #: the native act (:meth:`act_source` compiled) once resolved on the first act, or None where the
+    #: Python law runs; :attr:`native_reason` says why not
+    _kernel = _UNRESOLVED
+    native_reason: str | None = None
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()  # a copy resolves its own kernel (machine code is not copied)
+        state.pop("_kernel", None)
+        return state
+
+    def act_source(self) -> str | None:
+        """Python source of ``act_native(x, u)``: :meth:`act` of the route trackers on floats (see
+        :func:`_route_tracker_source`), True when it wrote every vehicle's (ω⁰, a⁰) to ``u``, False where
+        the Python law must run instead; None in the free layout (goal-seeking trackers)."""
+        if not all(type(tr) is RouteLQRTracker for tr in self.trackers):
+            return None
+        lines = ["def act_native(x, u):"]
+        for tr in self.trackers:
+            lines += ["    " + line for line in _route_tracker_source(tr)]
+        lines.append("    return True")
+        return "\n".join(lines) + "\n"
+
+    def _resolve_kernel(self):
+        """:meth:`act_source` compiled (:func:`safe_envs.native.compile_kernel`), or None with
+        :attr:`native_reason` (free layout, numba missing or off)."""
+        from safe_envs.native import compile_kernel
+
+        source = self.act_source()
+        kernel = "the free layout's goal-seeking trackers have no native form" if source is None else compile_kernel(source, "act_native", ACT_SIGNATURE)
+        if callable(kernel):
+            return kernel
+        self.native_reason = kernel
+        return None
+
     def act(self, x, t):
-        xl = np.asarray(x, dtype=float).tolist()
+        x = np.asarray(x, dtype=float)
+        kernel = self._kernel
+        if kernel is _UNRESOLVED:
+            kernel = self._kernel = self._resolve_kernel()
+        if kernel is not None and x.shape == (self._state_dim,):
+            u = np.empty(2 * len(self.trackers))
+            if kernel(x, u):  # the route trackers' law in one native call: the doubles of the loop below
+                return u
+        xl = x.tolist()
         u = []
         for tr in self.trackers:
             u.extend(tr.act_floats(xl[tr.agent_slice], t))

@@ -236,7 +236,12 @@ d = hashlib.sha256()
 for k in range(300):
     _, r, term, trunc, info = env.step(np.array([0.1, 1.0, -0.2, 0.5, 0.0, -1.0, 0.3, 2.0]) * np.sin(0.01 * k))
     d.update(env.state.tobytes() + env.state_derivative.tobytes() + repr((r, info)).encode())
-print(env._euler_kernel is None, env._projections._kernel is None, env.native_step_reason, d.hexdigest())
+from agents.registry import make_agent
+policy = make_agent(None, env)
+for k in range(50):
+    d.update(policy.act(env.state, env.t).tobytes())
+    env.step(np.zeros(8))
+print(env._euler_kernel is None, env._projections._kernel is None, policy._kernel is None, env.native_step_reason, d.hexdigest())
 """
 
 
@@ -247,8 +252,8 @@ def test_without_native_kernels_the_env_steps_the_same():
         return out.stdout.split()
 
     off, on = run("0"), run("1")
-    assert off[:2] == ["True", "True"] and "SAFE_ENVS_NATIVE=0" in " ".join(off)
-    assert on[:3] == ["False", "False", "None"]
+    assert off[:3] == ["True", "True", "True"] and "SAFE_ENVS_NATIVE=0" in " ".join(off)
+    assert on[:4] == ["False", "False", "False", "None"]
     assert off[-1] == on[-1]
 
 
@@ -284,3 +289,85 @@ def test_validate_action_fast_path_keeps_its_answers(action, shape):
         except InvalidActionError:
             outcomes.append("rejected")
     assert outcomes[0] == outcomes[1]
+
+
+def _policy(**config):
+    from agents.registry import make_agent
+
+    env = gym.make("safe_envs/Intersection-v0", disable_env_checker=True, **config)
+    agent = dict(env.unwrapped.config["agent"])
+    policy = make_agent(agent.pop("name"), env, **agent)
+    return env.unwrapped, policy
+
+
+def _python_act(policy, x):
+    """IntersectionLQR.act's Python law (the reference)."""
+    xl = x.tolist()
+    return np.array([v for tr in policy.trackers for v in tr.act_floats(xl[tr.agent_slice], 0.0)])
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        {"scenario": "left_turn"},
+        {"routes": ["right", "left", "straight", "left"]},
+        {"scenario": "left_turn", "agent": {"curvature_feedforward": False, "accel_limit": 4.0, "turn_speed": 2.3}},
+        {"scenario": "left_turn", "n_vehicles": 2, "agent": {"signed_low_speed": True, "low_speed_eps": 0.5}},
+    ],
+)
+def test_the_native_nominal_computes_the_python_law(config):
+    env, policy = _policy(**config)
+    env.reset(seed=1)
+    rng = np.random.default_rng(31)
+    n = env.n_vehicles
+    native = 0
+    for k in range(1500):
+        x = np.empty(5 * n)
+        # near the box (the arcs, the turn's braking and its ends) and far out on the approaches
+        x[0::5], x[1::5] = rng.normal(0.0, 4.0 if k % 2 else 15.0, n), rng.normal(0.0, 4.0 if k % 2 else 15.0, n)
+        x[2::5] = rng.uniform(-math.pi, math.pi, n)
+        x[3::5] = rng.uniform(-1.2, 1.2, n)
+        x[4::5] = rng.uniform(-1.0, 11.0, n)
+        if k % 5 == 0:  # slow vehicles: the low-speed law is left to Python
+            x[4::5][rng.integers(0, n)] = rng.choice([0.0, -0.0, 0.05, -0.09])
+        if k % 7 == 0:  # signed zeros
+            x[3::5][rng.integers(0, n)] = -0.0
+        kernel_u = np.empty(2 * n)
+        native += bool(policy._kernel(x, kernel_u)) if callable(policy._kernel) else 0
+        assert policy.act(x, 0.0).tobytes() == _python_act(policy, x).tobytes(), (k, x)
+    assert callable(policy._kernel), policy.native_reason
+    assert 300 < native < 1500  # both paths exercised
+
+
+def test_the_native_nominal_leaves_failures_to_the_python_law():
+    env, policy = _policy(scenario="left_turn")
+    env.reset(seed=2)
+    x = env.state
+    policy.act(x, 0.0)
+    assert callable(policy._kernel)
+    for index, error in ((0, TypeError), (2, ValueError), (3, ValueError)):  # NaN position; infinite ψ, β
+        bad = x.copy()
+        bad[5 + index] = math.nan if index == 0 else math.inf
+        with pytest.raises(error):
+            _python_act(policy, bad)
+        with pytest.raises(error):
+            policy.act(bad, 0.0)
+    with pytest.raises(ValueError):  # a wrong shape never reaches the kernel: the Python law's unpacking fails
+        policy.act(x[:-1], 0.0)
+
+
+def test_the_free_layout_nominal_has_no_native_form_and_a_copy_resolves_its_own():
+    from agents.intersection_lqr import IntersectionLQR
+
+    env, policy = _policy(scenario="left_turn")
+    env.reset(seed=4)
+    x = env.state
+    u = policy.act(x, 0.0)
+    twin = copy.deepcopy(policy)
+    assert "_kernel" not in twin.__dict__ and twin.act(x, 0.0).tobytes() == u.tobytes()
+    rovers = gym.make("safe_envs/Intersection-v0", disable_env_checker=True, goals=[[5.0, 5.0], [-5.0, 5.0]],
+                      initial_states=[[0.0, 0.0, 0.0, 0.0, 1.0], [1.0, -3.0, 1.0, 0.0, 1.0]])
+    rovers.reset(seed=0)
+    free = IntersectionLQR().bind(rovers)
+    free.act(rovers.unwrapped.state, 0.0)
+    assert free._kernel is None and "free layout" in free.native_reason
