@@ -32,6 +32,7 @@ from agents.base import Policy
 from agents.bicycle_lqr import BicycleLQRTracker
 from safe_envs.dynamics.multi_bicycle import agent_slice, control_slice
 from safe_envs.errors import ConfigError
+from safe_envs.scenarios.intersection_layout import projection_lines, segment_table
 
 #: a native kernel before its first use (see IntersectionLQR.act)
 _UNRESOLVED = object()
@@ -164,74 +165,94 @@ class RouteLQRTracker(FastBicycleLQR):
         return qs, self._K, -c * ty, c * tx
 
 
-def _route_tracker_source(tr: RouteLQRTracker) -> list[str]:
-    """:meth:`RouteLQRTracker.act_floats` on the vehicle's entries of ``x`` as source lines on floats,
-    writing (ω⁰, a⁰) to ``u``: the same operations in their order (the route projection of
-    :meth:`~safe_envs.scenarios.intersection_layout.Route.projection_source`, v_d(s) of
-    :meth:`RouteLQRTracker.desired_speed`, the feed-forward of :meth:`RouteLQRTracker._reference_terms`,
-    the map of :meth:`DynamicBicycle.input_for_acceleration_terms`, the clamps), constants as literals.
-    ``return False`` where the Python law must run: a NaN or far position, an infinite angle (CPython's
-    trig raises), no closest segment, the low-speed law (CPython's ``math.hypot``)."""
-    k, j = tr.agent_slice.start, tr.control_slice.start
+def _tracker_row(tr: RouteLQRTracker) -> list[float]:
+    """One vehicle's numbers in the kernel's table (:data:`ACT_SOURCE` names the columns)."""
     (K00, _, K02, _), (_, K11, _, K13) = tr._K
     (lo_w, lo_a), (hi_w, hi_a) = tr._bounds
-    lines = [
-        f"px = x[{k}]",
-        f"py = x[{k + 1}]",
-        f"psi = x[{k + 2}]",
-        f"beta = x[{k + 3}]",
-        f"v = x[{k + 4}]",
-        "if not (abs(px) < 1e150 and abs(py) < 1e150) or abs(psi) == math.inf or abs(beta) == math.inf:",
-        "    return False",
-        "c = math.cos(psi)",
-        "s = math.sin(psi)",
-        "tb = math.tan(beta)",
-        "vx = v * (c - s * tb)",
-        "vy = v * (s + c * tb)",
-        "ps = pqx = pqy = ptx = pty = pk = 0.0",
-        *tr.route.projection_source("px", "py", ["ps", "pqx", "pqy", "ptx", "pty", "pk"]),
-        "if not found:",
-        "    return False",
-    ]
     start, end = tr._turn
-    if start is None:
-        lines.append(f"vd = {tr.cruise_speed!r}")
-    else:
-        lines += [
-            f"if ps >= {end!r}:",
-            f"    vd = {tr.cruise_speed!r}",
-            f"elif ps >= {start!r}:",
-            f"    vd = {tr.turn_speed!r}",
-            "else:",
-            f"    vd = min({tr.cruise_speed!r}, math.sqrt({tr.turn_speed!r} ** 2 + 2.0 * {tr.turn_decel!r} * ({start!r} - ps)))",
-        ]
-    lines += ["e0 = px - pqx", "e1 = py - pqy", "e2 = vx - vd * ptx", "e3 = vy - vd * pty", "fx = 0.0", "fy = 0.0"]
-    if tr.curvature_feedforward:
-        lines += ["if pk != 0.0:", "    vt = vx * ptx + vy * pty", "    cc = pk * vt * vt", "    fx = -cc * pty", "    fy = cc * ptx"]
-    lines += [
-        f"mux = fx - ({K00!r} * e0 + {K02!r} * e2)",
-        f"muy = fy - ({K11!r} * e1 + {K13!r} * e3)",
-        f"if abs(v) < {tr.eps!r}:",
-        "    return False",
-        "sec2 = 1.0 / math.cos(beta) ** 2",
-        f"psi_dot = v * tb / {tr.model.lr!r}",
-        "r0 = mux + vy * psi_dot",
-        "r1 = muy - vx * psi_dot",
-        "s00 = -v * s * sec2",
-        "s01 = c - s * tb",
-        "s10 = v * c * sec2",
-        "s11 = s + c * tb",
-        "det = -v * sec2",
-        "om = (r0 * s11 - s01 * r1) / det",
-        "ac = (s00 * r1 - s10 * r0) / det",
-        f"u[{j}] = min(max(om, {lo_w!r}), {hi_w!r})",
-        f"u[{j + 1}] = min(max(ac, {lo_a!r}), {hi_a!r})",
+    turns = start is not None
+    return [
+        K00, K02, K11, K13, lo_w, hi_w, lo_a, hi_a, tr.eps, tr.model.lr, tr.cruise_speed, tr.turn_speed, tr.turn_decel,
+        1.0 if turns else 0.0, start if turns else 0.0, end if turns else 0.0, 1.0 if tr.curvature_feedforward else 0.0,
     ]
-    return lines
 
 
-#: numba signature of :meth:`IntersectionLQR.act_source`'s function: (joint state, u) -> computed
-ACT_SIGNATURE = "boolean(float64[:], float64[::1])"
+#: ``act_native(x, n, par, first, seg, u)``: :meth:`RouteLQRTracker.act_floats` of vehicles 0 … n − 1 on
+#: floats, (ω⁰_i, a⁰_i) written to u[2i], u[2i + 1], in the Python law's operations and order: the route
+#: projection (:func:`~safe_envs.scenarios.intersection_layout.projection_lines` on the route tables
+#: ``first``, ``seg``), v_d(s) of :meth:`RouteLQRTracker.desired_speed`, the feed-forward of
+#: :meth:`RouteLQRTracker._reference_terms`, the map of :meth:`DynamicBicycle.input_for_acceleration_terms`
+#: and the clamps. Row i of ``par`` holds vehicle i's numbers: 0–3 the gains K00, K02, K11, K13; 4–7 the
+#: bounds ω_lo, ω_hi, a_lo, a_hi; 8 the low-speed ε; 9 l_r; 10–12 cruise speed, turn speed, turn
+#: deceleration; 13 whether the route turns, 14–15 where its turn starts and ends; 16 the feed-forward
+#: switch. It returns False where the Python law must run instead: a NaN or far position (no closest
+#: segment, or a squared distance that may overflow where CPython's ``**`` raises), an infinite angle
+#: (CPython's trig raises), the low-speed law (CPython's ``math.hypot``).
+ACT_SOURCE = "\n".join(
+    [
+        "def act_native(x, n, par, first, seg, u):",
+        "    i = 0",
+        "    while i < n:",
+        "        px = x[5 * i]",
+        "        py = x[5 * i + 1]",
+        "        psi = x[5 * i + 2]",
+        "        beta = x[5 * i + 3]",
+        "        v = x[5 * i + 4]",
+        "        if not (abs(px) < 1e150 and abs(py) < 1e150) or abs(psi) == math.inf or abs(beta) == math.inf:",
+        "            return False",
+        "        c = math.cos(psi)",
+        "        s = math.sin(psi)",
+        "        tb = math.tan(beta)",
+        "        vx = v * (c - s * tb)",
+        "        vy = v * (s + c * tb)",
+        "        ps = 0.0",
+        "        pqx = 0.0",
+        "        pqy = 0.0",
+        "        ptx = 0.0",
+        "        pty = 0.0",
+        "        pk = 0.0",
+        *["        " + line for line in projection_lines(["ps", "pqx", "pqy", "ptx", "pty", "pk"])],
+        "        if not found:",
+        "            return False",
+        "        if par[i, 13] == 0.0 or ps >= par[i, 15]:",
+        "            vd = par[i, 10]",
+        "        elif ps >= par[i, 14]:",
+        "            vd = par[i, 11]",
+        "        else:",
+        "            vd = min(par[i, 10], math.sqrt(par[i, 11] ** 2 + 2.0 * par[i, 12] * (par[i, 14] - ps)))",
+        "        e0 = px - pqx",
+        "        e1 = py - pqy",
+        "        e2 = vx - vd * ptx",
+        "        e3 = vy - vd * pty",
+        "        fx = 0.0",
+        "        fy = 0.0",
+        "        if par[i, 16] != 0.0 and pk != 0.0:",
+        "            vt = vx * ptx + vy * pty",
+        "            cc = pk * vt * vt",
+        "            fx = -cc * pty",
+        "            fy = cc * ptx",
+        "        mux = fx - (par[i, 0] * e0 + par[i, 1] * e2)",
+        "        muy = fy - (par[i, 2] * e1 + par[i, 3] * e3)",
+        "        if abs(v) < par[i, 8]:",
+        "            return False",
+        "        sec2 = 1.0 / math.cos(beta) ** 2",
+        "        psi_dot = v * tb / par[i, 9]",
+        "        r0 = mux + vy * psi_dot",
+        "        r1 = muy - vx * psi_dot",
+        "        s00 = -v * s * sec2",
+        "        s01 = c - s * tb",
+        "        s10 = v * c * sec2",
+        "        s11 = s + c * tb",
+        "        det = -v * sec2",
+        "        om = (r0 * s11 - s01 * r1) / det",
+        "        ac = (s00 * r1 - s10 * r0) / det",
+        "        u[2 * i] = min(max(om, par[i, 4]), par[i, 5])",
+        "        u[2 * i + 1] = min(max(ac, par[i, 6]), par[i, 7])",
+        "        i += 1",
+        "    return True",
+    ]
+) + "\n"
+ACT_SIGNATURE = "boolean(float64[:], int64, float64[:, ::1], int64[::1], float64[:, ::1], float64[::1])"
 
 
 class IntersectionLQR(Policy):
@@ -280,7 +301,7 @@ class IntersectionLQR(Policy):
         self.native_reason = None
         return self
 
-    #: the native act (:meth:`act_source` compiled) once resolved on the first act, or None where the
+    #: the native act (:data:`ACT_SOURCE` compiled) once resolved on the first act, or None where the
     #: Python law runs; :attr:`native_reason` says why not
     _kernel = _UNRESOLVED
     native_reason: str | None = None
@@ -290,29 +311,23 @@ class IntersectionLQR(Policy):
         state.pop("_kernel", None)
         return state
 
-    def act_source(self) -> str | None:
-        """Python source of ``act_native(x, u)``: :meth:`act` of the route trackers on floats (see
-        :func:`_route_tracker_source`), True when it wrote every vehicle's (ω⁰, a⁰) to ``u``, False where
-        the Python law must run instead; None in the free layout (goal-seeking trackers)."""
-        if not all(type(tr) is RouteLQRTracker for tr in self.trackers):
-            return None
-        lines = ["def act_native(x, u):"]
-        for tr in self.trackers:
-            lines += ["    " + line for line in _route_tracker_source(tr)]
-        lines.append("    return True")
-        return "\n".join(lines) + "\n"
-
     def _resolve_kernel(self):
-        """:meth:`act_source` compiled (:func:`safe_envs.native.compile_kernel`), or None with
-        :attr:`native_reason` (free layout, numba missing or off)."""
+        """:data:`ACT_SOURCE` compiled (:func:`safe_envs.native.compile_kernel`; one kernel for every
+        scene) with this policy's tables, or None with :attr:`native_reason` (the free layout's
+        goal-seeking trackers, numba missing or off)."""
         from safe_envs.native import compile_kernel
 
-        source = self.act_source()
-        kernel = "the free layout's goal-seeking trackers have no native form" if source is None else compile_kernel(source, "act_native", ACT_SIGNATURE)
-        if callable(kernel):
-            return kernel
-        self.native_reason = kernel
-        return None
+        route = [type(tr) is RouteLQRTracker and tr.agent_slice.start == 5 * i and tr.control_slice.start == 2 * i for i, tr in enumerate(self.trackers)]
+        if not all(route):
+            self.native_reason = "the free layout's goal-seeking trackers have no native form"
+            return None
+        kernel = compile_kernel(ACT_SOURCE, "act_native", ACT_SIGNATURE)
+        if not callable(kernel):
+            self.native_reason = kernel
+            return None
+        self._par = np.array([_tracker_row(tr) for tr in self.trackers], dtype=float)
+        self._first, self._seg = segment_table(tuple(tr.route for tr in self.trackers))
+        return kernel
 
     def act(self, x, t):
         x = np.asarray(x, dtype=float)
@@ -321,7 +336,8 @@ class IntersectionLQR(Policy):
             kernel = self._kernel = self._resolve_kernel()
         if kernel is not None and x.shape == (self._state_dim,):
             u = np.empty(2 * len(self.trackers))
-            if kernel(x, u):  # the route trackers' law in one native call: the doubles of the loop below
+            # the route trackers' law in one native call: the doubles of the loop below
+            if kernel(x, len(self.trackers), self._par, self._first, self._seg, u):
                 return u
         xl = x.tolist()
         u = []

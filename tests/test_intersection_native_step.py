@@ -1,9 +1,11 @@
 """The intersection env's native kernels (issue 17, third pass): the Python/numpy paths' doubles, optional.
 
-``IntersectionEnv._advance`` runs :meth:`MultiBicycle.euler_step_source` compiled by numba when it
+``IntersectionEnv._advance`` runs ``multi_bicycle.EULER_STEP_SOURCE`` compiled by numba when it
 applies; the base class's numpy path (saturation, ``xdot``, forward Euler, ψ wrapping) is the
 reference. ``RouteProjections`` projects every vehicle onto its route in one native call; each
-route's ``Route._project`` is the reference. Compared here byte for byte on random inputs (out-of-bound
+route's ``Route._project`` is the reference. ``IntersectionLQR.act`` runs the route trackers' law in one
+native call; their ``act_floats`` is the reference. Each kernel is one source for every scene (its
+numbers are arguments), so a test process compiles or loads three kernels. Compared here byte for byte on random inputs (out-of-bound
 and −0.0 controls, ψ at the wrap, positions on segment ends and the arc, NaN), over closed loops,
 after a copy, and without numba (``SAFE_ENVS_NATIVE=0``).
 """
@@ -332,8 +334,8 @@ def test_the_native_nominal_computes_the_python_law(config):
             x[4::5][rng.integers(0, n)] = rng.choice([0.0, -0.0, 0.05, -0.09])
         if k % 7 == 0:  # signed zeros
             x[3::5][rng.integers(0, n)] = -0.0
-        kernel_u = np.empty(2 * n)
-        native += bool(policy._kernel(x, kernel_u)) if callable(policy._kernel) else 0
+        if callable(policy._kernel):
+            native += bool(policy._kernel(x, n, policy._par, policy._first, policy._seg, np.empty(2 * n)))
         assert policy.act(x, 0.0).tobytes() == _python_act(policy, x).tobytes(), (k, x)
     assert callable(policy._kernel), policy.native_reason
     assert 300 < native < 1500  # both paths exercised

@@ -23,8 +23,61 @@ from safe_envs.errors import ConfigError
 
 AGENT_STATE_DIM = 5
 AGENT_CONTROL_DIM = 2
-#: numba signature of :meth:`MultiBicycle.euler_step_source`'s function: (x, action, lo, hi, dt, u, xdot, out)
-EULER_STEP_SIGNATURE = "boolean(float64[:], float64[:], float64[:], float64[:], float64, float64[::1], float64[::1], float64[::1])"
+#: ``euler_step(x, action, lo, hi, dt, lr, n, u, xdot, out)``: one forward-Euler step of n bicycles as the
+#: env's numpy path computes it, on floats, for :func:`safe_envs.native.compile_kernel`. It writes the
+#: saturated control ``u`` (np.minimum(np.maximum(action, lo), hi) as branches: the same doubles for a
+#: finite action and non-zero bounds, where no tie between signed zeros can arise), ẋ = f + g u of
+#: :meth:`MultiBicycle.xdot_floats` ((2.8a–e), the same operations in their order), and ``out`` =
+#: x + dt·ẋ with ψ_i wrapped to (−π, π] as ``IntersectionEnv._post_step`` does (docs/sources.md §0.2).
+#: It returns False, with nothing the caller keeps, where some ψ_i or β_i is infinite: CPython's
+#: cos/sin/tan raise there (numba's return NaN), so the numpy path must run and raise.
+EULER_STEP_SOURCE = """
+def euler_step(x, action, lo, hi, dt, lr, n, u, xdot, out):
+    i = 0
+    while i < n:
+        if abs(x[5 * i + 2]) == math.inf or abs(x[5 * i + 3]) == math.inf:
+            return False
+        i += 1
+    j = 0
+    while j < 2 * n:
+        a = action[j]
+        a = lo[j] if a < lo[j] else a
+        a = hi[j] if a > hi[j] else a
+        u[j] = a
+        j += 1
+    i = 0
+    while i < n:
+        k = 5 * i
+        psi = x[k + 2]
+        beta = x[k + 3]
+        v = x[k + 4]
+        c = math.cos(psi)
+        s = math.sin(psi)
+        tb = math.tan(beta)
+        d0 = v * (c - s * tb)
+        d1 = v * (s + c * tb)
+        d2 = v * tb / lr
+        d3 = 0.0 + u[2 * i]
+        d4 = 0.0 + u[2 * i + 1]
+        xdot[k] = d0
+        xdot[k + 1] = d1
+        xdot[k + 2] = d2
+        xdot[k + 3] = d3
+        xdot[k + 4] = d4
+        out[k] = x[k] + dt * d0
+        out[k + 1] = x[k + 1] + dt * d1
+        p = psi + dt * d2
+        if p > math.pi:
+            p = p - 2 * math.pi
+        elif p <= -math.pi:
+            p = p + 2 * math.pi
+        out[k + 2] = p
+        out[k + 3] = beta + dt * d3
+        out[k + 4] = v + dt * d4
+        i += 1
+    return True
+""".lstrip()
+EULER_STEP_SIGNATURE = "boolean(float64[:], float64[:], float64[:], float64[:], float64, float64, int64, float64[::1], float64[::1], float64[::1])"
 
 
 def agent_slice(i: int) -> slice:
@@ -119,66 +172,15 @@ class MultiBicycle(ControlAffineModel):
             out += (v * (c - s * tb), v * (s + c * tb), v * tb / lr, 0.0 + ul[j + OMEGA], 0.0 + ul[j + ACCEL])
         return out
 
-    def euler_step_source(self) -> str:
-        """Python source of ``euler_step(x, action, lo, hi, dt, u, xdot, out)``: one forward-Euler step of
-        the plant, as the env's numpy path computes it, written out on floats for
-        :func:`safe_envs.native.compile_kernel`. It writes the saturated control ``u`` (np.minimum(np.maximum(
-        action, lo), hi) as branches: the same doubles for a finite action and non-zero bounds, where no
-        tie between signed zeros can arise), ẋ = f + g u of :meth:`xdot_floats` ((2.8a–e), the same
-        operations in their order), and ``out`` = x + dt·ẋ with ψ_i wrapped to (−π, π] as
-        ``IntersectionEnv._post_step`` does (docs/sources.md §0.2). It returns False, having written
-        nothing the caller keeps, where ψ_i or β_i is infinite: CPython's cos/sin/tan raise there
-        (numba's return NaN), so the caller's numpy path must run and raise."""
-        lines = ["def euler_step(x, action, lo, hi, dt, u, xdot, out):"]
-        for k in range(0, self.state_dim, AGENT_STATE_DIM):
-            lines += [f"    if abs(x[{k + PSI}]) == math.inf or abs(x[{k + BETA}]) == math.inf:", "        return False"]
-        for j in range(self.control_dim):
-            lines += [
-                f"    u{j} = action[{j}]",
-                f"    u{j} = lo[{j}] if u{j} < lo[{j}] else u{j}",  # np.maximum(a, lo) keeps a unless lo is greater
-                f"    u{j} = hi[{j}] if u{j} > hi[{j}] else u{j}",  # np.minimum(., hi) keeps it unless hi is smaller
-                f"    u[{j}] = u{j}",
-            ]
-        for i in range(self.n_agents):
-            k, j = AGENT_STATE_DIM * i, AGENT_CONTROL_DIM * i
-            lines += [
-                f"    psi = x[{k + PSI}]",
-                f"    beta = x[{k + BETA}]",
-                f"    v = x[{k + V}]",
-                "    c = math.cos(psi)",
-                "    s = math.sin(psi)",
-                "    tb = math.tan(beta)",
-                "    d0 = v * (c - s * tb)",  # (2.8a)
-                "    d1 = v * (s + c * tb)",  # (2.8b)
-                f"    d2 = v * tb / {self.lr!r}",  # (2.8c)
-                f"    d3 = 0.0 + u{j + OMEGA}",  # (2.8d): g adds ω to β̇ = 0.0
-                f"    d4 = 0.0 + u{j + ACCEL}",  # (2.8e): g adds a to v̇ = 0.0
-            ]
-            lines += [f"    xdot[{k + r}] = d{r}" for r in range(AGENT_STATE_DIM)]
-            lines += [
-                f"    out[{k + X}] = x[{k + X}] + dt * d0",
-                f"    out[{k + Y}] = x[{k + Y}] + dt * d1",
-                "    p = psi + dt * d2",
-                "    if p > math.pi:",
-                "        p = p - 2 * math.pi",
-                "    elif p <= -math.pi:",
-                "        p = p + 2 * math.pi",
-                f"    out[{k + PSI}] = p",
-                f"    out[{k + BETA}] = beta + dt * d3",
-                f"    out[{k + V}] = v + dt * d4",
-            ]
-        lines.append("    return True")
-        return "\n".join(lines) + "\n"
-
     def native_euler_step(self):
-        """:meth:`euler_step_source` compiled to machine code (:func:`safe_envs.native.compile_kernel`), or
-        a str saying why not (numba missing or off, numpy's trig not libm's, so that the numpy path would
-        compute other doubles)."""
+        """:data:`EULER_STEP_SOURCE` compiled to machine code (:func:`safe_envs.native.compile_kernel`;
+        one kernel for every fleet size and l_r), or a str saying why not (numba missing or off, numpy's
+        trig not libm's, so that the numpy path would compute other doubles)."""
         if not numpy_trig_is_libm():
             return "numpy's cos/sin/tan differ from the C library's here"
         from safe_envs.native import compile_kernel
 
-        return compile_kernel(self.euler_step_source(), "euler_step", EULER_STEP_SIGNATURE)
+        return compile_kernel(EULER_STEP_SOURCE, "euler_step", EULER_STEP_SIGNATURE)
 
     def _float_form(self, z: np.ndarray) -> bool:
         """Whether the float forms give this (1-D, float64, one joint state) input bit for bit."""

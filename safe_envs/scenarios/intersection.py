@@ -337,7 +337,7 @@ class IntersectionEnv(SafeControlEnv):
 
     def _advance(self, x, action):
         """One step as the base class computes it (saturation, ẋ of (2.8), forward Euler, ψ wrapped),
-        in the native kernel of :meth:`MultiBicycle.euler_step_source` where it applies: the same
+        in the native kernel of :data:`~safe_envs.dynamics.multi_bicycle.EULER_STEP_SOURCE` where it applies: the same
         doubles (tested), one call instead of ~15 numpy and Python calls per step."""
         kernel = self._euler_kernel
         if kernel is _UNRESOLVED:
@@ -345,7 +345,8 @@ class IntersectionEnv(SafeControlEnv):
         if kernel is None:
             return super()._advance(x, action)
         u, xdot, x_next = np.empty(len(self._u_lo)), np.empty(len(x)), np.empty(len(x))
-        if not kernel(x, action, self._u_lo, self._u_hi, self.dt, u, xdot, x_next):
+        model = self.safety_spec.model
+        if not kernel(x, action, self._u_lo, self._u_hi, self.dt, model.lr, model.n_agents, u, xdot, x_next):
             return super()._advance(x, action)  # an infinite ψ or β: the numpy path raises where CPython's trig does
         self.state_derivative = xdot
         return u, x_next

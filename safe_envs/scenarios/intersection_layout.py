@@ -24,9 +24,12 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from numpy import empty as _empty
+import numpy as np
 
 from safe_envs.errors import ConfigError
+
+#: the native float64 dtype (a singleton: `is` tells an array the kernel takes)
+_FLOAT64 = np.dtype(np.float64)
 
 APPROACHES = ("south", "north", "east", "west")
 ROUTE_KINDS = ("straight", "left", "right")
@@ -69,20 +72,11 @@ class Line:
         L = self.length
         return self.x0 + s * (self.x1 - self.x0) / L, self.y0 + s * (self.y1 - self.y0) / L
 
-    def closest_source(self, px: str, py: str, out: str) -> list[str]:
-        """:meth:`closest` as source lines on floats, its geometry as literals: assigns ``out`` + ``s``,
-        ``qx``, ``qy``, ``tx``, ``ty``, ``k`` (local s, point, tangent, curvature)."""
+    def segment_row(self, start: float) -> list[float]:
+        """This segment as a row of the table :func:`projection_lines` reads: kind 0, its start arc
+        length, x0, y0, the unit tangent and the length (the numbers :meth:`closest` uses)."""
         L, tx, ty = self._geom
-        return [
-            f"{out}s = ({px} - {self.x0!r}) * {tx!r} + ({py} - {self.y0!r}) * {ty!r}",
-            f"{out}s = 0.0 if 0.0 > {out}s else {out}s",
-            f"{out}s = {L!r} if {L!r} < {out}s else {out}s",
-            f"{out}qx = {self.x0!r} + {out}s * {tx!r}",
-            f"{out}qy = {self.y0!r} + {out}s * {ty!r}",
-            f"{out}tx = {tx!r}",
-            f"{out}ty = {ty!r}",
-            f"{out}k = 0.0",
-        ]
+        return [0.0, start, self.x0, self.y0, tx, ty, L, 0.0, 0.0, 0.0]
 
 
 @dataclass(frozen=True)
@@ -107,24 +101,11 @@ class Arc:
         c, s = math.cos(theta), math.sin(theta)
         return d * self.radius, self.cx + self.radius * c, self.cy + self.radius * s, -sign * s, sign * c, sign / self.radius
 
-    def closest_source(self, px: str, py: str, out: str) -> list[str]:
-        """:meth:`closest` as source lines on floats (as :meth:`Line.closest_source`): its operations in
-        their order, the constants it derives from the geometry (sign, |sweep|, sign/radius) as literals."""
+    def segment_row(self, start: float) -> list[float]:
+        """This segment as a table row (see :meth:`Line.segment_row`): kind 1, its start, the centre,
+        radius, θ0 and the constants :meth:`closest` derives (sign, −sign, |sweep|, sign/radius)."""
         sign = 1.0 if self.sweep > 0 else -1.0
-        return [
-            f"{out}ang = math.atan2({py} - {self.cy!r}, {px} - {self.cx!r})",
-            f"{out}d = ({sign!r} * ({out}ang - {self.theta0!r}) + math.pi) % (2 * math.pi) - math.pi",
-            f"{out}d = min(max({out}d, 0.0), {abs(self.sweep)!r})",
-            f"{out}theta = {self.theta0!r} + {sign!r} * {out}d",
-            f"{out}c = math.cos({out}theta)",
-            f"{out}sn = math.sin({out}theta)",
-            f"{out}s = {out}d * {self.radius!r}",
-            f"{out}qx = {self.cx!r} + {self.radius!r} * {out}c",
-            f"{out}qy = {self.cy!r} + {self.radius!r} * {out}sn",
-            f"{out}tx = {-sign!r} * {out}sn",
-            f"{out}ty = {sign!r} * {out}c",
-            f"{out}k = {sign / self.radius!r}",
-        ]
+        return [1.0, start, self.cx, self.cy, self.radius, self.theta0, sign, -sign, abs(self.sweep), sign / self.radius]
 
     def at(self, s: float):
         sign = 1.0 if self.sweep > 0 else -1.0
@@ -192,24 +173,9 @@ class Route:
         s, qx, qy, tx, ty, k = best
         return Projection(best_start + s, qx, qy, tx, ty, k)
 
-    def projection_source(self, px: str, py: str, targets: list[str]) -> list[str]:
-        """:meth:`_project` as source lines on floats: every segment's closest point, the first one
-        closer than the best so far by more than 1e-12 (``(Δx) ** 2 + (Δy) ** 2`` as written there), its
-        six numbers (s, x, y, tx, ty, curvature) assigned to the six ``targets``; ``found`` is left False
-        where no segment qualifies (a NaN distance), where :meth:`_project` fails."""
-        lines = ["best_d = math.inf", "found = False"]
-        for n, (start, seg) in enumerate(zip(self.starts, self.segments)):
-            c = f"c{n}"
-            lines += seg.closest_source(px, py, c)
-            lines += [
-                f"d = ({px} - {c}qx) ** 2 + ({py} - {c}qy) ** 2",
-                "if d < best_d - 1e-12:",
-                "    best_d = d",
-                "    found = True",
-                f"    {targets[0]} = {start!r} + {c}s",
-                *(f"    {target} = {c}{name}" for target, name in zip(targets[1:], ("qx", "qy", "tx", "ty", "k"))),
-            ]
-        return lines
+    def segment_rows(self) -> list[list[float]]:
+        """Every segment as a table row (:meth:`Line.segment_row`, :meth:`Arc.segment_row`), in order."""
+        return [seg.segment_row(start) for start, seg in zip(self.starts, self.segments)]
 
     def point(self, s: float) -> tuple[float, float]:
         s = min(max(s, 0.0), self.length)
@@ -270,37 +236,114 @@ def start_pose(approach: str, distance: float, lane_width: float) -> tuple[float
     return x, y, math.atan2(math.sin(0.5 * math.pi + rot), math.cos(0.5 * math.pi + rot))
 
 
-#: numba signature of :func:`routes_projection_source`'s function: (joint state, out) -> all found
-ROUTES_PROJECTION_SIGNATURE = "boolean(float64[:], float64[::1])"
+def segment_table(routes: "tuple[Route, ...]") -> tuple[np.ndarray, np.ndarray]:
+    """(first, seg): the segment rows of every route stacked (``seg``, one row each, float64), and
+    ``first[i] … first[i + 1]`` the rows of route i (int64), as :func:`projection_lines` reads them."""
+    rows, first = [], [0]
+    for route in routes:
+        rows += route.segment_rows()
+        first.append(len(rows))
+    return np.array(first, dtype=np.int64), np.array(rows, dtype=float).reshape(len(rows), 10)
 
 
-def routes_projection_source(routes: "tuple[Route, ...]", stride: int) -> str:
-    """Python source of ``project_routes(x, out)``: :meth:`Route._project` of every vehicle's position
-    (x[stride·i], x[stride·i + 1]) onto its route, the six numbers of each :class:`Projection` written to
-    ``out[6i …]``; returns False where one has no closest segment or a coordinate is NaN or beyond
-    1e150 (the Python projection then runs, and raises where it raises)."""
-    lines = ["def project_routes(x, out):"]
-    for i, route in enumerate(routes):
-        body = [f"px = x[{stride * i}]", f"py = x[{stride * i + 1}]"]
-        # beyond 1e150 a squared distance may overflow, where CPython's ** raises (numba's gives inf):
-        # such (and NaN) positions are left to the Python projection
-        body += ["if not (abs(px) < 1e150 and abs(py) < 1e150):", "    return False"]
-        body += route.projection_source("px", "py", [f"out[{6 * i + r}]" for r in range(6)])
-        body += ["if not found:", "    return False"]
-        lines += ["    " + line for line in body]
-    lines.append("    return True")
-    return "\n".join(lines) + "\n"
+def projection_lines(targets: list[str]) -> list[str]:
+    """Source lines on floats of :meth:`Route._project` of the point (``px``, ``py``) onto route ``i`` of
+    the tables ``first``, ``seg`` (:func:`segment_table`): each segment's closest point as
+    :meth:`Line.closest` / :meth:`Arc.closest` compute it, in their operations and order, the first one
+    closer than the best so far by more than 1e-12 (``(Δx) ** 2 + (Δy) ** 2`` as written there) kept, its
+    six numbers (s, x, y, tx, ty, curvature) assigned to ``targets``. ``found`` stays False where no
+    segment qualifies (a NaN distance): where :meth:`Route._project` fails."""
+    s_, qx_, qy_, tx_, ty_, k_ = targets
+    # locals start with g_ so that a caller's own names (a vehicle's c, s, …) are never overwritten
+    return [
+        "g_best = math.inf",
+        "found = False",
+        "g_r = first[i]",
+        "while g_r < first[i + 1]:",
+        "    if seg[g_r, 0] == 0.0:",  # Line.closest
+        "        g_x0 = seg[g_r, 2]",
+        "        g_y0 = seg[g_r, 3]",
+        "        g_tx = seg[g_r, 4]",
+        "        g_ty = seg[g_r, 5]",
+        "        g_s = (px - g_x0) * g_tx + (py - g_y0) * g_ty",
+        "        g_s = 0.0 if 0.0 > g_s else g_s",
+        "        g_s = seg[g_r, 6] if seg[g_r, 6] < g_s else g_s",
+        "        g_qx = g_x0 + g_s * g_tx",
+        "        g_qy = g_y0 + g_s * g_ty",
+        "        g_k = 0.0",
+        "    else:",  # Arc.closest
+        "        g_cx = seg[g_r, 2]",
+        "        g_cy = seg[g_r, 3]",
+        "        g_radius = seg[g_r, 4]",
+        "        g_theta0 = seg[g_r, 5]",
+        "        g_sign = seg[g_r, 6]",
+        "        g_ang = math.atan2(py - g_cy, px - g_cx)",
+        "        g_d = (g_sign * (g_ang - g_theta0) + math.pi) % (2 * math.pi) - math.pi",
+        "        g_d = min(max(g_d, 0.0), seg[g_r, 8])",
+        "        g_theta = g_theta0 + g_sign * g_d",
+        "        g_c = math.cos(g_theta)",
+        "        g_sn = math.sin(g_theta)",
+        "        g_s = g_d * g_radius",
+        "        g_qx = g_cx + g_radius * g_c",
+        "        g_qy = g_cy + g_radius * g_sn",
+        "        g_tx = seg[g_r, 7] * g_sn",
+        "        g_ty = g_sign * g_c",
+        "        g_k = seg[g_r, 9]",
+        "    g_dist = (px - g_qx) ** 2 + (py - g_qy) ** 2",
+        "    if g_dist < g_best - 1e-12:",
+        "        g_best = g_dist",
+        "        found = True",
+        f"        {s_} = seg[g_r, 1] + g_s",
+        f"        {qx_} = g_qx",
+        f"        {qy_} = g_qy",
+        f"        {tx_} = g_tx",
+        f"        {ty_} = g_ty",
+        f"        {k_} = g_k",
+        "    g_r += 1",
+    ]
+
+
+def _indent(lines: list[str], depth: int) -> list[str]:
+    return ["    " * depth + line for line in lines]
+
+
+#: ``project_routes(x, stride, n, first, seg, out)``: :meth:`Route._project` of vehicle i's position
+#: (x[stride·i], x[stride·i + 1]) onto route i of the tables (:func:`segment_table`) for i < n, the six
+#: numbers of each :class:`Projection` written to out[6i …]; False where one has no closest segment or a
+#: coordinate is NaN or beyond 1e150 (a squared distance may overflow there, where CPython's ``**``
+#: raises and numba's gives inf): the Python projection then runs, and raises where it raises.
+PROJECT_ROUTES_SOURCE = "\n".join(
+    [
+        "def project_routes(x, stride, n, first, seg, out):",
+        "    i = 0",
+        "    while i < n:",
+        "        px = x[stride * i]",
+        "        py = x[stride * i + 1]",
+        "        if not (abs(px) < 1e150 and abs(py) < 1e150):",
+        "            return False",
+        *_indent(projection_lines([f"out[6 * i + {r}]" for r in range(6)]), 2),
+        "        if not found:",
+        "            return False",
+        "        i += 1",
+        "    return True",
+    ]
+) + "\n"
+PROJECT_ROUTES_SIGNATURE = "boolean(float64[:], int64, int64, int64[::1], float64[:, ::1], float64[::1])"
 
 
 class RouteProjections:
     """The closest route point of every vehicle at a joint state: :meth:`Route.project` per vehicle, or
-    the same numbers from one native call (:func:`routes_projection_source` compiled by
-    :func:`safe_envs.native.compile_kernel`, resolved on first use; without numba, or with
-    ``SAFE_ENVS_NATIVE=0``, the Python projections run). Each route's remembered last query is set as
-    :meth:`Route.project` would set it, so the nominal's projection of the same position is a hit."""
+    the same numbers from one native call (:data:`PROJECT_ROUTES_SOURCE` compiled by
+    :func:`safe_envs.native.compile_kernel` once for every route set, resolved on first use; without
+    numba, or with ``SAFE_ENVS_NATIVE=0``, the Python projections run). Each route's remembered last
+    query is set as :meth:`Route.project` would set it, so the nominal's projection of the same
+    position is a hit."""
 
     def __init__(self, routes: "tuple[Route, ...]", stride: int) -> None:
         self.routes, self.stride = tuple(routes), int(stride)
+        self._first, self._seg = segment_table(self.routes)
+        #: the shortest joint state the kernel may read
+        self._min_length = self.stride * (len(self.routes) - 1) + 2 if self.routes else 0
         self._kernel = None
         #: why the native call is not used (None while unresolved or when it is)
         self.native_reason: str | None = None
@@ -315,21 +358,20 @@ class RouteProjections:
         from safe_envs.native import compile_kernel
 
         self._resolved = True
-        kernel = compile_kernel(routes_projection_source(self.routes, self.stride), "project_routes", ROUTES_PROJECTION_SIGNATURE)
+        kernel = compile_kernel(PROJECT_ROUTES_SOURCE, "project_routes", PROJECT_ROUTES_SIGNATURE) if self.routes else "no routes"
         if callable(kernel):
             self._kernel = kernel
         else:
             self.native_reason = kernel
 
-    def values(self, x, xl: list[float]) -> "list[Projection | list[float]]":
-        """Every vehicle's :meth:`Route.project_values` at the joint state ``x`` (a float64 array) whose
-        floats are ``xl``."""
+    def values(self, x: np.ndarray, xl: list[float]) -> "list[Projection | list[float]]":
+        """Every vehicle's :meth:`Route.project_values` at the joint state ``x`` whose floats are ``xl``."""
         if not self._resolved:
             self._resolve()
         stride, kernel, routes = self.stride, self._kernel, self.routes
-        if kernel is not None:
-            out = _empty(6 * len(routes))
-            if kernel(x, out):
+        if kernel is not None and type(x) is np.ndarray and x.dtype is _FLOAT64 and x.ndim == 1 and x.shape[0] >= self._min_length:
+            out = np.empty(6 * len(routes))
+            if kernel(x, stride, len(routes), self._first, self._seg, out):
                 rows = out.reshape(len(routes), 6).tolist()
                 for i, (route, row) in enumerate(zip(routes, rows)):
                     route.remember(xl[stride * i], xl[stride * i + 1], row)
