@@ -53,9 +53,9 @@ from safe_envs.spec import InputBounds, SafetySpec
 from safe_envs.constraints.speed import NoReverse, SpeedEnvelope, SpeedLimit
 
 SCENARIOS = ("straight", "left_turn")
+SPEED_CONSTRAINTS = ("product", "linear")
 #: the native Euler step before its first use (see IntersectionEnv._advance)
 _UNRESOLVED = object()
-SPEED_CONSTRAINTS = ("product", "linear")
 
 
 def predicted_min_distance_sq(xi: np.ndarray, nu: np.ndarray, horizon: float) -> np.ndarray:
@@ -336,9 +336,9 @@ class IntersectionEnv(SafeControlEnv):
         return state
 
     def _advance(self, x, action):
-        """One step as the base class computes it (saturation, ẋ of (2.8), forward Euler, ψ wrapped),
-        in the native kernel of :data:`~safe_envs.dynamics.multi_bicycle.EULER_STEP_SOURCE` where it applies: the same
-        doubles (tested), one call instead of ~15 numpy and Python calls per step."""
+        """One step as the base class computes it (saturation, ẋ of (2.8), forward Euler, ψ wrapped), in
+        the native kernel of :data:`~safe_envs.dynamics.multi_bicycle.EULER_STEP_SOURCE` where it
+        applies: the same doubles (tested), one call instead of ~15 numpy and Python calls per step."""
         kernel = self._euler_kernel
         if kernel is _UNRESOLVED:
             kernel = self._euler_kernel = self._resolve_euler_kernel()
