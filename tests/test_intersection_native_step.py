@@ -108,7 +108,7 @@ def every_route():
     """One route of each approach × kind, projected together (stride 2: positions (x, y) in a row)."""
     routes = tuple(make_route(a, k, 225.0, 3.0, 225.0) for a in APPROACHES for k in ROUTE_KINDS)
     projections = RouteProjections(routes, 2)
-    projections.values(np.zeros(2 * len(routes)), [0.0] * (2 * len(routes)))
+    projections.progress(np.zeros(2 * len(routes)), [0.0] * (2 * len(routes)))
     assert projections.native_reason is None
     return routes, projections
 
@@ -127,10 +127,15 @@ def test_the_native_route_projections_compute_the_python_doubles(every_route):
             xy[rng.integers(0, len(xy), 4)] = rng.choice(special, 4)
         xl = xy.tolist()
         ref = [r._project(xl[2 * i], xl[2 * i + 1]) for i, r in enumerate(routes)]
-        got = projections.values(xy, xl)
+        progress = projections.progress(xy, xl)
+        assert np.array(progress).tobytes() == np.array([p.s for p in ref]).tobytes(), (k, xy)
+        # the shared native answer is the one _project gives, as project_values and as project
+        got = [r.project_values(xl[2 * i], xl[2 * i + 1]) for i, r in enumerate(routes)]
         assert _bits(got) == _bits(ref), (k, xy)
-        for i, r in enumerate(routes):  # the remembered answer is the one project() would give
-            assert r.project(xl[2 * i], xl[2 * i + 1]) == ref[i] and type(r.project(xl[2 * i], xl[2 * i + 1])).__name__ == "Projection"
+        assert [r.project(xl[2 * i], xl[2 * i + 1]) for i, r in enumerate(routes)] == ref
+    moved = xy + 1.0  # a position the last native call did not see is projected again
+    assert routes[0].project(float(moved[0]), float(moved[1])) == routes[0]._project(float(moved[0]), float(moved[1]))
+    assert projections.row(0, float(moved[0]), float(moved[1])) is None
 
 
 def test_a_position_without_a_closest_segment_fails_as_the_python_projection_does(every_route):
@@ -140,7 +145,7 @@ def test_a_position_without_a_closest_segment_fails_as_the_python_projection_doe
     with pytest.raises(TypeError):
         routes[1]._project(0.0, math.nan)
     with pytest.raises(TypeError):
-        projections.values(xy, xy.tolist())
+        projections.progress(xy, xy.tolist())
 
 
 def test_an_infinite_angle_raises_as_on_the_numpy_path(fleets):
@@ -161,7 +166,7 @@ def test_a_far_position_raises_as_the_python_projection_does(every_route):
     with pytest.raises(OverflowError):
         routes[2]._project(1e200, 0.0)
     with pytest.raises(OverflowError):
-        projections.values(xy, xy.tolist())
+        projections.progress(xy, xy.tolist())
 
 
 def _closed_loop_digest(env, seed: int, steps: int = 400) -> str:

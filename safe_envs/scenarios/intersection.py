@@ -309,7 +309,7 @@ class IntersectionEnv(SafeControlEnv):
         zl = z.tolist()
         if self.free_layout:
             return [-math.hypot(zl[5 * i] - g[0], zl[5 * i + 1] - g[1]) for i, g in enumerate(self.goals.tolist())]
-        return [row[0] for row in self._projections.values(z, zl)]  # s of each vehicle's projection
+        return self._projections.progress(z, zl)
 
     def _update_exits(self, z: np.ndarray, t: float) -> None:
         tol = float(self.config["goal_tolerance"])

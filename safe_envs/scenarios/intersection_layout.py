@@ -138,6 +138,8 @@ class Route:
         self.s_exit = float(s_exit)
         self.approach, self.kind = approach, kind
         self._last = (None, None, None)
+        #: the joint projection this route takes part in and its slot there (see :meth:`share`)
+        self._shared: "tuple[RouteProjections, int] | None" = None
         #: (start arc length, bound closest()) per segment: the projection loop runs 4× per step
         self._pieces = tuple((start, seg.closest) for start, seg in zip(self.starts, self.segments))
 
@@ -149,19 +151,22 @@ class Route:
 
     def project_values(self, px: float, py: float) -> "Projection | list[float]":
         """:meth:`project`'s six numbers (s, x, y, tx, ty, curvature) as a sequence, without building a
-        :class:`Projection` from numbers :meth:`remember` was given (the per-step hot path)."""
+        :class:`Projection` from the numbers of a shared native answer (:meth:`share`; the per-step
+        hot path)."""
         lx, ly, last = self._last
         if px == lx and py == ly:
             return last
-        best = self._project(px, py)
+        shared = self._shared
+        best = shared[0].row(shared[1], px, py) if shared is not None else None
+        if best is None:
+            best = self._project(px, py)
         self._last = (px, py, best)
         return best
 
-    def remember(self, px: float, py: float, values: list[float]) -> None:
-        """Take ``values`` (the six numbers of a :class:`Projection`) as the answer to the query
-        (px, py), as :meth:`project` keeps its last one (for numbers computed elsewhere by the same
-        operations: :class:`RouteProjections`)."""
-        self._last = (px, py, values)
+    def share(self, projections: "RouteProjections", slot: int) -> None:
+        """Take the answers of ``projections`` (vehicle ``slot``'s numbers of its last native call, by
+        the same operations as :meth:`_project`) for the query they answered, as a remembered query."""
+        self._shared = (projections, slot)
 
     def _project(self, px: float, py: float) -> Projection:
         best, best_d, best_start = None, math.inf, 0.0
@@ -332,12 +337,12 @@ PROJECT_ROUTES_SIGNATURE = "boolean(float64[:], int64, int64, int64[::1], float6
 
 
 class RouteProjections:
-    """The closest route point of every vehicle at a joint state: :meth:`Route.project` per vehicle, or
+    """Every vehicle's progress along its route at a joint state: :meth:`Route.project` per vehicle, or
     the same numbers from one native call (:data:`PROJECT_ROUTES_SOURCE` compiled by
     :func:`safe_envs.native.compile_kernel` once for every route set, resolved on first use; without
-    numba, or with ``SAFE_ENVS_NATIVE=0``, the Python projections run). Each route's remembered last
-    query is set as :meth:`Route.project` would set it, so the nominal's projection of the same
-    position is a hit."""
+    numba, or with ``SAFE_ENVS_NATIVE=0``, the Python projections run). The routes take the last
+    native answers as remembered queries (:meth:`Route.share`), so the nominal's projection of the same
+    position is a hit without a :class:`Projection` built per vehicle and step."""
 
     def __init__(self, routes: "tuple[Route, ...]", stride: int) -> None:
         self.routes, self.stride = tuple(routes), int(stride)
@@ -348,10 +353,14 @@ class RouteProjections:
         #: why the native call is not used (None while unresolved or when it is)
         self.native_reason: str | None = None
         self._resolved = False
+        #: the last native answer: (the joint state's floats, the six numbers per vehicle)
+        self._answer: "tuple[list[float], np.ndarray] | None" = None
+        for slot, route in enumerate(self.routes):
+            route.share(self, slot)
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()  # a copy resolves its own kernel (machine code is not copied)
-        state["_kernel"], state["_resolved"], state["native_reason"] = None, False, None
+        state["_kernel"], state["_resolved"], state["native_reason"], state["_answer"] = None, False, None, None
         return state
 
     def _resolve(self) -> None:
@@ -364,16 +373,28 @@ class RouteProjections:
         else:
             self.native_reason = kernel
 
-    def values(self, x: np.ndarray, xl: list[float]) -> "list[Projection | list[float]]":
-        """Every vehicle's :meth:`Route.project_values` at the joint state ``x`` whose floats are ``xl``."""
+    def progress(self, x: np.ndarray, xl: list[float]) -> list[float]:
+        """Every vehicle's arc length s of :meth:`Route.project` at the joint state ``x`` whose floats
+        are ``xl``."""
         if not self._resolved:
             self._resolve()
         stride, kernel, routes = self.stride, self._kernel, self.routes
         if kernel is not None and type(x) is np.ndarray and x.dtype is _FLOAT64 and x.ndim == 1 and x.shape[0] >= self._min_length:
             out = np.empty(6 * len(routes))
             if kernel(x, stride, len(routes), self._first, self._seg, out):
-                rows = out.reshape(len(routes), 6).tolist()
-                for i, (route, row) in enumerate(zip(routes, rows)):
-                    route.remember(xl[stride * i], xl[stride * i + 1], row)
-                return rows
-        return [route.project_values(xl[stride * i], xl[stride * i + 1]) for i, route in enumerate(routes)]
+                self._answer = (xl, out)
+                return out[0::6].tolist()
+        self._answer = None
+        return [route.project_values(xl[stride * i], xl[stride * i + 1])[0] for i, route in enumerate(routes)]
+
+    def row(self, slot: int, px: float, py: float) -> "list[float] | None":
+        """The six numbers of vehicle ``slot``'s projection from the last native call if that vehicle
+        was at (px, py) then (compared as :meth:`Route.project` compares a remembered query), else None."""
+        answer = self._answer
+        if answer is None:
+            return None
+        xl, out = answer
+        k = self.stride * slot
+        if xl[k] == px and xl[k + 1] == py:
+            return out[6 * slot : 6 * slot + 6].tolist()
+        return None
