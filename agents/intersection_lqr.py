@@ -32,6 +32,10 @@ from agents.base import Policy
 from agents.bicycle_lqr import BicycleLQRTracker
 from safe_envs.dynamics.multi_bicycle import agent_slice, control_slice
 from safe_envs.errors import ConfigError
+from safe_envs.scenarios.intersection_layout import projection_lines, segment_table
+
+#: a native kernel before its first use (see IntersectionLQR.act)
+_UNRESOLVED = object()
 
 
 def diagonal_double_integrator_gain(q: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -91,7 +95,7 @@ class FastBicycleLQR(BicycleLQRTracker):
         e = (px - qs[0], py - qs[1], vx - qs[2], vy - qs[3])
         mux = fx - (K[0][0] * e[0] + K[0][2] * e[2])
         muy = fy - (K[1][1] * e[1] + K[1][3] * e[3])
-        omega, accel = self.model.input_for_acceleration(zl, mux, muy, self.eps, self.signed_low_speed)
+        omega, accel = self.model.input_for_acceleration_terms(beta, v, c, s, tb, vx, vy, mux, muy, self.eps, self.signed_low_speed)
         lo, hi = self._bounds
         return min(max(omega, lo[0]), hi[0]), min(max(accel, lo[1]), hi[1])
 
@@ -151,14 +155,104 @@ class RouteLQRTracker(FastBicycleLQR):
     def _reference_terms(self, zl, t, vx, vy):
         """q* (as :meth:`_reference_floats`), K and the feed-forward κ·(ṗ·t)²·n at the closest route
         point, from one projection of the position."""
-        proj = self.route.project(zl[0], zl[1])
-        vd = self.desired_speed(proj.s)
-        qs = (proj.x, proj.y, vd * proj.tx, vd * proj.ty)
-        if not self.curvature_feedforward or proj.curvature == 0.0:
+        s, px, py, tx, ty, curvature = self.route.project_values(zl[0], zl[1])
+        vd = self.desired_speed(s)
+        qs = (px, py, vd * tx, vd * ty)
+        if not self.curvature_feedforward or curvature == 0.0:
             return qs, self._K, 0.0, 0.0
-        vt = vx * proj.tx + vy * proj.ty
-        c = proj.curvature * vt * vt
-        return qs, self._K, -c * proj.ty, c * proj.tx
+        vt = vx * tx + vy * ty
+        c = curvature * vt * vt
+        return qs, self._K, -c * ty, c * tx
+
+
+def _tracker_row(tr: RouteLQRTracker) -> list[float]:
+    """One vehicle's numbers in the kernel's table (:data:`ACT_SOURCE` names the columns)."""
+    (K00, _, K02, _), (_, K11, _, K13) = tr._K
+    (lo_w, lo_a), (hi_w, hi_a) = tr._bounds
+    start, end = tr._turn
+    turns = start is not None
+    return [
+        K00, K02, K11, K13, lo_w, hi_w, lo_a, hi_a, tr.eps, tr.model.lr, tr.cruise_speed, tr.turn_speed, tr.turn_decel,
+        1.0 if turns else 0.0, start if turns else 0.0, end if turns else 0.0, 1.0 if tr.curvature_feedforward else 0.0,
+    ]
+
+
+#: ``act_native(x, n, par, first, seg, u)``: :meth:`RouteLQRTracker.act_floats` of vehicles 0 … n − 1 on
+#: floats, (ω⁰_i, a⁰_i) written to u[2i], u[2i + 1], in the Python law's operations and order: the route
+#: projection (:func:`~safe_envs.scenarios.intersection_layout.projection_lines` on the route tables
+#: ``first``, ``seg``), v_d(s) of :meth:`RouteLQRTracker.desired_speed`, the feed-forward of
+#: :meth:`RouteLQRTracker._reference_terms`, the map of :meth:`DynamicBicycle.input_for_acceleration_terms`
+#: and the clamps. Row i of ``par`` holds vehicle i's numbers: 0–3 the gains K00, K02, K11, K13; 4–7 the
+#: bounds ω_lo, ω_hi, a_lo, a_hi; 8 the low-speed ε; 9 l_r; 10–12 cruise speed, turn speed, turn
+#: deceleration; 13 whether the route turns, 14–15 where its turn starts and ends; 16 the feed-forward
+#: switch. It returns False where the Python law must run instead: a NaN or far position (no closest
+#: segment, or a squared distance that may overflow where CPython's ``**`` raises), an infinite angle
+#: (CPython's trig raises), the low-speed law (CPython's ``math.hypot``).
+ACT_SOURCE = "\n".join(
+    [
+        "def act_native(x, n, par, first, seg, u):",
+        "    i = 0",
+        "    while i < n:",
+        "        px = x[5 * i]",
+        "        py = x[5 * i + 1]",
+        "        psi = x[5 * i + 2]",
+        "        beta = x[5 * i + 3]",
+        "        v = x[5 * i + 4]",
+        "        if not (abs(px) < 1e150 and abs(py) < 1e150) or abs(psi) == math.inf or abs(beta) == math.inf:",
+        "            return False",
+        "        c = math.cos(psi)",
+        "        s = math.sin(psi)",
+        "        tb = math.tan(beta)",
+        "        vx = v * (c - s * tb)",
+        "        vy = v * (s + c * tb)",
+        "        ps = 0.0",
+        "        pqx = 0.0",
+        "        pqy = 0.0",
+        "        ptx = 0.0",
+        "        pty = 0.0",
+        "        pk = 0.0",
+        *["        " + line for line in projection_lines(["ps", "pqx", "pqy", "ptx", "pty", "pk"])],
+        "        if not found:",
+        "            return False",
+        "        if par[i, 13] == 0.0 or ps >= par[i, 15]:",
+        "            vd = par[i, 10]",
+        "        elif ps >= par[i, 14]:",
+        "            vd = par[i, 11]",
+        "        else:",
+        "            vd = min(par[i, 10], math.sqrt(par[i, 11] ** 2 + 2.0 * par[i, 12] * (par[i, 14] - ps)))",
+        "        e0 = px - pqx",
+        "        e1 = py - pqy",
+        "        e2 = vx - vd * ptx",
+        "        e3 = vy - vd * pty",
+        "        fx = 0.0",
+        "        fy = 0.0",
+        "        if par[i, 16] != 0.0 and pk != 0.0:",
+        "            vt = vx * ptx + vy * pty",
+        "            cc = pk * vt * vt",
+        "            fx = -cc * pty",
+        "            fy = cc * ptx",
+        "        mux = fx - (par[i, 0] * e0 + par[i, 1] * e2)",
+        "        muy = fy - (par[i, 2] * e1 + par[i, 3] * e3)",
+        "        if abs(v) < par[i, 8]:",
+        "            return False",
+        "        sec2 = 1.0 / math.cos(beta) ** 2",
+        "        psi_dot = v * tb / par[i, 9]",
+        "        r0 = mux + vy * psi_dot",
+        "        r1 = muy - vx * psi_dot",
+        "        s00 = -v * s * sec2",
+        "        s01 = c - s * tb",
+        "        s10 = v * c * sec2",
+        "        s11 = s + c * tb",
+        "        det = -v * sec2",
+        "        om = (r0 * s11 - s01 * r1) / det",
+        "        ac = (s00 * r1 - s10 * r0) / det",
+        "        u[2 * i] = min(max(om, par[i, 4]), par[i, 5])",
+        "        u[2 * i + 1] = min(max(ac, par[i, 6]), par[i, 7])",
+        "        i += 1",
+        "    return True",
+    ]
+) + "\n"
+ACT_SIGNATURE = "boolean(float64[:], int64, float64[:, ::1], int64[::1], float64[:, ::1], float64[::1])"
 
 
 class IntersectionLQR(Policy):
@@ -202,10 +296,50 @@ class IntersectionLQR(Policy):
             else:
                 tracker = RouteLQRTracker(base.routes[i], **self.route_options, **slices)
             self.trackers.append(tracker.bind(env))
+        self._state_dim = base.safety_spec.model.state_dim
+        self.__dict__.pop("_kernel", None)  # new trackers: the kernel is resolved again on the next act
+        self.native_reason = None
         return self
 
+    #: the native act (:data:`ACT_SOURCE` compiled) once resolved on the first act, or None where the
+    #: Python law runs; :attr:`native_reason` says why not
+    _kernel = _UNRESOLVED
+    native_reason: str | None = None
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()  # a copy resolves its own kernel (machine code is not copied)
+        state.pop("_kernel", None)
+        return state
+
+    def _resolve_kernel(self):
+        """:data:`ACT_SOURCE` compiled (:func:`safe_envs.native.compile_kernel`; one kernel for every
+        scene) with this policy's tables, or None with :attr:`native_reason` (the free layout's
+        goal-seeking trackers, numba missing or off)."""
+        from safe_envs.native import compile_kernel
+
+        route = [type(tr) is RouteLQRTracker and tr.agent_slice.start == 5 * i and tr.control_slice.start == 2 * i for i, tr in enumerate(self.trackers)]
+        if not all(route):
+            self.native_reason = "the free layout's goal-seeking trackers have no native form"
+            return None
+        kernel = compile_kernel(ACT_SOURCE, "act_native", ACT_SIGNATURE)
+        if not callable(kernel):
+            self.native_reason = kernel
+            return None
+        self._par = np.array([_tracker_row(tr) for tr in self.trackers], dtype=float)
+        self._first, self._seg = segment_table(tuple(tr.route for tr in self.trackers))
+        return kernel
+
     def act(self, x, t):
-        xl = np.asarray(x, dtype=float).tolist()
+        x = np.asarray(x, dtype=float)
+        kernel = self._kernel
+        if kernel is _UNRESOLVED:
+            kernel = self._kernel = self._resolve_kernel()
+        if kernel is not None and x.shape == (self._state_dim,):
+            u = np.empty(2 * len(self.trackers))
+            # the route trackers' law in one native call: the doubles of the loop below
+            if kernel(x, len(self.trackers), self._par, self._first, self._seg, u):
+                return u
+        xl = x.tolist()
         u = []
         for tr in self.trackers:
             u.extend(tr.act_floats(xl[tr.agent_slice], t))

@@ -42,6 +42,8 @@ from safe_envs.spec import SafetySpec
 _INTEGRATORS = {"euler": euler_step, "rk4": rk4_step}
 #: up to this many entries an action's finiteness test sums Python floats instead of calling numpy
 _SMALL_ACTION = 64
+#: the native float64 dtype (a singleton: `is` tells an action that needs no conversion)
+_FLOAT64 = np.dtype(np.float64)
 #: the right-hand operands of the cost flag's comparisons h < 0.0
 _ZEROS = itertools.repeat(0.0)
 
@@ -52,6 +54,11 @@ def validate_action(action: Any, shape: tuple[int, ...], what: str = "action") -
     Integers are real numbers and accepted; complex (whose imaginary part a float cast would drop),
     bool, string and object entries are not.
     """
+    if type(action) is np.ndarray and action.dtype is _FLOAT64 and action.shape == shape and len(shape) == 1 and shape[0] <= _SMALL_ACTION:
+        # the common case (a filter's or a policy's float64 vector), decided as below without the
+        # conversions: asarray would return this object and ravel() its entries in this order
+        if math.isfinite(sum(action.tolist())):
+            return action
     if type(action) is not np.ndarray or action.dtype.kind != "f":
         try:
             raw = np.asarray(action)
@@ -187,6 +194,15 @@ class SafeControlEnv(gym.Env, abc.ABC):
         """Hook to normalize the state after integration (e.g. wrap angles)."""
         return x
 
+    def _advance(self, x: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(u, x_next) of one step from ``x`` under a validated ``action``: its control saturated to the
+        input bounds, ẋ(x, u) stored in ``state_derivative``, integrated, then :meth:`_post_step`. A
+        scenario may override it with the same computation in one pass (the intersection's native
+        Euler step), never with other numbers."""
+        u = np.minimum(np.maximum(self.action_to_control(action), self._u_lo), self._u_hi)
+        self.state_derivative = self.plant_derivative(x, u)
+        return u, self._post_step(self._integrate(x, u))
+
     # ------------------------------------------------------------------ actions
     def action_to_control(self, action: np.ndarray) -> np.ndarray:
         """Map an action of ``action_space`` to the physical control u."""
@@ -269,10 +285,8 @@ class SafeControlEnv(gym.Env, abc.ABC):
                 f"{type(self).__name__}: the episode ended at t = {self.t:.6g} (terminated or truncated); call reset() before step()"
             )
         action = action if action is trusted else self.check_action(action)
-        u = np.minimum(np.maximum(self.action_to_control(action), self._u_lo), self._u_hi)
         x = self._state
-        self.state_derivative = self.plant_derivative(x, u)
-        x_next = self._post_step(self._integrate(x, u))
+        u, x_next = self._advance(x, action)
         reward = float(self._reward(x, u, x_next))
         self._state = x_next
         self.t = (self.steps + 1) * self.dt

@@ -48,12 +48,14 @@ from safe_envs.dynamics.multi_bicycle import AGENT_STATE_DIM, MultiBicycle, acce
 from safe_envs.config_schema import Rule, nonnegative, positive
 from safe_envs.env import SafeControlEnv
 from safe_envs.errors import ConfigError
-from safe_envs.scenarios.intersection_layout import APPROACHES, make_route, start_pose
+from safe_envs.scenarios.intersection_layout import APPROACHES, RouteProjections, make_route, start_pose
 from safe_envs.spec import InputBounds, SafetySpec
 from safe_envs.constraints.speed import NoReverse, SpeedEnvelope, SpeedLimit
 
 SCENARIOS = ("straight", "left_turn")
 SPEED_CONSTRAINTS = ("product", "linear")
+#: the native Euler step before its first use (see IntersectionEnv._advance)
+_UNRESOLVED = object()
 
 
 def predicted_min_distance_sq(xi: np.ndarray, nu: np.ndarray, horizon: float) -> np.ndarray:
@@ -192,6 +194,9 @@ class IntersectionEnv(SafeControlEnv):
             self.agent_constraints[i].append(f"h0_{i}_{j}")
             self.agent_constraints[j].append(f"h0_{i}_{j}")
         self.bodies = tuple(bodies)
+        #: (2R)² of the collision test and the deadlock window in steps, read at every step
+        self._collision_distance_sq = distance**2
+        self._stop_window_steps = int(round(float(c["stop_window"]) / self.dt))
         limits = np.tile([float(c["omega_max"]), float(c["accel_max"])], n)
         return SafetySpec(
             model=model,
@@ -230,6 +235,8 @@ class IntersectionEnv(SafeControlEnv):
         far = float(c["route_far"])
         # routes start `far` back along the lane, so every initial distance lies on them
         self.routes = tuple(make_route(a, k, far, float(c["lane_width"]), far) for a, k in zip(approaches, kinds))
+        #: every vehicle's projection onto its route (4 per step: the progress, the exits; native where it can)
+        self._projections = RouteProjections(self.routes, AGENT_STATE_DIM)
         self.goals = None
 
     def _setup_free_layout(self) -> None:
@@ -302,7 +309,7 @@ class IntersectionEnv(SafeControlEnv):
         zl = z.tolist()
         if self.free_layout:
             return [-math.hypot(zl[5 * i] - g[0], zl[5 * i + 1] - g[1]) for i, g in enumerate(self.goals.tolist())]
-        return [r.project(zl[5 * i], zl[5 * i + 1]).s for i, r in enumerate(self.routes)]
+        return self._projections.progress(z, zl)
 
     def _update_exits(self, z: np.ndarray, t: float) -> None:
         tol = float(self.config["goal_tolerance"])
@@ -316,6 +323,57 @@ class IntersectionEnv(SafeControlEnv):
 
     def plant_derivative(self, x, u):
         return self.safety_spec.model.xdot(x, u)
+
+    #: the native Euler step (MultiBicycle.native_euler_step) once resolved on the first step: the
+    #: kernel, or None where the numpy path runs; :attr:`native_step_reason` says why not
+    _euler_kernel = _UNRESOLVED
+    native_step_reason: str | None = None
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()  # a copy resolves its own kernel (machine code is not copied)
+        state.pop("_euler_kernel", None)
+        state.pop("native_step_reason", None)
+        return state
+
+    def _advance(self, x, action):
+        """One step as the base class computes it (saturation, ẋ of (2.8), forward Euler, ψ wrapped), in
+        the native kernel of :data:`~safe_envs.dynamics.multi_bicycle.EULER_STEP_SOURCE` where it
+        applies: the same doubles (tested), one call instead of ~15 numpy and Python calls per step."""
+        kernel = self._euler_kernel
+        if kernel is _UNRESOLVED:
+            kernel = self._euler_kernel = self._resolve_euler_kernel()
+        if kernel is None:
+            return super()._advance(x, action)
+        u, xdot, x_next = np.empty(len(self._u_lo)), np.empty(len(x)), np.empty(len(x))
+        model = self.safety_spec.model
+        if not kernel(x, action, self._u_lo, self._u_hi, self.dt, model.lr, model.n_agents, u, xdot, x_next):
+            return super()._advance(x, action)  # an infinite ψ or β: the numpy path raises where CPython's trig does
+        self.state_derivative = xdot
+        return u, x_next
+
+    def _resolve_euler_kernel(self):
+        """The kernel, or None (with :attr:`native_step_reason`) where its numbers would not be this
+        env's: another integrator, normalized actions, a subclass's own step hooks, a zero or infinite
+        input bound (the saturation's branches equal numpy's only away from ties of signed zeros)."""
+        cls = type(self)
+        bounds = self._u_lo.tolist() + self._u_hi.tolist()
+        if self.config["integrator"] != "euler":
+            reason = f"integrator {self.config['integrator']!r} (the kernel is forward Euler)"
+        elif self.config["normalize_actions"]:
+            reason = "normalize_actions (the kernel takes the physical control)"
+        elif (cls.plant_derivative, cls._integrate, cls._post_step, cls.action_to_control) != (
+            IntersectionEnv.plant_derivative, SafeControlEnv._integrate, IntersectionEnv._post_step, SafeControlEnv.action_to_control
+        ):
+            reason = f"{cls.__name__} overrides a step hook"
+        elif not all(b != 0.0 and math.isfinite(b) for b in bounds):
+            reason = "an input bound is zero or infinite"
+        else:
+            kernel = self.safety_spec.model.native_euler_step()
+            if callable(kernel):
+                return kernel
+            reason = kernel
+        self.native_step_reason = reason
+        return None
 
     def _post_step(self, x):
         # wrap ψ_i to (−π, π] (docs/sources.md §0.2); read as floats, written only where it wraps
@@ -340,7 +398,7 @@ class IntersectionEnv(SafeControlEnv):
         self._update_exits(x, t)
         if all(self.exited):
             return True
-        d2min = (2.0 * float(self.config["safe_radius"])) ** 2
+        d2min = self._collision_distance_sq
         z = x.tolist()
         for i, j in self.pairs:
             dx, dy = z[5 * i] - z[5 * j], z[5 * i + 1] - z[5 * j + 1]
@@ -348,7 +406,7 @@ class IntersectionEnv(SafeControlEnv):
                 self.collision = True
         if self.collision and self.config["terminate_on_collision"]:
             return True
-        window = int(round(float(self.config["stop_window"]) / self.dt))
+        window = self._stop_window_steps
         if self.config["terminate_on_deadlock"] and len(self._trajectory) > window:
             if self._all_stopped(x, z, self._trajectory[-window - 1]):
                 self.deadlock = True
