@@ -27,7 +27,12 @@ import safe_envs  # noqa: E402,F401
 from safe_envs.constraints.future_focused import Horizon, Relaxation  # noqa: E402
 from safe_envs.constraints.moving_vehicle import TrafficBarrierTerms  # noqa: E402
 from safe_envs.expressions import SourceBuilder  # noqa: E402
-from tests.test_compiled_native import _assert_close_to_general, _assert_identical, _canonical, _filter  # noqa: E402
+from tests.test_compiled_native import (  # noqa: E402
+    _assert_close_to_general,
+    _assert_identical,
+    _canonical,
+    _filter,
+)
 from wrappers.cbf.stochastic import RiskAwareCBF  # noqa: E402
 
 HIGHWAY = "safe_envs/HighwayMerge-v0"

@@ -180,7 +180,7 @@ class Sensing:
     buffer: np.ndarray
 
     @classmethod
-    def of(cls, traffic: TrafficView) -> "Sensing":
+    def of(cls, traffic: TrafficView) -> Sensing:
         """A copy of the traffic's current data."""
         p, v, a = traffic.positions.copy(), traffic.velocities.copy(), traffic.accelerations.copy()
         flat = np.concatenate([p, v, a], axis=1).astype(float).ravel()
@@ -195,7 +195,7 @@ class SensedTraffic:
     CPython step) and :meth:`native_array` the same floats as one float64 array, which the kernel reads
     in place (nothing is packed per step)."""
 
-    def __init__(self, terms: "TrafficBarrierTerms") -> None:
+    def __init__(self, terms: TrafficBarrierTerms) -> None:
         self.terms = terms
 
     def __call__(self, t: float) -> list[float]:
