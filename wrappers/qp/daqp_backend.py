@@ -21,6 +21,7 @@ import math
 import daqp
 import numpy as np
 
+from wrappers.qp import daqp_native
 from wrappers.qp.problem import ERROR, INFEASIBLE, OPTIMAL, ArrayQPSolver, QPData
 
 _EXIT_OPTIMAL = 1
@@ -54,7 +55,14 @@ def _describe(exitflag: int) -> str:
 
 
 class DaqpSolver(ArrayQPSolver):
-    """QP solver backed by one reusable ``daqp.Model``; keyword options are daqp settings.
+    """QP solver backed by one reusable DAQP workspace; keyword options are daqp settings.
+
+    The workspace is a :class:`~wrappers.qp.daqp_native.DaqpState` driven through DAQP's C API where
+    :func:`wrappers.qp.daqp_native.unavailable` allows it, the solver has default settings and the
+    QP has rows; else a ``daqp.Model``. Both make the same C calls, so results are identical bit for
+    bit; the C path only skips ≈ 10 µs of Python per solve. Every solve of one solver (the general
+    path's, the fused step's CPython and native calls) goes through this one workspace, so there is
+    one warm-start history per filter. ``native`` is None while the C path is used, else why not.
 
     ``setups`` counts how many times a model was (re)built, for diagnostics and tests.
     """
@@ -67,7 +75,11 @@ class DaqpSolver(ArrayQPSolver):
             raise ValueError(f"unknown daqp settings {sorted(unknown)}; valid: {sorted(daqp_setting_names())}")
         self.settings = dict(settings)
         self.setups = 0
-        self._model: daqp.Model | None = None
+        self.native: str | None = "not decided: checked at the first setup"
+        #: the live workspace (a warm start for the next call), or None: the next call sets one up
+        self._model: daqp.Model | daqp_native.DaqpState | None = None
+        #: the C workspace, reused across setups of the same (n, k)
+        self._state: daqp_native.DaqpState | None = None
         self._dims: tuple[int, int] = (-1, -1)
         self._infinite_bounds = b""
         # daqp's bound vectors [ub; +inf] and [lb; b], rewritten in place each call (cheaper than
@@ -79,16 +91,17 @@ class DaqpSolver(ArrayQPSolver):
     def reset(self) -> None:
         """Drop the native model: the next solve sets up a fresh one (no warm start from before)."""
         self._model = None
+        self._state = None
         self._dims = (-1, -1)
         self._infinite_bounds = b""
         self._bupper = np.empty(0)
         self._blower = np.empty(0)
 
     def __getstate__(self) -> dict:
-        # a native daqp.Model cannot be pickled; a copy rebuilds one on its first solve, which
-        # cold-starts it — equal to this solver's next result after reset()
+        # a native daqp.Model or C workspace cannot be pickled; a copy rebuilds one on its first
+        # solve, which cold-starts it — equal to this solver's next result after reset()
         state = self.__dict__.copy()
-        state.update(_model=None, _dims=(-1, -1), _infinite_bounds=b"", _bupper=np.empty(0), _blower=np.empty(0))
+        state.update(_model=None, _state=None, _dims=(-1, -1), _infinite_bounds=b"", _bupper=np.empty(0), _blower=np.empty(0))
         return state
 
     def _solve_data(self, data: QPData) -> tuple[np.ndarray | None, str, str]:
@@ -111,6 +124,21 @@ class DaqpSolver(ArrayQPSolver):
         blower[n:] = data.b
 
         if fresh:
+            model = self._c_state(n, k)
+        if model is not None and model is self._state:
+            mode = daqp_native.SETUP if fresh else (daqp_native.WARM if infinite_bounds == self._infinite_bounds else daqp_native.COLD)
+            flag, exitflag, fval = model.run(
+                mode, _float_c(data.P), _float_c(data.q), _float_c(data.A), bupper, blower
+            )
+            if fresh:
+                self.setups += 1
+                self._dims = (n, k)
+            self._infinite_bounds = infinite_bounds
+            if flag < 0:
+                return self._setup_failed(flag)
+            self._model = model
+            return self._solved(model.x.copy(), fval, exitflag)
+        if fresh:
             model = daqp.Model()
             if self.settings:
                 model.settings = self.settings
@@ -128,15 +156,36 @@ class DaqpSolver(ArrayQPSolver):
             flag = model.update(H=data.P, f=data.q, A=data.A if k else None, bupper=bupper, blower=blower, sense=sense)
         self._infinite_bounds = infinite_bounds
         if flag < 0:
-            # A failed setup/update leaves a model whose solve() can report success with NaN x.
-            self._model = None
-            # setup/update return -1 when a row is infeasible on its own (a zero row a = 0 with b > 0):
-            # that is a certified infeasibility, not a solver error
-            status = INFEASIBLE if flag == _EXIT_INFEASIBLE else ERROR
-            return None, status, f"daqp setup/update: {_describe(flag)}"
+            return self._setup_failed(flag)
         self._model = model
-
         x, fval, exitflag, _ = model.solve()
+        return self._solved(x, fval, exitflag)
+
+    def _c_state(self, n: int, k: int) -> daqp_native.DaqpState | None:
+        """The C workspace this setup goes through (reused for the same n, k), or None for a
+        ``daqp.Model`` (class docstring); sets :attr:`native`."""
+        if self.settings:
+            self.native = "non-default daqp settings (the C path runs daqp's defaults only)"
+        elif k == 0:
+            self.native = "no rows (daqp.Model's update without A)"
+        else:
+            self.native = daqp_native.unavailable()
+        if self.native is not None:
+            self._state = None
+            return None
+        if self._state is None or self._state.x.shape[0] != n or self._state.sense0.shape[0] != n + k:
+            self._state = daqp_native.DaqpState(n, k)
+        return self._state
+
+    def _setup_failed(self, flag: int) -> tuple[None, str, str]:
+        # A failed setup/update leaves a model whose solve() can report success with NaN x.
+        self._model = None
+        # setup/update return -1 when a row is infeasible on its own (a zero row a = 0 with b > 0):
+        # that is a certified infeasibility, not a solver error
+        status = INFEASIBLE if flag == _EXIT_INFEASIBLE else ERROR
+        return None, status, f"daqp setup/update: {_describe(flag)}"
+
+    def _solved(self, x: np.ndarray, fval: float, exitflag: int) -> tuple[np.ndarray | None, str, str]:
         if exitflag == _EXIT_OPTIMAL and math.isfinite(fval):
             return x, OPTIMAL, ""
         # Recreate the model next time: its working set after a failure is not a useful warm start.
@@ -144,3 +193,8 @@ class DaqpSolver(ArrayQPSolver):
         if exitflag == _EXIT_OPTIMAL:
             return None, ERROR, f"daqp reported optimal with a non-finite objective ({fval})"
         return None, (INFEASIBLE if exitflag == _EXIT_INFEASIBLE else ERROR), _describe(exitflag)
+
+
+def _float_c(array: np.ndarray) -> np.ndarray:
+    """``array`` as C-contiguous float64 (itself when it is one), as ``daqp.Model`` converts its inputs."""
+    return np.ascontiguousarray(array, dtype=np.float64)

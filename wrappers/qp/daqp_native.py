@@ -1,0 +1,196 @@
+"""DAQP's C solver called without ``daqp.Model``'s Python layer (issue 17).
+
+daqp 0.11.0 is one Cython extension with DAQP's C compiled in, and it exports the C API
+(``setup_daqp_main``, ``daqp_update_ldp``, ``daqp_solve``, ``allocate_daqp_settings``,
+``free_daqp_workspace``, ``free_daqp_ldp``). :class:`DaqpState` owns a DAQP workspace, problem and
+result in one numpy ``uint64`` array and drives them from numba functions (:mod:`wrappers.qp._daqp_kernels`)
+by the same call sequence ``daqp.Model.setup`` / ``update`` / ``solve`` make, so its results are
+``daqp.Model``'s bit for bit (x, objective, flags; tests/test_daqp_native.py) in ≈ 1–3 µs instead
+of ≈ 11 µs of Python around the C call.
+
+The struct layout is daqp 0.11.0's, so the path is gated (:func:`unavailable`): numba present and
+native kernels on (:func:`safe_envs.native.native_unavailable`), daqp's version exactly
+:data:`DAQP_VERSION`, the symbols exported by the loaded extension, and a first-use self-test — a
+short warm-started sequence of small QPs (optimal, infeasible, a failing update, a cold start)
+solved bit for bit as ``daqp.Model`` solves it. Where the gate fails :class:`~wrappers.qp.daqp_backend.DaqpSolver`
+keeps ``daqp.Model`` and says why in ``native``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib.metadata
+import weakref
+from functools import lru_cache
+
+import numpy as np
+
+DAQP_VERSION = "0.11.0"
+"""The daqp release whose struct layout :mod:`wrappers.qp._daqp_kernels` is written for."""
+
+SYMBOLS = ("daqp_update_ldp", "daqp_solve", "setup_daqp_main", "allocate_daqp_settings", "free_daqp_workspace", "free_daqp_ldp")
+"""DAQP's C functions the kernels call, registered with LLVM as ``safe_envs_<name>``."""
+
+STATE_WORDS = 60
+"""64-bit words of a :class:`DaqpState`'s array: workspace 41, problem 10, result 8, setup time 1."""
+
+#: what run() is asked to do (wrappers.qp._daqp_kernels.run)
+SETUP, WARM, COLD = 0, 1, 2
+
+
+def _daqp_version() -> str:
+    return importlib.metadata.version("daqp")
+
+
+@lru_cache(maxsize=1)
+def external_functions() -> tuple | str:
+    """numba ExternalFunctions of :data:`SYMBOLS` (in that order), their addresses registered with
+    LLVM, or why not (numba missing or off, another daqp version, a symbol not exported)."""
+    from safe_envs.native import native_unavailable
+
+    off = native_unavailable()
+    if off is not None:
+        return off
+    version = _daqp_version()
+    if version != DAQP_VERSION:
+        return f"daqp {version} is installed; the C path is written for daqp {DAQP_VERSION}'s struct layout"
+    import daqp
+    import llvmlite.binding as llvm
+    from numba import types
+
+    lib = ctypes.CDLL(daqp.__file__)  # the already loaded extension's handle
+    missing = [name for name in SYMBOLS if not hasattr(lib, name)]
+    if missing:
+        return f"the daqp extension does not export {', '.join(missing)}"
+    for name in SYMBOLS:
+        llvm.add_symbol(f"safe_envs_{name}", ctypes.cast(getattr(lib, name), ctypes.c_void_p).value)
+    p = types.intp  # pointers as integers (the same register class as void* on x86-64)
+    signatures = (
+        types.int32(types.int32, p, p),
+        types.void(p, p),
+        types.int32(p, p, p, types.int32),
+        types.void(p),
+        types.void(p),
+        types.void(p),
+    )
+    return tuple(types.ExternalFunction(f"safe_envs_{name}", sig) for name, sig in zip(SYMBOLS, signatures))
+
+
+def _kernels():
+    """The numba functions (imported after the symbols are registered), or why not."""
+    found = external_functions()
+    if isinstance(found, str):
+        return found
+    try:
+        from wrappers.qp import _daqp_kernels
+    except ImportError as failed:
+        return str(failed)
+    return _daqp_kernels
+
+
+def _free(state: np.ndarray) -> None:
+    kernels = _kernels()
+    if not isinstance(kernels, str):
+        kernels.release(state)
+
+
+class DaqpState:
+    """One DAQP workspace driven through the C API: ``run`` = ``daqp.Model``'s setup+solve (``SETUP``),
+    update(sense=None)+solve (``WARM``) or update(sense=zeros)+solve (``COLD``) on arrays of fixed
+    size n, m = n + k. Not picklable (raw pointers); freed when collected. One per solver, not
+    thread-safe. Only default daqp settings (the solver keeps ``daqp.Model`` otherwise)."""
+
+    def __init__(self, n: int, k: int) -> None:
+        self._kernels = _kernels()
+        if isinstance(self._kernels, str):
+            raise RuntimeError(self._kernels)
+        self.state = np.zeros(STATE_WORDS, dtype=np.uint64)
+        self.sense0 = np.zeros(n + k, dtype=np.intc)
+        self.x = np.zeros(n)
+        self.lam = np.zeros(n + k)
+        #: the arrays the problem struct points at, kept alive until the next call (as Model's memoryviews)
+        self._held: tuple = ()
+        self._finalizer = weakref.finalize(self, _free, self.state)
+
+    def run(self, mode: int, H, f, A, bupper, blower) -> tuple[int, int, float]:
+        """(setup/update flag, exit flag, objective) of one call; x is in :attr:`x`. Arrays must be
+        C-contiguous float64 of this state's sizes (the caller's contract; numba checks dtype and layout)."""
+        self._held = (H, f, A, bupper, blower)
+        flag, exitflag, fval = self._kernels.run(self.state, H, f, A, bupper, blower, self.sense0, self.x, self.lam, mode)
+        return int(flag), int(exitflag), fval
+
+    def release(self) -> None:
+        """Free DAQP's allocations now (the next run must be a SETUP)."""
+        self._kernels.release(self.state)
+
+
+def _model_sequence(problems, use_c: bool) -> list[tuple]:
+    """The backend's call sequence on ``problems`` (list of (mode, H, f, A, bupper, blower)) through
+    ``daqp.Model`` or :class:`DaqpState`: per call (flag, exit flag, objective bytes, x bytes)."""
+    import daqp
+
+    out = []
+    model = None
+    state = DaqpState(problems[0][1].shape[0], problems[0][3].shape[0]) if use_c else None
+    for mode, H, f, A, bu, bl in problems:
+        if use_c:
+            flag, exitflag, fval = state.run(mode if model is not None or mode == SETUP else SETUP, H, f, A, bu, bl)
+            model = None if flag < 0 or exitflag != 1 else True
+            out.append((flag, exitflag, np.float64(fval).tobytes(), state.x.tobytes() if flag >= 0 else b""))
+            continue
+        if model is None or mode == SETUP:
+            model = daqp.Model()
+            flag, _ = model.setup(H, f, A, bu, bl)
+        else:
+            sense = None if mode == WARM else np.zeros(bu.shape[0], dtype=np.intc)
+            flag = model.update(H=H, f=f, A=A, bupper=bu, blower=bl, sense=sense)
+        if flag < 0:
+            model = None
+            out.append((flag, 0, np.float64(0.0).tobytes(), b""))
+            continue
+        x, fval, exitflag, _ = model.solve()
+        if exitflag != 1:
+            model = None
+        out.append((flag, exitflag, np.float64(fval).tobytes(), np.asarray(x).tobytes()))
+    return out
+
+
+def self_test_problems() -> list[tuple]:
+    """A fixed warm-started sequence (n = 2, k = 3): optimal steps, a cold start, an infeasible step,
+    a failing update (a zero row with b > 0) and the setups after them."""
+    H = np.diag([2.0, 3.0])
+    ub = np.array([4.0, 4.0])
+    lb = -ub
+    problems = []
+    rows = [
+        ([[1.0, 0.5], [-0.3, 1.0], [0.2, -1.0]], [0.5, 0.2, -3.0], SETUP),
+        ([[1.0, 0.6], [-0.3, 1.1], [0.2, -1.0]], [0.7, 0.1, -3.0], WARM),
+        ([[1.1, 0.6], [-0.2, 1.0], [0.1, -1.0]], [1.5, 0.3, -2.0], COLD),
+        ([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]], [3.0, 3.0, 0.0], WARM),  # x0 ≥ 3 and x0 ≤ −3: infeasible
+        ([[1.0, 0.5], [-0.3, 1.0], [0.2, -1.0]], [0.5, 0.2, -3.0], SETUP),
+        ([[1.0, 0.5], [0.0, 0.0], [0.2, -1.0]], [0.5, 1.0, -3.0], WARM),  # zero row with b > 0: update fails
+        ([[1.0, 0.4], [-0.3, 1.2], [0.2, -1.0]], [0.9, 0.4, -1.0], SETUP),
+        ([[1.0, 0.4], [-0.3, 1.2], [0.3, -1.0]], [1.9, 0.8, -1.0], WARM),
+    ]
+    for A, b, mode in rows:
+        f = np.array([-1.0, 0.5])
+        A = np.ascontiguousarray(A)
+        problems.append((mode, H, f, A, np.concatenate([ub, np.full(3, np.inf)]), np.concatenate([lb, b])))
+    return problems
+
+
+@lru_cache(maxsize=1)
+def unavailable() -> str | None:
+    """Why the C path is not used (module docstring), or None when it is: checked once per process."""
+    kernels = _kernels()
+    if isinstance(kernels, str):
+        return kernels
+    problems = self_test_problems()
+    expected, got = _model_sequence(problems, use_c=False), _model_sequence(problems, use_c=True)
+    if expected != got:
+        first = next(i for i, (a, b) in enumerate(zip(expected, got)) if a != b)
+        return f"the C path's self-test differs from daqp.Model at call {first}: {got[first]} != {expected[first]}"
+    return None
+
+
+__all__ = ["COLD", "DAQP_VERSION", "SETUP", "STATE_WORDS", "SYMBOLS", "WARM", "DaqpState", "external_functions", "unavailable"]
