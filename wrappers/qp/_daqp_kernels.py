@@ -40,18 +40,9 @@ def release(s):
         s[_WS:_QP] = 0
 
 
-@njit(
-    "UniTuple(float64, 3)(uint64[::1], float64[:, ::1], float64[::1], float64[:, ::1], float64[::1], float64[::1], int32[::1], float64[::1], float64[::1], int64)",
-    cache=True,
-)
-def run(s, H, f, A, bupper, blower, sense0, x, lam, mode):
-    """One ``daqp.Model`` call sequence on the state: ``mode`` 0 = setup then solve (``Model.setup`` +
-    ``solve``), 1 = warm update then solve (``update(..., sense=None)`` after a solve: the workspace's
-    own working set), 2 = cold update then solve (``sense`` = zeros). Returns (setup/update flag,
-    exit flag, objective); the exit flag and objective are 0.0 where the setup/update failed (then the
-    workspace is released, as the backend drops its model). x is written into ``x``."""
-    base = s.ctypes.data
-    qp = base + 8 * _QP
+@njit("void(uint64[::1], float64[:, ::1], float64[::1], float64[:, ::1], float64[::1], float64[::1], float64[::1], float64[::1])", cache=True)
+def bind(s, H, f, A, bupper, blower, x, lam):
+    """Point the problem struct at H, f, A and the bounds, the result struct at x and lam."""
     qi = s[_QP : _QP + 10].view(np.int32)
     qi[0] = H.shape[0]
     qi[1] = bupper.shape[0]
@@ -63,6 +54,18 @@ def run(s, H, f, A, bupper, blower, sense0, x, lam, mode):
     s[_QP + 6] = blower.ctypes.data
     s[_RES] = x.ctypes.data
     s[_RES + 1] = lam.ctypes.data
+
+
+@njit("UniTuple(float64, 3)(uint64[::1], int32[::1], int64)", cache=True)
+def run_bound(s, sense0, mode):
+    """One ``daqp.Model`` call sequence on the arrays the state points at (:func:`bind`): ``mode``
+    0 = setup then solve (``Model.setup`` + ``solve``), 1 = warm update then solve
+    (``update(..., sense=None)`` after a solve: the workspace's own working set), 2 = cold update then
+    solve (``sense`` = zeros). Returns (setup/update flag, exit flag, objective); exit flag and
+    objective are 0.0 where the setup/update failed (the workspace is then released, as the backend
+    drops its model). daqp writes x into the bound x."""
+    base = s.ctypes.data
+    qp = base + 8 * _QP
     if mode == 0:
         release(s)
         _allocate_settings(base)

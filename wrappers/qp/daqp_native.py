@@ -45,18 +45,16 @@ def _daqp_version() -> str:
 @lru_cache(maxsize=1)
 def external_functions() -> tuple | str:
     """numba ExternalFunctions of :data:`SYMBOLS` (in that order), their addresses registered with
-    LLVM, or why not (numba missing or off, another daqp version, a symbol not exported)."""
-    from safe_envs.native import native_unavailable
-
-    off = native_unavailable()
-    if off is not None:
-        return off
+    LLVM, or why not (numba missing, another daqp version, a symbol not exported)."""
+    try:
+        import llvmlite.binding as llvm
+        from numba import types
+    except ImportError as missing:
+        return f"numba is not installed ({missing})"
     version = _daqp_version()
     if version != DAQP_VERSION:
         return f"daqp {version} is installed; the C path is written for daqp {DAQP_VERSION}'s struct layout"
     import daqp
-    import llvmlite.binding as llvm
-    from numba import types
 
     lib = ctypes.CDLL(daqp.__file__)  # the already loaded extension's handle
     missing = [name for name in SYMBOLS if not hasattr(lib, name)]
@@ -114,9 +112,14 @@ class DaqpState:
 
     def run(self, mode: int, H, f, A, bupper, blower) -> tuple[int, int, float]:
         """(setup/update flag, exit flag, objective) of one call; x is in :attr:`x`. Arrays must be
-        C-contiguous float64 of this state's sizes (the caller's contract; numba checks dtype and layout)."""
-        self._held = (H, f, A, bupper, blower)
-        flag, exitflag, fval = self._kernels.run(self.state, H, f, A, bupper, blower, self.sense0, self.x, self.lam, mode)
+        C-contiguous float64 of this state's sizes (the caller's contract; numba checks dtype and
+        layout). The same array objects as last call (a caller's persistent buffers) are not bound
+        again: numba's unboxing of five arrays costs more than the solve."""
+        held = self._held
+        if not (held and H is held[0] and f is held[1] and A is held[2] and bupper is held[3] and blower is held[4]):
+            self._held = (H, f, A, bupper, blower)
+            self._kernels.bind(self.state, H, f, A, bupper, blower, self.x, self.lam)
+        flag, exitflag, fval = self._kernels.run_bound(self.state, self.sense0, mode)
         return int(flag), int(exitflag), fval
 
     def release(self) -> None:
@@ -179,9 +182,16 @@ def self_test_problems() -> list[tuple]:
     return problems
 
 
-@lru_cache(maxsize=1)
 def unavailable() -> str | None:
-    """Why the C path is not used (module docstring), or None when it is: checked once per process."""
+    """Why the C path is not used (module docstring), or None when it is. ``SAFE_ENVS_NATIVE`` is read
+    at each call; the rest is checked once per process."""
+    from safe_envs.native import native_unavailable
+
+    return native_unavailable() or _gate()
+
+
+@lru_cache(maxsize=1)
+def _gate() -> str | None:
     kernels = _kernels()
     if isinstance(kernels, str):
         return kernels
