@@ -106,6 +106,8 @@ def test_a_copy_drops_the_workspace_and_equals_the_solver_after_reset():
     solver = DaqpSolver()
     for d in seq[:6]:
         _answer(solver, d)
+    with pytest.raises(TypeError, match="cannot be copied"):
+        copy.deepcopy(solver._state)
     for clone in (copy.deepcopy(solver), pickle.loads(pickle.dumps(solver))):
         assert clone._model is None and clone._state is None
         solver.reset()

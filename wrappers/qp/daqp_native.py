@@ -122,6 +122,11 @@ class DaqpState:
         flag, exitflag, fval = self._kernels.run_bound(self.state, self.sense0, mode)
         return int(flag), int(exitflag), fval
 
+    def __reduce__(self):
+        # raw pointers into this process's memory: a copy would free them twice (DaqpSolver drops
+        # its state when copied instead)
+        raise TypeError("a DaqpState holds pointers into this process's memory and cannot be copied")
+
     def release(self) -> None:
         """Free DAQP's allocations now (the next run must be a SETUP)."""
         self._kernels.release(self.state)
