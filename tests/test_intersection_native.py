@@ -211,6 +211,33 @@ def test_closed_loops_are_unchanged_by_the_native_kernel(monkeypatch, scenario, 
     assert _trajectory_hash(native, seeds) == _trajectory_hash(general, seeds)
 
 
+@pytest.mark.parametrize("key", ["thesis-rff-cbf", "author-e-cbf"])
+def test_native_step_on_the_c_solver_equals_the_general_path_on_daqp_model(monkeypatch, key):
+    """The native step solving through DAQP's C API (wrappers/qp/daqp_native.py) against the general
+    path whose solver is forced onto daqp.Model: random states (feasible and infeasible, so setups
+    after failures) and a closed loop, bit for bit."""
+    from wrappers.qp import daqp_native
+
+    _, name, options, env_options = next(v for v in VARIANTS if v[0] == key)
+    native = _env(name, options, env_options, True, monkeypatch)
+    general = _env(name, options, env_options, True, monkeypatch, compile_step=False)
+    seeds = [trial_seed(0, 0)]
+    model_solver = find_filter(general).solver.daqp
+
+    def model_setup(n: int, k: int):  # this solver's setups take daqp.Model; the native filter's do not
+        model_solver.native = "forced daqp.Model (test)"
+        return None
+
+    monkeypatch.setattr(model_solver, "_c_state", model_setup)
+    model_solver.reset()
+    statuses = filters_agree_on_random_states(native, general, seed=41, steps=200)
+    assert model_solver.native == "forced daqp.Model (test)" and not isinstance(model_solver._model, daqp_native.DaqpState)
+    assert 0 < statuses.count("optimal") < len(statuses)
+    assert find_filter(native).float_step.fused.native is None
+    assert _trajectory_hash(native, seeds) == _trajectory_hash(general, seeds)
+    assert find_filter(native).solver.daqp.native is None
+
+
 def _native_row(key: dict, filter_options: dict, env_overrides: dict, agent: dict | None, roles: dict) -> None:
     """Make the study row's (cached) filter native from its first call, as a long run would be."""
     env = _setup(key["scenario"], key["cbf"], env_overrides, filter_options, agent, roles)[0]

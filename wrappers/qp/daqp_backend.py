@@ -1,4 +1,6 @@
-"""DAQP backend: a persistent native ``daqp.Model`` (the fastest exact solver per docs/sources.md §Q1).
+"""DAQP backend: one persistent DAQP workspace (the fastest exact solver per docs/sources.md §Q1),
+driven through DAQP's C API where :mod:`wrappers.qp.daqp_native` allows it, else a ``daqp.Model``
+(the same C calls, bit-identical results).
 
 DAQP solves min ½xᵀHx + fᵀx s.t. blower ≤ [x; A x] ≤ bupper, so our A x ≥ b rows become
 blower = [lb; b], bupper = [ub; +inf]. The model is set up on the first call and whenever (n, k)
