@@ -83,6 +83,8 @@ def _kernels():
         from wrappers.qp import _daqp_kernels
     except ImportError as failed:
         return str(failed)
+    except Exception as failed:  # numba's compile and cache errors have no common public base
+        return f"the DAQP kernels could not be compiled ({type(failed).__name__}: {str(failed).strip()[:200]})"
     return _daqp_kernels
 
 
