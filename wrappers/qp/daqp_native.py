@@ -34,7 +34,7 @@ SYMBOLS = ("daqp_update_ldp", "daqp_solve", "setup_daqp_main", "allocate_daqp_se
 STATE_WORDS = 60
 """64-bit words of a :class:`DaqpState`'s array: workspace 41, problem 10, result 8, setup time 1."""
 
-#: what run() is asked to do (wrappers.qp._daqp_kernels.run)
+#: what DaqpState.run is asked to do (wrappers.qp._daqp_kernels.run_bound's ``mode``)
 SETUP, WARM, COLD = 0, 1, 2
 
 
@@ -128,10 +128,6 @@ class DaqpState:
         # raw pointers into this process's memory: a copy would free them twice (DaqpSolver drops
         # its state when copied instead)
         raise TypeError("a DaqpState holds pointers into this process's memory and cannot be copied")
-
-    def release(self) -> None:
-        """Free DAQP's allocations now (the next run must be a SETUP)."""
-        self._kernels.release(self.state)
 
 
 def _model_sequence(problems, use_c: bool) -> list[tuple]:
