@@ -40,7 +40,7 @@ import sys
 import tempfile
 from functools import lru_cache
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 NATIVE_ENV = "SAFE_ENVS_NATIVE"
 """Environment variable: ``0`` turns native kernels off."""
@@ -55,17 +55,27 @@ _GLOBALS = {"math", "isfinite", "abs", "_pow"}
 """Names a kernel may read besides its arguments and locals."""
 
 
+def external_function(symbol: str, function: Any, signature: Any) -> Any:
+    """A C function (a ctypes function of a loaded library) as a numba ``ExternalFunction`` a kernel
+    can call, registered with LLVM under ``symbol``: a name of ours, so that no library-call rewrite
+    of LLVM applies and numba's disk cache resolves it again in every process that registers it
+    (numba must be installed)."""
+    import llvmlite.binding as llvm
+    from numba import types
+
+    llvm.add_symbol(symbol, ctypes.cast(function, ctypes.c_void_p).value)
+    return types.ExternalFunction(symbol, signature)
+
+
 @lru_cache(maxsize=1)
 def _numba() -> tuple[object, object] | str:
     """(numba.njit, the external ``pow``), or why numba is not usable."""
     try:
-        import llvmlite.binding as llvm
         from numba import njit, types
     except ImportError as missing:
         return f"numba is not installed ({missing}; pip install 'safe-envs[fast]')"
     libm = ctypes.CDLL(ctypes.util.find_library("m") or None)
-    llvm.add_symbol(POW_SYMBOL, ctypes.cast(libm.pow, ctypes.c_void_p).value)
-    return njit, types.ExternalFunction(POW_SYMBOL, types.float64(types.float64, types.float64))
+    return njit, external_function(POW_SYMBOL, libm.pow, types.float64(types.float64, types.float64))
 
 
 def native_unavailable() -> str | None:

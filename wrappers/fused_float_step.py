@@ -569,11 +569,8 @@ class NativeRows:
     @classmethod
     def build(cls, qp: _FusedQP, python_source: str, python_step, record_timing: bool) -> "NativeRows | str":
         """The native step, or why not (numba missing or off, a construct the kernel does not take)."""
-        from safe_envs.native import compile_kernel, native_unavailable
+        from safe_envs.native import compile_kernel
 
-        off = native_unavailable()
-        if off is not None:
-            return off
         source = cls.kernel_source(qp, python_source)
         if not source.startswith("def "):
             return source

@@ -126,27 +126,13 @@ class DaqpSolver(ArrayQPSolver):
         blower[n:] = data.b
 
         if fresh:
-            model = self._c_state(n, k)
-        if model is not None and model is self._state:
+            model = self._c_state(n, k) or self._new_model()
+        c_path = isinstance(model, daqp_native.DaqpState)
+        if c_path:
             mode = daqp_native.SETUP if fresh else (daqp_native.WARM if infinite_bounds == self._infinite_bounds else daqp_native.COLD)
-            flag, exitflag, fval = model.run(
-                mode, _float_c(data.P), _float_c(data.q), _float_c(data.A), bupper, blower
-            )
-            if fresh:
-                self.setups += 1
-                self._dims = (n, k)
-            self._infinite_bounds = infinite_bounds
-            if flag < 0:
-                return self._setup_failed(flag)
-            self._model = model
-            return self._solved(model.x.copy(), fval, exitflag)
-        if fresh:
-            model = daqp.Model()
-            if self.settings:
-                model.settings = self.settings
+            flag, exitflag, fval = model.run(mode, _float_c(data.P), _float_c(data.q), _float_c(data.A), bupper, blower)
+        elif fresh:
             flag, _ = model.setup(data.P, data.q, data.A, bupper, blower)
-            self.setups += 1
-            self._dims = (n, k)
         else:
             # daqp 0.11 warm-starts from the previous working set; if a bound in it has since become
             # infinite, solve() reports exitflag 1 with NaN or wrong x, or a false infeasibility
@@ -156,12 +142,24 @@ class DaqpSolver(ArrayQPSolver):
             sense = None if infinite_bounds == self._infinite_bounds else np.zeros(n + k, dtype=np.intc)
             # daqp rejects an empty A in update (buffer index error); with no rows there is none to update.
             flag = model.update(H=data.P, f=data.q, A=data.A if k else None, bupper=bupper, blower=blower, sense=sense)
+        if fresh:
+            self.setups += 1
+            self._dims = (n, k)
         self._infinite_bounds = infinite_bounds
         if flag < 0:
             return self._setup_failed(flag)
         self._model = model
+        if c_path:  # run() solved too: x is in the workspace's array
+            return self._solved(model.x.copy(), fval, exitflag)
         x, fval, exitflag, _ = model.solve()
         return self._solved(x, fval, exitflag)
+
+    def _new_model(self) -> daqp.Model:
+        """A ``daqp.Model`` with this solver's settings (set up by the caller)."""
+        model = daqp.Model()
+        if self.settings:
+            model.settings = self.settings
+        return model
 
     def _c_state(self, n: int, k: int) -> daqp_native.DaqpState | None:
         """The C workspace this setup goes through (reused for the same n, k), or None for a

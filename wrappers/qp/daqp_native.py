@@ -47,7 +47,6 @@ def external_functions() -> tuple | str:
     """numba ExternalFunctions of :data:`SYMBOLS` (in that order), their addresses registered with
     LLVM, or why not (numba missing, another daqp version, a symbol not exported)."""
     try:
-        import llvmlite.binding as llvm
         from numba import types
     except ImportError as missing:
         return f"numba is not installed ({missing})"
@@ -56,12 +55,12 @@ def external_functions() -> tuple | str:
         return f"daqp {version} is installed; the C path is written for daqp {DAQP_VERSION}'s struct layout"
     import daqp
 
+    from safe_envs.native import external_function
+
     lib = ctypes.CDLL(daqp.__file__)  # the already loaded extension's handle
     missing = [name for name in SYMBOLS if not hasattr(lib, name)]
     if missing:
         return f"the daqp extension does not export {', '.join(missing)}"
-    for name in SYMBOLS:
-        llvm.add_symbol(f"safe_envs_{name}", ctypes.cast(getattr(lib, name), ctypes.c_void_p).value)
     p = types.intp  # pointers as integers (the same register class as void* on x86-64)
     signatures = (
         types.int32(types.int32, p, p),
@@ -71,7 +70,7 @@ def external_functions() -> tuple | str:
         types.void(p),
         types.void(p),
     )
-    return tuple(types.ExternalFunction(f"safe_envs_{name}", sig) for name, sig in zip(SYMBOLS, signatures))
+    return tuple(external_function(f"safe_envs_{name}", getattr(lib, name), sig) for name, sig in zip(SYMBOLS, signatures))
 
 
 def _kernels():
