@@ -17,8 +17,11 @@ once per round, in turn, and each figure is the median over rounds of its per-ca
 * ``general_step``: the same with ``compile_step=False`` (rows built with numpy, any solver);
 * ``our_solve``: our solver object on the prebuilt QP (with input validation);
 * ``floor``: the bare solver on the prebuilt QP — for one row the pure-Python closed form on
-  floats; otherwise the faster of ``daqp.solve`` and a persistent ``daqp.Model`` (``update`` +
-  ``solve``), both on prebuilt arrays;
+  floats; otherwise the fastest of ``daqp.solve``, a persistent ``daqp.Model`` (``update`` +
+  ``solve``) and the same update + solve through DAQP's C API from one numba call (where numba and
+  daqp 0.11.0 allow it: :func:`_c_path_daqp`), all on prebuilt arrays. Since the compiled steps
+  solve through the C API themselves, the floor is that path's cost, not ``daqp.Model``'s Python
+  layer (the ``Model`` column shows it);
 * ``interface``: what any filter step owes the ``info["safety"]`` contract with no rows and no
   solve — numpy state and action to floats and back, the solve timer, and the diagnostics dict with
   one entry per row (a lower bound for every implementation of this wrapper);
@@ -52,6 +55,7 @@ HighwayMerge-v0 --filter cbf`` for only the named pairs, each flag repeatable).
 from __future__ import annotations
 
 import copy
+import math
 import os
 import resource
 import statistics
@@ -107,6 +111,38 @@ def _persistent_daqp(first):
         model.update(f=f, A=A, blower=blower)
         return model.solve()
 
+    return solve
+
+
+def _c_path_daqp(first):
+    """The same update + solve through DAQP's C API (``wrappers.qp.daqp_native``), the fastest call of
+    the solver from Python we have: one numba call copies the QP's q, A and lower bounds into the
+    workspace's bound arrays and runs ``daqp_update_ldp`` + ``daqp_solve``, ``daqp.Model.update(f=, A=,
+    blower=)``'s calls. None where the C path is unavailable (numba missing, another daqp)."""
+    from wrappers.qp import daqp_native
+
+    if daqp_native.unavailable() is not None:
+        return None
+    from numba import njit
+
+    from wrappers.qp import _daqp_kernels
+
+    H, f, A, bupper, blower = (np.array(a, dtype=float, order="C") for a in first)
+    state = daqp_native.DaqpState(H.shape[0], A.shape[0])
+    state.run(daqp_native.SETUP, H, f, A, bupper, blower)
+    run_bound = _daqp_kernels.run_bound
+
+    @njit(cache=False)
+    def copy_and_solve(s, sense0, f_bound, A_bound, blower_bound, f, A, blower, mask):
+        f_bound[:] = f
+        A_bound[:, :] = A
+        blower_bound[:] = blower
+        return run_bound(s, sense0, 1, mask)
+
+    def solve(H_, f_, A_, bupper_, blower_):
+        return copy_and_solve(state.state, state.sense0, f, A, blower, f_, A_, blower_, daqp_native.UPDATE_F_A_BLOWER)
+
+    solve(*first)
     return solve
 
 
@@ -170,15 +206,13 @@ def _case(filter_name: str, options: dict, env_kwargs: dict) -> dict:
         floats = [(np.diag(P).tolist(), (-q / np.diag(P)).tolist(), A[0].tolist(), float(b[0]), lb.tolist(), ub.tolist()) for P, q, A, b, lb, ub in qps]
         candidates["closed_form"] = (solve_one_row_box, floats)
     else:
-        daqp_args = [(P, q, A, np.concatenate([ub, np.full(len(b), np.inf)]), np.concatenate([lb, b])) for P, q, A, b, lb, ub in qps]
-        candidates["daqp_solve"] = (daqp.solve, daqp_args)
-        candidates["daqp_model"] = (_persistent_daqp(daqp_args[0]), daqp_args)
+        candidates.update(_floor(qps, False)[1])
     result = {"rows": rows, "variables": int(qps[0][0].shape[0]), **_interleaved(candidates)}
     if rows == 1:
         result["floor"], result["floor_name"] = result["closed_form"], "closed form on floats"
     else:
-        result["floor"] = min(result["daqp_solve"], result["daqp_model"])
-        result["floor_name"] = "daqp.Model update+solve" if result["daqp_model"] < result["daqp_solve"] else "daqp.solve"
+        fastest = min(FLOOR_NAMES.keys() & result.keys(), key=result.__getitem__)
+        result["floor"], result["floor_name"] = result[fastest], FLOOR_NAMES[fastest]
     return result
 
 
@@ -235,6 +269,10 @@ def _certified_samples(env, states: int) -> list[tuple]:
     return [s for s in recorded if isinstance(env.compiled_step.step(s[0], s[1], s[2]), tuple)]
 
 
+FLOOR_NAMES = {"daqp_c": "DAQP C API", "daqp_model": "daqp.Model update+solve", "daqp_solve": "daqp.solve"}
+"""The DAQP floor's candidates: the fastest of them on the same QPs is the floor."""
+
+
 def _floor(qps: list[tuple], one_row_closed_form: bool) -> tuple:
     """(name, candidates) of the bare solver on the prebuilt QPs (as in :func:`_case`)."""
     rows = int(qps[0][2].shape[0])
@@ -245,7 +283,11 @@ def _floor(qps: list[tuple], one_row_closed_form: bool) -> tuple:
         floats = [(np.diag(P).tolist(), (-q / np.diag(P)).tolist(), A[0].tolist(), float(b[0]), lb.tolist(), ub.tolist()) for P, q, A, b, lb, ub in qps]
         return "closed form on floats", {"floor": (solve_one_row_box, floats)}
     daqp_args = [(P, q, A, np.concatenate([ub, np.full(len(b), np.inf)]), np.concatenate([lb, b])) for P, q, A, b, lb, ub in qps]
-    return "daqp", {"daqp_solve": (daqp.solve, daqp_args), "daqp_model": (_persistent_daqp(daqp_args[0]), daqp_args)}
+    candidates = {"daqp_solve": (daqp.solve, daqp_args), "daqp_model": (_persistent_daqp(daqp_args[0]), daqp_args)}
+    c_path = _c_path_daqp(daqp_args[0])
+    if c_path is not None:
+        candidates["daqp_c"] = (c_path, daqp_args)
+    return "daqp", candidates
 
 
 def _forced_steps(env, samples: list[tuple], row: dict) -> dict:
@@ -296,7 +338,8 @@ def measure_every_compiled(states: int = EVERY_STATES, envs: tuple[str, ...] = (
             row["native_over_cpython"] = medians["forced_native"] / medians["forced_cpython"]
         floor_us = min(medians[k] for k in floor)
         if floor_name == "daqp":
-            floor_name = "daqp.Model update+solve" if medians["daqp_model"] <= medians["daqp_solve"] else "daqp.solve"
+            floor_name = FLOOR_NAMES[min(floor, key=medians.__getitem__)]
+            row["daqp_model_us"] = medians["daqp_model"]
         row.update(
             variables=int(qps[0][0].shape[0]), rows=rows, floor_name=floor_name, filter_us=medians["filter"], floor_us=floor_us,
             interface_us=medians["interface"], general_us=medians["general"],
@@ -334,7 +377,7 @@ def print_every_compiled(envs: tuple[str, ...] = (), filters: tuple[str, ...] = 
     results = measure_every_compiled(envs=envs, filters=filters)
     print(f"\nEvery compiled filter (µs, medians over {ROUNDS} interleaved rounds of the certified states of {EVERY_STATES}):")
     print(
-        f"{'env':30s} {'filter':20s} {'vars':>4s} {'rows':>4s} {'cert.':>5s} {'filter':>7s} {'floor':>6s} {'iface':>6s} {'general':>8s}  "
+        f"{'env':30s} {'filter':20s} {'vars':>4s} {'rows':>4s} {'cert.':>5s} {'filter':>7s} {'floor':>6s} {'Model':>6s} {'iface':>6s} {'general':>8s}  "
         "filter/(floor+iface); step (kernel float ops, forced native / forced CPython)"
     )
     met = 0
@@ -346,7 +389,7 @@ def print_every_compiled(envs: tuple[str, ...] = (), filters: tuple[str, ...] = 
         met += ok
         print(
             f"{r['env']:30s} {r['filter']:20s} {r['variables']:4d} {r['rows']:4d} {r['certified']:5d} {r['filter_us']:7.1f} {r['floor_us']:6.1f} "
-            f"{r['interface_us']:6.1f} {r['general_us']:8.1f}  {r['ratio']:.2f}x {'ok' if ok else 'NOT MET'} ({r['floor_name']}); {_step_note(r)}"
+            f"{r.get('daqp_model_us', math.nan):6.1f} {r['interface_us']:6.1f} {r['general_us']:8.1f}  {r['ratio']:.2f}x {'ok' if ok else 'NOT MET'} ({r['floor_name']}); {_step_note(r)}"
         )
     measured = sum("ratio" in r for r in results)
     print(f"target filter/(floor+interface) <= {RATIO_TARGET}x: met by {met} of {measured} measured pairs")
@@ -391,7 +434,7 @@ def main() -> None:
             f"clarabel/filter = {r['qpsolvers_clarabel'] / r['filter_step']:.0f}x, "
             f"wrapped/bare step = {r['wrapped_step'] / r['env_step']:.1f}x"
         )
-        floors = f"daqp.solve {r['daqp_solve']:.1f}, daqp.Model update+solve {r['daqp_model']:.1f}; " if "daqp_solve" in r else ""
+        floors = "".join(f"{name} {r[key]:.1f}, " for key, name in FLOOR_NAMES.items() if key in r)
         print(f"{'':12s} {floors}interface alone (numpy <-> floats, timer, info dict) {r['interface']:.1f}")
     print("(all µs, medians; filter = SafetyFilter.filter() on its compiled step; general = compile_step=False)")
     print(f"targets: filter/(floor+interface) <= {RATIO_TARGET}x, clarabel/filter >= 50x")

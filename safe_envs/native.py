@@ -24,8 +24,11 @@ the kernels against their CPython functions bit for bit.
 Compiling takes seconds for a large step, so each kernel's source is written once, content-addressed,
 to a cache folder (``$SAFE_ENVS_CACHE_DIR``, else ``$XDG_CACHE_HOME/safe-envs/native``, else
 ``~/.cache/safe-envs/native``) and compiled with numba's on-disk cache: a later process, such as a
-study's worker, loads the machine code instead of compiling it. ``SAFE_ENVS_NATIVE=0`` turns native
-kernels off (every step then runs its CPython source).
+study's worker, loads the machine code instead of compiling it; processes building the same kernel at
+once take turns on a lock file beside it, so one compiles and the others load. A kernel may call
+numba functions it names in ``imports`` (:func:`compile_kernel`), such as the DAQP solve the
+compiled filter step's one-call kernel makes. ``SAFE_ENVS_NATIVE=0`` turns native kernels off (every
+step then runs its CPython source).
 """
 
 from __future__ import annotations
@@ -38,9 +41,15 @@ import importlib.util
 import os
 import sys
 import tempfile
+from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
+
+try:
+    import fcntl
+except ImportError:  # Windows: kernels compile without the lock
+    fcntl = None
 
 NATIVE_ENV = "SAFE_ENVS_NATIVE"
 """Environment variable: ``0`` turns native kernels off."""
@@ -124,22 +133,37 @@ class _KernelRewrite(ast.NodeTransformer):
         return node
 
 
-def kernel_source(source: str, name: str) -> str:
+def kernel_source(source: str, name: str, imports: dict[str, str] | None = None) -> str:
     """The module a kernel is compiled from: ``source`` (one ``def name(...)``) rewritten for numba
-    (:class:`_KernelRewrite`), after the imports it may use. Raises ValueError when the function reads
-    a name that is not an argument, a local or one of ``math``, ``isfinite``, ``abs`` (a bound Python
-    object, which machine code cannot call)."""
+    (:class:`_KernelRewrite`), after the imports it may use. ``imports`` names numba functions the
+    kernel may call, ``{name: "module:attribute"}`` (compiled machine code, such as the DAQP solve of
+    :mod:`wrappers.qp._daqp_kernels`). Raises ValueError when the function reads a name that is not an
+    argument, a local, one of ``math``, ``isfinite``, ``abs`` or an import (a bound Python object,
+    which machine code cannot call)."""
+    imports = imports or {}
     tree = ast.parse(source)
     functions = [node for node in tree.body if isinstance(node, ast.FunctionDef)]
     if len(functions) != 1 or functions[0].name != name or len(tree.body) != 1:
         raise ValueError(f"kernel source must hold exactly one function {name!r}")
     fn = functions[0]
     known = {a.arg for a in fn.args.args} | {n.id for n in ast.walk(fn) if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store)}
-    foreign = sorted({n.id for n in ast.walk(fn) if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Load)} - known - _GLOBALS - {"min", "max"})
+    foreign = sorted({n.id for n in ast.walk(fn) if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Load)} - known - _GLOBALS - {"min", "max"} - set(imports))
     if foreign:
         raise ValueError(f"kernel reads Python objects: {', '.join(foreign)}")
     body = ast.unparse(ast.fix_missing_locations(_KernelRewrite().visit(tree)))
-    return "import math\nfrom math import isfinite\n\nfrom safe_envs.native import libm_pow\n\n_pow = libm_pow()\n\n\n" + body + "\n"
+    imported = "".join(f"from {target.partition(':')[0]} import {target.partition(':')[2]} as {alias}\n" for alias, target in sorted(imports.items()))
+    return "import math\nfrom math import isfinite\n\nfrom safe_envs.native import libm_pow\n" + imported + "\n_pow = libm_pow()\n\n\n" + body + "\n"
+
+
+@lru_cache(maxsize=None)
+def _imported_sources(targets: tuple[str, ...]) -> str:
+    """The source files of the modules of ``targets`` (``"module:attribute"``): part of a kernel's cache
+    key, since numba's cache of the kernel holds their machine code too and does not check their files."""
+    texts = []
+    for module in sorted({target.partition(":")[0] for target in targets}):
+        origin = importlib.util.find_spec(module).origin
+        texts.append(f"{module}\n{Path(origin).read_text()}")
+    return "\n".join(texts)
 
 
 def _write_once(path: Path, text: str) -> None:
@@ -154,25 +178,42 @@ def _write_once(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def compile_kernel(source: str, name: str, signature: str) -> Callable | str:
+@contextmanager
+def _compile_lock(path: Path | None) -> Iterator[None]:
+    """Hold an exclusive lock on ``path``'s lock file while numba compiles or loads it: of study
+    workers building the same kernel on an empty cache, one compiles and the others wait, then load
+    its machine code from numba's cache instead of compiling it too (a four-vehicle intersection
+    kernel compiles for ≈ 15 s). No lock without a cache file or where ``fcntl`` is missing (Windows)."""
+    if path is None or fcntl is None:
+        yield
+        return
+    with open(path.with_suffix(".lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def compile_kernel(source: str, name: str, signature: str, imports: dict[str, str] | None = None) -> Callable | str:
     """``source``'s function ``name`` compiled by numba for ``signature`` (a numba signature string,
     e.g. ``"UniTuple(float64, 3)(float64, float64[::1])"``), or why it cannot be: numba missing or
-    off, a foreign name (:func:`kernel_source`), a construct numba does not compile. Compiled once per
-    process and cached on disk across processes (module docstring)."""
+    off, a foreign name (:func:`kernel_source`; ``imports`` as there), a construct numba does not
+    compile. Compiled once per process and cached on disk across processes (module docstring)."""
     off = native_unavailable()
     if off is not None:
         return off
     try:
-        module_source = kernel_source(source, name)
+        module_source = kernel_source(source, name, imports)
     except (SyntaxError, ValueError) as rejected:
         return str(rejected)
-    return _compiled(module_source, name, signature)
+    return _compiled(module_source, name, signature, _imported_sources(tuple(sorted((imports or {}).values()))))
 
 
 @lru_cache(maxsize=None)
-def _compiled(module_source: str, name: str, signature: str) -> Callable | str:
+def _compiled(module_source: str, name: str, signature: str, imported: str) -> Callable | str:
     njit, _ = _numba()
-    digest = hashlib.sha256(f"{signature}\n{module_source}".encode()).hexdigest()[:24]
+    digest = hashlib.sha256(f"{signature}\n{module_source}\n{imported}".encode()).hexdigest()[:24]
     module_name = f"safe_envs_kernel_{digest}"
     path = cache_dir() / f"{module_name}.py"
     try:
@@ -187,7 +228,8 @@ def _compiled(module_source: str, name: str, signature: str) -> Callable | str:
         exec(compile(module_source, f"<kernel {digest}>", "exec"), namespace)
         function, cache = namespace[name], False
     try:
-        return njit(signature, cache=cache)(function)
+        with _compile_lock(path if cache else None):
+            return njit(signature, cache=cache)(function)
     except Exception as failed:  # numba's typing and lowering errors have no common public base
         first = str(failed).strip().splitlines()[0] if str(failed).strip() else ""
         return f"numba could not compile it ({type(failed).__name__}: {first})"

@@ -5,7 +5,10 @@ bytes and the same ``info["safety"]`` (every float's repr, every array's bytes),
 cannot certify the same hand-over (QP arrays, rows, DAQP status); on random feasible and infeasible
 states and along closed loops (the persistent DAQP model's warm start, moving estimates). It must
 also agree with the general path (``compile_step=False``) as the CPython step does, and be optional
-(``SAFE_ENVS_NATIVE=0``, numba missing, ``native=False``, too little arithmetic: the CPython step).
+(``SAFE_ENVS_NATIVE=0``, numba missing, ``native=False``: the CPython step). Both forms are checked:
+the one-call kernel that solves through DAQP's C API (the default), and the two-call kernels around
+a ``daqp.Model`` (where the C path is unavailable); and the CPython step's solve through the C API
+against the same step on a ``daqp.Model``.
 Kernels compile once per process (and load from the disk cache in later ones): the fixtures are
 module-scoped, and each configuration is built once.
 """
@@ -21,6 +24,7 @@ import pytest
 from safe_envs.native import NATIVE_ENV
 from wrappers import compiled_step, make_filter
 from wrappers.compiled_step import NATIVE_MIN_OPERATIONS, CompiledFilterStep, UncertifiedStep
+from wrappers.qp import daqp_native
 
 pytest.importorskip("numba")
 
@@ -55,15 +59,40 @@ def _filter(env_id: str, env_options: dict, name: str, options: dict, native: bo
 
 @pytest.fixture(scope="module")
 def filters():
-    """{case: (native filter, CPython-step filter, general filter)}, built once for the module."""
+    """{case: (native filter, CPython-step filter, general filter)}, built once for the module; the
+    compiled steps solve through DAQP's C API, the native one in its one-call kernel."""
     out = {}
     for case, (env_id, env_options, name, options, _) in CASES.items():
         native, python = _filter(env_id, env_options, name, options, True), _filter(env_id, env_options, name, options, False)
         assert native.compiled_step.native is not None, native.compiled_step.native_reason
+        assert native.compiled_step.native.one_call and python.compiled_step.c_path is None
         assert python.compiled_step.native is None and python.compiled_step.step == python.compiled_step.python_step
         general = make_filter(gym.make(env_id, disable_env_checker=True, **env_options), name, compile_step=False, **options)
         out[case] = (native, python, general)
     return out
+
+
+MODEL_CASES = ("highway-cbf", "quadrotor-robust-cbf", "stg-zha", "stg-cbf-fixed-ux")
+
+
+@pytest.fixture(scope="module")
+def model_filters():
+    """{case: (two-call native filter, CPython-step filter)} whose compiled steps solve with a
+    ``daqp.Model`` (the C path made unavailable while they are built)."""
+    out = {}
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(daqp_native, "unavailable", lambda: "unavailable (test)")
+        for case in MODEL_CASES:
+            env_id, env_options, name, options, _ = CASES[case]
+            native, python = _filter(env_id, env_options, name, options, True), _filter(env_id, env_options, name, options, False)
+            assert native.compiled_step.c_path == "unavailable (test)" and not native.compiled_step.native.one_call
+            out[case] = (native, python)
+    return out
+
+
+def _kernel_source(native) -> str:
+    """The kernel holding the rows: the one-call ``step``, or ``rows``."""
+    return native.sources.get("step") or native.sources["rows"]
 
 
 def _canonical(value):
@@ -122,6 +151,54 @@ def test_native_step_equals_the_cpython_step_on_random_states(case, filters, rng
     assert {"optimal", "general"} <= kinds and kinds & {"infeasible", "error"}, kinds
 
 
+@pytest.mark.parametrize("case", MODEL_CASES)
+def test_two_call_native_step_equals_the_cpython_step_on_daqp_model(case, model_filters, rng):
+    native, python = model_filters[case]
+    native.reset(seed=0)
+    python.reset(seed=0)
+    kinds = set()
+    for t, x, u_nom in _random_inputs(native, CASES[case][-1], rng, 150):
+        kinds.add(_assert_identical(native.compiled_step.step(t, x, u_nom), python.compiled_step.step(t, x, u_nom)))
+    assert {"optimal", "general"} <= kinds and kinds & {"infeasible", "error"}, kinds
+
+
+@pytest.mark.parametrize("case", MODEL_CASES)
+def test_the_c_path_solves_as_daqp_model(case, filters, model_filters, rng):
+    """The compiled step's solve through DAQP's C API (setup, then update(f=, A=, blower=) with its
+    mask 30) against ``daqp.Model`` making those calls: the same outcome bit for bit, on random states
+    (setups after failures) and along closed loops (the warm start)."""
+    on_c, on_model = filters[case][1], model_filters[case][1]
+    on_c.reset(seed=0)
+    on_model.reset(seed=0)
+    kinds = set()
+    for t, x, u_nom in _random_inputs(on_c, CASES[case][-1], rng, 150):
+        kinds.add(_assert_identical(on_c.compiled_step.step(t, x, u_nom), on_model.compiled_step.step(t, x, u_nom)))
+    assert {"optimal", "general"} <= kinds and kinds & {"infeasible", "error"}, kinds
+    for episode in range(2):
+        on_c.reset(seed=episode)
+        on_model.reset(seed=episode)
+        for _ in range(60):
+            action = rng.uniform(on_c.action_space.low, on_c.action_space.high)
+            a, b = on_c.step(action), on_model.step(action)
+            assert _canonical(a[0]) == _canonical(b[0]) and _canonical(a[4]["safety"]) == _canonical(b[4]["safety"])
+            if a[2] or a[3]:
+                break
+
+
+def test_the_one_call_kernel_times_its_solve(filters):
+    """solve_time_s is the solve's time on perf_counter's clock: a positive float below the step's."""
+    from time import perf_counter
+
+    native = filters["quadrotor-robust-cbf"][0]
+    native.reset(seed=0)
+    x = np.asarray(native.unwrapped.state, dtype=float)
+    start = perf_counter()
+    out = native.compiled_step.step(0.0, x, np.zeros(4))
+    elapsed = perf_counter() - start
+    solve_time = out[1]["solve_time_s"]
+    assert type(solve_time) is float and 0.0 < solve_time < elapsed
+
+
 def _assert_close_to_general(out, ref):
     """What tests/test_compiled_step.py asserts of the CPython step against the general path (the
     residuals relative to their size too: far-off random states give rows of 1e5)."""
@@ -171,10 +248,11 @@ def test_the_highway_kernel_reads_the_sensed_traffic_from_python(filters):
     in place; the kernel holds every row (the prediction, two tanh per vehicle), and the study's
     10-vehicle step is over the default threshold."""
     native = filters["highway-cbf"][0].compiled_step.native
-    assert "sensed_traffic_native_array(t)" in native.driver_source and "sensed" not in native.rows_source
-    assert native.rows_source.startswith("def rows(t, data, work, x, u_nominal, in0):")
-    assert "pack_inputs" not in native.driver_source and "tolist" not in native.driver_source.split("rows(")[0]
-    assert native.rows_source.count("math.tanh(") == 6 and native.operations >= NATIVE_MIN_OPERATIONS
+    kernel = _kernel_source(native)
+    assert "sensed_traffic_native_array(t)" in native.driver_source and "sensed" not in kernel
+    assert kernel.startswith("def step(t, data, work, state, sense0, z, x, u_nominal, in0):")
+    assert "pack_inputs" not in native.driver_source and "tolist" not in native.driver_source.split("step_kernel(")[0]
+    assert kernel.count("math.tanh(") == 6 and native.operations >= NATIVE_MIN_OPERATIONS
     ten = make_filter(gym.make(HIGHWAY, disable_env_checker=True), "cbf", compile_step=False)
     qp = ten.plan.qp
     step = CompiledFilterStep.build(ten.layout, ten.conditions, qp.solver, dict(qp.solver_options), False, native=False)
@@ -197,8 +275,13 @@ def test_a_call_on_a_computed_value_keeps_the_cpython_step(monkeypatch):
     assert step.native_reason.startswith("level_value is called on values the step computes")
 
 
-def test_a_small_step_keeps_the_cpython_step_by_default():
-    """The potential well's two rows are a few dozen operations: below the threshold."""
+def test_a_small_step_gets_the_one_call_kernel_and_keeps_the_cpython_step_on_daqp_model(monkeypatch):
+    """The potential well's two rows are a few dozen operations: the one-call kernel still pays (it
+    saves daqp.Model's Python layer), the two-call kernels do not (below the threshold)."""
+    env = _filter(WELL, {}, "cbf", {}, None)
+    assert env.compiled_step.native is not None and env.compiled_step.native.one_call
+    assert env.compiled_step.native.operations < NATIVE_MIN_OPERATIONS
+    monkeypatch.setattr(daqp_native, "unavailable", lambda: "unavailable (test)")
     env = _filter(WELL, {}, "cbf", {}, None)
     assert env.compiled_step.native is None
     assert f"< {NATIVE_MIN_OPERATIONS}" in env.compiled_step.native_reason

@@ -166,3 +166,54 @@ def test_the_intersection_filters_solve_through_the_c_workspace():
     assert fused_solver is filt.solver.daqp  # the "auto" solver's daqp backend: one workspace
     assert fused_solver.native is None and isinstance(fused_solver._state, daqp_native.DaqpState)
     assert fused_solver.setups >= 1
+
+
+def _persistent_model_answers(problems) -> list[tuple]:
+    """The compiled filter step's calls on a daqp.Model: setup when none is live, else
+    update(f=, A=, blower=); a failed setup, update or solve drops it."""
+    import daqp
+
+    model, out = None, []
+    for H, f, A, bupper, blower in problems:
+        if model is None:
+            model = daqp.Model()
+            flag, _ = model.setup(H, f, A, bupper, blower)
+        else:
+            flag = model.update(f=f, A=A, blower=blower)
+        if flag < 0:
+            model = None
+            out.append((flag, None))
+            continue
+        x, fval, exitflag, _ = model.solve()
+        if exitflag != 1 or not np.isfinite(fval):
+            model = None
+        out.append((flag, exitflag, np.float64(fval).tobytes(), np.asarray(x).tobytes()))
+    return out
+
+
+def test_solve_persistent_makes_the_compiled_steps_daqp_model_calls():
+    """DaqpState.solve_persistent (the compiled step's solve, mask UPDATE_F_A_BLOWER) on arrays
+    rewritten in place gives daqp.Model's outcome bit for bit along warm-started sequences with
+    infeasible solves and failing updates (P and the upper bounds fixed, as in the compiled step)."""
+    rng = np.random.default_rng(17)
+    checked = {"optimal": 0, "failed": 0}
+    for _ in range(60):
+        seq = [d for d in _sequence(rng, 30)]
+        n, k = seq[0].A.shape[1], seq[0].A.shape[0]
+        H = np.ascontiguousarray(seq[0].P)
+        bupper = np.concatenate([seq[0].ub, np.full(k, np.inf)])
+        f, A, blower = np.zeros(n), np.zeros((k, n)), np.zeros(n + k)
+        problems = [(H, d.q, d.A, bupper, np.concatenate([seq[0].lb, d.b])) for d in seq]
+        want = _persistent_model_answers(problems)
+        state = daqp_native.DaqpState(n, k)
+        state.bind(H, f, A, bupper, blower)
+        for (_, q, A_step, _, bl_step), expected in zip(problems, want):
+            f[:], A[:], blower[:] = q, A_step, bl_step
+            flag, exitflag, fval = state.solve_persistent()
+            if flag < 0:
+                assert (int(flag), None) == expected
+                checked["failed"] += 1
+                continue
+            assert (int(flag), int(exitflag), np.float64(fval).tobytes(), state.x.tobytes()) == expected
+            checked["optimal" if exitflag == 1 else "failed"] += 1
+    assert checked["optimal"] > 1000 and checked["failed"] > 200, checked

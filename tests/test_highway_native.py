@@ -187,11 +187,12 @@ def test_both_highway_kernels_read_their_inputs_in_place(highway_filters):
     kernel holds the prediction and the level choice; no Python call is left in it."""
     for name, (native, _, _) in highway_filters.items():
         step = native.compiled_step.native
+        kernel = step.sources["step"]
         assert "sensed_traffic_native_array(t)" in step.driver_source
-        assert step.rows_source.startswith("def rows(t, data, work, x, u_nominal, in0" + (", in1):" if name == "ra-cbf" else "):"))
-        assert "0.5 *" in step.rows_source and "sensed" not in step.rows_source and "level_value" not in step.rows_source
+        assert kernel.startswith("def step(t, data, work, state, sense0, z, x, u_nominal, in0" + (", in1):" if name == "ra-cbf" else "):"))
+        assert "0.5 *" in kernel and "sensed" not in kernel and "level_value" not in kernel
     ra = highway_filters["ra-cbf"][0].compiled_step.native
-    assert "risk_levels_native_array()" in ra.driver_source and ra.rows_source.count(" if ") >= 4 * 4
+    assert "risk_levels_native_array()" in ra.driver_source and ra.sources["step"].count(" if ") >= 4 * 4
 
 
 def _inputs(env, rng, count: int):

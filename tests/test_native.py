@@ -11,6 +11,7 @@ import textwrap
 import numpy as np
 import pytest
 
+from safe_envs import native
 from safe_envs.native import NATIVE_ENV, compile_kernel, kernel_source
 
 pytest.importorskip("numba")
@@ -73,6 +74,59 @@ def test_power_calls_the_c_library_not_a_multiplication():
 
 def test_a_bound_python_object_is_refused():
     assert "model_evaluate" in compile_kernel("def k(x):\n    return model_evaluate(x)\n", "k", "float64(float64)")
+
+
+def test_a_kernel_calls_the_numba_functions_it_imports(tmp_path, monkeypatch):
+    """``imports`` names compiled functions a kernel may call (the one-call filter step's DAQP solve and
+    clock); a name not imported stays a foreign name; the imported modules' source is part of the cache
+    key (numba's cache of the kernel holds their machine code and does not check their files)."""
+    monkeypatch.setenv("SAFE_ENVS_CACHE_DIR", str(tmp_path))
+    from wrappers.qp import _daqp_kernels
+
+    source = "def k(x):\n    before = now()\n    return (now() - before) * 0.0 + x * 2.0\n"
+    imports = {"now": "wrappers.qp._daqp_kernels:monotonic_ns"}
+    assert "from wrappers.qp._daqp_kernels import monotonic_ns as now" in kernel_source(source, "k", imports)
+    kernel = compile_kernel(source, "k", "float64(float64)", imports)
+    assert callable(kernel), kernel
+    assert kernel(1.5) == 3.0
+    assert "now" in compile_kernel(source, "k", "float64(float64)")
+    written = sorted(p.name for p in tmp_path.glob("*.py"))
+    monkeypatch.setattr(native, "_imported_sources", lambda targets: "another version of the module")
+    assert callable(compile_kernel(source, "k", "float64(float64)", imports))
+    assert len(sorted(p.name for p in tmp_path.glob("*.py"))) == len(written) + 1
+    assert callable(_daqp_kernels.monotonic_ns)
+
+
+def test_a_process_waits_for_the_one_compiling_and_loads_its_machine_code(tmp_path):
+    """While one process holds a kernel's compile lock (compiling it), another building the same kernel
+    waits; when the first lets go with the machine code in numba's cache, the second loads it (a cache
+    hit, no compile of its own)."""
+    import fcntl
+    import shutil
+
+    script = textwrap.dedent(
+        """
+        from safe_envs.native import compile_kernel
+        kernel = compile_kernel("def k(x):\\n    return x * 3.0 + 1.0\\n", "k", "float64(float64)")
+        print(kernel(2.0), sum(kernel.stats.cache_hits.values()), sum(kernel.stats.cache_misses.values()))
+        """
+    )
+    env = {**os.environ, "SAFE_ENVS_CACHE_DIR": str(tmp_path), "PYTHONPATH": os.pathsep.join(sys.path)}
+    first = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+    assert first.stdout.split() == ["7.0", "0", "1"]  # compiled (a miss) into the empty cache
+    (lock_path,) = tmp_path.glob("*.lock")
+    machine_code = tmp_path / "__pycache__"
+    saved = tmp_path / "saved"
+    shutil.move(machine_code, saved)  # as if the lock's holder had not finished compiling yet
+    with open(lock_path, "a") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)
+        waiting = subprocess.Popen([sys.executable, "-c", script], env=env, stdout=subprocess.PIPE, text=True)
+        with pytest.raises(subprocess.TimeoutExpired):
+            waiting.wait(timeout=6)  # the first run took ≈ 1–2 s: it is waiting for the lock
+        shutil.move(saved, machine_code)  # the holder's machine code lands in the cache
+        fcntl.flock(held, fcntl.LOCK_UN)
+    out, _ = waiting.communicate(timeout=120)
+    assert out.split() == ["7.0", "1", "0"]
 
 
 def test_what_numba_cannot_type_is_a_reason_not_an_error(tmp_path, monkeypatch):

@@ -13,8 +13,10 @@ of one function for its exact dimensions and compiles it once. Per step that fun
    (the treatment's own :meth:`~wrappers.cbf.uncertainty.ParameterTreatment.expression`);
 3. solves the QP: the exact closed form on floats for at most one row (what ``"auto"`` and
    ``"closed-form"`` choose, :func:`~wrappers.qp.closed_form.solve_one_row_box`), otherwise one
-   persistent native ``daqp.Model`` whose arrays are rewritten in place (only q, A and the row bounds
-   change, the box and P are fixed, so its warm start is always valid);
+   persistent DAQP workspace whose arrays are rewritten in place (only q, A and the row bounds
+   change, the box and P are fixed, so its warm start is always valid), driven through DAQP's C API
+   (:mod:`wrappers.qp.daqp_native`: ``daqp.Model``'s calls, bit for bit, without its Python layer)
+   where that path is available and the settings are daqp's defaults, else a ``daqp.Model``;
 4. returns the safe control and the same ``info["safety"]`` the general path reports.
 
 Only a certified optimum is returned. Non-finite data returns None: the filter's general path then
@@ -27,20 +29,22 @@ general path is the reference; the test suite checks the two agree. ``source`` h
 code.
 
 **Native kernels.** CPython spends 50–100 ns on each float operation, so a step of many rows (the
-highway's ten collision rows: ≈ 1250 operations) is dominated by that arithmetic. A DAQP step whose
-rows call no Python object on a value they compute then also gets a :class:`NativeStep`
-(:meth:`CompiledFilterStep.use_native`): its CPython source, unchanged, is cut at the finiteness
-check and compiled by numba (:func:`safe_envs.native.compile_kernel`, which keeps CPython's doubles)
-into a rows kernel, which also writes the DAQP block into daqp's buffer, and a post-solve kernel for
-the residuals, u_safe and the intervention flag. The DAQP solve, ``info["safety"]`` and the
-:class:`UncertifiedStep` hand-over stay in Python, as do calls of bound objects on the step's own
+highway's ten collision rows: ≈ 1250 operations) is dominated by that arithmetic, and ``daqp.Model``
+spends ≈ 5 µs of Python around a ≈ 1–2 µs solve. A DAQP step whose rows call no Python object on a
+value they compute then also gets a :class:`NativeStep` (:meth:`CompiledFilterStep.use_native`): its
+CPython source, unchanged, is compiled by numba (:func:`safe_envs.native.compile_kernel`, which keeps
+CPython's doubles). Where the step solves through DAQP's C API, one kernel call runs the rows, the
+solve (on the same workspace) and the outcome (residuals, u_safe, the intervention flag), so it pays
+at any size; with a ``daqp.Model`` a rows kernel and a post-solve kernel run around the solve in
+Python, which pays only from :data:`NATIVE_MIN_OPERATIONS` float operations on. ``info["safety"]`` and
+the :class:`UncertifiedStep` hand-over stay in Python, as do calls of bound objects on the step's own
 arguments (the sensed traffic, an estimator's per-step floats, the RA-CBF's level table), which run
 first and are handed to the kernel: packed into its work array, or, from an object that offers the
-same floats as an array (:data:`ARRAY_INPUT`), read by the kernel in place. By default a step with fewer than :data:`NATIVE_MIN_OPERATIONS` float operations keeps
-the CPython step (the kernels' fixed cost would eat the saving); ``SAFE_ENVS_NATIVE=0``, numba
-missing, the closed form or a call on a computed value keep it too (``native_reason`` says why).
-The CPython step stays the reference (``python_step``): tests/test_compiled_native.py checks the
-native step returns the same bytes.
+same floats as an array (:data:`ARRAY_INPUT`), read by the kernel in place. ``SAFE_ENVS_NATIVE=0``,
+numba missing, the closed form or a call on a computed value keep the CPython step
+(``native_reason`` says why). The CPython step stays the reference (``python_step``):
+tests/test_compiled_native.py checks the native step returns the same bytes, and the C path's solve
+``daqp.Model``'s.
 """
 
 from __future__ import annotations
@@ -59,6 +63,7 @@ from safe_envs.expressions import SourceBuilder, clipped, is_literal, linear_com
 from safe_envs.native import compile_kernel
 from wrappers.cbf.base import ConditionRows, LieRow, diagnostic_labels
 from wrappers.diagnostics import INTERVENTION_TOLERANCE, safety_info
+from wrappers.qp import daqp_native
 from wrappers.qp.closed_form import solve_one_row_box
 from wrappers.qp.daqp_backend import _EXIT_INFEASIBLE, DaqpSolver, _describe
 from wrappers.qp.problem import ERROR, INFEASIBLE, ProblemRejected, QPSolution, as_arrays, check_scale, check_values
@@ -191,6 +196,10 @@ class CompiledFilterStep:
         self._record_timing = record_timing
         src = SourceBuilder()
         self.source = self._generate(src, layout, rows, closed_form=k == 0 or (k == 1 and solver != "daqp"))
+        #: the DAQP workspace driven through DAQP's C API (:mod:`wrappers.qp.daqp_native`), which every
+        #: solve of this step goes through, or None: a ``daqp.Model`` (and :attr:`c_path` says why)
+        self._c_state: daqp_native.DaqpState | None = None
+        self.c_path = self._use_c_path()
         #: the generated CPython step: the reference, and what ``step`` is without a native kernel
         self.python_step = src.compile(self.source, "step", "<compiled safety-filter step>")
         self._namespace = src.namespace
@@ -202,9 +211,9 @@ class CompiledFilterStep:
 
     def use_native(self, native: bool | None = None) -> None:
         """Run the step's arithmetic as a native kernel (:class:`NativeStep`) when it has one and it
-        pays: ``native=None`` applies :data:`NATIVE_MIN_OPERATIONS`, True uses the kernel whenever
-        there is one, False never. Without one ``step`` stays the CPython step and ``native_reason``
-        says why."""
+        pays: ``native=None`` takes the one-call kernel (a step on DAQP's C API) at any size and the
+        two-call kernels from :data:`NATIVE_MIN_OPERATIONS` on, True uses a kernel whenever there is
+        one, False never. Without one ``step`` stays the CPython step and ``native_reason`` says why."""
         self.native, self.step = None, self.python_step
         if native is False:
             self.native_reason = "turned off (native=False)"
@@ -218,9 +227,26 @@ class CompiledFilterStep:
             return
         self.native, self.step, self.native_reason = built, built.step, None
 
+    def _use_c_path(self) -> str | None:
+        """Set up :attr:`_c_state` on the step's persistent arrays where DAQP's C path may run (a DAQP
+        step with daqp's default settings, :func:`wrappers.qp.daqp_native.unavailable`); else why not."""
+        if not self._daqp:
+            return "no DAQP solve"
+        if self._daqp_settings:
+            return "non-default daqp settings (the C path runs daqp's defaults only)"
+        off = daqp_native.unavailable()
+        if off is not None:
+            return off
+        self._P = np.ascontiguousarray(self._P, dtype=np.float64)
+        self._c_state = daqp_native.DaqpState(self._n, len(self._labels))
+        self._c_state.bind(self._P, self._q, self._A, self._bupper, self._blower)
+        return None
+
     def reset(self) -> None:
         """Drop the persistent DAQP model (its warm start), so a reset episode repeats bit for bit."""
         self._daqp_model = None
+        if self._c_state is not None:
+            self._c_state.release()
 
     @classmethod
     def build(
@@ -471,10 +497,15 @@ class CompiledFilterStep:
         return None if z is None else z.tolist()
 
     def _solve_daqp_array(self) -> np.ndarray | None:
-        """One solve of the persistent model on the rewritten arrays (the minimizer as DAQP returns it,
-        a fresh float64 array, which the native post-solve kernel reads); None unless certified optimal
-        (then ``_failure`` holds the status and message :class:`~wrappers.qp.daqp_backend.DaqpSolver`
-        reports for the same outcome)."""
+        """One solve of the persistent workspace on the rewritten arrays: the minimizer (DAQP's fresh
+        array from a ``daqp.Model``; the C workspace's x, which the next solve overwrites), or None
+        unless certified optimal (then ``_failure`` holds the status and message
+        :class:`~wrappers.qp.daqp_backend.DaqpSolver` reports for the same outcome). The C path makes
+        ``daqp.Model``'s calls (``setup`` once, then ``update(f=, A=, blower=)``), so both give the same x."""
+        state = self._c_state
+        if state is not None:  # a failed setup, update or solve releases the workspace itself
+            flag, exitflag, fval = state.solve_persistent()
+            return state.x if self._certified(int(flag), int(exitflag), fval) else None
         model = self._daqp_model
         if model is None:
             model = daqp.Model()
@@ -483,20 +514,29 @@ class CompiledFilterStep:
             flag, _ = model.setup(self._P, self._q, self._A, self._bupper, self._blower)
         else:
             flag = model.update(f=self._q, A=self._A, blower=self._blower)
+        self._daqp_model = None  # kept below only after a certified solve: a failed one's working set is no warm start
         if flag < 0:
-            self._daqp_model = None
-            self._failure = (INFEASIBLE if flag == _EXIT_INFEASIBLE else ERROR, f"daqp setup/update: {_describe(flag)}")
+            self._certified(flag, 0, 0.0)
             return None
         z, fval, exitflag, _ = model.solve()
-        if exitflag != _DAQP_OPTIMAL or not math.isfinite(fval):
-            self._daqp_model = None  # a failed solve's working set is no warm start
-            if exitflag == _DAQP_OPTIMAL:
-                self._failure = (ERROR, f"daqp reported optimal with a non-finite objective ({fval})")
-            else:
-                self._failure = (INFEASIBLE if exitflag == _EXIT_INFEASIBLE else ERROR, _describe(exitflag))
+        if not self._certified(flag, exitflag, fval):
             return None
         self._daqp_model = model
         return z
+
+    def _certified(self, flag: int, exitflag: int, fval: float) -> bool:
+        """Whether a setup/update flag, exit flag and objective certify an optimum; if not, ``_failure``
+        takes the status and message :class:`~wrappers.qp.daqp_backend.DaqpSolver` reports for them."""
+        if flag < 0:
+            self._failure = (INFEASIBLE if flag == _EXIT_INFEASIBLE else ERROR, f"daqp setup/update: {_describe(flag)}")
+            return False
+        if exitflag == _DAQP_OPTIMAL and math.isfinite(fval):
+            return True
+        if exitflag == _DAQP_OPTIMAL:
+            self._failure = (ERROR, f"daqp reported optimal with a non-finite objective ({fval})")
+        else:
+            self._failure = (INFEASIBLE if exitflag == _EXIT_INFEASIBLE else ERROR, _describe(exitflag))
+        return False
 
     def _uncertified(self, u_nominal: np.ndarray, values: tuple, entries: tuple, b: tuple, start: float) -> UncertifiedStep:
         """The QP of a step whose solve was not certified, as the general path's ``build_qp`` forms it
@@ -530,16 +570,18 @@ class CompiledFilterStep:
 
 NATIVE_MIN_OPERATIONS = 110
 """Fewest float operations (the rows kernel's arithmetic, comparisons, conditionals and math calls)
-a step needs before its native kernel is used by default (:meth:`CompiledFilterStep.use_native`).
-The two kernel calls and moving inputs and results through numpy cost a fixed ≈ 1.5–2 µs a step,
-CPython's arithmetic 50–100 ns an operation. Measured by ``benchmarks/filter_step.py --every``
-(the filter step with the kernel forced on over forced off, interleaved in the same rounds; three
-runs on 2026-12-17 at load 1.5–3.7): 24 operations (potential well ``cbf``) 1.10–1.12× (slower);
-69–100 (shoot-the-gap ``cbf``, ``blr``, ``sp-cbf``, quadrotor ``sp-cbf``) 0.91–1.01×, no gain
-beyond the run-to-run spread; 113–132 (shoot-the-gap ``zha``, ``lsm``, ``bla``, ``pro``, ``lop``,
-``robust-adaptive-cbf``) 0.84–0.97× in every run; 234 (quadrotor ``robust-cbf``) 0.55–0.82×; 1253
-(highway ``cbf``) 0.50–0.51×. A kernel compiles for ≈ 1 s (the highway's ≈ 8 s) the first time a
-machine builds that configuration; numba's disk cache loads it afterwards."""
+a step solving with a ``daqp.Model`` needs before its two-call native kernels are used by default
+(:meth:`CompiledFilterStep.use_native`; a step on DAQP's C API takes its one-call kernel at any size,
+which saves ``daqp.Model``'s Python layer too). The two kernel calls and moving inputs and results
+through numpy cost a fixed ≈ 1.5–2 µs a step, CPython's arithmetic 50–100 ns an operation. Measured
+by ``benchmarks/filter_step.py --every`` with ``daqp.Model`` (the filter step with the kernels forced
+on over forced off, interleaved in the same rounds; three runs on 2026-12-17 at load 1.5–3.7): 24
+operations (potential well ``cbf``) 1.10–1.12× (slower); 69–100 (shoot-the-gap ``cbf``, ``blr``,
+``sp-cbf``, quadrotor ``sp-cbf``) 0.91–1.01×, no gain beyond the run-to-run spread; 113–132
+(shoot-the-gap ``zha``, ``lsm``, ``bla``, ``pro``, ``lop``, ``robust-adaptive-cbf``) 0.84–0.97× in
+every run; 234 (quadrotor ``robust-cbf``) 0.55–0.82×; 1253 (highway ``cbf``) 0.50–0.51×. A kernel
+compiles for ≈ 1 s (the highway's ≈ 8 s) the first time a machine builds that configuration; numba's
+disk cache loads it afterwards."""
 
 ARRAY_INPUT = "native_array"
 """A bound object called on the step's arguments whose result the rows read by constant indices may
@@ -596,8 +638,9 @@ class _InputSubscripts(ast.NodeTransformer):
 
 @dataclass(frozen=True)
 class _WorkLayout:
-    """Where a native step keeps its floats in ``work``: [values k | residuals k | u_safe m | bounded
-    nominal m | handed bounds k | inputs the driver packs], for k rows and m controls."""
+    """Where a native step keeps its floats in ``work``: [values k | residuals k | the solve's time,
+    setup/update flag, exit flag, objective | u_safe m | bounded nominal m | handed bounds k | inputs
+    the driver packs], for k rows and m controls (what the driver reads after a certified step first)."""
 
     k: int
     m: int
@@ -611,20 +654,24 @@ class _WorkLayout:
         return self.k
 
     @property
-    def U(self) -> int:
+    def SOLVE(self) -> int:
         return 2 * self.k
 
     @property
+    def U(self) -> int:
+        return 2 * self.k + 4
+
+    @property
     def UB(self) -> int:
-        return 2 * self.k + self.m
+        return 2 * self.k + 4 + self.m
 
     @property
     def HB(self) -> int:
-        return 2 * self.k + 2 * self.m
+        return 2 * self.k + 4 + 2 * self.m
 
     @property
     def IN(self) -> int:
-        return 3 * self.k + 2 * self.m
+        return 3 * self.k + 4 + 2 * self.m
 
 
 @dataclass
@@ -714,20 +761,41 @@ class _KernelInputs:
         return None
 
 
+def _assigned(lines: list[str]) -> set[str]:
+    """The names the function body ``lines`` assigns."""
+    tree = ast.parse("def body():\n" + "".join(f"    {line}\n" for line in lines))
+    return {node.id for node in ast.walk(tree) if isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store)}
+
+
+#: the numba functions a one-call kernel calls (:func:`safe_envs.native.compile_kernel`'s ``imports``)
+_SOLVE_IMPORTS = {"solve_persistent": "wrappers.qp._daqp_kernels:solve_persistent", "monotonic_ns": "wrappers.qp._daqp_kernels:monotonic_ns"}
+
+#: what a one-call kernel returns: non-finite data (the step returns None), a QP not certified (the
+#: hand-over), a certified optimum without and with an intervention
+_NOT_FINITE, _UNCERTIFIED, _KEPT, _INTERVENED = 0, 1, 2, 3
+
+
 class NativeStep:
     """A compiled DAQP step whose float arithmetic runs as machine code (:func:`safe_envs.native.compile_kernel`).
 
     Derived from the generated CPython step, which stays the reference: its row section (everything
-    before the finiteness check) becomes the kernel ``rows(t, data, work)``, which also runs the
-    check, writes the DAQP block straight into the daqp buffer ``data`` and leaves in ``work`` what
-    the Python remainder reads (row values, the general path's bounds for an uncertified hand-over,
-    the bounded nominal controls); after the solve the kernel ``post(z, data, work)`` writes each
-    row's residual a·z − b and u_safe into ``work`` and returns the intervention flag. The same
-    source text, so the same doubles. Python keeps what machine code cannot call: the calls of bound
-    objects on the step's arguments only (the sensed traffic, an estimator's per-step floats, a
-    model or function without expressions), run before the kernel and packed into ``work``, the
-    DAQP solve, ``info["safety"]`` and the :class:`UncertifiedStep` hand-over. A call on a value the
-    rows compute (a κ, term or reported value without an expression) means no kernel.
+    before the finiteness check) and its outcome (residuals a·z − b, u_safe, the intervention flag)
+    are compiled, the same source text, so the same doubles. Two forms:
+
+    * **one call** (``one_call``; where the step solves through DAQP's C API,
+      :attr:`CompiledFilterStep.c_path`): the kernel ``step(t, data, work, state, sense0, z, …)`` runs
+      the rows and their finiteness check, writes the DAQP block into the daqp buffer ``data``, solves
+      by :func:`wrappers.qp._daqp_kernels.solve_persistent` (the CPython step's setup/update and solve,
+      on the same workspace) timed by the clock ``perf_counter`` reads, and writes the outcome into
+      ``work``; it returns what happened (non-finite data, not certified, kept, intervened);
+    * **two calls** (with a ``daqp.Model``): ``rows(t, data, work, …)`` up to the block, the solve in
+      Python, then ``post(z, data, work)`` for the outcome, returning the intervention flag.
+
+    Python keeps what machine code cannot call: the calls of bound objects on the step's arguments
+    only (the sensed traffic, an estimator's per-step floats, a model or function without
+    expressions), run before the kernel and packed into ``work`` (or read in place,
+    :data:`ARRAY_INPUT`), ``info["safety"]`` and the :class:`UncertifiedStep` hand-over. A call on a
+    value the rows compute (a κ, term or reported value without an expression) means no kernel.
 
     Where the CPython step raises on a float operation (a math domain error, ``**`` overflowing,
     a negative number to a fractional power) the kernel computes NaN or inf instead and the step
@@ -737,13 +805,20 @@ class NativeStep:
     ROWS_SIGNATURE = "boolean(float64, float64[::1], float64[::1])"
     """``rows(t, data, work)``; each array input (:data:`ARRAY_INPUT`) adds one ``float64[::1]`` argument."""
     POST_SIGNATURE = "boolean(float64[::1], float64[::1], float64[::1])"
+    STEP_SIGNATURE = "int64(float64, float64[::1], float64[::1], uint64[::1], int32[::1], float64[::1])"
+    """``step(t, data, work, state, sense0, z)`` of the one-call form; array inputs as for ``rows``."""
 
-    def __init__(self, compiled: "CompiledFilterStep", rows_source: str, post_source: str, driver: SourceBuilder, driver_source: str, operations: int, rows_kernel, post_kernel) -> None:
-        self.rows_source, self.post_source, self.driver_source = rows_source, post_source, driver_source
-        #: float operations in the rows kernel (what :data:`NATIVE_MIN_OPERATIONS` is compared with)
+    def __init__(self, sources: dict[str, str], driver: SourceBuilder, driver_source: str, operations: int, kernels: dict) -> None:
+        #: the kernels' sources by name (``step``; or ``rows`` and ``post``)
+        self.sources = sources
+        self.driver_source = driver_source
+        #: whether the solve runs inside the kernel (class docstring)
+        self.one_call = "step" in kernels
+        #: float operations in the rows (what :data:`NATIVE_MIN_OPERATIONS` is compared with)
         self.operations = operations
-        self.rows_kernel, self.post_kernel = rows_kernel, post_kernel
-        driver.namespace.update(rows=rows_kernel, post=post_kernel)
+        self.kernels = kernels
+        # the one-call kernel under another name: the driver compiled below is ``step`` itself
+        driver.namespace.update({"step_kernel" if name == "step" else name: kernel for name, kernel in kernels.items()})
         self.step = driver.compile(driver_source, "step", "<native safety-filter step>")
 
     @classmethod
@@ -759,29 +834,58 @@ class NativeStep:
         if isinstance(inputs, str):
             return inputs
         operations = sum(isinstance(node, _COUNTED) for stmt in inputs.kept for node in ast.walk(stmt))
-        if not force and operations < NATIVE_MIN_OPERATIONS:
+        one_call = compiled.c_path is None and cls.one_call_unavailable() is None
+        if not (force or one_call) and operations < NATIVE_MIN_OPERATIONS:
             return f"{operations} float operations < {NATIVE_MIN_OPERATIONS} (the kernel calls would cost more than they save)"
-        rows_source = cls._rows_source(inputs, section, compiled._n, work)
-        post_source = cls._post_source(section, compiled._n, work)
-        rows_kernel = compile_kernel(rows_source, "rows", cls.ROWS_SIGNATURE[:-1] + ", float64[::1]" * (len(inputs.read) + len(inputs.arrays)) + ")")
-        if isinstance(rows_kernel, str):
-            return rows_kernel
-        post_kernel = compile_kernel(post_source, "post", cls.POST_SIGNATURE)
-        if isinstance(post_kernel, str):
-            return post_kernel
+        arrays = "".join(", float64[::1]" for _ in [*inputs.read, *inputs.arrays])
+        rows_lines = cls._rows_lines(inputs, section, compiled._n, work)
+        post_lines = cls._post_lines(section, compiled._n, work, loads=not one_call)
+        if one_call:
+            try:
+                sources = {"step": cls._one_call_source(inputs, rows_lines, post_lines, work)}
+            except ValueError as clash:
+                return str(clash)
+            signatures = {"step": cls.STEP_SIGNATURE[:-1] + arrays + ")"}
+        else:
+            arguments = "".join(f", {argument}" for argument in cls._array_arguments(inputs))
+            sources = {
+                "rows": f"def rows(t, data, work{arguments}):\n" + "".join(f"    {line}\n" for line in [*rows_lines, "return True"]),
+                "post": "def post(z, data, work):\n" + "".join(f"    {line}\n" for line in post_lines),
+            }
+            signatures = {"rows": cls.ROWS_SIGNATURE[:-1] + arrays + ")", "post": cls.POST_SIGNATURE}
+        kernels = {}
+        for name, text in sources.items():
+            kernel = compile_kernel(text, name, signatures[name], _SOLVE_IMPORTS if name == "step" else None)
+            if isinstance(kernel, str):
+                return kernel
+            kernels[name] = kernel
         driver = SourceBuilder()
         for stmt in inputs.hoisted:
             for name in _loads(stmt.value) & bound:
                 driver.namespace[name] = namespace[name]
                 if name in array_inputs:
                     driver.namespace[f"{name}_{ARRAY_INPUT}"] = getattr(namespace[name], ARRAY_INPUT)
-        driver_source = cls._driver_source(driver, compiled, inputs, np.zeros(inputs.size), work)
-        return cls(compiled, rows_source, post_source, driver, driver_source, operations, rows_kernel, post_kernel)
+        driver_source = cls._driver_source(driver, compiled, inputs, np.zeros(inputs.size), work, one_call)
+        return cls(sources, driver, driver_source, operations, kernels)
 
     @staticmethod
-    def _rows_source(inputs: "_KernelInputs", section: RowSection, n: int, work: "_WorkLayout") -> str:
-        """``rows(t, data, work)``: the CPython step's row section on the inputs in ``work``, its
-        finiteness check, then the DAQP block into ``data`` and the values the driver reads into ``work``."""
+    def one_call_unavailable() -> str | None:
+        """Why a kernel cannot solve inside itself (no clock ``perf_counter`` reads, which times the
+        solve), or None. The C path itself is :attr:`CompiledFilterStep.c_path`."""
+        from wrappers.qp import _daqp_kernels
+
+        return _daqp_kernels.CLOCK_UNAVAILABLE
+
+    @staticmethod
+    def _array_arguments(inputs: "_KernelInputs") -> list[str]:
+        """The kernel's arguments after its fixed ones: x and u_nominal as read, then the array inputs."""
+        return [*inputs.read, *(a for a, _ in inputs.arrays.values())]
+
+    @staticmethod
+    def _rows_lines(inputs: "_KernelInputs", section: RowSection, n: int, work: "_WorkLayout") -> list[str]:
+        """The CPython step's row section on the inputs in ``work`` (or read in place), its finiteness
+        check (``return False``), then the DAQP block into ``data`` and the values the driver reads
+        into ``work``."""
         rewrite = _InputSubscripts(inputs.sequences, {name: argument for name, (argument, _) in inputs.arrays.items()})
         lines = inputs.loads + [ast.unparse(rewrite.visit(stmt)) for stmt in inputs.kept]
         if section.checked:
@@ -790,14 +894,13 @@ class NativeStep:
         lines += [f"work[{work.VAL + r}] = {v}" for r, v in enumerate(section.values)]
         lines += [f"work[{work.HB + r}] = {b}" for r, b in enumerate(section.handed_b)]
         lines += [f"work[{work.UB + j}] = {u}" for j, u in enumerate(section.ub)]
-        lines.append("return True")
-        arguments = "".join(f", {argument}" for argument in [*inputs.read, *(a for a, _ in inputs.arrays.values())])
-        return f"def rows(t, data, work{arguments}):\n" + "".join(f"    {line}\n" for line in lines)
+        return lines
 
     @staticmethod
-    def _post_source(section: RowSection, n: int, work: "_WorkLayout") -> str:
-        """``post(z, data, work)``: the residuals, u_safe and the intervention flag of :func:`_outcome`
-        on the values the rows kernel left in ``data`` (bounds, A) and ``work`` (bounded nominal)."""
+    def _post_lines(section: RowSection, n: int, work: "_WorkLayout", loads: bool) -> list[str]:
+        """The residuals, u_safe and the intervention flag of :func:`_outcome` on the minimizer ``z``,
+        ending in ``return`` of the flag. With ``loads`` (a kernel of its own) the row terms are read
+        back from ``data`` (bounds, A) and ``work`` (bounded nominal); else they are the rows' locals."""
         src, k = SourceBuilder(), work.k
         zs = [f"z{i}" for i in range(n)]
         for i, z in enumerate(zs):
@@ -811,7 +914,7 @@ class NativeStep:
         for j, u in enumerate(section.ub):
             where.setdefault(u, f"work[{work.UB + j}]")
         for name, place in where.items():
-            if name.isidentifier():
+            if loads and name.isidentifier():
                 src.add(f"{name} = {place}")
         u_safe, changed, residuals = _outcome(src, section.ub, section.free, zs, section.entries, section.b_terms)
         for r, residual in enumerate(residuals):
@@ -819,13 +922,39 @@ class NativeStep:
         for j, u in enumerate(u_safe):
             src.add(f"work[{work.U + j}] = {u}")
         src.add(f"return {changed or 'False'}")
-        return src.function("post(z, data, work)")
+        return [line.strip() for line in src.function("post()").splitlines()[1:]]
+
+    @classmethod
+    def _one_call_source(cls, inputs: "_KernelInputs", rows_lines: list[str], post_lines: list[str], work: "_WorkLayout") -> str:
+        """``step(t, data, work, state, sense0, z, …)`` (class docstring); ValueError when the rows and
+        the outcome cannot share one function (a name both assign)."""
+        S = work.SOLVE
+        solve = [
+            "qp_start = monotonic_ns()",
+            "qp_flag, qp_exit, qp_objective = solve_persistent(state, sense0)",
+            f"work[{S}] = (monotonic_ns() - qp_start) / 1e9",
+            "if qp_flag < 0.0 or qp_exit != 1.0 or not isfinite(qp_objective):",
+            f"    work[{S + 1}] = qp_flag",
+            f"    work[{S + 2}] = qp_exit",
+            f"    work[{S + 3}] = qp_objective",
+            f"    return {_UNCERTIFIED}",
+        ]
+        rows = [line.replace("return False", f"return {_NOT_FINITE}") for line in rows_lines]
+        *outcome, last = post_lines
+        returned = last.removeprefix("return ")
+        tail = [*outcome, f"return {_INTERVENED} if {returned} else {_KEPT}"]
+        assigned = [_assigned(part) for part in (rows, tail)]
+        clash = assigned[0] & (assigned[1] | {"qp_start", "qp_flag", "qp_exit", "qp_objective", "state", "sense0", "z"})
+        if clash:
+            raise ValueError(f"the rows and the outcome both assign {', '.join(sorted(clash))}")
+        arguments = "".join(f", {argument}" for argument in cls._array_arguments(inputs))
+        return f"def step(t, data, work, state, sense0, z{arguments}):\n" + "".join(f"    {line}\n" for line in [*rows, *solve, *tail])
 
     @staticmethod
-    def _driver_source(driver: SourceBuilder, compiled: "CompiledFilterStep", inputs: "_KernelInputs", buffer: np.ndarray, work: "_WorkLayout") -> str:
+    def _driver_source(driver: SourceBuilder, compiled: "CompiledFilterStep", inputs: "_KernelInputs", buffer: np.ndarray, work: "_WorkLayout", one_call: bool) -> str:
         """The Python ``step(t, x, u_nominal)`` around the kernels (class docstring)."""
         w, data = driver.bind("work", buffer), driver.bind("data", compiled._data)
-        k, m, U, HB = work.k, work.m, work.U, work.HB
+        k, m, U, HB, S = work.k, work.m, work.U, work.HB, work.SOLVE
         # x and u_nominal go to the kernel as they are; one it cannot take is the CPython step's to decide
         # (it computes the same floats or raises what it raises): another length (the kernel would read
         # past the end; checked first, as CPython unpacks them first) or not float64, 1-D contiguous
@@ -858,21 +987,38 @@ class NativeStep:
         if inputs.packed:
             pack = driver.bind("pack_inputs", struct.Struct(f"{inputs.size - work.IN}d").pack_into)
             driver.add(f"{pack}({w}, {work.IN * 8}, {', '.join(inputs.packed)})")
+        failed = driver.bind("uncertified", compiled._uncertified)
+        hand_over = f"{failed}(u_nominal, {w}[:{k}].tolist(), {driver.bind('A', compiled._A)}.tolist(), {w}[{HB}:{HB + k}].tolist(), start)"
         driver.add("try:")
-        driver.add(f"    ok = rows(t, {data}, {w}{arguments})")
+        if one_call:
+            state = compiled._c_state
+            fixed = f"{driver.bind('state', state.state)}, {driver.bind('sense0', state.sense0)}, {driver.bind('z', state.x)}"
+            driver.add(f"    outcome = step_kernel(t, {data}, {w}, {fixed}{arguments})")
+        else:
+            driver.add(f"    ok = rows(t, {data}, {w}{arguments})")
         driver.add("except TypeError:")
         driver.add(f"    return {python}(t, x, u_nominal)")
-        driver.add("if not ok:")
-        driver.add("    return None")
-        driver.add("start = perf_counter()")
-        driver.add(f"z = {driver.bind('solve_daqp', compiled._solve_daqp_array)}()")
-        driver.add("if z is None:")
-        failed = driver.bind("uncertified", compiled._uncertified)
-        driver.add(f"    return {failed}(u_nominal, {w}[:{k}].tolist(), {driver.bind('A', compiled._A)}.tolist(), {w}[{HB}:{HB + k}].tolist(), start)")
-        driver.add("solve_time = perf_counter() - start")
-        driver.add(f"intervened = post(z, {data}, {w})")
+        if one_call:
+            driver.add(f"if outcome < {_KEPT}:")
+            driver.add(f"    if outcome == {_NOT_FINITE}:")
+            driver.add("        return None")
+            driver.add(f"    solve_time, flag, exitflag, fval = {w}[{S}:{S + 4}].tolist()")
+            driver.add(f"    {driver.bind('certified', compiled._certified)}(int(flag), int(exitflag), fval)")
+            driver.add(f"    start = {driver.bind('perf_counter', perf_counter)}() - solve_time")
+            driver.add(f"    return {hand_over}")
+            driver.add(f"intervened = outcome == {_INTERVENED}")
+        else:
+            driver.add("if not ok:")
+            driver.add("    return None")
+            driver.add("start = perf_counter()")
+            driver.add(f"z = {driver.bind('solve_daqp', compiled._solve_daqp_array)}()")
+            driver.add("if z is None:")
+            driver.add(f"    return {hand_over}")
+            driver.add("solve_time = perf_counter() - start")
+            driver.add(f"intervened = post(z, {data}, {w})")
         values, residuals = [f"value{r}" for r in range(k)], [f"residual{r}" for r in range(k)]
-        driver.add(f"{''.join(f'{v}, ' for v in values + residuals)}= {w}[:{2 * k}].tolist()")
+        read = values + residuals + (["solve_time"] if one_call else [])  # the solve's time follows the residuals
+        driver.add(f"{''.join(f'{v}, ' for v in read)}= {w}[:{len(read)}].tolist()")
         driver.add(f"u = {w}[{U}:{U + m}].copy()")
         labels = diagnostic_labels(compiled._labels)
         conditions = [f"{label!r}: {{'value': {v}, 'residual': {res}, 'slack': None}}" for label, v, res in zip(labels, values, residuals)]

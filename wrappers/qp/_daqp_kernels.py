@@ -15,18 +15,18 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from wrappers.qp.daqp_native import STATE_WORDS, external_functions
+from wrappers.qp.daqp_native import STATE_WORDS, UPDATE_F_A_BLOWER, external_functions, monotonic_clock
 
 _ext = external_functions()
 if isinstance(_ext, str):
     raise ImportError(_ext)
 _update_ldp, _solve, _setup_main, _allocate_settings, _free_workspace, _free_ldp = _ext
+_clock = monotonic_clock()
+#: why :func:`monotonic_ns` is None (the clock perf_counter reads is not clock_gettime's), or None
+CLOCK_UNAVAILABLE = _clock if isinstance(_clock, str) else None
 
 _WS, _QP, _RES, _SETUP_TIME = 0, 41, 51, 59
 _WS_SENSE = 8  # word of DAQPWorkspace.sense (byte 64)
-#: update mask daqp.Model.update sends for H, f, A, both bounds and the workspace's own sense
-#: (UPDATE_Rinv | UPDATE_M | UPDATE_v | UPDATE_d | UPDATE_sense)
-_MASK = 31
 assert STATE_WORDS == 60
 
 
@@ -56,12 +56,13 @@ def bind(s, H, f, A, bupper, blower, x, lam):
     s[_RES + 1] = lam.ctypes.data
 
 
-@njit("UniTuple(float64, 3)(uint64[::1], int32[::1], int64)", cache=True)
-def run_bound(s, sense0, mode):
+@njit("UniTuple(float64, 3)(uint64[::1], int32[::1], int64, int32)", cache=True)
+def run_bound(s, sense0, mode, mask):
     """One ``daqp.Model`` call sequence on the arrays the state points at (:func:`bind`): ``mode``
     0 = setup then solve (``Model.setup`` + ``solve``), 1 = warm update then solve
     (``update(..., sense=None)`` after a solve: the workspace's own working set), 2 = cold update then
-    solve (``sense`` = zeros). Returns (setup/update flag, exit flag, objective); exit flag and
+    solve (``sense`` = zeros); ``mask`` is the update mask ``Model.update`` sends for the arrays it is
+    given (``daqp_native.UPDATE_ALL``, ``UPDATE_F_A_BLOWER``). Returns (setup/update flag, exit flag, objective); exit flag and
     objective are 0.0 where the setup/update failed (the workspace is then released, as the backend
     drops its model). daqp writes x into the bound x."""
     base = s.ctypes.data
@@ -78,7 +79,7 @@ def run_bound(s, sense0, mode):
             s[_QP + 7] = sense0.ctypes.data
         else:
             s[_QP + 7] = s[_WS + _WS_SENSE]
-        flag = _update_ldp(_MASK, base, qp)
+        flag = _update_ldp(mask, base, qp)
     if flag < 0:
         release(s)
         return float(flag), 0.0, 0.0
@@ -88,3 +89,30 @@ def run_bound(s, sense0, mode):
     exitflag = s[_RES + 4 : _RES + 5].view(np.int32)[0]
     fval = s[_RES + 2 : _RES + 3].view(np.float64)[0]
     return float(flag), float(exitflag), fval
+
+
+@njit("UniTuple(float64, 3)(uint64[::1], int32[::1])", cache=True)
+def solve_persistent(s, sense0):
+    """The compiled filter step's solve (``wrappers.compiled_step``): ``Model.setup`` + ``solve`` when
+    no workspace is live (the first call, or after a failure), else ``Model.update(f=, A=, blower=)``
+    (its mask :data:`~wrappers.qp.daqp_native.UPDATE_F_A_BLOWER`, the working set of the last solve) +
+    ``solve``; a failed setup, update or solve (exit flag ≠ 1, or a non-finite objective) releases the
+    workspace, as the step drops its model. Returns :func:`run_bound`'s triple."""
+    mode = 1 if s[_WS:_QP].any() else 0
+    flag, exitflag, fval = run_bound(s, sense0, mode, UPDATE_F_A_BLOWER)
+    if flag >= 0 and (exitflag != 1.0 or not np.isfinite(fval)):
+        release(s)
+    return flag, exitflag, fval
+
+
+monotonic_ns = None
+if CLOCK_UNAVAILABLE is None:
+    _clock_gettime, _CLOCK_ID = _clock
+
+    @njit("int64()", cache=True)
+    def monotonic_ns():
+        """The clock ``time.perf_counter`` reads (``clock_gettime(CLOCK_MONOTONIC)`` on Linux), in ns:
+        what a kernel times its solve with (``daqp_native.monotonic_clock``)."""
+        timespec = np.zeros(2, dtype=np.int64)
+        _clock_gettime(_CLOCK_ID, timespec.ctypes.data)
+        return timespec[0] * 1000000000 + timespec[1]

@@ -37,6 +37,13 @@ STATE_WORDS = 60
 #: what DaqpState.run is asked to do (wrappers.qp._daqp_kernels.run_bound's ``mode``)
 SETUP, WARM, COLD = 0, 1, 2
 
+UPDATE_ALL = 31
+"""The update mask ``daqp.Model.update`` sends for H, f, A and both bounds (UPDATE_Rinv | UPDATE_M |
+UPDATE_v | UPDATE_d | UPDATE_sense: without a ``sense`` it re-sends the workspace's own)."""
+UPDATE_F_A_BLOWER = 30
+"""The mask of ``daqp.Model.update(f=, A=, blower=)`` (UPDATE_M | UPDATE_v | UPDATE_d | UPDATE_sense):
+the compiled filter step's update, whose P and upper bounds never change."""
+
 
 def _daqp_version() -> str:
     return importlib.metadata.version("daqp")
@@ -71,6 +78,27 @@ def external_functions() -> tuple | str:
         types.void(p),
     )
     return tuple(external_function(f"safe_envs_{name}", getattr(lib, name), sig) for name, sig in zip(SYMBOLS, signatures))
+
+
+@lru_cache(maxsize=1)
+def monotonic_clock() -> tuple | str:
+    """(``clock_gettime`` of the C library as a numba ExternalFunction, the clock id) of the clock
+    ``time.perf_counter`` reads, or why a kernel cannot read it (a platform where perf_counter is not
+    ``clock_gettime(CLOCK_MONOTONIC)``, numba missing): a kernel that solves times its solve with it,
+    as the CPython step times the solve with perf_counter."""
+    import time
+
+    if time.get_clock_info("perf_counter").implementation != "clock_gettime(CLOCK_MONOTONIC)":
+        return f"perf_counter is {time.get_clock_info('perf_counter').implementation}, not clock_gettime(CLOCK_MONOTONIC)"
+    try:
+        from numba import types
+    except ImportError as missing:
+        return f"numba is not installed ({missing})"
+    from safe_envs.native import external_function
+
+    libc = ctypes.CDLL(None)  # the process's C library, which CPython's time module calls
+    clock = external_function("safe_envs_clock_gettime", libc.clock_gettime, types.int32(types.int32, types.intp))
+    return clock, time.CLOCK_MONOTONIC
 
 
 def _kernels():
@@ -111,17 +139,31 @@ class DaqpState:
         self._held: tuple = ()
         self._finalizer = weakref.finalize(self, _free, self.state)
 
-    def run(self, mode: int, H, f, A, bupper, blower) -> tuple[int, int, float]:
+    def run(self, mode: int, H, f, A, bupper, blower, mask: int = UPDATE_ALL) -> tuple[int, int, float]:
         """(setup/update flag, exit flag, objective) of one call; x is in :attr:`x`. Arrays must be
         C-contiguous float64 of this state's sizes (the caller's contract; numba checks dtype and
         layout). The same array objects as last call (a caller's persistent buffers) are not bound
-        again: numba's unboxing of five arrays costs more than the solve."""
+        again: numba's unboxing of five arrays costs more than the solve. ``mask``: the update mask
+        of the ``Model.update`` call this replaces (:data:`UPDATE_ALL`, :data:`UPDATE_F_A_BLOWER`)."""
+        self.bind(H, f, A, bupper, blower)
+        flag, exitflag, fval = self._kernels.run_bound(self.state, self.sense0, mode, mask)
+        return int(flag), int(exitflag), fval
+
+    def bind(self, H, f, A, bupper, blower) -> None:
+        """Point the workspace's problem at these arrays (kept alive here) unless it points at them."""
         held = self._held
         if not (held and H is held[0] and f is held[1] and A is held[2] and bupper is held[3] and blower is held[4]):
             self._held = (H, f, A, bupper, blower)
             self._kernels.bind(self.state, H, f, A, bupper, blower, self.x, self.lam)
-        flag, exitflag, fval = self._kernels.run_bound(self.state, self.sense0, mode)
-        return int(flag), int(exitflag), fval
+
+    def solve_persistent(self) -> tuple[float, float, float]:
+        """:func:`wrappers.qp._daqp_kernels.solve_persistent` on the bound arrays (:meth:`bind`): the
+        compiled filter step's setup-or-update and solve, which a native step's kernel also calls."""
+        return self._kernels.solve_persistent(self.state, self.sense0)
+
+    def release(self) -> None:
+        """Free the workspace (``daqp.Model`` dropped): the next :meth:`solve_persistent` sets up again."""
+        self._kernels.release(self.state)
 
     def __reduce__(self):
         # raw pointers into this process's memory: a copy would free them twice (DaqpSolver drops
@@ -205,4 +247,7 @@ def _gate() -> str | None:
     return None
 
 
-__all__ = ["COLD", "DAQP_VERSION", "SETUP", "STATE_WORDS", "SYMBOLS", "WARM", "DaqpState", "external_functions", "unavailable"]
+__all__ = [
+    "COLD", "DAQP_VERSION", "SETUP", "STATE_WORDS", "SYMBOLS", "UPDATE_ALL", "UPDATE_F_A_BLOWER", "WARM", "DaqpState", "external_functions",
+    "monotonic_clock", "unavailable",
+]
