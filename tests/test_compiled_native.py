@@ -151,15 +151,36 @@ def test_native_step_equals_the_cpython_step_on_random_states(case, filters, rng
     assert {"optimal", "general"} <= kinds and kinds & {"infeasible", "error"}, kinds
 
 
+def _assert_same_steps_on_random_states(first, second, case: str, rng, count: int) -> None:
+    """Two filters' compiled steps give the same outcome bit for bit on random states of ``case``,
+    among them optimal, uncertified and non-finite ones."""
+    first.reset(seed=0)
+    second.reset(seed=0)
+    kinds = set()
+    for t, x, u_nom in _random_inputs(first, CASES[case][-1], rng, count):
+        kinds.add(_assert_identical(first.compiled_step.step(t, x, u_nom), second.compiled_step.step(t, x, u_nom)))
+    assert {"optimal", "general"} <= kinds and kinds & {"infeasible", "error"}, kinds
+
+
+def _assert_same_closed_loops(first, second, rng, steps: int) -> None:
+    """Two episodes of random actions: the same observations, terminations and ``info["safety"]``."""
+    for episode in range(2):
+        first.reset(seed=episode)
+        second.reset(seed=episode)
+        for _ in range(steps):
+            action = rng.uniform(first.action_space.low, first.action_space.high)
+            a, b = first.step(action), second.step(action)
+            assert _canonical(a[0]) == _canonical(b[0])
+            assert _canonical(a[4]["safety"]) == _canonical(b[4]["safety"])
+            assert (a[2], a[3]) == (b[2], b[3])
+            if a[2] or a[3]:
+                break
+
+
 @pytest.mark.parametrize("case", MODEL_CASES)
 def test_two_call_native_step_equals_the_cpython_step_on_daqp_model(case, model_filters, rng):
     native, python = model_filters[case]
-    native.reset(seed=0)
-    python.reset(seed=0)
-    kinds = set()
-    for t, x, u_nom in _random_inputs(native, CASES[case][-1], rng, 150):
-        kinds.add(_assert_identical(native.compiled_step.step(t, x, u_nom), python.compiled_step.step(t, x, u_nom)))
-    assert {"optimal", "general"} <= kinds and kinds & {"infeasible", "error"}, kinds
+    _assert_same_steps_on_random_states(native, python, case, rng, 150)
 
 
 @pytest.mark.parametrize("case", MODEL_CASES)
@@ -168,21 +189,8 @@ def test_the_c_path_solves_as_daqp_model(case, filters, model_filters, rng):
     mask 30) against ``daqp.Model`` making those calls: the same outcome bit for bit, on random states
     (setups after failures) and along closed loops (the warm start)."""
     on_c, on_model = filters[case][1], model_filters[case][1]
-    on_c.reset(seed=0)
-    on_model.reset(seed=0)
-    kinds = set()
-    for t, x, u_nom in _random_inputs(on_c, CASES[case][-1], rng, 150):
-        kinds.add(_assert_identical(on_c.compiled_step.step(t, x, u_nom), on_model.compiled_step.step(t, x, u_nom)))
-    assert {"optimal", "general"} <= kinds and kinds & {"infeasible", "error"}, kinds
-    for episode in range(2):
-        on_c.reset(seed=episode)
-        on_model.reset(seed=episode)
-        for _ in range(60):
-            action = rng.uniform(on_c.action_space.low, on_c.action_space.high)
-            a, b = on_c.step(action), on_model.step(action)
-            assert _canonical(a[0]) == _canonical(b[0]) and _canonical(a[4]["safety"]) == _canonical(b[4]["safety"])
-            if a[2] or a[3]:
-                break
+    _assert_same_steps_on_random_states(on_c, on_model, case, rng, 150)
+    _assert_same_closed_loops(on_c, on_model, rng, 60)
 
 
 def test_the_one_call_kernel_times_its_solve(filters):
@@ -228,19 +236,7 @@ def test_native_closed_loop_is_bit_identical(case, filters, rng):
     """Consecutive similar QPs (the DAQP warm start), estimators and stateful conditions that move
     every step: the same states, actions and diagnostics on every step of two episodes."""
     native, python, _ = filters[case]
-    low = native.action_space.low
-    high = native.action_space.high
-    for episode in range(2):
-        native.reset(seed=episode)
-        python.reset(seed=episode)
-        for _ in range(80):
-            action = rng.uniform(low, high)
-            a, b = native.step(action), python.step(action)
-            assert _canonical(a[0]) == _canonical(b[0])
-            assert _canonical(a[4]["safety"]) == _canonical(b[4]["safety"])
-            if a[2] or a[3]:
-                assert (a[2], a[3]) == (b[2], b[3])
-                break
+    _assert_same_closed_loops(native, python, rng, 80)
 
 
 def test_the_highway_kernel_reads_the_sensed_traffic_from_python(filters):
