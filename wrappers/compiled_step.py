@@ -197,9 +197,10 @@ class CompiledFilterStep:
         src = SourceBuilder()
         self.source = self._generate(src, layout, rows, closed_form=k == 0 or (k == 1 and solver != "daqp"))
         #: the DAQP workspace driven through DAQP's C API (:mod:`wrappers.qp.daqp_native`), which every
-        #: solve of this step goes through, or None: a ``daqp.Model`` (and :attr:`c_path` says why)
+        #: solve of this step goes through, or None: a ``daqp.Model``
         self._c_state: daqp_native.DaqpState | None = None
-        self.c_path = self._use_c_path()
+        #: None when the step solves through DAQP's C API, else why it keeps a ``daqp.Model``
+        self.c_path: str | None = self._use_c_path()
         #: the generated CPython step: the reference, and what ``step`` is without a native kernel
         self.python_step = src.compile(self.source, "step", "<compiled safety-filter step>")
         self._namespace = src.namespace
