@@ -53,7 +53,8 @@ def _filter(env_id: str, env_options: dict, name: str, options: dict, native: bo
     made with compile_step=False first, so that no default step (and kernel) is built before it."""
     env = make_filter(gym.make(env_id, disable_env_checker=True, **env_options), name, compile_step=False, **options)
     qp = env.plan.qp
-    env.compiled_step = CompiledFilterStep.build(env.layout, env.conditions, qp.solver, dict(qp.solver_options), env.record_timing, native)
+    compiled = CompiledFilterStep.build_or_reason(env.layout, env.conditions, qp.solver, dict(qp.solver_options), env.record_timing, native)
+    env.compiled_step = None if isinstance(compiled, str) else compiled
     return env
 
 
@@ -251,7 +252,7 @@ def test_the_highway_kernel_reads_the_sensed_traffic_from_python(filters):
     assert kernel.count("math.tanh(") == 6 and native.operations >= NATIVE_MIN_OPERATIONS
     ten = make_filter(gym.make(HIGHWAY, disable_env_checker=True), "cbf", compile_step=False)
     qp = ten.plan.qp
-    step = CompiledFilterStep.build(ten.layout, ten.conditions, qp.solver, dict(qp.solver_options), False, native=False)
+    step = CompiledFilterStep.build_or_reason(ten.layout, ten.conditions, qp.solver, dict(qp.solver_options), False, native=False)
     assert step.source.count("math.tanh(") == 20 and len(step._labels) == 11
 
 

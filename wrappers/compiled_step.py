@@ -65,8 +65,8 @@ from wrappers.cbf.base import ConditionRows, LieRow, diagnostic_labels
 from wrappers.diagnostics import INTERVENTION_TOLERANCE, safety_info
 from wrappers.qp import daqp_native
 from wrappers.qp.closed_form import solve_one_row_box
-from wrappers.qp.daqp_backend import _EXIT_INFEASIBLE, DaqpSolver, _describe
-from wrappers.qp.problem import ERROR, INFEASIBLE, ProblemRejected, QPSolution, as_arrays, check_scale, check_values
+from wrappers.qp.daqp_backend import DaqpSolver, daqp_failure
+from wrappers.qp.problem import ERROR, ProblemRejected, QPSolution, as_arrays, check_scale, check_values
 
 if TYPE_CHECKING:
     from wrappers.cbf.base import Condition
@@ -250,21 +250,6 @@ class CompiledFilterStep:
             self._c_state.release()
 
     @classmethod
-    def build(
-        cls,
-        layout: "QPLayout",
-        conditions: "tuple[Condition, ...]",
-        solver: str,
-        solver_options: dict | None,
-        record_timing: bool,
-        native: bool | None = None,
-    ) -> "CompiledFilterStep | None":
-        """The compiled step of ``conditions`` on ``layout``, or None when a condition, treatment or the
-        solver has no compiled form. ``native``: see :meth:`use_native`."""
-        compiled = cls.build_or_reason(layout, conditions, solver, solver_options, record_timing, native)
-        return None if isinstance(compiled, str) else compiled
-
-    @classmethod
     def build_or_reason(
         cls,
         layout: "QPLayout",
@@ -274,7 +259,8 @@ class CompiledFilterStep:
         record_timing: bool,
         native: bool | None = None,
     ) -> "CompiledFilterStep | str":
-        """:meth:`build`, or why the filter keeps the general path. ``native``: see :meth:`use_native`."""
+        """The compiled step of ``conditions`` on ``layout``, or why the filter keeps the general path (a
+        condition, treatment or the solver without a compiled form). ``native``: see :meth:`use_native`."""
         rows = cls.compilable_rows(layout, conditions, solver)
         if isinstance(rows, str):
             return rows
@@ -527,16 +513,11 @@ class CompiledFilterStep:
 
     def _certified(self, flag: int, exitflag: int, fval: float) -> bool:
         """Whether a setup/update flag, exit flag and objective certify an optimum; if not, ``_failure``
-        takes the status and message :class:`~wrappers.qp.daqp_backend.DaqpSolver` reports for them."""
-        if flag < 0:
-            self._failure = (INFEASIBLE if flag == _EXIT_INFEASIBLE else ERROR, f"daqp setup/update: {_describe(flag)}")
-            return False
-        if exitflag == _DAQP_OPTIMAL and math.isfinite(fval):
+        takes the status and message :class:`~wrappers.qp.daqp_backend.DaqpSolver` reports for them
+        (:func:`~wrappers.qp.daqp_backend.daqp_failure`)."""
+        if flag >= 0 and exitflag == _DAQP_OPTIMAL and math.isfinite(fval):
             return True
-        if exitflag == _DAQP_OPTIMAL:
-            self._failure = (ERROR, f"daqp reported optimal with a non-finite objective ({fval})")
-        else:
-            self._failure = (INFEASIBLE if exitflag == _EXIT_INFEASIBLE else ERROR, _describe(exitflag))
+        self._failure = daqp_failure(flag, exitflag, fval)
         return False
 
     def _uncertified(self, u_nominal: np.ndarray, values: tuple, entries: tuple, b: tuple, start: float) -> UncertifiedStep:
@@ -839,7 +820,7 @@ class NativeStep:
         if not (force or one_call) and operations < NATIVE_MIN_OPERATIONS:
             return f"{operations} float operations < {NATIVE_MIN_OPERATIONS} (the kernel calls would cost more than they save)"
         arrays = "".join(", float64[::1]" for _ in [*inputs.read, *inputs.arrays])
-        rows_lines = cls._rows_lines(inputs, section, compiled._n, work)
+        rows_lines = cls._rows_lines(inputs, section, compiled._n, work, for_post=not one_call)
         post_lines = cls._post_lines(section, compiled._n, work, loads=not one_call)
         if one_call:
             try:
@@ -883,10 +864,10 @@ class NativeStep:
         return [*inputs.read, *(a for a, _ in inputs.arrays.values())]
 
     @staticmethod
-    def _rows_lines(inputs: "_KernelInputs", section: RowSection, n: int, work: "_WorkLayout") -> list[str]:
+    def _rows_lines(inputs: "_KernelInputs", section: RowSection, n: int, work: "_WorkLayout", for_post: bool) -> list[str]:
         """The CPython step's row section on the inputs in ``work`` (or read in place), its finiteness
         check (``return False``), then the DAQP block into ``data`` and the values the driver reads
-        into ``work``."""
+        into ``work`` (and, ``for_post``, what a separate post kernel reads back)."""
         rewrite = _InputSubscripts(inputs.sequences, {name: argument for name, (argument, _) in inputs.arrays.items()})
         lines = inputs.loads + [ast.unparse(rewrite.visit(stmt)) for stmt in inputs.kept]
         if section.checked:
@@ -894,7 +875,8 @@ class NativeStep:
         lines += [f"data[{n + i}] = {e}" for i, e in enumerate(section.block)]
         lines += [f"work[{work.VAL + r}] = {v}" for r, v in enumerate(section.values)]
         lines += [f"work[{work.HB + r}] = {b}" for r, b in enumerate(section.handed_b)]
-        lines += [f"work[{work.UB + j}] = {u}" for j, u in enumerate(section.ub)]
+        if for_post:  # the post kernel reads the bounded nominal back (a one-call kernel has it as locals)
+            lines += [f"work[{work.UB + j}] = {u}" for j, u in enumerate(section.ub)]
         return lines
 
     @staticmethod
@@ -906,17 +888,18 @@ class NativeStep:
         zs = [f"z{i}" for i in range(n)]
         for i, z in enumerate(zs):
             src.add(f"{z} = z[{i}]")
-        where: dict[str, str] = {}
-        for r, b in enumerate(section.b_terms):
-            where.setdefault(b, f"data[{n + r}]")
-        for r, row in enumerate(section.entries):
-            for j, a in enumerate(row):
-                where.setdefault(a, f"data[{n + k + r * n + j}]")
-        for j, u in enumerate(section.ub):
-            where.setdefault(u, f"work[{work.UB + j}]")
-        for name, place in where.items():
-            if loads and name.isidentifier():
-                src.add(f"{name} = {place}")
+        if loads:
+            where: dict[str, str] = {}
+            for r, b in enumerate(section.b_terms):
+                where.setdefault(b, f"data[{n + r}]")
+            for r, row in enumerate(section.entries):
+                for j, a in enumerate(row):
+                    where.setdefault(a, f"data[{n + k + r * n + j}]")
+            for j, u in enumerate(section.ub):
+                where.setdefault(u, f"work[{work.UB + j}]")
+            for name, place in where.items():
+                if name.isidentifier():
+                    src.add(f"{name} = {place}")
         u_safe, changed, residuals = _outcome(src, section.ub, section.free, zs, section.entries, section.b_terms)
         for r, residual in enumerate(residuals):
             src.add(f"work[{work.RES + r}] = {residual}")

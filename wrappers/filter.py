@@ -104,7 +104,8 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         qp = self.plan.qp
         if not qp.compile_step:
             return None
-        return CompiledFilterStep.build(self.layout, self.conditions, qp.solver, dict(qp.solver_options), self.record_timing)
+        compiled = CompiledFilterStep.build_or_reason(self.layout, self.conditions, qp.solver, dict(qp.solver_options), self.record_timing)
+        return None if isinstance(compiled, str) else compiled
 
     def __getstate__(self) -> dict:
         # The generated step binds this filter's arrays, DAQP model and model/constraint methods; a

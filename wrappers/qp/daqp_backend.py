@@ -180,19 +180,27 @@ class DaqpSolver(ArrayQPSolver):
     def _setup_failed(self, flag: int) -> tuple[None, str, str]:
         # A failed setup/update leaves a model whose solve() can report success with NaN x.
         self._model = None
-        # setup/update return -1 when a row is infeasible on its own (a zero row a = 0 with b > 0):
-        # that is a certified infeasibility, not a solver error
-        status = INFEASIBLE if flag == _EXIT_INFEASIBLE else ERROR
-        return None, status, f"daqp setup/update: {_describe(flag)}"
+        return (None, *daqp_failure(flag, 0, 0.0))
 
     def _solved(self, x: np.ndarray, fval: float, exitflag: int) -> tuple[np.ndarray | None, str, str]:
         if exitflag == _EXIT_OPTIMAL and math.isfinite(fval):
             return x, OPTIMAL, ""
         # Recreate the model next time: its working set after a failure is not a useful warm start.
         self._model = None
-        if exitflag == _EXIT_OPTIMAL:
-            return None, ERROR, f"daqp reported optimal with a non-finite objective ({fval})"
-        return None, (INFEASIBLE if exitflag == _EXIT_INFEASIBLE else ERROR), _describe(exitflag)
+        return (None, *daqp_failure(0, exitflag, fval))
+
+
+def daqp_failure(flag: int, exitflag: int, fval: float) -> tuple[str, str]:
+    """(status, message) of a DAQP call that did not certify an optimum: a failed setup/update
+    (``flag`` < 0), else a solve whose exit flag is not optimal or whose objective is not finite.
+    Every DAQP path reports its failures through this (:class:`DaqpSolver`, the compiled filter step)."""
+    if flag < 0:
+        # setup/update return -1 when a row is infeasible on its own (a zero row a = 0 with b > 0):
+        # that is a certified infeasibility, not a solver error
+        return (INFEASIBLE if flag == _EXIT_INFEASIBLE else ERROR), f"daqp setup/update: {_describe(flag)}"
+    if exitflag == _EXIT_OPTIMAL:
+        return ERROR, f"daqp reported optimal with a non-finite objective ({fval})"
+    return (INFEASIBLE if exitflag == _EXIT_INFEASIBLE else ERROR), _describe(exitflag)
 
 
 def _float_c(array: np.ndarray) -> np.ndarray:
